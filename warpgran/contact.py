@@ -1,0 +1,309 @@
+"""Hertz normal force with viscous damping and a tangential spring with history (LAMMPS
+``pair_style gran/hertz/history`` and ``fix wall/gran hertz/history``), three ways:
+
+1. :func:`make_contact_law` -- the pure pair law as a ``@wp.func`` (one contact, no arrays);
+2. the neighbour loop ``grain_force`` (a ``@wp.func`` over one grain's neighbour slots and the flat walls)
+   and the kernel ``contact_force_kernel`` that runs it for every grain;
+3. the launcher :func:`compute_forces`.
+
+Per contact (SPEC §2; Brilliantov et al., PRE 53, 5382, 1996 for the Hertz damping form; LAMMPS
+``pair_gran_hertz_history.cpp``), with d = x_i - x_j, r = |d|, n = d / r, delta = R_i + R_j - r,
+h = sqrt(delta R_eff)::
+
+    F_n = h (kn delta n - m_eff gamma_n v_n)
+    v_slip = v_t + n x (R_i omega_i + R_j omega_j)
+    s += v_slip dt ; s -= (s . n) n                      (history update; no length restoration)
+    F_t = -h (kt s + m_eff gamma_t v_slip)
+    if |F_t| > mu |F_n|: rescale s and F_t to the Coulomb cap (s only if |s| != 0, else F_t = 0)
+    f_i += F_n + F_t ; tau_i -= R_i n x F_t
+
+The history s of pair (i, j) is stored by i, from i's side; j stores its own copy, which is bitwise -s since
+every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are gathered per grain from its
+own neighbour list (each pair is evaluated by both partners), so there are no float atomics and a run is
+bitwise reproducible. A frozen partner (wall particle) has m_eff = m_grain (LAMMPS ``fix freeze``); a flat
+wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
+"""
+
+
+import functools
+import math
+
+import warp as wp
+
+from .model import Features, Model, State, Control
+
+__all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
+
+
+@functools.lru_cache(maxsize=None)
+def make_contact_law(features: Features):
+    """The pure law: ``law(d, v_rel, w_sum, radsum, r_eff, m_eff, params, s, dt, update) -> (force, tor, s)``.
+
+    ``d`` = x_i - x_j (vec2), ``v_rel`` = v_i - v_j, ``w_sum`` = R_i omega_i + R_j omega_j (z), ``radsum``
+    the distance below which the pair touches (R_i + R_j, or R_i for a flat wall), ``r_eff`` the Hertz radius,
+    ``params`` (kn, kt, gamma_n, gamma_t, mu), ``s`` the tangential history from i's side, ``update`` 1 to
+    integrate the history (0 in the setup force evaluation, as LAMMPS). Returns the force on i,
+    ``tor`` = (n x F_t)_z so that tau_i -= R_i tor, and the new history. The arithmetic follows LAMMPS
+    operation by operation, so float64 results agree with it to a few ulps per step. The caller has checked that the pair touches.
+    """
+    s_t = features.precision.scalar
+    vec2 = features.precision.vec2
+    vec5 = wp.types.vector(5, s_t)
+    friction = features.friction
+    damping = features.tangential_damping
+
+    @wp.func
+    def hertz_history(d: vec2, v_rel: vec2, w_sum: s_t, radsum: s_t, r_eff: s_t, m_eff: s_t, params: vec5,
+                      s: vec2, dt: s_t, update: int):
+        kn = params[0]
+        gamma_n = params[2]
+        rsq = wp.dot(d, d)
+        r = wp.sqrt(rsq)
+        rinv = s_t(1.0) / r
+        rsqinv = s_t(1.0) / rsq
+        vnnr = wp.dot(v_rel, d)
+        damp = m_eff * gamma_n * vnnr * rsqinv
+        polyhertz = wp.sqrt((radsum - r) * r_eff)
+        ccel = (kn * (radsum - r) * rinv - damp) * polyhertz
+        force = d * ccel
+        tor = s_t(0.0)
+        s_new = s
+        if wp.static(friction):
+            kt = params[1]
+            gamma_t = params[3]
+            mu = params[4]
+            vt = v_rel - d * vnnr * rsqinv
+            wr = w_sum * rinv
+            # v_slip = v_t + n x (R_i w_i + R_j w_j), with w along z: n x (0, 0, W) = (n_y W, -n_x W)
+            vtr = vec2(vt[0] + d[1] * wr, vt[1] - d[0] * wr)
+            if update != 0:
+                s_new = s_new + vtr * dt
+            shrmag = wp.length(s_new)
+            rsht = wp.dot(s_new, d) * rsqinv
+            if update != 0:
+                s_new = s_new - d * rsht
+            spring = s_new * kt
+            if wp.static(damping):
+                spring = spring + vtr * (m_eff * gamma_t)
+            fs = spring * (-polyhertz)
+            fsm = wp.length(fs)
+            fn = mu * wp.abs(ccel * r)
+            if fsm > fn:
+                if shrmag != s_t(0.0):
+                    scale = fn / fsm
+                    if wp.static(damping):
+                        dash = vtr * (m_eff * gamma_t / kt)
+                        s_new = (s_new + dash) * scale - dash
+                    else:
+                        s_new = s_new * scale
+                    fs = fs * scale
+                else:
+                    fs = vec2(s_t(0.0), s_t(0.0))
+            force = force + fs
+            tor = rinv * (d[0] * fs[1] - d[1] * fs[0])
+        return force, tor, s_new
+
+    return hertz_history
+
+
+@functools.lru_cache(maxsize=None)
+def make_grain_force(features: Features):
+    """The neighbour loop: the total force and torque on grain ``i`` and its updated histories.
+
+    ``grain_force(i, model arrays..., x, v, omega, active, motion..., neighbours..., t, dt, update)`` loops the
+    grain's neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g.
+    Wall particles are placed by their motion law at time ``t`` (float64, so the phase keeps its precision
+    over long runs): y = y0 + A sin(2 pi f (t - t0)), v_y = 2 pi f A cos(2 pi f (t - t0)).
+    Sums follow LAMMPS's order where it matters: contacts, then flat walls, then gravity. A grain whose
+    centre is on or behind a flat wall gets no force from it (the builder refuses such a start).
+    """
+    s_t = features.precision.scalar
+    vec2 = features.precision.vec2
+    vec5 = wp.types.vector(5, s_t)
+    law = make_contact_law(features)
+    friction = features.friction
+    moving = features.moving_walls
+    has_walls = features.wall_particles
+    has_planes = features.planes
+
+    @wp.func
+    def grain_force(
+        i: int,
+        grain_radius: wp.array(dtype=s_t),
+        grain_mass: wp.array(dtype=s_t),
+        grain_material: wp.array(dtype=wp.int32),
+        grain_world: wp.array(dtype=wp.int32),
+        wall_position: wp.array(dtype=vec2),
+        wall_radius: wp.array(dtype=s_t),
+        wall_material: wp.array(dtype=wp.int32),
+        wall_moving: wp.array(dtype=wp.int32),
+        plane_point: wp.array(dtype=vec2),
+        plane_normal: wp.array(dtype=vec2),
+        plane_material: wp.array(dtype=wp.int32),
+        pair_params: wp.array(dtype=vec5),
+        material_count: int,
+        gravity: vec2,
+        grain_active: wp.array(dtype=wp.int32),
+        vibration_amplitude: wp.array(dtype=wp.float64),
+        vibration_frequency: wp.array(dtype=wp.float64),
+        vibration_start: wp.array(dtype=wp.float64),
+        x: wp.array(dtype=vec2),
+        v: wp.array(dtype=vec2),
+        omega: wp.array(dtype=s_t),
+        neighbor_count: wp.array(dtype=wp.int32),
+        neighbor_index: wp.array(dtype=wp.int32),
+        history: wp.array(dtype=vec2),
+        plane_history: wp.array(dtype=vec2),
+        t: wp.float64,
+        dt: s_t,
+        update: int,
+    ):
+        n_grains = grain_radius.shape[0]
+        xi = x[i]
+        vi = v[i]
+        ri = grain_radius[i]
+        mi = grain_mass[i]
+        wi = omega[i] * ri
+        mat_i = grain_material[i] * material_count
+        f = vec2(s_t(0.0), s_t(0.0))
+        tau = s_t(0.0)
+        zero2 = vec2(s_t(0.0), s_t(0.0))
+        wy = s_t(0.0)
+        vy = s_t(0.0)
+        if wp.static(moving):
+            w = grain_world[i]
+            amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
+            omega_v = wp.float64(2.0 * math.pi) * vibration_frequency[w % vibration_frequency.shape[0]]
+            phase = omega_v * (t - vibration_start[w % vibration_start.shape[0]])
+            wy = s_t(amp * wp.sin(phase))
+            vy = s_t(amp * omega_v * wp.cos(phase))
+        for k in range(neighbor_count[i]):
+            slot = k * n_grains + i
+            j = neighbor_index[slot]
+            xj = zero2
+            vj = zero2
+            rj = s_t(0.0)
+            w_sum = wi
+            m_eff = mi
+            mat = 0
+            if j < n_grains:
+                if grain_active[j] == 0:
+                    continue
+                xj = x[j]
+                vj = v[j]
+                rj = grain_radius[j]
+                w_sum = wi + omega[j] * rj
+                mj = grain_mass[j]
+                m_eff = mi * mj / (mi + mj)
+                mat = mat_i + grain_material[j]
+            else:
+                if wp.static(has_walls):
+                    b = j - n_grains
+                    xj = wall_position[b]
+                    if wp.static(moving):
+                        if wall_moving[b] != 0:
+                            xj = vec2(xj[0], xj[1] + wy)
+                            vj = vec2(s_t(0.0), vy)
+                    rj = wall_radius[b]
+                    mat = mat_i + wall_material[b]
+            d = xi - xj
+            radsum = ri + rj
+            if wp.dot(d, d) >= radsum * radsum:
+                if wp.static(friction):
+                    history[slot] = zero2
+                continue
+            s = zero2
+            if wp.static(friction):
+                s = history[slot]
+            force, tor, s_new = law(d, vi - vj, w_sum, radsum, ri * rj / radsum, m_eff, pair_params[mat], s, dt, update)
+            if wp.static(friction):
+                history[slot] = s_new
+            f = f + force
+            tau = tau - ri * tor
+        if wp.static(has_planes):
+            for p in range(plane_point.shape[0]):
+                nrm = plane_normal[p]
+                dist = wp.dot(xi - plane_point[p], nrm)
+                slot = p * n_grains + i
+                if dist * dist > ri * ri or dist <= s_t(0.0):
+                    if wp.static(friction):
+                        plane_history[slot] = zero2
+                    continue
+                s = zero2
+                if wp.static(friction):
+                    s = plane_history[slot]
+                force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi,
+                                        pair_params[mat_i + plane_material[p]], s, dt, update)
+                if wp.static(friction):
+                    plane_history[slot] = s_new
+                f = f + force
+                tau = tau - ri * tor
+        return f + gravity * mi, tau
+
+    return grain_force
+
+
+@functools.lru_cache(maxsize=None)
+def make_contact_force_kernel(features: Features):
+    """Kernel: total force and torque on every active grain (updates the histories in place)."""
+    s_t = features.precision.scalar
+    vec2 = features.precision.vec2
+    vec5 = wp.types.vector(5, s_t)
+    grain_force = make_grain_force(features)
+
+    @wp.kernel(module="unique")
+    def contact_force_kernel(
+        grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
+        grain_material: wp.array(dtype=wp.int32), grain_world: wp.array(dtype=wp.int32),
+        wall_position: wp.array(dtype=vec2), wall_radius: wp.array(dtype=s_t),
+        wall_material: wp.array(dtype=wp.int32), wall_moving: wp.array(dtype=wp.int32),
+        plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
+        plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
+        gravity: vec2,
+        grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
+        vibration_frequency: wp.array(dtype=wp.float64), vibration_start: wp.array(dtype=wp.float64),
+        x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
+        neighbor_count: wp.array(dtype=wp.int32), neighbor_index: wp.array(dtype=wp.int32),
+        t: wp.float64, dt: s_t, update: int,
+        history: wp.array(dtype=vec2), plane_history: wp.array(dtype=vec2),
+        f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
+    ):
+        i = wp.tid()
+        if grain_active[i] == 0:
+            return
+        f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
+                             wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
+                             material_count, gravity, grain_active, vibration_amplitude, vibration_frequency,
+                             vibration_start, x_in, v_in, omega_in, neighbor_count, neighbor_index, history,
+                             plane_history, t, dt, update)
+        f_out[i] = f
+        torque_out[i] = tau
+
+    return contact_force_kernel
+
+
+def model_inputs(model: Model, control: Control) -> list:
+    """The model and control arrays in the order every grain kernel takes them (model first, then control)."""
+    p = model.precision
+    return [
+        model.grain_radius, model.grain_mass, model.grain_material, model.grain_world,
+        model.wall_position, model.wall_radius, model.wall_material, model.wall_moving,
+        model.plane_point, model.plane_normal, model.plane_material, model.pair_params, model.material_count,
+        p.vec2(*model.gravity),
+        control.grain_active, control.vibration_amplitude, control.vibration_frequency, control.vibration_start,
+    ]
+
+
+def compute_forces(model: Model, state: State, control: Control, neighbors, *, t: float, dt: float,
+                   update_history: bool) -> None:
+    """Launcher: fill ``state.f`` and ``state.torque`` with the force and torque on every active grain at the
+    positions ``state.x`` and velocities ``state.v``, ``state.omega``, with wall particles at time ``t``.
+    ``neighbors`` (:class:`warpgran.neighbors.NeighborList`) must be valid for ``state.x``; its histories
+    are integrated over ``dt`` when ``update_history`` is true."""
+    p = model.precision
+    kernel = make_contact_force_kernel(model.features)
+    wp.launch(kernel, dim=model.grain_count, device=model.device,
+              inputs=model_inputs(model, control) + [
+                  state.x, state.v, state.omega, neighbors.count, neighbors.index,
+                  wp.float64(t), p.scalar(dt), 1 if update_history else 0],
+              outputs=[neighbors.history, neighbors.plane_history, state.f, state.torque])

@@ -1,0 +1,136 @@
+"""Velocity Verlet for translation and rotation (LAMMPS ``fix nve/sphere``), fused with the force evaluation.
+
+LAMMPS advances each step as::
+
+    v += dt/2 f/m ; omega += dt/2 tau/I ; x += dt v      (initial_integrate)
+    [neighbour check] ; f, tau = forces(x, v, omega)      (pairs with history, walls, gravity; enforce2d)
+    v += dt/2 f/m ; omega += dt/2 tau/I                  (final_integrate)
+
+with I = 0.4 m R^2. The final half-kick of step n and the initial half-kick and drift of step n + 1 use the
+same force, so one kernel per step does both: it reads the state at x(n), v(n - 1/2), omega(n - 1/2),
+evaluates the forces there, applies the two half-kicks in LAMMPS's order (so float64 results match LAMMPS to
+rounding) and drifts::
+
+    F = forces(x(n), v(n - 1/2), omega(n - 1/2))
+    v(n) = v(n - 1/2) + dt/2 F/m ; v(n + 1/2) = v(n) + dt/2 F/m ; x(n + 1) = x(n) + dt v(n + 1/2)
+
+reading buffer A and writing buffer B (no grain reads a neighbour's updated value). The first launch of a run
+is LAMMPS's setup (forces at x(0), v(0) with no history update) followed by one half-kick and the drift.
+After it a :class:`~warpgran.model.State` holds x at t = n dt, v and omega at t - dt/2, f and tau at t - dt.
+Quasi-2D (``fix enforce2d``) is structural, see :mod:`warpgran.model`.
+"""
+
+
+import functools
+
+import numpy as np
+import warp as wp
+
+from .contact import make_grain_force, model_inputs
+from .model import SOLID_SPHERE_INERTIA, Control, Features, Model, State
+
+__all__ = ["make_step_kernel", "step", "full_step"]
+
+
+@functools.lru_cache(maxsize=None)
+def make_step_kernel(features: Features):
+    """The fused force + leapfrog kernel for a model's features (see module docstring)."""
+    s_t = features.precision.scalar
+    vec2 = features.precision.vec2
+    vec5 = wp.types.vector(5, s_t)
+    grain_force = make_grain_force(features)
+    moving = features.moving_walls
+    inertia = SOLID_SPHERE_INERTIA
+
+    @wp.kernel(module="unique")
+    def step_kernel(
+        grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
+        grain_material: wp.array(dtype=wp.int32), grain_world: wp.array(dtype=wp.int32),
+        wall_position: wp.array(dtype=vec2), wall_radius: wp.array(dtype=s_t),
+        wall_material: wp.array(dtype=wp.int32), wall_moving: wp.array(dtype=wp.int32),
+        plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
+        plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
+        gravity: vec2,
+        grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
+        vibration_frequency: wp.array(dtype=wp.float64), vibration_start: wp.array(dtype=wp.float64),
+        x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
+        neighbor_count: wp.array(dtype=wp.int32), neighbor_index: wp.array(dtype=wp.int32),
+        x_ref: wp.array(dtype=vec2), clock: wp.array(dtype=wp.int64), substep: int, dt64: wp.float64,
+        dt: s_t, kicks: int, update: int, skin: s_t,
+        history: wp.array(dtype=vec2), plane_history: wp.array(dtype=vec2),
+        x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
+        f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
+        world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
+    ):
+        i = wp.tid()
+        if grain_active[i] == 0:
+            x_out[i] = x_in[i]
+            v_out[i] = v_in[i]
+            omega_out[i] = omega_in[i]
+            return
+        t = wp.float64(clock[0] + wp.int64(substep)) * dt64
+        f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
+                             wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
+                             material_count, gravity, grain_active, vibration_amplitude, vibration_frequency,
+                             vibration_start, x_in, v_in, omega_in, neighbor_count, neighbor_index, history,
+                             plane_history, t, dt, update)
+        m = grain_mass[i]
+        r = grain_radius[i]
+        dtf = s_t(0.5) * dt
+        dtfm = dtf / m
+        dtirotate = (dtf / s_t(inertia)) / (r * r * m)
+        v = v_in[i] + f * dtfm
+        w = omega_in[i] + dtirotate * tau
+        if kicks == 2:
+            v = v + f * dtfm
+            w = w + dtirotate * tau
+        x = x_in[i] + v * dt
+        x_out[i] = x
+        v_out[i] = v
+        omega_out[i] = w
+        f_out[i] = f
+        torque_out[i] = tau
+        # neighbour-list validity: a pair can only have closed by the grains' displacement since the last rebuild
+        # plus the wall particles' vibration amplitude (they are binned at rest)
+        world = grain_world[i]
+        limit = s_t(0.5) * skin
+        if wp.static(moving):
+            limit = wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]]))
+        moved = x - x_ref[i]
+        if wp.dot(moved, moved) > limit * limit:
+            wp.atomic_max(world_rebuild, world, 1)
+            wp.atomic_max(rebuild_any, 0, 1)
+
+    return step_kernel
+
+
+def step(model: Model, state_in: State, state_out: State, control: Control, neighbors, *, clock: wp.array,
+         substep: int, dt: float, setup: bool = False) -> None:
+    """Launch one fused step from ``state_in`` to ``state_out`` (see module docstring).
+
+    ``clock`` (1,) int64 holds the step index n of ``state_in.x`` at the start of the current chunk and
+    ``substep`` the offset into it, so wall particles sit at t = (clock + substep) dt. ``setup`` makes this
+    LAMMPS's setup force evaluation (no history update) followed by a single half-kick and the drift.
+    The caller must rebuild ``neighbors`` when the kernel raises ``neighbors.rebuild_any``.
+    """
+    p = model.precision
+    wp.launch(make_step_kernel(model.features), dim=model.grain_count, device=model.device,
+              inputs=model_inputs(model, control) + [
+                  state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.index, neighbors.x_ref,
+                  clock, int(substep), wp.float64(dt), p.scalar(dt), 1 if setup else 2, 0 if setup else 1,
+                  p.scalar(neighbors.skin)],
+              outputs=[neighbors.history, neighbors.plane_history, state_out.x, state_out.v, state_out.omega,
+                       state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any])
+
+
+def full_step(model: Model, state: State, dt: float) -> dict[str, np.ndarray]:
+    """LAMMPS-style snapshot of the step before ``state``: x(n - 1) = x - dt v, v(n - 1) = v - dt/2 f/m,
+    omega(n - 1) = omega - dt/2 tau/I (host arrays; equal to LAMMPS's values up to rounding)."""
+    x = state.x.numpy().astype(np.float64)
+    v = state.v.numpy().astype(np.float64)
+    w = state.omega.numpy().astype(np.float64)
+    f = state.f.numpy().astype(np.float64)
+    tau = state.torque.numpy().astype(np.float64)
+    m = model.grain_mass_np
+    inertia = SOLID_SPHERE_INERTIA * m * model.grain_radius_np**2
+    return {"x": x - dt * v, "v": v - 0.5 * dt * f / m[:, None], "omega": w - 0.5 * dt * tau / inertia}

@@ -1,0 +1,449 @@
+"""The static description of a batch of worlds (:class:`Model`), its time-varying state (:class:`State`), the
+inputs that drive it (:class:`Control`), and the only way to make them (:class:`ModelBuilder`).
+
+Quasi-2D by construction. Every grain is a sphere whose centre moves in the x-y plane and whose spin is about
+z: the state stores x, y, v_x, v_y and omega_z only. This is exactly LAMMPS ``fix enforce2d`` applied to the
+3D law (v_z = f_z = omega_x = omega_y = tau_x = tau_y = 0 each step): with every position, velocity and spin
+in that subspace, n x (R omega) and n x F_t stay in it too, so nothing is projected away and nothing needs to
+be stored. The numpy twin in :mod:`warpgran._reference` runs the full 3D law with enforce2d and the tests
+compare the two.
+
+Batching is flat (Newton, MuJoCo Warp): the grains of all worlds live in one array with a world id per grain,
+and so do the wall particles. Worlds never interact: the neighbour search keys cells by world. Geometry
+parameters that are the same in every world (side planes, gravity, materials) are stored once; per-world
+inputs (vibration amplitude and frequency) have a leading dimension of 1 or ``world_count`` and are read as
+``p[w % p.shape[0]]``.
+
+Units: small-grain diameter d1 = 1, small-grain mass M = 1, gravity g = 1 (SPEC §1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+
+import numpy as np
+import warp as wp
+
+from .errors import ConfigError
+from .materials import MaterialTable
+
+__all__ = ["Precision", "Features", "Model", "State", "Control", "ModelBuilder", "SOLID_SPHERE_INERTIA"]
+
+SOLID_SPHERE_INERTIA = 0.4
+"""Moment of inertia factor of a solid sphere, I = 0.4 m R^2 (LAMMPS ``fix nve/sphere``, also in 2D)."""
+
+
+class Precision(enum.Enum):
+    """Floating-point type of every real-valued device array and of all kernel arithmetic."""
+
+    FLOAT32 = "float32"
+    FLOAT64 = "float64"
+
+    @property
+    def scalar(self):
+        return wp.float32 if self is Precision.FLOAT32 else wp.float64
+
+    @property
+    def vec2(self):
+        return wp.types.vector(2, self.scalar)
+
+    @property
+    def numpy(self):
+        return np.float32 if self is Precision.FLOAT32 else np.float64
+
+    @classmethod
+    def parse(cls, value) -> "Precision":
+        if isinstance(value, Precision):
+            return value
+        try:
+            return cls(str(value))
+        except ValueError:
+            raise ConfigError(f"precision = {value!r}: allowed values are 'float32' and 'float64'") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Features:
+    """What a model needs compiled: kernels are specialised to these flags at build time.
+
+    A scene that does not use a feature pays nothing for it: ``friction=False`` (every mu = 0) allocates no
+    tangential history and compiles no tangential force; ``tangential_damping=False`` (every gamma_t = 0)
+    compiles no tangential dashpot; ``moving_walls=False`` allocates no wall-motion control and evaluates no
+    motion law; ``wall_particles`` and ``planes`` drop their loops when absent.
+    """
+
+    precision: Precision
+    friction: bool
+    tangential_damping: bool
+    moving_walls: bool
+    wall_particles: bool
+    planes: bool
+
+
+class Model:
+    """Immutable description of a batch of worlds; made only by :meth:`ModelBuilder.finalize`.
+
+    Device arrays (N = ``grain_count`` grains over all worlds, B = ``wall_particle_count``, P = ``plane_count``,
+    M = ``material_count``; real arrays in the model's precision):
+
+    * ``grain_radius`` (N,) length; ``grain_inv_mass`` (N,) 1/mass; ``grain_mass`` (N,) mass;
+      ``grain_inv_inertia`` (N,) 1/(0.4 m R^2); ``grain_material`` (N,) int32; ``grain_world`` (N,) int32.
+    * ``wall_position`` (B,) vec2, rest position of each frozen wall particle (its motion law adds to it);
+      ``wall_radius`` (B,); ``wall_material`` (B,) int32; ``wall_world`` (B,) int32;
+      ``wall_moving`` (B,) int32, 1 where the particle follows its world's vibration (only with moving walls).
+    * ``plane_point`` (P,) vec2, a point on each flat wall; ``plane_normal`` (P,) vec2, unit normal pointing
+      into the grains' side; ``plane_material`` (P,) int32. Planes are shared by all worlds.
+    * ``pair_params`` (M*M,) vec5 (kn, kt, gamma_n, gamma_t, mu) of material pair (a, b) at row a*M + b.
+
+    Host attributes: ``gravity`` (gx, gy) acceleration; ``domain`` (xmin, ymin, xmax, ymax) of the neighbour
+    grid of every world; ``features``; ``device``; and numpy copies ``*_np`` of the geometry for analysis.
+    """
+
+    def __init__(self, **fields):
+        for key, value in fields.items():
+            object.__setattr__(self, key, value)
+        object.__setattr__(self, "_frozen", True)
+
+    def __setattr__(self, key, value):
+        raise AttributeError(f"Model is immutable (tried to set {key!r}); build a new one with ModelBuilder")
+
+    @property
+    def precision(self) -> Precision:
+        return self.features.precision
+
+    def state(self) -> "State":
+        """A new :class:`State` holding the builder's initial positions, velocities and spins."""
+        return State(self, self._initial)
+
+    def control(self) -> "Control":
+        """A new :class:`Control`: every grain active, walls at the builder's vibration settings."""
+        return Control(self)
+
+
+class State:
+    """Time-varying grain data of all worlds (leapfrog storage, see :mod:`warpgran.integrate`).
+
+    * ``x`` (N,) vec2, position at time t;
+    * ``v`` (N,) vec2, velocity at t - dt/2; ``omega`` (N,) angular velocity about z at t - dt/2;
+    * ``f`` (N,) vec2, total force at t - dt (contacts, walls and gravity); ``torque`` (N,) about z at t - dt.
+
+    This is LAMMPS ``fix nve/sphere`` (velocity Verlet) stored at the half step: its full-step velocity at
+    t - dt is ``v - dt/2 f / m`` (:func:`warpgran.integrate.full_step`).
+    """
+
+    def __init__(self, model: Model, initial: dict | None = None):
+        self.model = model
+        p = model.precision
+        n = model.grain_count
+        dev = model.device
+        if initial is None:
+            self.x = wp.zeros(n, dtype=p.vec2, device=dev)
+            self.v = wp.zeros(n, dtype=p.vec2, device=dev)
+            self.omega = wp.zeros(n, dtype=p.scalar, device=dev)
+        else:
+            self.x = wp.array(initial["x"].astype(p.numpy), dtype=p.vec2, device=dev)
+            self.v = wp.array(initial["v"].astype(p.numpy), dtype=p.vec2, device=dev)
+            self.omega = wp.array(initial["omega"].astype(p.numpy), dtype=p.scalar, device=dev)
+        self.f = wp.zeros(n, dtype=p.vec2, device=dev)
+        self.torque = wp.zeros(n, dtype=p.scalar, device=dev)
+
+    def assign(self, other: "State") -> None:
+        """Copy every array of ``other`` into this state (same model)."""
+        for name in ("x", "v", "omega", "f", "torque"):
+            wp.copy(getattr(self, name), getattr(other, name))
+
+
+class Control:
+    """Inputs that drive the worlds: which grains are active, and how the moving walls vibrate.
+
+    * ``grain_active`` (N,) int32: 0 for a grain that has left (every kernel skips it, it is in no
+      neighbour list and its state is frozen).
+    * With moving walls only: ``vibration_amplitude`` (R,) float64, A; ``vibration_frequency`` (R,) float64,
+      f; ``vibration_start`` (R,) float64, t0. Moving wall particles of world w sit at
+      y = y0 + A sin(2 pi f (t - t0)) with v_y = 2 pi f A cos(2 pi f (t - t0)) (LAMMPS ``fix move wiggle``).
+      Arrays of length 1 apply to every world.
+    """
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.grain_active = wp.ones(model.grain_count, dtype=wp.int32, device=model.device)
+        if model.features.moving_walls:
+            vib = model._vibration
+            self.vibration_amplitude = wp.array(vib["amplitude"], dtype=wp.float64, device=model.device)
+            self.vibration_frequency = wp.array(vib["frequency"], dtype=wp.float64, device=model.device)
+            self.vibration_start = wp.array(vib["start"], dtype=wp.float64, device=model.device)
+        else:
+            self.vibration_amplitude = None
+            self.vibration_frequency = None
+            self.vibration_start = None
+
+    def set_vibration(self, amplitude, frequency, start=0.0) -> None:
+        """Set per-world vibration (scalars or arrays of length 1 or ``world_count``)."""
+        if not self.model.features.moving_walls:
+            raise ConfigError("set_vibration: this model has no moving wall particles (add them with moving=True)")
+        vib = _vibration_arrays(self.model.world_count, amplitude, frequency, start)
+        self.vibration_amplitude.assign(vib["amplitude"])
+        self.vibration_frequency.assign(vib["frequency"])
+        self.vibration_start.assign(vib["start"])
+
+    def deactivate(self, grains) -> None:
+        """Mark grains (indices) as gone; the caller must rebuild their worlds' neighbour lists."""
+        active = self.grain_active.numpy()
+        active[np.asarray(grains, dtype=np.int64)] = 0
+        self.grain_active.assign(active)
+
+
+def _per_world(name: str, value, world_count: int, lo: float, hi: float) -> np.ndarray:
+    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    if arr.ndim != 1 or arr.shape[0] not in (1, world_count):
+        raise ConfigError(f"{name}: length {arr.shape[0]} given; allowed lengths are 1 and world_count = {world_count}")
+    bad = ~np.isfinite(arr) | (arr < lo) | (arr > hi)
+    if bad.any():
+        raise ConfigError(f"{name} = {arr[bad][0]!r}: allowed range is [{lo}, {hi}]")
+    return arr
+
+
+def _vibration_arrays(world_count, amplitude, frequency, start):
+    return {
+        "amplitude": _per_world("vibration amplitude", amplitude, world_count, 0.0, math.inf),
+        "frequency": _per_world("vibration frequency", frequency, world_count, 0.0, math.inf),
+        "start": _per_world("vibration start", start, world_count, -math.inf, math.inf),
+    }
+
+
+def _positive(name: str, values: np.ndarray) -> None:
+    bad = ~np.isfinite(values) | (values <= 0.0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ConfigError(f"{name}[{k}] = {values[k]!r}: must be finite and > 0")
+
+
+class ModelBuilder:
+    """Collects grains, wall particles, planes and materials, checks them, and makes a :class:`Model`.
+
+    Every ``add_*`` call is checked at once (radius > 0, known material and world ids); :meth:`finalize`
+    checks what needs the whole picture (grains overlapping a wall by more than their radius) before
+    allocating anything on the device.
+    """
+
+    def __init__(self, *, materials: MaterialTable, world_count: int = 1, gravity=(0.0, -1.0)):
+        if not (isinstance(world_count, (int, np.integer)) and world_count >= 1):
+            raise ConfigError(f"world_count = {world_count!r}: must be an integer >= 1")
+        g = np.asarray(gravity, dtype=np.float64)
+        if g.shape != (2,) or not np.isfinite(g).all():
+            raise ConfigError(f"gravity = {gravity!r}: must be two finite numbers (gx, gy)")
+        self.materials = materials
+        self.world_count = int(world_count)
+        self.gravity = g
+        self._grains: list[dict[str, np.ndarray]] = []
+        self._walls: list[dict[str, np.ndarray]] = []
+        self._planes: list[tuple[np.ndarray, np.ndarray, int]] = []
+        self._vibration = None
+
+    # -- grains ---------------------------------------------------------------------------------------------
+    def add_grains(self, *, world, positions, radii, masses=None, density=None, velocities=None, omega=None,
+                   material=0) -> np.ndarray:
+        """Add grains; returns their indices.
+
+        ``positions`` (n, 2); ``radii`` (n,) or scalar; ``masses`` (n,) or scalar, or ``density`` (mass per
+        volume of a sphere, m = density 4/3 pi R^3); by default m = (R / 0.5)^3 (small grain d1 = 1 has M = 1,
+        SPEC §1). ``velocities`` (n, 2), ``omega`` (n,) default 0; ``world`` and ``material`` scalars or (n,).
+        """
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        n = pos.shape[0]
+        rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
+        _positive("grain radius", rad)
+        if masses is not None and density is not None:
+            raise ConfigError("add_grains: give masses or density, not both")
+        if masses is not None:
+            mass = np.broadcast_to(np.asarray(masses, dtype=np.float64), (n,)).copy()
+        elif density is not None:
+            mass = float(density) * 4.0 / 3.0 * np.pi * rad**3
+        else:
+            mass = (rad / 0.5) ** 3
+        _positive("grain mass", mass)
+        if not np.isfinite(pos).all():
+            raise ConfigError("grain positions must be finite")
+        vel = np.zeros((n, 2)) if velocities is None else np.asarray(velocities, dtype=np.float64).reshape(n, 2)
+        spin = np.zeros(n) if omega is None else np.broadcast_to(np.asarray(omega, dtype=np.float64), (n,)).copy()
+        worlds = self._check_worlds(world, n)
+        mats = np.broadcast_to(np.asarray(material), (n,)).astype(np.int64)
+        for m in np.unique(mats):
+            self.materials.check_id(int(m), "grain material id")
+        start = sum(len(g["radius"]) for g in self._grains)
+        self._grains.append(dict(x=pos, v=vel, omega=spin, radius=rad, mass=mass, world=worlds, material=mats))
+        return np.arange(start, start + n)
+
+    def add_grain(self, *, world=0, x, y, radius, mass=None, vx=0.0, vy=0.0, omega=0.0, material=0) -> int:
+        """Add one grain (see :meth:`add_grains`); returns its index."""
+        return int(self.add_grains(world=world, positions=[[x, y]], radii=radius,
+                                   masses=None if mass is None else [mass], velocities=[[vx, vy]],
+                                   omega=[omega], material=material)[0])
+
+    # -- walls ----------------------------------------------------------------------------------------------
+    def add_wall_particles(self, *, world, positions, radii, material=0, moving=False) -> np.ndarray:
+        """Add frozen wall particles (never integrated; a grain touching one has m_eff = m_grain, LAMMPS
+        ``fix freeze``). ``moving=True`` makes them follow their world's vibration (:class:`Control`)."""
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        n = pos.shape[0]
+        rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
+        _positive("wall particle radius", rad)
+        if not np.isfinite(pos).all():
+            raise ConfigError("wall particle positions must be finite")
+        self.materials.check_id(int(material), "wall particle material id")
+        worlds = self._check_worlds(world, n)
+        start = sum(len(w["radius"]) for w in self._walls)
+        self._walls.append(dict(x=pos, radius=rad, world=worlds, material=np.full(n, int(material)),
+                                moving=np.full(n, 1 if moving else 0)))
+        return np.arange(start, start + n)
+
+    def add_plane(self, *, point, normal, material=0) -> int:
+        """Add a flat wall shared by all worlds: the line through ``point`` with unit ``normal`` (pointing to the
+        grains' side). LAMMPS ``fix wall/gran hertz/history`` semantics: R_eff = R_grain, m_eff = m_grain, one
+        tangential history per grain and plane."""
+        p = np.asarray(point, dtype=np.float64)
+        nrm = np.asarray(normal, dtype=np.float64)
+        if p.shape != (2,) or nrm.shape != (2,) or not (np.isfinite(p).all() and np.isfinite(nrm).all()):
+            raise ConfigError(f"plane point = {point!r}, normal = {normal!r}: must be two finite numbers each")
+        length = float(np.hypot(*nrm))
+        if length == 0.0:
+            raise ConfigError("plane normal = (0, 0): must be non-zero")
+        self._planes.append((p, nrm / length, self.materials.check_id(int(material), "plane material id")))
+        return len(self._planes) - 1
+
+    def set_vibration(self, *, amplitude, frequency, start=0.0) -> None:
+        """Initial vibration of moving wall particles per world (see :class:`Control`)."""
+        self._vibration = _vibration_arrays(self.world_count, amplitude, frequency, start)
+
+    def _check_worlds(self, world, n):
+        worlds = np.broadcast_to(np.asarray(world), (n,)).astype(np.int64)
+        if n and (worlds.min() < 0 or worlds.max() >= self.world_count):
+            bad = worlds[(worlds < 0) | (worlds >= self.world_count)][0]
+            raise ConfigError(f"world id = {bad}: allowed ids are 0..{self.world_count - 1}")
+        return worlds
+
+    # -- finalize -------------------------------------------------------------------------------------------
+    def _gather(self, parts, key, shape, dtype):
+        if not parts:
+            return np.zeros(shape, dtype=dtype)
+        return np.concatenate([p[key] for p in parts]).astype(dtype)
+
+    def finalize(self, device=None, *, precision="float64", domain=None) -> Model:
+        """Check everything and make the :class:`Model` on ``device`` (``"cpu"``, ``"cuda"``, or None for
+        Warp's default). ``domain`` = (xmin, ymin, xmax, ymax) of the neighbour grid of each world; by default
+        the bounding box of all grains and wall particles (grains that later leave it are still found, but
+        are binned into the border cells)."""
+        prec = Precision.parse(precision)
+        dev = wp.get_device(device)
+        g = {k: self._gather(self._grains, k, s, t) for k, s, t in [
+            ("x", (0, 2), np.float64), ("v", (0, 2), np.float64), ("omega", (0,), np.float64),
+            ("radius", (0,), np.float64), ("mass", (0,), np.float64), ("world", (0,), np.int32),
+            ("material", (0,), np.int32)]}
+        w = {k: self._gather(self._walls, k, s, t) for k, s, t in [
+            ("x", (0, 2), np.float64), ("radius", (0,), np.float64), ("world", (0,), np.int32),
+            ("material", (0,), np.int32), ("moving", (0,), np.int32)]}
+        n = len(g["radius"])
+        if n == 0:
+            raise ConfigError("the model has no grains: add some with add_grains before finalize")
+        table = self.materials.as_array()
+        moving = bool(w["moving"].any())
+        if moving and self._vibration is None:
+            self._vibration = _vibration_arrays(self.world_count, 0.0, 0.0, 0.0)
+        self._check_wall_overlaps(g, w)
+
+        mus = self._used_pair_values(g, w, table)
+        features = Features(
+            precision=prec,
+            friction=bool((mus[:, 4] > 0.0).any()),
+            tangential_damping=bool(((mus[:, 3] > 0.0) & (mus[:, 4] > 0.0)).any()),
+            moving_walls=moving,
+            wall_particles=len(w["radius"]) > 0,
+            planes=len(self._planes) > 0,
+        )
+        if domain is None:
+            lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
+            hi = np.max(np.vstack([g["x"] + g["radius"][:, None]] + ([w["x"] + w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
+            domain = (lo[0], lo[1], hi[0], hi[1])
+        domain = tuple(float(v) for v in domain)
+        if len(domain) != 4 or not (domain[2] > domain[0] and domain[3] > domain[1]):
+            raise ConfigError(f"domain = {domain!r}: must be (xmin, ymin, xmax, ymax) with xmax > xmin, ymax > ymin")
+
+        s, v2 = prec.scalar, prec.vec2
+        npf = prec.numpy
+        inertia = SOLID_SPHERE_INERTIA * g["mass"] * g["radius"] ** 2
+        planes = self._planes
+        plane_point = np.array([p[0] for p in planes], dtype=np.float64).reshape(-1, 2)
+        plane_normal = np.array([p[1] for p in planes], dtype=np.float64).reshape(-1, 2)
+        plane_material = np.array([p[2] for p in planes], dtype=np.int32)
+        vec5 = wp.types.vector(5, s)
+
+        def arr(values, dtype):
+            return wp.array(values, dtype=dtype, device=dev)
+
+        return Model(
+            device=dev,
+            features=features,
+            world_count=self.world_count,
+            grain_count=n,
+            wall_particle_count=len(w["radius"]),
+            plane_count=len(planes),
+            material_count=self.materials.count,
+            gravity=tuple(float(c) for c in self.gravity),
+            domain=domain,
+            grain_radius=arr(g["radius"].astype(npf), s),
+            grain_mass=arr(g["mass"].astype(npf), s),
+            grain_inv_mass=arr((1.0 / g["mass"]).astype(npf), s),
+            grain_inv_inertia=arr((1.0 / inertia).astype(npf), s),
+            grain_material=arr(g["material"], wp.int32),
+            grain_world=arr(g["world"], wp.int32),
+            wall_position=arr(w["x"].astype(npf), v2),
+            wall_radius=arr(w["radius"].astype(npf), s),
+            wall_material=arr(w["material"], wp.int32),
+            wall_world=arr(w["world"], wp.int32),
+            wall_moving=arr(w["moving"], wp.int32) if moving else None,
+            plane_point=arr(plane_point.astype(npf), v2),
+            plane_normal=arr(plane_normal.astype(npf), v2),
+            plane_material=arr(plane_material, wp.int32),
+            pair_params=arr(table.astype(npf), vec5),
+            grain_radius_np=g["radius"], grain_mass_np=g["mass"], grain_world_np=g["world"],
+            grain_material_np=g["material"],
+            wall_position_np=w["x"], wall_radius_np=w["radius"], wall_world_np=w["world"],
+            wall_material_np=w["material"], wall_moving_np=w["moving"],
+            plane_point_np=plane_point, plane_normal_np=plane_normal, plane_material_np=plane_material,
+            pair_params_np=table,
+            _initial=dict(x=g["x"], v=g["v"], omega=g["omega"]),
+            _vibration=self._vibration,
+        )
+
+    def _used_pair_values(self, g, w, table):
+        m = self.materials.count
+        grain_mats = np.unique(g["material"])
+        partners = set(grain_mats.tolist()) | set(np.unique(w["material"]).tolist()) | {p[2] for p in self._planes}
+        rows = [a * m + b for a in grain_mats for b in partners]
+        return table[rows]
+
+    def _check_wall_overlaps(self, g, w):
+        """A grain overlapping a wall by more than its radius has its centre past the wall: refuse it."""
+        for k, (p, nrm, _) in enumerate(self._planes):
+            dist = (g["x"] - p) @ nrm
+            bad = np.flatnonzero(dist <= 0.0)
+            if bad.size:
+                i = int(bad[0])
+                raise ConfigError(f"grain {i} at {tuple(g['x'][i])} overlaps plane {k} by "
+                                  f"{g['radius'][i] - dist[i]:.6g}, more than its radius {g['radius'][i]:.6g}")
+        if len(w["x"]) == 0:
+            return
+        for world in np.unique(g["world"]):
+            gi = np.flatnonzero(g["world"] == world)
+            wi = np.flatnonzero(w["world"] == world)
+            if wi.size == 0:
+                continue
+            for chunk in np.array_split(gi, max(1, gi.size // 256)):
+                d = np.linalg.norm(g["x"][chunk, None, :] - w["x"][None, wi, :], axis=-1)
+                overlap = g["radius"][chunk, None] + w["radius"][None, wi] - d
+                bad = np.argwhere(overlap > g["radius"][chunk, None])
+                if bad.size:
+                    i, j = chunk[bad[0, 0]], wi[bad[0, 1]]
+                    raise ConfigError(f"grain {i} overlaps wall particle {j} by {overlap[bad[0, 0], bad[0, 1]]:.6g}, "
+                                      f"more than its radius {g['radius'][i]:.6g}")

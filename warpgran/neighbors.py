@@ -1,0 +1,301 @@
+"""Cell-list neighbour search per world, the skin and rebuild policy, and the history carried over rebuilds.
+
+Algorithm (Allen & Tildesley, *Computer Simulation of Liquids*, 2nd ed., §5.3, with a Verlet skin):
+
+1. every particle (active grains, then wall particles at their rest positions) gets the key
+   ``world * cells_per_world + cy * nx + cx`` of the cell it lies in; positions outside the world's
+   ``domain`` are clamped to the border cells, which keeps the search exact (clamping is monotone, so
+   particles closer than one cell stay in the same or adjacent cells) at the cost of speed;
+2. a stable radix sort of (key, particle index) groups the particles by cell, each cell a contiguous range;
+3. each grain of a world that needs a rebuild scans the 3 x 3 cells around it and lists every particle
+   closer than R_i + R_j + skin, in the fixed order of the sorted cells, so the list (and with it the order
+   of the force sums) depends only on the world's own configuration;
+4. for each listed partner the tangential history of the old list is looked up by partner id and carried
+   over; a new partner starts with zero history.
+
+A world's lists stay valid until one of its grains has moved more than ``min(skin / 2, skin - A_w)`` from
+where it was at the last rebuild (A_w: the world's vibration amplitude, since wall particles are binned at
+their rest positions); the step kernel raises the world's flag, and only flagged worlds rebuild their lists
+(the sort is global, the list building and the history carry-over are per world).
+
+Capacities are fixed: ``capacity`` neighbour slots per grain. A grain with more candidates raises the
+world's overflow counter to the number it needed; the host turns that into :class:`CapacityError`.
+
+Storage is slot-major, ``index[k * N + i]`` for slot k of grain i, so that threads of consecutive grains read
+consecutive words.
+"""
+
+
+import functools
+import math
+
+import numpy as np
+import warp as wp
+
+from .errors import CapacityError, ConfigError
+from .model import Control, Features, Model
+
+__all__ = ["NeighborList"]
+
+
+@functools.lru_cache(maxsize=None)
+def _kernels(features: Features):
+    s_t = features.precision.scalar
+    vec2 = features.precision.vec2
+    friction = features.friction
+
+    @wp.kernel(module="unique")
+    def cell_keys(
+        x: wp.array(dtype=vec2), grain_world: wp.array(dtype=wp.int32), grain_active: wp.array(dtype=wp.int32),
+        wall_position: wp.array(dtype=vec2), wall_world: wp.array(dtype=wp.int32),
+        origin: vec2, inv_cell: vec2, nx: int, ny: int, sentinel: int,
+        keys: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.int32),
+    ):
+        p = wp.tid()
+        n = x.shape[0]
+        pos = vec2(s_t(0.0), s_t(0.0))
+        w = int(0)
+        if p < n:
+            if grain_active[p] == 0:
+                keys[p] = sentinel
+                values[p] = p
+                return
+            pos = x[p]
+            w = grain_world[p]
+        else:
+            pos = wall_position[p - n]
+            w = wall_world[p - n]
+        fx = wp.clamp((pos[0] - origin[0]) * inv_cell[0], s_t(0.0), s_t(nx - 1))
+        fy = wp.clamp((pos[1] - origin[1]) * inv_cell[1], s_t(0.0), s_t(ny - 1))
+        keys[p] = (w * ny + int(fy)) * nx + int(fx)
+        values[p] = p
+
+    @wp.kernel(module="unique")
+    def cell_ranges(keys: wp.array(dtype=wp.int32), count: int, sentinel: int,
+                    cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32)):
+        t = wp.tid()
+        k = keys[t]
+        if k == sentinel:
+            return
+        if t == 0:
+            cell_start[k] = t
+        elif keys[t - 1] != k:
+            cell_start[k] = t
+        if t == count - 1:
+            cell_end[k] = t + 1
+        elif keys[t + 1] != k:
+            cell_end[k] = t + 1
+
+    @wp.kernel(module="unique")
+    def build_lists(
+        grain_radius: wp.array(dtype=s_t), grain_world: wp.array(dtype=wp.int32),
+        wall_position: wp.array(dtype=vec2), wall_radius: wp.array(dtype=s_t),
+        grain_active: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2),
+        origin: vec2, inv_cell: vec2, nx: int, ny: int, skin: s_t,
+        sorted_values: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
+        cell_end: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32),
+        old_count: wp.array(dtype=wp.int32), old_index: wp.array(dtype=wp.int32), old_history: wp.array(dtype=vec2),
+        capacity: int,
+        new_count: wp.array(dtype=wp.int32), new_index: wp.array(dtype=wp.int32), new_history: wp.array(dtype=vec2),
+        overflow: wp.array(dtype=wp.int32),
+    ):
+        i = wp.tid()
+        w = grain_world[i]
+        if world_rebuild[w] == 0:
+            return
+        n = x.shape[0]
+        if grain_active[i] == 0:
+            new_count[i] = 0
+            return
+        xi = x[i]
+        ri = grain_radius[i]
+        cx = int(wp.clamp((xi[0] - origin[0]) * inv_cell[0], s_t(0.0), s_t(nx - 1)))
+        cy = int(wp.clamp((xi[1] - origin[1]) * inv_cell[1], s_t(0.0), s_t(ny - 1)))
+        found = int(0)
+        n_old = old_count[i]
+        for gy in range(wp.max(cy - 1, 0), wp.min(cy + 2, ny)):
+            for gx in range(wp.max(cx - 1, 0), wp.min(cx + 2, nx)):
+                cell = (w * ny + gy) * nx + gx
+                for t in range(cell_start[cell], cell_end[cell]):
+                    p = sorted_values[t]
+                    if p == i:
+                        continue
+                    xp = vec2(s_t(0.0), s_t(0.0))
+                    rp = s_t(0.0)
+                    if p < n:
+                        xp = x[p]
+                        rp = grain_radius[p]
+                    else:
+                        xp = wall_position[p - n]
+                        rp = wall_radius[p - n]
+                    d = xi - xp
+                    cut = ri + rp + skin
+                    if wp.dot(d, d) < cut * cut:
+                        if found < capacity:
+                            slot = found * n + i
+                            new_index[slot] = p
+                            if wp.static(friction):
+                                h = vec2(s_t(0.0), s_t(0.0))
+                                for k in range(n_old):
+                                    if old_index[k * n + i] == p:
+                                        h = old_history[k * n + i]
+                                new_history[slot] = h
+                        found += 1
+        if found > capacity:
+            wp.atomic_max(overflow, w, found)
+            found = capacity
+        new_count[i] = found
+
+    @wp.kernel(module="unique")
+    def commit_lists(
+        grain_world: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2),
+        new_count: wp.array(dtype=wp.int32), new_index: wp.array(dtype=wp.int32), new_history: wp.array(dtype=vec2),
+        count: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
+        x_ref: wp.array(dtype=vec2),
+    ):
+        i = wp.tid()
+        if world_rebuild[grain_world[i]] == 0:
+            return
+        n = x.shape[0]
+        c = new_count[i]
+        count[i] = c
+        for k in range(c):
+            index[k * n + i] = new_index[k * n + i]
+            if wp.static(friction):
+                history[k * n + i] = new_history[k * n + i]
+        x_ref[i] = x[i]
+
+    @wp.kernel(module="unique")
+    def clear_flags(world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
+        w = wp.tid()
+        world_rebuild[w] = 0
+        if w == 0:
+            rebuild_any[0] = 0
+
+    return cell_keys, cell_ranges, build_lists, commit_lists, clear_flags
+
+
+class NeighborList:
+    """Per-grain neighbour lists (grains and wall particles within R_i + R_j + skin) with tangential history.
+
+    Arrays (N grains, K = ``capacity``, P planes; real arrays in the model's precision):
+
+    * ``count`` (N,) int32, number of listed partners; ``index`` (K*N,) int32, partner of slot k of grain i
+      at ``k*N + i``: a grain index j < N, or N + b for wall particle b;
+    * ``history`` (K*N,) vec2, tangential displacement s of each slot from the grain's side (length), and
+      ``plane_history`` (P*N,) vec2 per grain and flat wall; both None when the model has no friction;
+    * ``x_ref`` (N,) vec2, positions at each world's last rebuild;
+    * ``world_rebuild`` (R,) int32 flags, ``rebuild_any`` (1,) int32, ``overflow`` (R,) int32 (the largest
+      candidate count seen above the capacity, 0 if none).
+    """
+
+    def __init__(self, model: Model, *, capacity: int, skin: float):
+        if not (isinstance(capacity, (int, np.integer)) and capacity >= 1):
+            raise ConfigError(f"neighbour capacity = {capacity!r}: must be an integer >= 1 (slots per grain)")
+        if not (isinstance(skin, (int, float)) and math.isfinite(skin) and skin > 0.0):
+            raise ConfigError(f"skin = {skin!r}: must be finite and > 0 (extra search distance, length)")
+        self.model = model
+        self.capacity = int(capacity)
+        self.skin = float(skin)
+        p = model.precision
+        n, r, dev = model.grain_count, model.world_count, model.device
+        r_grain = float(model.grain_radius_np.max())
+        r_wall = float(model.wall_radius_np.max()) if model.wall_particle_count else 0.0
+        self.cell_size = max(2.0 * r_grain, r_grain + r_wall) + self.skin
+        xmin, ymin, xmax, ymax = model.domain
+        self.nx = max(1, int((xmax - xmin) // self.cell_size))
+        self.ny = max(1, int((ymax - ymin) // self.cell_size))
+        if r * self.nx * self.ny >= 2**31 - 1:
+            raise ConfigError(f"neighbour grid of {r} worlds x {self.nx} x {self.ny} cells exceeds int32 keys; "
+                              "use a smaller domain or fewer worlds per batch")
+        self.origin = p.vec2(xmin, ymin)
+        self.inv_cell = p.vec2(self.nx / (xmax - xmin), self.ny / (ymax - ymin))
+        self.particle_count = n + model.wall_particle_count
+        self.sentinel = r * self.nx * self.ny
+        friction = model.features.friction
+        k = self.capacity
+
+        def hist(size):
+            return wp.zeros(size, dtype=p.vec2, device=dev) if friction else None
+
+        self.count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.index = wp.zeros(k * n, dtype=wp.int32, device=dev)
+        self.history = hist(k * n)
+        self.plane_history = hist(model.plane_count * n) if model.plane_count else None
+        self._new_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self._new_index = wp.zeros(k * n, dtype=wp.int32, device=dev)
+        self._new_history = hist(k * n)
+        self._keys = wp.zeros(2 * self.particle_count, dtype=wp.int32, device=dev)
+        self._values = wp.zeros(2 * self.particle_count, dtype=wp.int32, device=dev)
+        self._cell_start = wp.zeros(self.sentinel, dtype=wp.int32, device=dev)
+        self._cell_end = wp.zeros(self.sentinel, dtype=wp.int32, device=dev)
+        self.x_ref = wp.zeros(n, dtype=p.vec2, device=dev)
+        self.world_rebuild = wp.ones(r, dtype=wp.int32, device=dev)
+        self.rebuild_any = wp.ones(1, dtype=wp.int32, device=dev)
+        self.overflow = wp.zeros(r, dtype=wp.int32, device=dev)
+        self.rebuild_count = 0  # host-side count of rebuild passes (only exact when not graph-captured)
+
+    @property
+    def bytes_per_grain(self) -> int:
+        """Device bytes of the lists and histories per grain (both buffers)."""
+        s = 4 if self.model.precision.scalar == wp.float32 else 8
+        per = 2 * (4 + 4 * self.capacity) + 2 * s
+        if self.model.features.friction:
+            per += 2 * 2 * s * self.capacity + 2 * s * self.model.plane_count
+        return per
+
+    def request_rebuild(self, worlds=None) -> None:
+        """Flag worlds (all by default) to rebuild their lists before the next force evaluation."""
+        flags = self.world_rebuild.numpy()
+        if worlds is None:
+            flags[:] = 1
+        else:
+            flags[np.asarray(worlds, dtype=np.int64)] = 1
+        self.world_rebuild.assign(flags)
+        self.rebuild_any.fill_(1)
+
+    def rebuild(self, x: wp.array, control: Control) -> None:
+        """Rebuild the lists of every flagged world for positions ``x`` and clear the flags (device only, no
+        host synchronisation: safe inside a CUDA graph)."""
+        m = self.model
+        cell_keys, cell_ranges, build_lists, commit_lists, clear_flags = _kernels(m.features)
+        dev = m.device
+        count = self.particle_count
+        wp.launch(cell_keys, dim=count, device=dev,
+                  inputs=[x, m.grain_world, control.grain_active, m.wall_position, m.wall_world,
+                          self.origin, self.inv_cell, self.nx, self.ny, self.sentinel],
+                  outputs=[self._keys, self._values])
+        wp.utils.radix_sort_pairs(self._keys, self._values, count)
+        self._cell_start.zero_()
+        self._cell_end.zero_()
+        wp.launch(cell_ranges, dim=count, device=dev, inputs=[self._keys, count, self.sentinel],
+                  outputs=[self._cell_start, self._cell_end])
+        wp.launch(build_lists, dim=m.grain_count, device=dev,
+                  inputs=[m.grain_radius, m.grain_world, m.wall_position, m.wall_radius, control.grain_active, x,
+                          self.origin, self.inv_cell, self.nx, self.ny, m.precision.scalar(self.skin),
+                          self._values, self._cell_start, self._cell_end, self.world_rebuild,
+                          self.count, self.index, self.history, self.capacity],
+                  outputs=[self._new_count, self._new_index, self._new_history, self.overflow])
+        wp.launch(commit_lists, dim=m.grain_count, device=dev,
+                  inputs=[m.grain_world, self.world_rebuild, x, self._new_count, self._new_index, self._new_history],
+                  outputs=[self.count, self.index, self.history, self.x_ref])
+        wp.launch(clear_flags, dim=m.world_count, device=dev, inputs=[], outputs=[self.world_rebuild, self.rebuild_any])
+        self.rebuild_count += 1
+
+    def check_overflow(self) -> None:
+        """Raise :class:`CapacityError` if any world overflowed its neighbour capacity (host synchronisation)."""
+        over = self.overflow.numpy()
+        bad = np.flatnonzero(over)
+        if bad.size:
+            w = int(bad[0])
+            raise CapacityError(
+                f"neighbour capacity exceeded in world {w} (and {bad.size - 1} other worlds): a grain had "
+                f"{int(over[w])} partners within R_i + R_j + skin but capacity is {self.capacity} slots; "
+                f"raise the capacity (or reduce the skin {self.skin}) and rerun")
+
+    def pairs(self) -> list[set[int]]:
+        """Host copy of every grain's listed partners (for tests and analysis)."""
+        n = self.model.grain_count
+        count = self.count.numpy()
+        index = self.index.numpy().reshape(self.capacity, n)
+        return [set(index[: count[i], i].tolist()) for i in range(n)]

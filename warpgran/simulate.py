@@ -1,0 +1,125 @@
+"""The run loop: one step is
+
+    1. half-kick, drift              (fused with 3 and 4 in :func:`warpgran.integrate.step`, LAMMPS order)
+    2. move walls                    (wall particles are placed by their motion law at the step's time)
+    3. forces                        (pairs with tangential history, flat walls, gravity; quasi-2D)
+    4. half-kick
+    5. rebuild neighbours where the skin is used up (per world; :mod:`warpgran.neighbors`)
+
+On CUDA the steps are captured in a CUDA graph of ``graph_steps`` steps, the rebuild as a conditional node,
+so a run costs one graph launch per chunk and no host synchronisation inside it. After each chunk the host
+checks the neighbour capacity (one small copy) and raises :class:`~warpgran.errors.CapacityError` on
+overflow. On the CPU the same kernels run eagerly.
+"""
+
+
+import math
+
+import numpy as np
+import warp as wp
+
+from .errors import ConfigError
+from .integrate import step
+from .model import Control, Model, State
+from .neighbors import NeighborList
+
+__all__ = ["Simulator"]
+
+
+@wp.kernel
+def _advance_clock(steps: int, clock: wp.array(dtype=wp.int64)):
+    clock[0] = clock[0] + wp.int64(steps)
+
+
+class Simulator:
+    """Advances a :class:`~warpgran.model.Model`'s worlds in time.
+
+    ``dt`` time step (time units sqrt(d1/g)); ``neighbor_capacity`` neighbour slots per grain; ``skin`` extra
+    search distance (length); ``graph_steps`` steps per captured CUDA graph (even; ignored on the CPU).
+    ``state`` and ``control`` default to the builder's initial ones. ``self.state`` is the current state
+    (positions at ``self.time``).
+    """
+
+    def __init__(self, model: Model, *, dt: float, neighbor_capacity: int = 32, skin: float = 0.1,
+                 state: State | None = None, control: Control | None = None, graph_steps: int = 50):
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise ConfigError(f"dt = {dt!r}: must be finite and > 0 (time step in sqrt(d1/g))")
+        if not (isinstance(graph_steps, int) and graph_steps >= 2 and graph_steps % 2 == 0):
+            raise ConfigError(f"graph_steps = {graph_steps!r}: must be an even integer >= 2")
+        self.model = model
+        self.dt = float(dt)
+        self.control = control if control is not None else model.control()
+        self.neighbors = NeighborList(model, capacity=neighbor_capacity, skin=skin)
+        self.state = state if state is not None else model.state()
+        self._spare = model.state()
+        self.clock = wp.zeros(1, dtype=wp.int64, device=model.device)
+        self.steps = 0  # host copy of the clock: step index n of self.state.x
+        self.graph_steps = graph_steps
+        self._graph = None
+        self._use_graph = model.device.is_cuda and wp.is_conditional_graph_supported()
+
+    @property
+    def time(self) -> float:
+        """Time of ``state.x`` (velocities are half a step earlier)."""
+        return self.steps * self.dt
+
+    # -- one step -------------------------------------------------------------------------------------------
+    def _rebuild(self):
+        self.neighbors.rebuild(self.state.x, self.control)
+
+    def _step(self, substep: int, setup: bool = False):
+        step(self.model, self.state, self._spare, self.control, self.neighbors, clock=self.clock,
+             substep=substep, dt=self.dt, setup=setup)
+        self.state, self._spare = self._spare, self.state
+        wp.capture_if(self.neighbors.rebuild_any, on_true=self._rebuild)
+
+    def _setup(self):
+        self.neighbors.request_rebuild()
+        self._rebuild()
+        self._step(0, setup=True)
+        wp.launch(_advance_clock, dim=1, inputs=[1], outputs=[self.clock], device=self.model.device)
+        self.steps = 1
+
+    def request_rebuild(self, worlds=None) -> None:
+        """Rebuild the neighbour lists of ``worlds`` (all by default) before the next step, e.g. after
+        grains were deactivated or moved by hand."""
+        self.neighbors.request_rebuild(worlds)
+        self._rebuild()
+
+    # -- runs -----------------------------------------------------------------------------------------------
+    def run(self, steps: int) -> None:
+        """Advance ``steps`` steps (the first call also performs LAMMPS's setup force evaluation, counted as
+        step 1 of the run: it computes the forces at t = 0 and moves the grains to t = dt)."""
+        if not (isinstance(steps, (int, np.integer)) and steps >= 0):
+            raise ConfigError(f"steps = {steps!r}: must be an integer >= 0")
+        steps = int(steps)
+        if steps and self.steps == 0:
+            self._setup()
+            steps -= 1
+        dev = self.model.device
+        while steps:
+            chunk = min(steps, self.graph_steps)
+            if self._use_graph and chunk == self.graph_steps:
+                if self._graph is None:
+                    self._capture()
+                wp.capture_launch(self._graph)
+            else:
+                for k in range(chunk):
+                    self._step(k)
+                wp.launch(_advance_clock, dim=1, inputs=[chunk], outputs=[self.clock], device=dev)
+            self.steps += chunk
+            steps -= chunk
+            self.neighbors.check_overflow()
+
+    def _capture(self):
+        # buffers alternate within the graph; an even chunk leaves self.state where it started
+        first = self.state
+        with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
+            for k in range(self.graph_steps):
+                self._step(k)
+            wp.launch(_advance_clock, dim=1, inputs=[self.graph_steps], outputs=[self.clock], device=self.model.device)
+        assert self.state is first
+        self._graph = capture.graph
+
+    def synchronize(self) -> None:
+        wp.synchronize_device(self.model.device)
