@@ -125,6 +125,7 @@ def make_grain_force(features: Features):
     moving = features.moving_walls
     has_walls = features.wall_particles
     has_planes = features.planes
+    two_pi = 2.0 * math.pi  # a closure constant keeps float64; an inline 2.0 * math.pi would be float32
 
     @wp.func
     def grain_force(
@@ -173,7 +174,7 @@ def make_grain_force(features: Features):
         if wp.static(moving):
             w = grain_world[i]
             amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
-            omega_v = wp.float64(2.0 * math.pi) * vibration_frequency[w % vibration_frequency.shape[0]]
+            omega_v = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
             phase = omega_v * (t - vibration_start[w % vibration_start.shape[0]])
             wy = s_t(amp * wp.sin(phase))
             vy = s_t(amp * omega_v * wp.cos(phase))

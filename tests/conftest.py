@@ -1,0 +1,45 @@
+import numpy as np
+import pytest
+import warp as wp
+
+wp.config.quiet = True
+wp.init()
+
+import warpgran as wg  # noqa: E402
+
+
+def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12, friction: bool = True,
+                 gamma_t: float = 0.0, moving: bool = True, planes: bool = True):
+    """A small random batch: per world, bidisperse grains in a 6 x 6 box with overlaps up to 3 % of the
+    radius sum, random velocities and spins, a line of wall particles along y = 0 and side planes x = 0, x = 6."""
+    rng = np.random.default_rng(seed)
+    mats = wg.MaterialTable(2)
+    mu = 0.8 if friction else 0.0
+    mats.set(0, 0, wg.ContactParameters(kn=2e5, kt=2e5 * 2 / 7, gamma_n=500.0, gamma_t=gamma_t, mu=mu))
+    mats.set(0, 1, wg.ContactParameters(kn=2e5, kt=2e5 * 2 / 7, gamma_n=500.0, gamma_t=gamma_t, mu=0.5 * mu))
+    mats.set(1, 1, wg.ContactParameters(kn=2e5, kt=2e5 * 2 / 7, gamma_n=500.0, gamma_t=0.0, mu=0.0))
+    b = wg.ModelBuilder(materials=mats, world_count=worlds, gravity=(0.0, -1.0))
+    for w in range(worlds):
+        pos, rad = [], []
+        while len(pos) < grains:
+            r = rng.choice([0.5, 0.6])
+            p = rng.uniform([0.55, 0.46 + r], [5.45, 5.0])
+            if all(np.hypot(*(p - q)) > 0.97 * (r + s) for q, s in zip(pos, rad)):
+                pos.append(p)
+                rad.append(r)
+        b.add_grains(world=w, positions=np.array(pos), radii=np.array(rad),
+                     velocities=rng.normal(0.0, 0.5, (grains, 2)), omega=rng.normal(0.0, 2.0, grains), material=0)
+        xs = np.arange(0.0, 6.01, 0.25)
+        b.add_wall_particles(world=w, positions=np.stack([xs, np.full_like(xs, -0.02)], 1), radii=0.5,
+                             material=1, moving=moving)
+    if planes:
+        b.add_plane(point=(0.0, 0.0), normal=(1.0, 0.0), material=1)
+        b.add_plane(point=(6.0, 0.0), normal=(-1.0, 0.0), material=1)
+    if moving:
+        b.set_vibration(amplitude=rng.uniform(0.001, 0.01, worlds), frequency=10.0)
+    return b.finalize("cpu", precision=precision, domain=(0.0, -1.0, 6.0, 6.5))
+
+
+@pytest.fixture(params=["float32", "float64"])
+def precision(request):
+    return request.param

@@ -1,0 +1,90 @@
+"""The Warp neighbour search, forces and step against their brute-force numpy twins (warpgran._reference)."""
+
+import numpy as np
+import pytest
+
+import warpgran as wg
+from warpgran._reference import ReferenceSimulator, brute_force_neighbors
+from warpgran.contact import compute_forces
+
+from conftest import random_batch
+
+SEEDS = range(6)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_neighbor_lists_match_brute_force(seed, precision):
+    model = random_batch(seed, precision)
+    sim = wg.Simulator(model, dt=1e-4, skin=0.15)
+    sim.run(1)
+    x = sim.neighbors.x_ref.numpy().astype(np.float64)
+    active = sim.control.grain_active.numpy()
+    expected = brute_force_neighbors(model, x, active, 0.15)
+    # float32 positions: pairs within a rounding of the cutoff may go either way
+    got = sim.neighbors.pairs()
+    for i, (g, e) in enumerate(zip(got, expected)):
+        if precision == "float64":
+            assert g == e, f"grain {i}"
+        else:
+            loose = brute_force_neighbors(model, x, active, 0.15 + 1e-5)[i]
+            tight = brute_force_neighbors(model, x, active, 0.15 - 1e-5)[i]
+            assert tight <= g <= loose, f"grain {i}"
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_deactivated_grains_leave_lists(seed):
+    model = random_batch(seed, "float64")
+    control = model.control()
+    control.deactivate([1, 5, 20])
+    sim = wg.Simulator(model, dt=1e-4, skin=0.15, control=control)
+    sim.run(1)
+    got = sim.neighbors.pairs()
+    expected = brute_force_neighbors(model, sim.neighbors.x_ref.numpy(), control.grain_active.numpy(), 0.15)
+    assert got == expected
+    assert all(not ({1, 5, 20} & g) for g in got)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_forces_match_reference(seed, precision):
+    """One force evaluation with history update from zero history (so F_t = -h kt v_slip dt, capped)."""
+    model = random_batch(seed, precision, gamma_t=300.0)
+    state, control = model.state(), model.control()
+    sim = wg.Simulator(model, dt=1e-4, skin=0.15, state=state, control=control)
+    sim.request_rebuild()
+    compute_forces(model, state, control, sim.neighbors, t=0.0, dt=1e-4, update_history=True)
+    ref = ReferenceSimulator(model, model.state(), control, 1e-4)
+    ref.history = {}
+    f_ref, tq_ref = ref._forces(update=True)
+    scale = np.abs(f_ref[:, :2]).max()
+    # float32: the overlap delta = R - r cancels ~3 of the 7 digits of r (delta / r ~ 1e-3), and F ~ delta^1.5
+    rtol, atol = (1e-12, 1e-12 * scale) if precision == "float64" else (2e-4, 2e-6 * scale)
+    np.testing.assert_allclose(state.f.numpy(), f_ref[:, :2], rtol=rtol, atol=atol)
+    np.testing.assert_allclose(state.torque.numpy(), tq_ref[:, 2], rtol=rtol, atol=atol)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("gamma_t", [0.0, 300.0])
+def test_trajectory_matches_reference(seed, precision, gamma_t):
+    """The full algorithm (rebuilds, history, vibrating walls, planes) against the numpy twin: 200 steps in
+    float64; in float32 30 steps, since position rounding (ulp(x)/2 per drift) feeds the overlap delta, which
+    cancels ~3 digits, and the contact forces then amplify it step by step."""
+    model = random_batch(seed, precision, gamma_t=gamma_t)
+    dt = 1e-4
+    sim = wg.Simulator(model, dt=dt, skin=0.05)
+    ref = ReferenceSimulator(model, model.state(), sim.control, dt)
+    steps = 200 if precision == "float64" else 30
+    sim.run(steps)
+    for _ in range(steps):
+        ref.step()
+    # sim.state.x is x(steps), the reference's x after `steps` LAMMPS steps
+    x, v = sim.state.x.numpy(), sim.state.v.numpy()
+    m = model.grain_mass_np[:, None]
+    # warpgran stores v half a step before x: v(steps - 1/2) = v(steps) - dt/2 f(steps)/m
+    v_half_ref = ref.v[:, :2] - 0.5 * dt * ref.f[:, :2] / m
+    # float32: each drift x += v dt rounds by up to ulp(x)/2 = 2.4e-7 at x ~ 5; 30 steps -> <= 7e-6
+    tol_x = 1e-11 if precision == "float64" else 1e-5
+    tol_v = 1e-9 if precision == "float64" else 2e-3
+    np.testing.assert_allclose(x, ref.x[:, :2], rtol=0, atol=tol_x)
+    np.testing.assert_allclose(v, v_half_ref, rtol=0, atol=tol_v)
+    if precision == "float64":
+        assert sim.neighbors.rebuild_count > 2, "the run should have exercised rebuilds"

@@ -1,0 +1,205 @@
+"""Brute-force numpy twins of warpgran's fast algorithms (test oracles; slow by design).
+
+* :func:`brute_force_neighbors` -- every grain-grain and grain-wall-particle pair within R_i + R_j + skin, by
+  an O(N^2) distance matrix per world;
+* :class:`ReferenceSimulator` -- LAMMPS's algorithm written out independently of the Warp kernels: full 3D
+  vectors with ``fix enforce2d`` applied after the forces, a half neighbour list (each pair once, i < j, with
+  f_j -= F like LAMMPS ``newton_pair on``), the history in a dict keyed by the pair, the two half-kicks of
+  ``fix nve/sphere`` and the setup force evaluation without history update. It does not share a line with
+  :mod:`warpgran.contact` or :mod:`warpgran.integrate`.
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ["brute_force_neighbors", "ReferenceSimulator"]
+
+
+def brute_force_neighbors(model, x: np.ndarray, active: np.ndarray, skin: float) -> list[set[int]]:
+    """Partners of each grain: grains j != i and wall particles (as N + b) of the same world with
+    |x_i - x_j| < R_i + R_j + skin. Inactive grains have none and are nobody's partner."""
+    n = model.grain_count
+    r = model.grain_radius_np
+    world = model.grain_world_np
+    wx, wr, ww = model.wall_position_np, model.wall_radius_np, model.wall_world_np
+    out = [set() for _ in range(n)]
+    for i in range(n):
+        if not active[i]:
+            continue
+        d = np.linalg.norm(x - x[i], axis=1)
+        ok = (d < r[i] + r + skin) & (world == world[i]) & (active != 0)
+        ok[i] = False
+        out[i].update(np.flatnonzero(ok).tolist())
+        if len(wx):
+            dw = np.linalg.norm(wx - x[i], axis=1)
+            okw = (dw < r[i] + wr + skin) & (ww == world[i])
+            out[i].update((n + np.flatnonzero(okw)).tolist())
+    return out
+
+
+def _hertz_history_3d(delx, vr, wr_sum, radsum, radi, radj, meff, p, shear, dt, update, plane=False):
+    """One LAMMPS gran/hertz/history contact in 3D (pair_gran_hertz_history.cpp / fix_wall_gran.cpp)."""
+    kn, kt, gamman, gammat, xmu = p
+    rsq = float(delx @ delx)
+    r = math.sqrt(rsq)
+    rinv = 1.0 / r
+    rsqinv = 1.0 / rsq
+    vnnr = float(vr @ delx)
+    vn = delx * vnnr * rsqinv
+    vt = vr - vn
+    wr = wr_sum * rinv
+    damp = meff * gamman * vnnr * rsqinv
+    ccel = kn * (radsum - r) * rinv - damp
+    polyhertz = math.sqrt((radsum - r) * radi) if plane else math.sqrt((radsum - r) * radi * radj / radsum)
+    ccel *= polyhertz
+    # LAMMPS: vtr1 = vt1 - (delz*wr2 - dely*wr3), and cyclically
+    vtr = vt - np.array([delx[2] * wr[1] - delx[1] * wr[2], delx[0] * wr[2] - delx[2] * wr[0],
+                         delx[1] * wr[0] - delx[0] * wr[1]])
+    if update:
+        shear = shear + vtr * dt
+    shrmag = float(np.linalg.norm(shear))
+    rsht = float(shear @ delx) * rsqinv
+    if update:
+        shear = shear - rsht * delx
+    fs = -polyhertz * (kt * shear + meff * gammat * vtr)
+    fsm = float(np.linalg.norm(fs))
+    fn = xmu * abs(ccel * r)
+    if fsm > fn:
+        if shrmag != 0.0:
+            shear = (fn / fsm) * (shear + meff * gammat * vtr / kt) - meff * gammat * vtr / kt
+            fs = fs * (fn / fsm)
+        else:
+            fs = np.zeros(3)
+    force = delx * ccel + fs
+    tor = rinv * np.cross(delx, fs)
+    return force, tor, shear
+
+
+class ReferenceSimulator:
+    """LAMMPS-order velocity Verlet with gran/hertz/history, in numpy (see module docstring).
+
+    Built from a :class:`warpgran.model.Model` and its initial state; ``control`` supplies the active mask
+    and vibration settings (host copies are taken). ``x``, ``v``, ``omega`` are (N, 3) arrays at the current
+    full step, ``f`` and ``torque`` the forces of that step.
+    """
+
+    def __init__(self, model, state, control, dt: float):
+        self.m = model
+        self.dt = dt
+        n = model.grain_count
+        self.x = np.zeros((n, 3))
+        self.v = np.zeros((n, 3))
+        self.omega = np.zeros((n, 3))
+        self.x[:, :2] = state.x.numpy()
+        self.v[:, :2] = state.v.numpy()
+        self.omega[:, 2] = state.omega.numpy()
+        self.active = control.grain_active.numpy().copy()
+        if model.features.moving_walls:
+            self.amp = control.vibration_amplitude.numpy()
+            self.freq = control.vibration_frequency.numpy()
+            self.start = control.vibration_start.numpy()
+        self.mass = model.grain_mass_np
+        self.radius = model.grain_radius_np
+        self.inertia = 0.4 * self.mass * self.radius**2
+        self.params = model.pair_params_np
+        self.nmat = model.material_count
+        self.history: dict[tuple, np.ndarray] = {}
+        self.steps = 0
+        self.f, self.torque = self._forces(update=False)
+
+    def wall_state(self, b: int, t: float):
+        pos = np.array([*self.m.wall_position_np[b], 0.0])
+        vel = np.zeros(3)
+        if self.m.features.moving_walls and self.m.wall_moving_np[b]:
+            w = self.m.wall_world_np[b]
+            a = self.amp[w % len(self.amp)]
+            om = 2.0 * math.pi * self.freq[w % len(self.freq)]
+            ph = om * (t - self.start[w % len(self.start)])
+            pos[1] += a * math.sin(ph)
+            vel[1] = a * om * math.cos(ph)
+        return pos, vel
+
+    def _forces(self, update: bool):
+        m, n = self.m, self.m.grain_count
+        t = self.steps * self.dt
+        f = np.zeros((n, 3))
+        tq = np.zeros((n, 3))
+        mat = m.grain_material_np
+        world = m.grain_world_np
+        touching = set()
+        act = np.flatnonzero(self.active)
+        for a_idx, i in enumerate(act):
+            for j in act[a_idx + 1:]:
+                if world[j] != world[i]:
+                    continue
+                delx = self.x[i] - self.x[j]
+                radsum = self.radius[i] + self.radius[j]
+                if delx @ delx >= radsum * radsum:
+                    continue
+                key = ("g", i, j)
+                touching.add(key)
+                meff = self.mass[i] * self.mass[j] / (self.mass[i] + self.mass[j])
+                wr = self.radius[i] * self.omega[i] + self.radius[j] * self.omega[j]
+                p = self.params[mat[i] * self.nmat + mat[j]]
+                force, tor, s = _hertz_history_3d(delx, self.v[i] - self.v[j], wr, radsum, self.radius[i],
+                                                  self.radius[j], meff, p, self.history.get(key, np.zeros(3)),
+                                                  self.dt, update)
+                self.history[key] = s
+                f[i] += force
+                f[j] -= force
+                tq[i] -= self.radius[i] * tor
+                tq[j] -= self.radius[j] * tor
+            for b in range(m.wall_particle_count):
+                if m.wall_world_np[b] != world[i]:
+                    continue
+                pos, vel = self.wall_state(b, t)
+                delx = self.x[i] - pos
+                radsum = self.radius[i] + m.wall_radius_np[b]
+                if delx @ delx >= radsum * radsum:
+                    continue
+                key = ("w", i, b)
+                touching.add(key)
+                p = self.params[mat[i] * self.nmat + m.wall_material_np[b]]
+                force, tor, s = _hertz_history_3d(delx, self.v[i] - vel, self.radius[i] * self.omega[i], radsum,
+                                                  self.radius[i], m.wall_radius_np[b], self.mass[i], p,
+                                                  self.history.get(key, np.zeros(3)), self.dt, update)
+                self.history[key] = s
+                f[i] += force
+                tq[i] -= self.radius[i] * tor
+            for k in range(m.plane_count):
+                nrm = np.array([*m.plane_normal_np[k], 0.0])
+                dist = float((self.x[i, :2] - m.plane_point_np[k]) @ m.plane_normal_np[k])
+                if dist * dist > self.radius[i] ** 2 or dist <= 0.0:
+                    continue
+                key = ("p", i, k)
+                touching.add(key)
+                p = self.params[mat[i] * self.nmat + m.plane_material_np[k]]
+                force, tor, s = _hertz_history_3d(nrm * dist, self.v[i].copy(), self.radius[i] * self.omega[i],
+                                                  self.radius[i], self.radius[i], self.radius[i], self.mass[i], p,
+                                                  self.history.get(key, np.zeros(3)), self.dt, update, plane=True)
+                self.history[key] = s
+                f[i] += force
+                tq[i] -= self.radius[i] * tor
+        self.history = {k: s for k, s in self.history.items() if k in touching}
+        f[:, :2] += self.mass[:, None] * np.asarray(m.gravity)[None, :]
+        f[self.active == 0] = 0.0
+        tq[self.active == 0] = 0.0
+        # fix enforce2d
+        f[:, 2] = 0.0
+        tq[:, :2] = 0.0
+        return f, tq
+
+    def step(self):
+        """One LAMMPS step: initial_integrate, forces (with history update), enforce2d, final_integrate."""
+        dtf = 0.5 * self.dt
+        on = self.active != 0
+        self.v[on] += dtf * self.f[on] / self.mass[on, None]
+        self.omega[on] += (dtf / 0.4) * self.torque[on] / (self.radius[on] ** 2 * self.mass[on])[:, None]
+        self.x[on] += self.dt * self.v[on]
+        self.steps += 1
+        self.f, self.torque = self._forces(update=True)
+        self.v[on] += dtf * self.f[on] / self.mass[on, None]
+        self.omega[on] += (dtf / 0.4) * self.torque[on] / (self.radius[on] ** 2 * self.mass[on])[:, None]
+        self.v[:, 2] = 0.0
+        self.omega[:, :2] = 0.0

@@ -1,0 +1,161 @@
+"""Geometry of the quasi-2D hopper of the paper (SPEC §1) and random non-overlapping fills.
+
+The hopper has two vertical flat side walls at x = 0 and x = W and two lower inclined walls, each a line of
+frozen, closely spaced, overlapping wall particles, rising at ``angle`` degrees from an outlet centred at
+x = W/2, y = 0. The outlet's free width L is measured between the surfaces of the two lowest wall particles:
+their centres sit at x = W/2 -+ (L/2 + r_w), y = 0.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = ["HopperGeometry", "inclined_wall_particles", "random_fill", "lattice_fill"]
+
+
+@dataclasses.dataclass(frozen=True)
+class HopperGeometry:
+    """Hopper dimensions (lengths in small-grain diameters d1).
+
+    ``width`` W between the side planes; ``outlet`` L, free width between wall-particle surfaces;
+    ``angle`` of the inclined walls to the horizontal (degrees); ``wall_diameter`` and ``wall_spacing`` of
+    the wall particles (centre-to-centre along the line).
+    """
+
+    width: float = 20.0
+    outlet: float = 4.2
+    angle: float = 45.0
+    wall_diameter: float = 1.0
+    wall_spacing: float = 0.25
+
+    def __post_init__(self):
+        checks = [("width", self.width, 0.0, math.inf), ("outlet", self.outlet, 0.0, self.width),
+                  ("angle", self.angle, 0.0, 89.0), ("wall_diameter", self.wall_diameter, 0.0, math.inf),
+                  ("wall_spacing", self.wall_spacing, 0.0, math.inf)]
+        for name, value, lo, hi in checks:
+            if not (math.isfinite(value) and lo < value < hi):
+                raise ConfigError(f"hopper {name} = {value!r}: allowed range is ({lo}, {hi})")
+
+    @property
+    def wall_radius(self) -> float:
+        return 0.5 * self.wall_diameter
+
+    @property
+    def outlet_edges(self) -> tuple[float, float]:
+        """x of the two lowest wall-particle centres."""
+        c = 0.5 * self.width
+        h = 0.5 * self.outlet + self.wall_radius
+        return c - h, c + h
+
+    @property
+    def wall_top(self) -> float:
+        """Height at which the inclined walls meet the side planes (centre line)."""
+        return self.outlet_edges[0] * math.tan(math.radians(self.angle))
+
+
+def inclined_wall_particles(geometry: HopperGeometry) -> np.ndarray:
+    """Centres (n, 2) of the wall particles of both inclined walls, from the outlet up to the side walls."""
+    left, right = geometry.outlet_edges
+    a = math.radians(geometry.angle)
+    length = left / math.cos(a)
+    s = np.arange(0.0, length + 1e-12, geometry.wall_spacing)
+    lhs = np.stack([left - s * math.cos(a), s * math.sin(a)], axis=1)
+    rhs = np.stack([right + s * math.cos(a), s * math.sin(a)], axis=1)
+    return np.concatenate([lhs, rhs])
+
+
+def lattice_fill(geometry: HopperGeometry, count: int, rng: np.random.Generator, *, radii=(0.5, 0.6),
+                 y0: float | None = None, jitter: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` grains on a loose square lattice above the inclined walls, 50/50 bidisperse in random order.
+
+    Returns (positions (count, 2), radii (count,)). The lattice pitch is the large diameter plus a gap, so no
+    two grains overlap; each row starts above the top of the inclined walls (or at ``y0``).
+    """
+    r_max = max(radii)
+    pitch = 2.0 * r_max + 2.0 * jitter + 0.02
+    per_row = int((geometry.width - 2.0 * r_max) // pitch)
+    if per_row < 1:
+        raise ConfigError(f"hopper width {geometry.width} too small for grains of radius {r_max}")
+    base = (geometry.wall_top + geometry.wall_radius + r_max + 0.1) if y0 is None else y0
+    k = np.arange(count)
+    x = r_max + 0.01 + pitch * (k % per_row) + 0.5 * (geometry.width - 2 * r_max - pitch * (per_row - 1)) - r_max
+    y = base + pitch * (k // per_row)
+    pos = np.stack([x, y], axis=1) + rng.uniform(-jitter, jitter, size=(count, 2))
+    rad = np.where(rng.permutation(count) % 2 == 0, radii[0], radii[1]).astype(np.float64)
+    return pos, rad
+
+
+def random_fill(geometry: HopperGeometry, candidates: int, rng: np.random.Generator, *, radii=(0.5, 0.6),
+                y_range=(25.0, 400.0)) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's fill: ``candidates`` grains dropped uniformly in the container between heights
+    ``y_range``, 50/50 bidisperse; every candidate that overlaps an earlier kept one is deleted.
+    Returns (positions, radii) of the kept grains in order of height."""
+    rad = np.where(rng.random(candidates) < 0.5, radii[0], radii[1])
+    x = rng.uniform(rad, geometry.width - rad)
+    y = rng.uniform(y_range[0], y_range[1], size=candidates)
+    order = np.argsort(y, kind="stable")
+    x, y, rad = x[order], y[order], rad[order]
+    kept: list[int] = []
+    cell = 2.0 * max(radii)
+    grid: dict[tuple[int, int], list[int]] = {}
+    for i in range(candidates):
+        cx, cy = int(x[i] // cell), int(y[i] // cell)
+        ok = True
+        for gx in (cx - 1, cx, cx + 1):
+            for gy in (cy - 1, cy, cy + 1):
+                for j in grid.get((gx, gy), ()):
+                    if (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < (rad[i] + rad[j]) ** 2:
+                        ok = False
+                        break
+                if not ok:
+                    break
+            if not ok:
+                break
+        if ok:
+            kept.append(i)
+            grid.setdefault((cx, cy), []).append(i)
+    kept_arr = np.array(kept, dtype=np.int64)
+    return np.stack([x[kept_arr], y[kept_arr]], axis=1), rad[kept_arr]
+
+
+GRAIN, WALL = 0, 1
+"""Material ids of the paper scene: grains and walls (wall particles and side planes)."""
+
+
+def paper_materials():
+    """Material table of the paper (SPEC §1): id 0 grains (mu = 0.8 among themselves), id 1 walls (mu = 0.5
+    against grains); the wall-wall entry is never used (wall particles do not interact)."""
+    from .materials import MaterialTable, paper_grain_contact, paper_wall_contact
+
+    table = MaterialTable(2)
+    table.set(GRAIN, GRAIN, paper_grain_contact())
+    table.set(GRAIN, WALL, paper_wall_contact())
+    table.set(WALL, WALL, paper_wall_contact())
+    return table
+
+
+def lid_wall_particles(geometry: HopperGeometry) -> np.ndarray:
+    """Centres of a row of wall particles that closes the outlet (y = 0, between the two lowest wall
+    particles, same spacing), used while filling and settling."""
+    left, right = geometry.outlet_edges
+    n = max(1, int(round((right - left) / geometry.wall_spacing)))
+    xs = np.linspace(left, right, n + 1)[1:-1]
+    return np.stack([xs, np.zeros_like(xs)], axis=1)
+
+
+def add_hopper(builder, geometry: HopperGeometry, *, world: int, lid: bool, moving: bool = True) -> None:
+    """Add one world's wall particles (inclined walls, moving when ``moving``; the static lid when ``lid``)."""
+    builder.add_wall_particles(world=world, positions=inclined_wall_particles(geometry),
+                               radii=geometry.wall_radius, material=WALL, moving=moving)
+    if lid:
+        builder.add_wall_particles(world=world, positions=lid_wall_particles(geometry),
+                                   radii=geometry.wall_radius, material=WALL, moving=False)
+
+
+def add_side_planes(builder, geometry: HopperGeometry) -> None:
+    """The two vertical side walls x = 0 and x = W (shared by all worlds)."""
+    builder.add_plane(point=(0.0, 0.0), normal=(1.0, 0.0), material=WALL)
+    builder.add_plane(point=(geometry.width, 0.0), normal=(-1.0, 0.0), material=WALL)
