@@ -43,3 +43,20 @@ def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12
 @pytest.fixture(params=["float32", "float64"])
 def precision(request):
     return request.param
+
+
+def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float = 2.5e-3):
+    """The settled 1600-grain paper hopper of tools/data (outlet closed by the lid), vibrating walls."""
+    from pathlib import Path
+
+    from warpgran import hopper as hp
+
+    pack = np.load(Path(__file__).parents[1] / "tools" / "data" / "hopper_settled_1600.npz")
+    geom = hp.HopperGeometry(width=float(pack["width"]), outlet=float(pack["outlet"]))
+    b = wg.ModelBuilder(materials=hp.paper_materials(), world_count=worlds)
+    for w in range(worlds):
+        b.add_grains(world=w, positions=pack["x"], radii=pack["radius"], material=hp.GRAIN)
+        hp.add_hopper(b, geom, world=w, lid=True)
+    hp.add_side_planes(b, geom)
+    b.set_vibration(amplitude=amplitude, frequency=10.0)
+    return b.finalize("cpu", precision=precision, domain=(0.0, -2.0, geom.width, 102.0))

@@ -95,7 +95,7 @@ def make_step_kernel(features: Features):
         world = grain_world[i]
         limit = s_t(0.5) * skin
         if wp.static(moving):
-            limit = wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]]))
+            limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]])))
         moved = x - x_ref[i]
         if wp.dot(moved, moved) > limit * limit:
             wp.atomic_max(world_rebuild, world, 1)

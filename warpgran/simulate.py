@@ -93,6 +93,7 @@ class Simulator:
         if not (isinstance(steps, (int, np.integer)) and steps >= 0):
             raise ConfigError(f"steps = {steps!r}: must be an integer >= 0")
         steps = int(steps)
+        self._check_vibration()
         if steps and self.steps == 0:
             self._setup()
             steps -= 1
@@ -110,6 +111,17 @@ class Simulator:
             self.steps += chunk
             steps -= chunk
             self.neighbors.check_overflow()
+
+    def _check_vibration(self):
+        """Wall particles are binned at rest, so their amplitude must stay inside the skin."""
+        amp = self.control.vibration_amplitude
+        if amp is None:
+            return
+        a = amp.numpy()
+        if a.size and float(np.abs(a).max()) >= self.neighbors.skin:
+            w = int(np.argmax(np.abs(a)))
+            raise ConfigError(f"vibration amplitude of world {w} = {a[w]!r}: must be smaller than the "
+                              f"neighbour skin {self.neighbors.skin} (raise the skin)")
 
     def _capture(self):
         # buffers alternate within the graph; an even chunk leaves self.state where it started
