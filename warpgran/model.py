@@ -200,7 +200,7 @@ def _per_world(name: str, value, world_count: int, lo: float, hi: float) -> np.n
         raise ConfigError(f"{name}: length {arr.shape[0]} given; allowed lengths are 1 and world_count = {world_count}")
     bad = ~np.isfinite(arr) | (arr < lo) | (arr > hi)
     if bad.any():
-        raise ConfigError(f"{name} = {arr[bad][0]!r}: allowed range is [{lo}, {hi}]")
+        raise ConfigError(f"{name} = {float(arr[bad][0])!r}: allowed range is [{lo}, {hi}]")
     return arr
 
 
@@ -216,7 +216,7 @@ def _positive(name: str, values: np.ndarray) -> None:
     bad = ~np.isfinite(values) | (values <= 0.0)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise ConfigError(f"{name}[{k}] = {values[k]!r}: must be finite and > 0")
+        raise ConfigError(f"{name}[{k}] = {float(values[k])!r}: must be finite and > 0")
 
 
 class ModelBuilder:

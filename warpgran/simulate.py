@@ -120,7 +120,7 @@ class Simulator:
         a = amp.numpy()
         if a.size and float(np.abs(a).max()) >= self.neighbors.skin:
             w = int(np.argmax(np.abs(a)))
-            raise ConfigError(f"vibration amplitude of world {w} = {a[w]!r}: must be smaller than the "
+            raise ConfigError(f"vibration amplitude of world {w} = {float(a[w])!r}: must be smaller than the "
                               f"neighbour skin {self.neighbors.skin} (raise the skin)")
 
     def _capture(self):
