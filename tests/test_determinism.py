@@ -30,10 +30,10 @@ def test_history_survives_rebuilds(seed):
     for a, b in ((often, rarely),):
         n = model.grain_count
         for sim_a, sim_b in ((a, b),):
-            ia = sim_a.neighbors.index.numpy().reshape(-1, n)
-            ib = sim_b.neighbors.index.numpy().reshape(-1, n)
-            ha = sim_a.neighbors.history.numpy().reshape(-1, n, 2)
-            hb = sim_b.neighbors.history.numpy().reshape(-1, n, 2)
+            ia = sim_a.neighbors.slot_table("index")
+            ib = sim_b.neighbors.slot_table("index")
+            ha = sim_a.neighbors.slot_table("history")
+            hb = sim_b.neighbors.slot_table("history")
             ca, cb = sim_a.neighbors.count.numpy(), sim_b.neighbors.count.numpy()
             for i in range(n):
                 da = {int(ia[k, i]): ha[k, i] for k in range(ca[i])}
@@ -47,8 +47,8 @@ def test_touching_pair_histories_are_antisymmetric():
     """Pair (i, j) is evaluated by both grains; their two histories stay exact negatives (settled hopper)."""
     sim = trajectory(settled_hopper(), 300, skin=0.2)
     n = sim.model.grain_count
-    idx = sim.neighbors.index.numpy().reshape(-1, n)
-    hist = sim.neighbors.history.numpy().reshape(-1, n, 2)
+    idx = sim.neighbors.slot_table("index")
+    hist = sim.neighbors.slot_table("history")
     cnt = sim.neighbors.count.numpy()
     table = {(i, int(idx[k, i])): hist[k, i] for i in range(n) for k in range(cnt[i])}
     pairs = [(i, j) for (i, j) in table if j < n and np.any(table[(i, j)] != 0)]

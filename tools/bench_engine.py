@@ -90,7 +90,7 @@ def contacts_per_grain(sim):
     m = sim.model
     n = m.grain_count
     cnt = sim.neighbors.count.numpy()
-    idx = sim.neighbors.index.numpy().reshape(sim.neighbors.capacity, n)
+    idx = sim.neighbors.slot_table("index")
     r = m.grain_radius_np
     touching = 0
     for k in range(sim.neighbors.capacity):

@@ -125,6 +125,7 @@ def make_grain_force(features: Features):
     moving = features.moving_walls
     has_walls = features.wall_particles
     has_planes = features.planes
+    slot_major = features.slot_major
     two_pi = 2.0 * math.pi  # a closure constant keeps float64; an inline 2.0 * math.pi would be float32
 
     @wp.func
@@ -160,6 +161,7 @@ def make_grain_force(features: Features):
         update: int,
     ):
         n_grains = grain_radius.shape[0]
+        capacity = neighbor_index.shape[0] // n_grains
         xi = x[i]
         vi = v[i]
         ri = grain_radius[i]
@@ -169,17 +171,15 @@ def make_grain_force(features: Features):
         f = vec2(s_t(0.0), s_t(0.0))
         tau = s_t(0.0)
         zero2 = vec2(s_t(0.0), s_t(0.0))
+        # the world's wall offset and velocity, evaluated at the first moving wall particle met (most grains
+        # touch none, and sin/cos in float64 would otherwise dominate the step on a CPU)
         wy = s_t(0.0)
         vy = s_t(0.0)
-        if wp.static(moving):
-            w = grain_world[i]
-            amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
-            omega_v = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
-            phase = omega_v * (t - vibration_start[w % vibration_start.shape[0]])
-            wy = s_t(amp * wp.sin(phase))
-            vy = s_t(amp * omega_v * wp.cos(phase))
+        motion_known = int(0)
         for k in range(neighbor_count[i]):
             slot = k * n_grains + i
+            if wp.static(not slot_major):
+                slot = i * capacity + k
             j = neighbor_index[slot]
             xj = zero2
             vj = zero2
@@ -188,8 +188,6 @@ def make_grain_force(features: Features):
             m_eff = mi
             mat = 0
             if j < n_grains:
-                if grain_active[j] == 0:
-                    continue
                 xj = x[j]
                 vj = v[j]
                 rj = grain_radius[j]
@@ -203,6 +201,14 @@ def make_grain_force(features: Features):
                     xj = wall_position[b]
                     if wp.static(moving):
                         if wall_moving[b] != 0:
+                            if motion_known == 0:
+                                w = grain_world[i]
+                                amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
+                                omega_v = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
+                                phase = omega_v * (t - vibration_start[w % vibration_start.shape[0]])
+                                wy = s_t(amp * wp.sin(phase))
+                                vy = s_t(amp * omega_v * wp.cos(phase))
+                                motion_known = 1
                             xj = vec2(xj[0], xj[1] + wy)
                             vj = vec2(s_t(0.0), vy)
                     rj = wall_radius[b]

@@ -105,22 +105,24 @@ def make_step_kernel(features: Features):
 
 
 def step(model: Model, state_in: State, state_out: State, control: Control, neighbors, *, clock: wp.array,
-         substep: int, dt: float, setup: bool = False) -> None:
+         substep: int, dt: float, setup: bool = False, record: bool = False):
     """Launch one fused step from ``state_in`` to ``state_out`` (see module docstring).
 
     ``clock`` (1,) int64 holds the step index n of ``state_in.x`` at the start of the current chunk and
     ``substep`` the offset into it, so wall particles sit at t = (clock + substep) dt. ``setup`` makes this
     LAMMPS's setup force evaluation (no history update) followed by a single half-kick and the drift.
-    The caller must rebuild ``neighbors`` when the kernel raises ``neighbors.rebuild_any``.
+    The caller must rebuild ``neighbors`` when the kernel raises ``neighbors.rebuild_any``. With ``record``
+    the launch is not run but returned as a ``wp.Launch`` to replay (``substep`` settable by name).
     """
     p = model.precision
-    wp.launch(make_step_kernel(model.features), dim=model.grain_count, device=model.device,
+    return wp.launch(make_step_kernel(model.features), dim=model.grain_count, device=model.device,
               inputs=model_inputs(model, control) + [
                   state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.index, neighbors.x_ref,
                   clock, int(substep), wp.float64(dt), p.scalar(dt), 1 if setup else 2, 0 if setup else 1,
                   p.scalar(neighbors.skin)],
               outputs=[neighbors.history, neighbors.plane_history, state_out.x, state_out.v, state_out.omega,
-                       state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any])
+                       state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],
+              record_cmd=record)
 
 
 def full_step(model: Model, state: State, dt: float) -> dict[str, np.ndarray]:

@@ -70,7 +70,9 @@ class Features:
     A scene that does not use a feature pays nothing for it: ``friction=False`` (every mu = 0) allocates no
     tangential history and compiles no tangential force; ``tangential_damping=False`` (every gamma_t = 0)
     compiles no tangential dashpot; ``moving_walls=False`` allocates no wall-motion control and evaluates no
-    motion law; ``wall_particles`` and ``planes`` drop their loops when absent.
+    motion law; ``wall_particles`` and ``planes`` drop their loops when absent. ``slot_major`` is the layout of
+    the per-slot neighbour arrays: slot k of grain i at ``k * N + i`` on CUDA (consecutive threads read
+    consecutive words) and at ``i * K + k`` on the CPU (one grain's slots share cache lines).
     """
 
     precision: Precision
@@ -79,6 +81,7 @@ class Features:
     moving_walls: bool
     wall_particles: bool
     planes: bool
+    slot_major: bool = True
 
 
 class Model:
@@ -360,6 +363,7 @@ class ModelBuilder:
             moving_walls=moving,
             wall_particles=len(w["radius"]) > 0,
             planes=len(self._planes) > 0,
+            slot_major=dev.is_cuda,
         )
         if domain is None:
             lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)

@@ -21,8 +21,9 @@ their rest positions); the step kernel raises the world's flag, and only flagged
 Capacities are fixed: ``capacity`` neighbour slots per grain. A grain with more candidates raises the
 world's overflow counter to the number it needed; the host turns that into :class:`CapacityError`.
 
-Storage is slot-major, ``index[k * N + i]`` for slot k of grain i, so that threads of consecutive grains read
-consecutive words.
+Per-slot storage is slot-major on CUDA (``index[k * N + i]`` for slot k of grain i: threads of consecutive
+grains read consecutive words) and grain-major on the CPU (``index[i * K + k]``), see
+:class:`~warpgran.model.Features`; :meth:`NeighborList.slot_table` returns either as a (K, N) array.
 """
 
 
@@ -43,6 +44,13 @@ def _kernels(features: Features):
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     friction = features.friction
+    slot_major = features.slot_major
+
+    @wp.func
+    def slot_of(i: int, k: int, n: int, capacity: int):
+        if wp.static(slot_major):
+            return k * n + i
+        return i * capacity + k
 
     @wp.kernel(module="unique")
     def cell_keys(
@@ -132,13 +140,14 @@ def _kernels(features: Features):
                     cut = ri + rp + skin
                     if wp.dot(d, d) < cut * cut:
                         if found < capacity:
-                            slot = found * n + i
+                            slot = slot_of(i, found, n, capacity)
                             new_index[slot] = p
                             if wp.static(friction):
                                 h = vec2(s_t(0.0), s_t(0.0))
                                 for k in range(n_old):
-                                    if old_index[k * n + i] == p:
-                                        h = old_history[k * n + i]
+                                    old = slot_of(i, k, n, capacity)
+                                    if old_index[old] == p:
+                                        h = old_history[old]
                                 new_history[slot] = h
                         found += 1
         if found > capacity:
@@ -159,10 +168,12 @@ def _kernels(features: Features):
         n = x.shape[0]
         c = new_count[i]
         count[i] = c
+        capacity = index.shape[0] // n
         for k in range(c):
-            index[k * n + i] = new_index[k * n + i]
+            slot = slot_of(i, k, n, capacity)
+            index[slot] = new_index[slot]
             if wp.static(friction):
-                history[k * n + i] = new_history[k * n + i]
+                history[slot] = new_history[slot]
         x_ref[i] = x[i]
 
     @wp.kernel(module="unique")
@@ -181,7 +192,8 @@ class NeighborList:
     Arrays (N grains, K = ``capacity``, P planes; real arrays in the model's precision):
 
     * ``count`` (N,) int32, number of listed partners; ``index`` (K*N,) int32, partner of slot k of grain i
-      at ``k*N + i``: a grain index j < N, or N + b for wall particle b;
+      (layout: :class:`~warpgran.model.Features` ``slot_major``): a grain index j < N, or N + b for wall
+      particle b;
     * ``history`` (K*N,) vec2, tangential displacement s of each slot from the grain's side (length), and
       ``plane_history`` (P*N,) vec2 per grain and flat wall; both None when the model has no friction;
     * ``x_ref`` (N,) vec2, positions at each world's last rebuild;
@@ -293,9 +305,16 @@ class NeighborList:
                 f"{int(over[w])} partners within R_i + R_j + skin but capacity is {self.capacity} slots; "
                 f"raise the capacity (or reduce the skin {self.skin}) and rerun")
 
+    def slot_table(self, name: str = "index") -> np.ndarray:
+        """Host copy of a per-slot array (``index`` or ``history``) as (K, N) or (K, N, 2), whatever the layout."""
+        n, k = self.model.grain_count, self.capacity
+        a = getattr(self, name).numpy()
+        if self.model.features.slot_major:
+            return a.reshape(k, n, *a.shape[1:])
+        return np.swapaxes(a.reshape(n, k, *a.shape[1:]), 0, 1)
+
     def pairs(self) -> list[set[int]]:
         """Host copy of every grain's listed partners (for tests and analysis)."""
-        n = self.model.grain_count
         count = self.count.numpy()
-        index = self.index.numpy().reshape(self.capacity, n)
-        return [set(index[: count[i], i].tolist()) for i in range(n)]
+        index = self.slot_table("index")
+        return [set(index[: count[i], i].tolist()) for i in range(self.model.grain_count)]

@@ -56,6 +56,7 @@ class Simulator:
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
         self._graph = None
+        self._recorded = {}
         self._use_graph = model.device.is_cuda and wp.is_conditional_graph_supported()
 
     @property
@@ -68,8 +69,19 @@ class Simulator:
         self.neighbors.rebuild(self.state.x, self.control)
 
     def _step(self, substep: int, setup: bool = False):
-        step(self.model, self.state, self._spare, self.control, self.neighbors, clock=self.clock,
-             substep=substep, dt=self.dt, setup=setup)
+        if setup or self._use_graph:
+            step(self.model, self.state, self._spare, self.control, self.neighbors, clock=self.clock,
+                 substep=substep, dt=self.dt, setup=setup)
+        else:
+            # eager path: replay a recorded launch (packing 40 kernel arguments per step would cost as much as
+            # the step itself for a small world on the CPU)
+            key = id(self.state)
+            if key not in self._recorded:
+                self._recorded[key] = step(self.model, self.state, self._spare, self.control, self.neighbors,
+                                           clock=self.clock, substep=substep, dt=self.dt, record=True)
+            cmd = self._recorded[key]
+            cmd.set_param_by_name("substep", substep)
+            cmd.launch()
         self.state, self._spare = self._spare, self.state
         wp.capture_if(self.neighbors.rebuild_any, on_true=self._rebuild)
 
