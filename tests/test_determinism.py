@@ -14,44 +14,38 @@ def trajectory(model, steps, **kw):
     return sim
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", [None, 0, 1])
 def test_history_survives_rebuilds(seed):
     """A rebuild almost every step (skin 1e-5) and almost never (skin 0.5) give the same trajectory: the
-    history is carried by partner id. Only the order of the force sums differs (rounding)."""
-    model = random_batch(seed, "float64", worlds=2, moving=False)
-    often = trajectory(model, 600, skin=1e-5)
-    rarely = trajectory(model, 600, skin=0.5, neighbor_capacity=64)
-    assert often.neighbors.rebuild_count > 300
+    history is carried by partner id. Only the order of the force sums differs (rounding). Cases: the
+    settled hopper (thousands of lasting contacts) and random collisions."""
+    if seed is None:
+        model, steps = settled_hopper(amplitude=0.0), 300
+    else:
+        model, steps = random_batch(seed, "float64", worlds=2, moving=False), 600
+    often = trajectory(model, steps, skin=1e-5)
+    rarely = trajectory(model, steps, skin=0.5, neighbor_capacity=64)
+    assert often.neighbors.rebuild_count > steps // 2
     assert rarely.neighbors.rebuild_count < 30
     np.testing.assert_allclose(often.state.x.numpy(), rarely.state.x.numpy(), rtol=0, atol=1e-12)
     np.testing.assert_allclose(often.state.v.numpy(), rarely.state.v.numpy(), rtol=0, atol=1e-9)
     np.testing.assert_allclose(often.state.omega.numpy(), rarely.state.omega.numpy(), rtol=0, atol=1e-8)
-    # and the histories themselves, matched by partner
-    for a, b in ((often, rarely),):
-        n = model.grain_count
-        for sim_a, sim_b in ((a, b),):
-            ia = sim_a.neighbors.slot_table("index")
-            ib = sim_b.neighbors.slot_table("index")
-            ha = sim_a.neighbors.slot_table("history")
-            hb = sim_b.neighbors.slot_table("history")
-            ca, cb = sim_a.neighbors.count.numpy(), sim_b.neighbors.count.numpy()
-            for i in range(n):
-                da = {int(ia[k, i]): ha[k, i] for k in range(ca[i])}
-                db = {int(ib[k, i]): hb[k, i] for k in range(cb[i])}
-                for p, h in da.items():
-                    if np.any(h != 0):
-                        np.testing.assert_allclose(h, db[p], rtol=0, atol=1e-12)
+    # and the histories of the touching pairs themselves, matched by partner
+    ha, hb = often.neighbors.contact_histories(), rarely.neighbors.contact_histories()
+    if seed is None:
+        assert sum(len(h) for h in ha) > 2000
+    for da, db in zip(ha, hb):
+        assert da.keys() == db.keys()
+        for p, h in da.items():
+            np.testing.assert_allclose(h, db[p], rtol=0, atol=1e-12)
 
 
 def test_touching_pair_histories_are_antisymmetric():
     """Pair (i, j) is evaluated by both grains; their two histories stay exact negatives (settled hopper)."""
     sim = trajectory(settled_hopper(), 300, skin=0.2)
     n = sim.model.grain_count
-    idx = sim.neighbors.slot_table("index")
-    hist = sim.neighbors.slot_table("history")
-    cnt = sim.neighbors.count.numpy()
-    table = {(i, int(idx[k, i])): hist[k, i] for i in range(n) for k in range(cnt[i])}
-    pairs = [(i, j) for (i, j) in table if j < n and np.any(table[(i, j)] != 0)]
+    table = {(i, j): h for i, d in enumerate(sim.neighbors.contact_histories()) for j, h in d.items()}
+    pairs = [(i, j) for (i, j) in table if j < n]
     assert len(pairs) > 1000
     for i, j in pairs:
         assert np.array_equal(table[(i, j)], -table[(j, i)])

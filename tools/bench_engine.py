@@ -199,6 +199,8 @@ run {steps}
             raise RuntimeError("LAMMPS failed")
         loops = [line for line in log.splitlines() if line.startswith("Loop time of")]
         seconds = float(loops[-1].split()[3])
+        breakdown = log[log.rfind("MPI task timing breakdown"):][:900]
+        print(breakdown, flush=True)
         return {"seconds": seconds, "steps": steps, "wall_s": wall, "grain_steps_per_s": len(x) * steps / seconds}
 
 

@@ -17,7 +17,8 @@ h = sqrt(delta R_eff)::
     if |F_t| > mu |F_n|: rescale s and F_t to the Coulomb cap (s only if |s| != 0, else F_t = 0)
     f_i += F_n + F_t ; tau_i -= R_i n x F_t
 
-The history s of pair (i, j) is stored by i, from i's side; j stores its own copy, which is bitwise -s since
+The history s of pair (i, j) is stored by i, from i's side, and flagged valid by the :data:`TOUCHING` bit of the
+list entry (per grain and flat wall, by a bit of ``plane_touch``); j stores its own copy, which is bitwise -s since
 every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are gathered per grain from its
 own neighbour list (each pair is evaluated by both partners), so there are no float atomics and a run is
 bitwise reproducible. A frozen partner (wall particle) has m_eff = m_grain (LAMMPS ``fix freeze``); a flat
@@ -32,7 +33,14 @@ import warp as wp
 
 from .model import Features, Model, State, Control
 
-__all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
+__all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces",
+           "TOUCHING", "PARTNER_MASK"]
+
+TOUCHING = wp.constant(1 << 30)
+"""Flag bit of a neighbour-list entry whose pair touched at the last force evaluation (its history is valid);
+a pair that is not flagged starts from zero history, so separation needs no write to the history."""
+PARTNER_MASK = wp.constant((1 << 30) - 1)
+"""The partner id bits of a neighbour-list entry."""
 
 
 @functools.lru_cache(maxsize=None)
@@ -156,6 +164,7 @@ def make_grain_force(features: Features):
         neighbor_index: wp.array(dtype=wp.int32),
         history: wp.array(dtype=vec2),
         plane_history: wp.array(dtype=vec2),
+        plane_touch: wp.array(dtype=wp.int32),
         t: wp.float64,
         dt: s_t,
         update: int,
@@ -180,25 +189,20 @@ def make_grain_force(features: Features):
             slot = k * n_grains + i
             if wp.static(not slot_major):
                 slot = i * capacity + k
-            j = neighbor_index[slot]
+            entry = neighbor_index[slot]
+            j = entry & PARTNER_MASK
+            was_touching = entry != j
+            # position and radius first: a third of the listed pairs do not touch and need nothing else
             xj = zero2
-            vj = zero2
             rj = s_t(0.0)
-            w_sum = wi
-            m_eff = mi
-            mat = 0
             if j < n_grains:
                 xj = x[j]
-                vj = v[j]
                 rj = grain_radius[j]
-                w_sum = wi + omega[j] * rj
-                mj = grain_mass[j]
-                m_eff = mi * mj / (mi + mj)
-                mat = mat_i + grain_material[j]
             else:
                 if wp.static(has_walls):
                     b = j - n_grains
                     xj = wall_position[b]
+                    rj = wall_radius[b]
                     if wp.static(moving):
                         if wall_moving[b] != 0:
                             if motion_known == 0:
@@ -210,41 +214,68 @@ def make_grain_force(features: Features):
                                 vy = s_t(amp * omega_v * wp.cos(phase))
                                 motion_known = 1
                             xj = vec2(xj[0], xj[1] + wy)
-                            vj = vec2(s_t(0.0), vy)
-                    rj = wall_radius[b]
-                    mat = mat_i + wall_material[b]
             d = xi - xj
             radsum = ri + rj
             if wp.dot(d, d) >= radsum * radsum:
                 if wp.static(friction):
-                    history[slot] = zero2
+                    if was_touching:
+                        neighbor_index[slot] = j  # separated: the history is void from now on
                 continue
+            vj = zero2
+            w_sum = wi
+            m_eff = mi
+            mat = 0
+            if j < n_grains:
+                vj = v[j]
+                w_sum = wi + omega[j] * rj
+                mj = grain_mass[j]
+                m_eff = mi * mj / (mi + mj)
+                mat = mat_i + grain_material[j]
+            else:
+                if wp.static(has_walls):
+                    b = j - n_grains
+                    mat = mat_i + wall_material[b]
+                    if wp.static(moving):
+                        if wall_moving[b] != 0:
+                            vj = vec2(s_t(0.0), vy)
             s = zero2
             if wp.static(friction):
-                s = history[slot]
+                if was_touching:
+                    s = history[slot]
+                else:
+                    neighbor_index[slot] = j | TOUCHING  # a new contact starts from zero history
             force, tor, s_new = law(d, vi - vj, w_sum, radsum, ri * rj / radsum, m_eff, pair_params[mat], s, dt, update)
             if wp.static(friction):
                 history[slot] = s_new
             f = f + force
             tau = tau - ri * tor
         if wp.static(has_planes):
+            touch_in = int(0)
+            if wp.static(friction):
+                touch_in = plane_touch[i]
+            touch = touch_in
             for p in range(plane_point.shape[0]):
                 nrm = plane_normal[p]
                 dist = wp.dot(xi - plane_point[p], nrm)
-                slot = p * n_grains + i
+                bit = 1 << p
                 if dist * dist > ri * ri or dist <= s_t(0.0):
-                    if wp.static(friction):
-                        plane_history[slot] = zero2
+                    touch = touch & ~bit
                     continue
+                slot = p * n_grains + i
                 s = zero2
                 if wp.static(friction):
-                    s = plane_history[slot]
+                    if (touch & bit) != 0:
+                        s = plane_history[slot]
+                    touch = touch | bit
                 force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi,
                                         pair_params[mat_i + plane_material[p]], s, dt, update)
                 if wp.static(friction):
                     plane_history[slot] = s_new
                 f = f + force
                 tau = tau - ri * tor
+            if wp.static(friction):
+                if touch != touch_in:
+                    plane_touch[i] = touch
         return f + gravity * mi, tau
 
     return grain_force
@@ -270,9 +301,10 @@ def make_contact_force_kernel(features: Features):
         grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
         vibration_frequency: wp.array(dtype=wp.float64), vibration_start: wp.array(dtype=wp.float64),
         x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-        neighbor_count: wp.array(dtype=wp.int32), neighbor_index: wp.array(dtype=wp.int32),
+        neighbor_count: wp.array(dtype=wp.int32),
         t: wp.float64, dt: s_t, update: int,
-        history: wp.array(dtype=vec2), plane_history: wp.array(dtype=vec2),
+        neighbor_index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
+        plane_history: wp.array(dtype=vec2), plane_touch: wp.array(dtype=wp.int32),
         f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
     ):
         i = wp.tid()
@@ -282,7 +314,7 @@ def make_contact_force_kernel(features: Features):
                              wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
                              material_count, gravity, grain_active, vibration_amplitude, vibration_frequency,
                              vibration_start, x_in, v_in, omega_in, neighbor_count, neighbor_index, history,
-                             plane_history, t, dt, update)
+                             plane_history, plane_touch, t, dt, update)
         f_out[i] = f
         torque_out[i] = tau
 
@@ -311,6 +343,7 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     kernel = make_contact_force_kernel(model.features)
     wp.launch(kernel, dim=model.grain_count, device=model.device,
               inputs=model_inputs(model, control) + [
-                  state.x, state.v, state.omega, neighbors.count, neighbors.index,
+                  state.x, state.v, state.omega, neighbors.count,
                   wp.float64(t), p.scalar(dt), 1 if update_history else 0],
-              outputs=[neighbors.history, neighbors.plane_history, state.f, state.torque])
+              outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch,
+                       state.f, state.torque])

@@ -54,10 +54,11 @@ def make_step_kernel(features: Features):
         grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
         vibration_frequency: wp.array(dtype=wp.float64), vibration_start: wp.array(dtype=wp.float64),
         x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-        neighbor_count: wp.array(dtype=wp.int32), neighbor_index: wp.array(dtype=wp.int32),
+        neighbor_count: wp.array(dtype=wp.int32),
         x_ref: wp.array(dtype=vec2), clock: wp.array(dtype=wp.int64), substep: int, dt64: wp.float64,
         dt: s_t, kicks: int, update: int, skin: s_t,
-        history: wp.array(dtype=vec2), plane_history: wp.array(dtype=vec2),
+        neighbor_index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
+        plane_history: wp.array(dtype=vec2), plane_touch: wp.array(dtype=wp.int32),
         x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
         f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
         world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
@@ -73,7 +74,7 @@ def make_step_kernel(features: Features):
                              wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
                              material_count, gravity, grain_active, vibration_amplitude, vibration_frequency,
                              vibration_start, x_in, v_in, omega_in, neighbor_count, neighbor_index, history,
-                             plane_history, t, dt, update)
+                             plane_history, plane_touch, t, dt, update)
         m = grain_mass[i]
         r = grain_radius[i]
         dtf = s_t(0.5) * dt
@@ -117,10 +118,10 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
     p = model.precision
     return wp.launch(make_step_kernel(model.features), dim=model.grain_count, device=model.device,
               inputs=model_inputs(model, control) + [
-                  state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.index, neighbors.x_ref,
+                  state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.x_ref,
                   clock, int(substep), wp.float64(dt), p.scalar(dt), 1 if setup else 2, 0 if setup else 1,
                   p.scalar(neighbors.skin)],
-              outputs=[neighbors.history, neighbors.plane_history, state_out.x, state_out.v, state_out.omega,
+              outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch, state_out.x, state_out.v, state_out.omega,
                        state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],
               record_cmd=record)
 

@@ -34,6 +34,7 @@ import numpy as np
 import warp as wp
 
 from .errors import CapacityError, ConfigError
+from .contact import PARTNER_MASK
 from .model import Control, Features, Model
 
 __all__ = ["NeighborList"]
@@ -146,8 +147,11 @@ def _kernels(features: Features):
                                 h = vec2(s_t(0.0), s_t(0.0))
                                 for k in range(n_old):
                                     old = slot_of(i, k, n, capacity)
-                                    if old_index[old] == p:
-                                        h = old_history[old]
+                                    entry = old_index[old]
+                                    if (entry & PARTNER_MASK) == p:
+                                        if entry != p:  # touching: carry the history and its flag
+                                            h = old_history[old]
+                                            new_index[slot] = entry
                                 new_history[slot] = h
                         found += 1
         if found > capacity:
@@ -234,6 +238,9 @@ class NeighborList:
         self.index = wp.zeros(k * n, dtype=wp.int32, device=dev)
         self.history = hist(k * n)
         self.plane_history = hist(model.plane_count * n) if model.plane_count else None
+        self.plane_touch = wp.zeros(n, dtype=wp.int32, device=dev) if (friction and model.plane_count) else None
+        if model.plane_count > 30:
+            raise ConfigError(f"plane count = {model.plane_count}: at most 30 flat walls (one flag bit each)")
         self._new_count = wp.zeros(n, dtype=wp.int32, device=dev)
         self._new_index = wp.zeros(k * n, dtype=wp.int32, device=dev)
         self._new_history = hist(k * n)
@@ -306,12 +313,29 @@ class NeighborList:
                 f"raise the capacity (or reduce the skin {self.skin}) and rerun")
 
     def slot_table(self, name: str = "index") -> np.ndarray:
-        """Host copy of a per-slot array (``index`` or ``history``) as (K, N) or (K, N, 2), whatever the layout."""
+        """Host copy of a per-slot array (``index`` or ``history``) as (K, N) or (K, N, 2), whatever the layout;
+        ``index`` holds partner ids (flag bits removed)."""
         n, k = self.model.grain_count, self.capacity
         a = getattr(self, name).numpy()
+        if name == "index":
+            a = a & int(PARTNER_MASK)
         if self.model.features.slot_major:
             return a.reshape(k, n, *a.shape[1:])
         return np.swapaxes(a.reshape(n, k, *a.shape[1:]), 0, 1)
+
+    def contact_histories(self) -> list[dict[int, np.ndarray]]:
+        """Per grain, the tangential history of every pair that touched at the last force evaluation,
+        keyed by partner (grain j, or N + b for wall particle b)."""
+        n, k = self.model.grain_count, self.capacity
+        raw = self.index.numpy()
+        raw = raw.reshape(k, n) if self.model.features.slot_major else raw.reshape(n, k).T
+        hist = self.slot_table("history")
+        count = self.count.numpy()
+        out = []
+        for i in range(n):
+            out.append({int(raw[s, i] & int(PARTNER_MASK)): hist[s, i] for s in range(count[i])
+                        if raw[s, i] & ~int(PARTNER_MASK)})
+        return out
 
     def pairs(self) -> list[set[int]]:
         """Host copy of every grain's listed partners (for tests and analysis)."""
