@@ -115,15 +115,22 @@ def time_run(sim, steps, repeats):
     return statistics.median(times), times
 
 
+CPU_REFERENCE = ROOT / "tools" / "data" / "cpu_check_2worlds_400steps.npz"
+
+
+def check_run(packing, device):
+    model = build(packing, 2, device, "float64")
+    sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32)
+    sim.run(400)
+    return sim.state.x.numpy()
+
+
 def check_against_cpu(packing, device, out):
-    """Same 2-world batch, 400 steps, float64, on the CPU and on ``device``: max position difference."""
-    res = {}
-    for dev in ("cpu", device):
-        model = build(packing, 2, dev, "float64")
-        sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32)
-        sim.run(400)
-        res[dev] = sim.state.x.numpy()
-    diff = float(np.abs(res["cpu"] - res[device]).max())
+    """Same 2-world batch, 400 steps, float64, on the CPU and on ``device``: max position difference. The CPU
+    result is stored in tools/data (the GPU machine has no CPU kernel compiler); --make-cpu-reference
+    regenerates it."""
+    ref = np.load(CPU_REFERENCE)["x"]
+    diff = float(np.abs(ref - check_run(packing, device)).max())
     print(f"check: max |x_cpu - x_{device}| after 400 float64 steps = {diff:.3e}", flush=True)
     out["cpu_check_max_dx"] = diff
     return diff
@@ -214,10 +221,15 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--lammps", action="store_true", help="also time LAMMPS on the single-world packing")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "engine.json"))
+    ap.add_argument("--make-cpu-reference", action="store_true", help="write the CPU check result and exit")
     args = ap.parse_args()
     wp.config.quiet = True
     wp.init()
     packing = np.load(PACKING)
+    if args.make_cpu_reference:
+        np.savez(CPU_REFERENCE, x=check_run(packing, "cpu"))
+        print("wrote", CPU_REFERENCE)
+        return
     n_grains = len(packing["radius"])
     dev = wp.get_device(args.device)
     name = dev.name if dev.is_cuda else f"CPU ({platform.processor() or platform.machine()}, 1 thread)"
