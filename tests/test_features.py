@@ -51,9 +51,12 @@ def test_static_walls_allocate_and_evaluate_no_motion():
     assert ctl.vibration_amplitude is None and ctl.vibration_frequency is None and ctl.vibration_start is None
     with pytest.raises(wg.ConfigError, match="no moving wall"):
         ctl.set_vibration(1e-3, 10.0)
-    assert "phase = omega_v" not in generated_source(make_step_kernel(static.features))
-    assert "phase = omega_v" in generated_source(make_step_kernel(moving.features))
+    assert "motion = wall_motion[" not in generated_source(make_step_kernel(static.features))
+    assert "motion = wall_motion[" in generated_source(make_step_kernel(moving.features))
     assert moving.control().vibration_amplitude is not None
+    # no motion table: a one-entry placeholder that no kernel reads, and no tabulation launch
+    assert wg.Simulator(static, dt=1e-4).wall_motion.table.shape == (1,)
+    assert wg.Simulator(moving, dt=1e-4, graph_steps=10).wall_motion.table.shape == (10,)
 
 
 def test_no_planes_compiles_no_plane_loop():

@@ -27,7 +27,6 @@ wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
 
 
 import functools
-import math
 
 import warp as wp
 
@@ -118,10 +117,10 @@ def make_contact_law(features: Features):
 def make_grain_force(features: Features):
     """The neighbour loop: the total force and torque on grain ``i`` and its updated histories.
 
-    ``grain_force(i, model arrays..., x, v, omega, active, motion..., neighbours..., t, dt, update)`` loops the
-    grain's neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g.
-    Wall particles are placed by their motion law at time ``t`` (float64, so the phase keeps its precision
-    over long runs): y = y0 + A sin(2 pi f (t - t0)), v_y = 2 pi f A cos(2 pi f (t - t0)).
+    ``grain_force(i, model arrays..., wall_motion, motion_offset, x, v, omega, neighbours..., dt, update)``
+    loops the grain's neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g.
+    A moving wall particle of world w sits at its rest position plus (0, wall_motion[motion_offset + w][0])
+    and moves with (0, wall_motion[motion_offset + w][1]) (:mod:`warpgran.walls` tabulates the motion law).
     Sums follow LAMMPS's order where it matters: contacts, then flat walls, then gravity. A grain whose
     centre is on or behind a flat wall gets no force from it (the builder refuses such a start).
     """
@@ -134,7 +133,6 @@ def make_grain_force(features: Features):
     has_walls = features.wall_particles
     has_planes = features.planes
     slot_major = features.slot_major
-    two_pi = 2.0 * math.pi  # a closure constant keeps float64; an inline 2.0 * math.pi would be float32
 
     @wp.func
     def grain_force(
@@ -153,10 +151,8 @@ def make_grain_force(features: Features):
         pair_params: wp.array(dtype=vec5),
         material_count: int,
         gravity: vec2,
-        grain_active: wp.array(dtype=wp.int32),
-        vibration_amplitude: wp.array(dtype=wp.float64),
-        vibration_frequency: wp.array(dtype=wp.float64),
-        vibration_start: wp.array(dtype=wp.float64),
+        wall_motion: wp.array(dtype=vec2),
+        motion_offset: int,
         x: wp.array(dtype=vec2),
         v: wp.array(dtype=vec2),
         omega: wp.array(dtype=s_t),
@@ -165,7 +161,6 @@ def make_grain_force(features: Features):
         history: wp.array(dtype=vec2),
         plane_history: wp.array(dtype=vec2),
         plane_touch: wp.array(dtype=wp.int32),
-        t: wp.float64,
         dt: s_t,
         update: int,
     ):
@@ -180,102 +175,123 @@ def make_grain_force(features: Features):
         f = vec2(s_t(0.0), s_t(0.0))
         tau = s_t(0.0)
         zero2 = vec2(s_t(0.0), s_t(0.0))
-        # the world's wall offset and velocity, evaluated at the first moving wall particle met (most grains
-        # touch none, and sin/cos in float64 would otherwise dominate the step on a CPU)
+        # the world's wall offset and velocity (tabulated per step by warpgran.walls), read at the first moving
+        # wall particle met: most grains touch none
         wy = s_t(0.0)
         vy = s_t(0.0)
         motion_known = int(0)
-        for k in range(neighbor_count[i]):
-            slot = k * n_grains + i
-            if wp.static(not slot_major):
-                slot = i * capacity + k
-            entry = neighbor_index[slot]
-            j = entry & PARTNER_MASK
-            was_touching = entry != j
-            # position and radius first: a third of the listed pairs do not touch and need nothing else
-            xj = zero2
-            rj = s_t(0.0)
-            if j < n_grains:
-                xj = x[j]
-                rj = grain_radius[j]
+        n_slots = neighbor_count[i]
+        n_planes = int(0)
+        touch_in = int(0)
+        if wp.static(has_planes):
+            n_planes = plane_point.shape[0]
+            if wp.static(friction):
+                touch_in = plane_touch[i]
+        touch = touch_in
+        # slots 0 .. n_slots-1 are listed partners, then one virtual slot per flat wall: one inlined law
+        for k in range(n_slots + n_planes):
+            slot = int(0)
+            entry = int(0)
+            j = int(0)
+            was_touching = bool(False)
+            d = zero2
+            radsum = ri
+            is_plane = k >= n_slots
+            if not is_plane:
+                slot = k * n_grains + i
+                if wp.static(not slot_major):
+                    slot = i * capacity + k
+                entry = neighbor_index[slot]
+                j = entry & PARTNER_MASK
+                was_touching = entry != j
+                # position and radius first: a third of the listed pairs do not touch and need nothing else
+                xj = zero2
+                rj = s_t(0.0)
+                if j < n_grains:
+                    xj = x[j]
+                    rj = grain_radius[j]
+                else:
+                    if wp.static(has_walls):
+                        b = j - n_grains
+                        xj = wall_position[b]
+                        rj = wall_radius[b]
+                        if wp.static(moving):
+                            if wall_moving[b] != 0:
+                                if motion_known == 0:
+                                    motion = wall_motion[motion_offset + grain_world[i]]
+                                    wy = motion[0]
+                                    vy = motion[1]
+                                    motion_known = 1
+                                xj = vec2(xj[0], xj[1] + wy)
+                d = xi - xj
+                radsum = ri + rj
+                if wp.dot(d, d) >= radsum * radsum:
+                    if wp.static(friction):
+                        if was_touching:
+                            neighbor_index[slot] = j  # separated: the history is void from now on
+                    continue
             else:
-                if wp.static(has_walls):
-                    b = j - n_grains
-                    xj = wall_position[b]
-                    rj = wall_radius[b]
-                    if wp.static(moving):
-                        if wall_moving[b] != 0:
-                            if motion_known == 0:
-                                w = grain_world[i]
-                                amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
-                                omega_v = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
-                                phase = omega_v * (t - vibration_start[w % vibration_start.shape[0]])
-                                wy = s_t(amp * wp.sin(phase))
-                                vy = s_t(amp * omega_v * wp.cos(phase))
-                                motion_known = 1
-                            xj = vec2(xj[0], xj[1] + wy)
-            d = xi - xj
-            radsum = ri + rj
-            if wp.dot(d, d) >= radsum * radsum:
-                if wp.static(friction):
-                    if was_touching:
-                        neighbor_index[slot] = j  # separated: the history is void from now on
-                continue
-            vj = zero2
+                if wp.static(has_planes):
+                    p = k - n_slots
+                    nrm = plane_normal[p]
+                    dist = wp.dot(xi - plane_point[p], nrm)
+                    bit = 1 << p
+                    was_touching = (touch & bit) != 0
+                    if dist * dist > ri * ri or dist <= s_t(0.0):
+                        touch = touch & ~bit
+                        continue
+                    touch = touch | bit
+                    d = nrm * dist
+                    slot = p * n_grains + i
+                    j = p
+            # the pair touches: gather what the law needs (LAMMPS: frozen partners and flat walls have
+            # m_eff = m_i; a flat wall has R_eff = R_i)
+            v_rel = vi
             w_sum = wi
             m_eff = mi
-            mat = 0
-            if j < n_grains:
-                vj = v[j]
-                w_sum = wi + omega[j] * rj
-                mj = grain_mass[j]
-                m_eff = mi * mj / (mi + mj)
-                mat = mat_i + grain_material[j]
+            r_eff = ri
+            mat = mat_i
+            if not is_plane:
+                if j < n_grains:
+                    rj = grain_radius[j]  # not radsum - ri: that rounds, and the pair must stay antisymmetric
+                    v_rel = vi - v[j]
+                    w_sum = wi + omega[j] * rj
+                    mj = grain_mass[j]
+                    m_eff = mi * mj / (mi + mj)
+                    mat = mat_i + grain_material[j]
+                    r_eff = ri * rj / radsum
+                else:
+                    if wp.static(has_walls):
+                        b = j - n_grains
+                        rj = wall_radius[b]
+                        mat = mat_i + wall_material[b]
+                        r_eff = ri * rj / radsum
+                        if wp.static(moving):
+                            if wall_moving[b] != 0:
+                                v_rel = vec2(vi[0], vi[1] - vy)
             else:
-                if wp.static(has_walls):
-                    b = j - n_grains
-                    mat = mat_i + wall_material[b]
-                    if wp.static(moving):
-                        if wall_moving[b] != 0:
-                            vj = vec2(s_t(0.0), vy)
+                if wp.static(has_planes):
+                    mat = mat_i + plane_material[j]
             s = zero2
             if wp.static(friction):
                 if was_touching:
-                    s = history[slot]
-                else:
+                    if is_plane:
+                        s = plane_history[slot]
+                    else:
+                        s = history[slot]
+                elif not is_plane:
                     neighbor_index[slot] = j | TOUCHING  # a new contact starts from zero history
-            force, tor, s_new = law(d, vi - vj, w_sum, radsum, ri * rj / radsum, m_eff, pair_params[mat], s, dt, update)
+            force, tor, s_new = law(d, v_rel, w_sum, radsum, r_eff, m_eff, pair_params[mat], s, dt, update)
             if wp.static(friction):
-                history[slot] = s_new
+                if is_plane:
+                    plane_history[slot] = s_new
+                else:
+                    history[slot] = s_new
             f = f + force
             tau = tau - ri * tor
-        if wp.static(has_planes):
-            touch_in = int(0)
-            if wp.static(friction):
-                touch_in = plane_touch[i]
-            touch = touch_in
-            for p in range(plane_point.shape[0]):
-                nrm = plane_normal[p]
-                dist = wp.dot(xi - plane_point[p], nrm)
-                bit = 1 << p
-                if dist * dist > ri * ri or dist <= s_t(0.0):
-                    touch = touch & ~bit
-                    continue
-                slot = p * n_grains + i
-                s = zero2
-                if wp.static(friction):
-                    if (touch & bit) != 0:
-                        s = plane_history[slot]
-                    touch = touch | bit
-                force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi,
-                                        pair_params[mat_i + plane_material[p]], s, dt, update)
-                if wp.static(friction):
-                    plane_history[slot] = s_new
-                f = f + force
-                tau = tau - ri * tor
-            if wp.static(friction):
-                if touch != touch_in:
-                    plane_touch[i] = touch
+        if wp.static(has_planes and friction):
+            if touch != touch_in:
+                plane_touch[i] = touch
         return f + gravity * mi, tau
 
     return grain_force
@@ -289,7 +305,7 @@ def make_contact_force_kernel(features: Features):
     vec5 = wp.types.vector(5, s_t)
     grain_force = make_grain_force(features)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def contact_force_kernel(
         grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
         grain_material: wp.array(dtype=wp.int32), grain_world: wp.array(dtype=wp.int32),
@@ -297,12 +313,11 @@ def make_contact_force_kernel(features: Features):
         wall_material: wp.array(dtype=wp.int32), wall_moving: wp.array(dtype=wp.int32),
         plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
         plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
-        gravity: vec2,
-        grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
-        vibration_frequency: wp.array(dtype=wp.float64), vibration_start: wp.array(dtype=wp.float64),
+        gravity: vec2, grain_active: wp.array(dtype=wp.int32),
+        wall_motion: wp.array(dtype=vec2), motion_offset: int,
         x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
         neighbor_count: wp.array(dtype=wp.int32),
-        t: wp.float64, dt: s_t, update: int,
+        dt: s_t, update: int,
         neighbor_index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
         plane_history: wp.array(dtype=vec2), plane_touch: wp.array(dtype=wp.int32),
         f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
@@ -312,9 +327,8 @@ def make_contact_force_kernel(features: Features):
             return
         f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
                              wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
-                             material_count, gravity, grain_active, vibration_amplitude, vibration_frequency,
-                             vibration_start, x_in, v_in, omega_in, neighbor_count, neighbor_index, history,
-                             plane_history, plane_touch, t, dt, update)
+                             material_count, gravity, wall_motion, motion_offset, x_in, v_in, omega_in,
+                             neighbor_count, neighbor_index, history, plane_history, plane_touch, dt, update)
         f_out[i] = f
         torque_out[i] = tau
 
@@ -329,7 +343,7 @@ def model_inputs(model: Model, control: Control) -> list:
         model.wall_position, model.wall_radius, model.wall_material, model.wall_moving,
         model.plane_point, model.plane_normal, model.plane_material, model.pair_params, model.material_count,
         p.vec2(*model.gravity),
-        control.grain_active, control.vibration_amplitude, control.vibration_frequency, control.vibration_start,
+        control.grain_active,
     ]
 
 
@@ -339,11 +353,15 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     positions ``state.x`` and velocities ``state.v``, ``state.omega``, with wall particles at time ``t``.
     ``neighbors`` (:class:`warpgran.neighbors.NeighborList`) must be valid for ``state.x``; its histories
     are integrated over ``dt`` when ``update_history`` is true."""
+    from .walls import WallMotion
+
     p = model.precision
+    motion = WallMotion(model, steps=1)
+    motion.tabulate(control, t0=t, dt=dt)
     kernel = make_contact_force_kernel(model.features)
     wp.launch(kernel, dim=model.grain_count, device=model.device,
               inputs=model_inputs(model, control) + [
-                  state.x, state.v, state.omega, neighbors.count,
-                  wp.float64(t), p.scalar(dt), 1 if update_history else 0],
+                  motion.table, 0, state.x, state.v, state.omega, neighbors.count,
+                  p.scalar(dt), 1 if update_history else 0],
               outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch,
                        state.f, state.torque])

@@ -42,7 +42,7 @@ def make_step_kernel(features: Features):
     moving = features.moving_walls
     inertia = SOLID_SPHERE_INERTIA
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def step_kernel(
         grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
         grain_material: wp.array(dtype=wp.int32), grain_world: wp.array(dtype=wp.int32),
@@ -50,12 +50,10 @@ def make_step_kernel(features: Features):
         wall_material: wp.array(dtype=wp.int32), wall_moving: wp.array(dtype=wp.int32),
         plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
         plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
-        gravity: vec2,
-        grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
-        vibration_frequency: wp.array(dtype=wp.float64), vibration_start: wp.array(dtype=wp.float64),
+        gravity: vec2, grain_active: wp.array(dtype=wp.int32),
+        vibration_amplitude: wp.array(dtype=wp.float64), wall_motion: wp.array(dtype=vec2), substep: int,
         x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-        neighbor_count: wp.array(dtype=wp.int32),
-        x_ref: wp.array(dtype=vec2), clock: wp.array(dtype=wp.int64), substep: int, dt64: wp.float64,
+        neighbor_count: wp.array(dtype=wp.int32), x_ref: wp.array(dtype=vec2),
         dt: s_t, kicks: int, update: int, skin: s_t,
         neighbor_index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
         plane_history: wp.array(dtype=vec2), plane_touch: wp.array(dtype=wp.int32),
@@ -69,12 +67,13 @@ def make_step_kernel(features: Features):
             v_out[i] = v_in[i]
             omega_out[i] = omega_in[i]
             return
-        t = wp.float64(clock[0] + wp.int64(substep)) * dt64
+        motion_offset = int(0)
+        if wp.static(moving):
+            motion_offset = substep * vibration_amplitude.shape[0]
         f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
                              wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
-                             material_count, gravity, grain_active, vibration_amplitude, vibration_frequency,
-                             vibration_start, x_in, v_in, omega_in, neighbor_count, neighbor_index, history,
-                             plane_history, plane_touch, t, dt, update)
+                             material_count, gravity, wall_motion, motion_offset, x_in, v_in, omega_in,
+                             neighbor_count, neighbor_index, history, plane_history, plane_touch, dt, update)
         m = grain_mass[i]
         r = grain_radius[i]
         dtf = s_t(0.5) * dt
@@ -105,12 +104,12 @@ def make_step_kernel(features: Features):
     return step_kernel
 
 
-def step(model: Model, state_in: State, state_out: State, control: Control, neighbors, *, clock: wp.array,
+def step(model: Model, state_in: State, state_out: State, control: Control, neighbors, *, wall_motion,
          substep: int, dt: float, setup: bool = False, record: bool = False):
     """Launch one fused step from ``state_in`` to ``state_out`` (see module docstring).
 
-    ``clock`` (1,) int64 holds the step index n of ``state_in.x`` at the start of the current chunk and
-    ``substep`` the offset into it, so wall particles sit at t = (clock + substep) dt. ``setup`` makes this
+    ``wall_motion`` (:class:`warpgran.walls.WallMotion`) tabulates the moving walls for the current chunk of
+    steps and ``substep`` is this step's row in it (the time of ``state_in.x``). ``setup`` makes this
     LAMMPS's setup force evaluation (no history update) followed by a single half-kick and the drift.
     The caller must rebuild ``neighbors`` when the kernel raises ``neighbors.rebuild_any``. With ``record``
     the launch is not run but returned as a ``wp.Launch`` to replay (``substep`` settable by name).
@@ -118,9 +117,9 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
     p = model.precision
     return wp.launch(make_step_kernel(model.features), dim=model.grain_count, device=model.device,
               inputs=model_inputs(model, control) + [
+                  control.vibration_amplitude, wall_motion.table, int(substep),
                   state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.x_ref,
-                  clock, int(substep), wp.float64(dt), p.scalar(dt), 1 if setup else 2, 0 if setup else 1,
-                  p.scalar(neighbors.skin)],
+                  p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
               outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch, state_out.x, state_out.v, state_out.omega,
                        state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],
               record_cmd=record)

@@ -53,7 +53,7 @@ def _kernels(features: Features):
             return k * n + i
         return i * capacity + k
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def cell_keys(
         x: wp.array(dtype=vec2), grain_world: wp.array(dtype=wp.int32), grain_active: wp.array(dtype=wp.int32),
         wall_position: wp.array(dtype=vec2), wall_world: wp.array(dtype=wp.int32),
@@ -79,7 +79,7 @@ def _kernels(features: Features):
         keys[p] = (w * ny + int(fy)) * nx + int(fx)
         values[p] = p
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def cell_ranges(keys: wp.array(dtype=wp.int32), count: int, sentinel: int,
                     cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32)):
         t = wp.tid()
@@ -95,7 +95,7 @@ def _kernels(features: Features):
         elif keys[t + 1] != k:
             cell_end[k] = t + 1
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def build_lists(
         grain_radius: wp.array(dtype=s_t), grain_world: wp.array(dtype=wp.int32),
         wall_position: wp.array(dtype=vec2), wall_radius: wp.array(dtype=s_t),
@@ -159,7 +159,7 @@ def _kernels(features: Features):
             found = capacity
         new_count[i] = found
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def commit_lists(
         grain_world: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2),
         new_count: wp.array(dtype=wp.int32), new_index: wp.array(dtype=wp.int32), new_history: wp.array(dtype=vec2),
@@ -180,7 +180,7 @@ def _kernels(features: Features):
                 history[slot] = new_history[slot]
         x_ref[i] = x[i]
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def clear_flags(world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
         w = wp.tid()
         world_rebuild[w] = 0

@@ -1,7 +1,7 @@
 """The run loop: one step is
 
     1. half-kick, drift              (fused with 3 and 4 in :func:`warpgran.integrate.step`, LAMMPS order)
-    2. move walls                    (wall particles are placed by their motion law at the step's time)
+    2. move walls                    (wall particles are placed by their motion law, tabulated per chunk)
     3. forces                        (pairs with tangential history, flat walls, gravity; quasi-2D)
     4. half-kick
     5. rebuild neighbours where the skin is used up (per world; :mod:`warpgran.neighbors`)
@@ -22,11 +22,12 @@ from .errors import ConfigError
 from .integrate import step
 from .model import Control, Model, State
 from .neighbors import NeighborList
+from .walls import WallMotion
 
 __all__ = ["Simulator"]
 
 
-@wp.kernel
+@wp.kernel(enable_backward=False)
 def _advance_clock(steps: int, clock: wp.array(dtype=wp.int64)):
     clock[0] = clock[0] + wp.int64(steps)
 
@@ -53,6 +54,7 @@ class Simulator:
         self.state = state if state is not None else model.state()
         self._spare = model.state()
         self.clock = wp.zeros(1, dtype=wp.int64, device=model.device)
+        self.wall_motion = WallMotion(model, steps=graph_steps)
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
         self._graph = None
@@ -70,7 +72,7 @@ class Simulator:
 
     def _step(self, substep: int, setup: bool = False):
         if setup or self._use_graph:
-            step(self.model, self.state, self._spare, self.control, self.neighbors, clock=self.clock,
+            step(self.model, self.state, self._spare, self.control, self.neighbors, wall_motion=self.wall_motion,
                  substep=substep, dt=self.dt, setup=setup)
         else:
             # eager path: replay a recorded launch (packing 40 kernel arguments per step would cost as much as
@@ -78,7 +80,7 @@ class Simulator:
             key = id(self.state)
             if key not in self._recorded:
                 self._recorded[key] = step(self.model, self.state, self._spare, self.control, self.neighbors,
-                                           clock=self.clock, substep=substep, dt=self.dt, record=True)
+                                           wall_motion=self.wall_motion, substep=substep, dt=self.dt, record=True)
             cmd = self._recorded[key]
             cmd.set_param_by_name("substep", substep)
             cmd.launch()
@@ -88,6 +90,7 @@ class Simulator:
     def _setup(self):
         self.neighbors.request_rebuild()
         self._rebuild()
+        self.wall_motion.tabulate(self.control, dt=self.dt, steps=1, clock=self.clock)
         self._step(0, setup=True)
         wp.launch(_advance_clock, dim=1, inputs=[1], outputs=[self.clock], device=self.model.device)
         self.steps = 1
@@ -117,6 +120,7 @@ class Simulator:
                     self._capture()
                 wp.capture_launch(self._graph)
             else:
+                self.wall_motion.tabulate(self.control, dt=self.dt, steps=chunk, clock=self.clock)
                 for k in range(chunk):
                     self._step(k)
                 wp.launch(_advance_clock, dim=1, inputs=[chunk], outputs=[self.clock], device=dev)
@@ -139,6 +143,7 @@ class Simulator:
         # buffers alternate within the graph; an even chunk leaves self.state where it started
         first = self.state
         with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
+            self.wall_motion.tabulate(self.control, dt=self.dt, clock=self.clock)
             for k in range(self.graph_steps):
                 self._step(k)
             wp.launch(_advance_clock, dim=1, inputs=[self.graph_steps], outputs=[self.clock], device=self.model.device)

@@ -1,0 +1,72 @@
+"""Prescribed motion of the wall particles (LAMMPS ``fix move wiggle``), tabulated per world and step.
+
+Moving wall particles of world w follow its vibration (:class:`~warpgran.model.Control`)::
+
+    y(t) = y0 + A_w sin(2 pi f_w (t - t0_w)),   v_y(t) = 2 pi f_w A_w cos(2 pi f_w (t - t0_w))
+
+A motion law depends on the world and the time only, so it is evaluated once per world and step -- in float64,
+so that the phase keeps its precision over 2e6 vibration periods -- into a table of ``steps x R`` entries
+(offset, velocity), for a whole chunk of steps in one launch before the chunk. The force kernel reads its row:
+no transcendental functions (and none of their registers) in the hot loop. Wall particles are never
+integrated: their positions and velocities come from the table at the time of each force evaluation.
+"""
+
+import functools
+import math
+
+import warp as wp
+
+from .model import Control, Features, Model
+
+__all__ = ["WallMotion"]
+
+
+@functools.lru_cache(maxsize=None)
+def _tabulate_kernel(features: Features):
+    vec2 = features.precision.vec2
+    s_t = features.precision.scalar
+    two_pi = 2.0 * math.pi  # a closure constant keeps float64; an inline 2.0 * math.pi would be float32
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def tabulate_wall_motion(
+        vibration_amplitude: wp.array(dtype=wp.float64), vibration_frequency: wp.array(dtype=wp.float64),
+        vibration_start: wp.array(dtype=wp.float64), clock: wp.array(dtype=wp.int64), step0: wp.float64,
+        dt: wp.float64, table: wp.array(dtype=vec2),
+    ):
+        k, w = wp.tid()
+        amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
+        omega = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
+        t = (wp.float64(clock[0]) + step0 + wp.float64(k)) * dt
+        phase = omega * (t - vibration_start[w % vibration_start.shape[0]])
+        table[k * vibration_amplitude.shape[0] + w] = vec2(s_t(amp * wp.sin(phase)), s_t(amp * omega * wp.cos(phase)))
+
+    return tabulate_wall_motion
+
+
+class WallMotion:
+    """``table`` ((steps * R,) vec2): (y offset, v_y) of world w's moving wall particles at row k. None-free:
+    a model without moving walls gets a one-entry dummy table that no kernel reads."""
+
+    def __init__(self, model: Model, *, steps: int):
+        self.model = model
+        self.steps = int(steps)
+        moving = model.features.moving_walls
+        size = self.steps * model.world_count if moving else 1
+        self.table = wp.zeros(size, dtype=model.precision.vec2, device=model.device)
+
+    def tabulate(self, control: Control, *, dt: float, steps: int | None = None, clock=None, t0: float = 0.0):
+        """Fill rows 0 .. steps-1 for times t = (clock + k) dt (``clock`` a (1,) int64 device array, read on the
+        device so that this can sit in a CUDA graph) or t = t0 + k dt without a clock."""
+        if not self.model.features.moving_walls:
+            return
+        steps = self.steps if steps is None else int(steps)
+        if clock is None:
+            clock = wp.zeros(1, dtype=wp.int64, device=self.model.device)
+            step0 = t0 / dt
+        else:
+            step0 = 0.0
+        wp.launch(_tabulate_kernel(self.model.features), dim=(steps, self.model.world_count),
+                  device=self.model.device,
+                  inputs=[control.vibration_amplitude, control.vibration_frequency, control.vibration_start, clock,
+                          wp.float64(step0), wp.float64(dt)],
+                  outputs=[self.table])
