@@ -175,11 +175,13 @@ def make_grain_force(features: Features):
         f = vec2(s_t(0.0), s_t(0.0))
         tau = s_t(0.0)
         zero2 = vec2(s_t(0.0), s_t(0.0))
-        # the world's wall offset and velocity (tabulated per step by warpgran.walls), read at the first moving
-        # wall particle met: most grains touch none
+        # the world's wall offset and velocity at this step (tabulated by warpgran.walls)
         wy = s_t(0.0)
         vy = s_t(0.0)
-        motion_known = int(0)
+        if wp.static(moving):
+            motion = wall_motion[motion_offset + grain_world[i]]
+            wy = motion[0]
+            vy = motion[1]
         n_slots = neighbor_count[i]
         n_planes = int(0)
         touch_in = int(0)
@@ -217,11 +219,6 @@ def make_grain_force(features: Features):
                         rj = wall_radius[b]
                         if wp.static(moving):
                             if wall_moving[b] != 0:
-                                if motion_known == 0:
-                                    motion = wall_motion[motion_offset + grain_world[i]]
-                                    wy = motion[0]
-                                    vy = motion[1]
-                                    motion_known = 1
                                 xj = vec2(xj[0], xj[1] + wy)
                 d = xi - xj
                 radsum = ri + rj
