@@ -69,23 +69,25 @@ def copy_bandwidth(device, nbytes=1 << 30, repeats=10):
     return 2 * n * 4 / statistics.median(times) / 1e9
 
 
-def traffic_model(sim):
+def traffic_model(sim, contacts):
     """Bytes one step moves per grain between DRAM and the chip, if every neighbour read hits the cache.
 
-    Per grain: read x, v, omega, x_ref and the per-grain constants (radius, mass, material, world, active);
-    write x, v, omega, f, torque; read the slot count and each listed partner id; read and write the
-    history of every listed slot and of every plane (the kernel touches them all).
+    Per grain: read x, v, omega (5 reals), x_ref (2), radius and mass (2), and the material, world, active
+    flag and slot count (4 int32); write x, v, omega, f, torque (8 reals); read each listed partner id (int32);
+    read and write the 2-real tangential history of every touching pair and flat wall; read the plane-contact
+    bits (int32). Neighbours' x, v, omega are assumed cached (they are the same grains' own data).
     """
     m, nl = sim.model, sim.neighbors
     s = 4 if m.precision is wg.Precision.FLOAT32 else 8
     slots = float(nl.count.numpy().mean())
-    per = (2 * s + 2 * s + s + 2 * s + 2 * s + 3 * 4) + (2 * s + 2 * s + s + 2 * s + s) + 4 + 4 * slots
+    per = (5 + 2 + 2) * s + 4 * 4 + 8 * s + 4 * slots
     if m.features.friction:
-        per += 2 * 2 * s * slots + 2 * 2 * s * m.plane_count
+        per += 2 * 2 * s * contacts + 4
     return per, slots
 
 
 def contacts_per_grain(sim):
+    """Mean number of touching partners (grains, wall particles and flat walls) per grain."""
     x = sim.state.x.numpy().astype(np.float64)
     m = sim.model
     n = m.grain_count
@@ -101,7 +103,18 @@ def contacts_per_grain(sim):
         xj = np.where((j < n)[:, None], x[jg], m.wall_position_np[jw] if m.wall_particle_count else 0)
         rj = np.where(j < n, r[jg], m.wall_radius_np[jw] if m.wall_particle_count else 0)
         touching += int((valid & (np.linalg.norm(x - xj, axis=1) < r + rj)).sum())
+    for p, nrm in zip(m.plane_point_np, m.plane_normal_np):
+        touching += int(((x - p) @ nrm < r).sum())
     return touching / n
+
+
+def contacts_per_grain_of(packing):
+    """Touching partners per grain of the benchmark packing (one world, float64, after 200 steps on the CPU;
+    stored with the CPU check reference since the GPU machine compiles no CPU kernels)."""
+    model = build(packing, 1, "cpu", "float64")
+    sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32)
+    sim.run(200)
+    return contacts_per_grain(sim)
 
 
 def time_run(sim, steps, repeats):
@@ -222,12 +235,18 @@ def main():
     ap.add_argument("--lammps", action="store_true", help="also time LAMMPS on the single-world packing")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "engine.json"))
     ap.add_argument("--make-cpu-reference", action="store_true", help="write the CPU check result and exit")
+    ap.add_argument("--tune", action="store_true",
+                    help="first time the launch variants (block size, register cap) at --tune-worlds and keep the "
+                         "fastest for the sweep")
+    ap.add_argument("--tune-worlds", type=int, default=1000)
+    ap.add_argument("--block-dim", type=int, default=256)
+    ap.add_argument("--max-registers", type=int, default=0, help="0: no cap")
     args = ap.parse_args()
     wp.config.quiet = True
     wp.init()
     packing = np.load(PACKING)
     if args.make_cpu_reference:
-        np.savez(CPU_REFERENCE, x=check_run(packing, "cpu"))
+        np.savez(CPU_REFERENCE, x=check_run(packing, "cpu"), contacts_per_grain=contacts_per_grain_of(packing))
         print("wrote", CPU_REFERENCE)
         return
     n_grains = len(packing["radius"])
@@ -244,33 +263,47 @@ def main():
         bw = copy_bandwidth(args.device, nbytes=1 << 28, repeats=3)
     print(f"copy bandwidth {bw:.0f} GB/s on {name}", flush=True)
     rows = []
-    for prec in args.precision:
-        for worlds in args.worlds:
-            model = build(packing, worlds, args.device, prec)
-            sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100)
-            steps = min(args.max_steps, max(200, int(round(args.grain_steps / (worlds * n_grains) / 100.0)) * 100))
-            sim.run(200)  # compile, capture, first rebuild
-            median, times = time_run(sim, steps, args.repeats)
-            per, slots = traffic_model(sim)
-            rate = worlds * n_grains * steps / median
-            rec = {
-                "device": name, "precision": prec, "worlds": worlds, "grains_per_world": n_grains, "steps": steps,
-                "grain_steps_per_s": rate, "seconds_median": median, "seconds_all": times,
-                "bytes_per_grain_step": per, "copy_bandwidth_GBps": bw,
-                "floor_grain_steps_per_s": bw * 1e9 / per, "fraction_of_floor": rate / (bw * 1e9 / per),
-                "mean_neighbor_slots": slots, "mean_contacts": contacts_per_grain(sim) if worlds <= 10 else None,
-                "dt": 1e-4, "skin": 0.2, "neighbor_capacity": 32, "graph_steps": 100,
-                "scene": "settled paper hopper, W=20, L=4.2 lid closed, Gamma=14 vibrating walls, side planes",
-                "date": date, **meta,
-            }
+    contacts = float(np.load(CPU_REFERENCE)["contacts_per_grain"])
+
+    def measure(prec, worlds, block_dim, max_registers, record=True):
+        model = build(packing, worlds, args.device, prec)
+        sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100,
+                           block_dim=block_dim, max_registers=max_registers or None)
+        steps = min(args.max_steps, max(200, int(round(args.grain_steps / (worlds * n_grains) / 100.0)) * 100))
+        sim.run(200)  # compile, capture, first rebuild
+        median, times = time_run(sim, steps, args.repeats)
+        per, slots = traffic_model(sim, contacts)
+        rate = worlds * n_grains * steps / median
+        rec = {
+            "device": name, "precision": prec, "worlds": worlds, "grains_per_world": n_grains, "steps": steps,
+            "grain_steps_per_s": rate, "seconds_median": median, "seconds_all": times,
+            "bytes_per_grain_step": per, "copy_bandwidth_GBps": bw,
+            "floor_grain_steps_per_s": bw * 1e9 / per, "fraction_of_floor": rate / (bw * 1e9 / per),
+            "mean_neighbor_slots": slots, "mean_contacts": contacts,
+            "dt": 1e-4, "skin": 0.2, "neighbor_capacity": 32, "graph_steps": 100,
+            "block_dim": block_dim, "max_registers": max_registers or None,
+            "scene": "settled paper hopper, W=20, L=4.2 lid closed, Gamma=14 vibrating walls, side planes",
+            "date": date, **meta,
+        }
+        print(f"{prec:8s} R={worlds:5d} block={block_dim:4d} maxreg={max_registers or '-':>4} steps={steps:6d} "
+              f"{rate:.3e} grain-steps/s ({rec['fraction_of_floor']:.2f} of floor "
+              f"{rec['floor_grain_steps_per_s']:.2e}, {per:.0f} B/grain-step)", flush=True)
+        if record:
             records.append(rec)
-            rows.append(rec)
-            print(f"{prec:8s} R={worlds:5d} steps={steps:6d} {rate:.3e} grain-steps/s "
-                  f"({rec['fraction_of_floor']:.2f} of floor {rec['floor_grain_steps_per_s']:.2e}, "
-                  f"{per:.0f} B/grain-step)", flush=True)
             out_path.parent.mkdir(parents=True, exist_ok=True)
             out_path.write_text(json.dumps(records, indent=1))
-            del sim, model
+        return rec
+
+    for prec in args.precision:
+        launch = (args.block_dim, args.max_registers)
+        if args.tune and dev.is_cuda:
+            caps = [0, 80, 64] if prec == "float32" else [0, 128, 96]
+            variants = [(bd, cap) for bd in (256, 128) for cap in caps]
+            tuned = [(measure(prec, args.tune_worlds, bd, cap)["grain_steps_per_s"], bd, cap) for bd, cap in variants]
+            launch = max(tuned)[1:]
+            print(f"{prec}: fastest launch block_dim={launch[0]} max_registers={launch[1] or None}", flush=True)
+        for worlds in args.worlds:
+            rows.append(measure(prec, worlds, *launch))
     if args.lammps:
         res = lammps_run(packing, 2000)
         if res is not None:

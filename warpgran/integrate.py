@@ -33,8 +33,10 @@ __all__ = ["make_step_kernel", "step", "full_step"]
 
 
 @functools.lru_cache(maxsize=None)
-def make_step_kernel(features: Features):
-    """The fused force + leapfrog kernel for a model's features (see module docstring)."""
+def make_step_kernel(features: Features, max_registers: int | None = None):
+    """The fused force + leapfrog kernel for a model's features (see module docstring); ``max_registers``
+    caps the registers per thread on CUDA (more resident threads to hide memory latency, at the price of
+    spills; docs/performance.md has the measurements)."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     vec5 = wp.types.vector(5, s_t)
@@ -42,7 +44,7 @@ def make_step_kernel(features: Features):
     moving = features.moving_walls
     inertia = SOLID_SPHERE_INERTIA
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
     def step_kernel(
         grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
         grain_material: wp.array(dtype=wp.int32), grain_world: wp.array(dtype=wp.int32),
@@ -105,7 +107,8 @@ def make_step_kernel(features: Features):
 
 
 def step(model: Model, state_in: State, state_out: State, control: Control, neighbors, *, wall_motion,
-         substep: int, dt: float, setup: bool = False, record: bool = False):
+         substep: int, dt: float, setup: bool = False, record: bool = False, block_dim: int = 256,
+         max_registers: int | None = None):
     """Launch one fused step from ``state_in`` to ``state_out`` (see module docstring).
 
     ``wall_motion`` (:class:`warpgran.walls.WallMotion`) tabulates the moving walls for the current chunk of
@@ -115,7 +118,8 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
     the launch is not run but returned as a ``wp.Launch`` to replay (``substep`` settable by name).
     """
     p = model.precision
-    return wp.launch(make_step_kernel(model.features), dim=model.grain_count, device=model.device,
+    return wp.launch(make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
+              block_dim=block_dim,
               inputs=model_inputs(model, control) + [
                   control.vibration_amplitude, wall_motion.table, int(substep),
                   state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.x_ref,

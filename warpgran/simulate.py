@@ -37,12 +37,14 @@ class Simulator:
 
     ``dt`` time step (time units sqrt(d1/g)); ``neighbor_capacity`` neighbour slots per grain; ``skin`` extra
     search distance (length); ``graph_steps`` steps per captured CUDA graph (even; ignored on the CPU).
+    ``block_dim`` and ``max_registers`` tune the step kernel's launch on CUDA (docs/performance.md).
     ``state`` and ``control`` default to the builder's initial ones. ``self.state`` is the current state
     (positions at ``self.time``).
     """
 
     def __init__(self, model: Model, *, dt: float, neighbor_capacity: int = 32, skin: float = 0.1,
-                 state: State | None = None, control: Control | None = None, graph_steps: int = 50):
+                 state: State | None = None, control: Control | None = None, graph_steps: int = 50,
+                 block_dim: int = 256, max_registers: int | None = None):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
             raise ConfigError(f"dt = {dt!r}: must be finite and > 0 (time step in sqrt(d1/g))")
         if not (isinstance(graph_steps, int) and graph_steps >= 2 and graph_steps % 2 == 0):
@@ -57,6 +59,7 @@ class Simulator:
         self.wall_motion = WallMotion(model, steps=graph_steps)
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
+        self._launch = {"block_dim": int(block_dim), "max_registers": max_registers}
         self._graph = None
         self._recorded = {}
         self._use_graph = model.device.is_cuda and wp.is_conditional_graph_supported()
@@ -73,14 +76,15 @@ class Simulator:
     def _step(self, substep: int, setup: bool = False):
         if setup or self._use_graph:
             step(self.model, self.state, self._spare, self.control, self.neighbors, wall_motion=self.wall_motion,
-                 substep=substep, dt=self.dt, setup=setup)
+                 substep=substep, dt=self.dt, setup=setup, **self._launch)
         else:
             # eager path: replay a recorded launch (packing 40 kernel arguments per step would cost as much as
             # the step itself for a small world on the CPU)
             key = id(self.state)
             if key not in self._recorded:
                 self._recorded[key] = step(self.model, self.state, self._spare, self.control, self.neighbors,
-                                           wall_motion=self.wall_motion, substep=substep, dt=self.dt, record=True)
+                                           wall_motion=self.wall_motion, substep=substep, dt=self.dt, record=True,
+                                           **self._launch)
             cmd = self._recorded[key]
             cmd.set_param_by_name("substep", substep)
             cmd.launch()
