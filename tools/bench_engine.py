@@ -219,8 +219,6 @@ run {steps}
             raise RuntimeError("LAMMPS failed")
         loops = [line for line in log.splitlines() if line.startswith("Loop time of")]
         seconds = float(loops[-1].split()[3])
-        breakdown = log[log.rfind("MPI task timing breakdown"):][:900]
-        print(breakdown, flush=True)
         return {"seconds": seconds, "steps": steps, "wall_s": wall, "grain_steps_per_s": len(x) * steps / seconds}
 
 
@@ -297,7 +295,7 @@ def main():
     for prec in args.precision:
         launch = (args.block_dim, args.max_registers)
         if args.tune and dev.is_cuda:
-            caps = [0, 80, 64] if prec == "float32" else [0, 128, 96]
+            caps = [0, 72, 64] if prec == "float32" else [0, 96, 80]
             variants = [(bd, cap) for bd in (256, 128) for cap in caps]
             tuned = [(measure(prec, args.tune_worlds, bd, cap)["grain_steps_per_s"], bd, cap) for bd, cap in variants]
             launch = max(tuned)[1:]
@@ -305,11 +303,14 @@ def main():
         for worlds in args.worlds:
             rows.append(measure(prec, worlds, *launch))
     if args.lammps:
-        res = lammps_run(packing, 2000)
+        runs = [lammps_run(packing, 2000) for _ in range(args.repeats)]
+        res = None if runs[0] is None else dict(runs[0], seconds=statistics.median(r["seconds"] for r in runs))
         if res is not None:
+            res["grain_steps_per_s"] = n_grains * res["steps"] / res["seconds"]
             rec = {"device": name, "engine": "LAMMPS 29 Sep 2021 (1 MPI rank)", "precision": "float64",
                    "worlds": 1, "grains_per_world": n_grains, "steps": res["steps"],
                    "grain_steps_per_s": res["grain_steps_per_s"], "seconds_median": res["seconds"],
+                   "seconds_all": [r["seconds"] for r in runs],
                    "bytes_per_grain_step": None, "copy_bandwidth_GBps": bw, "date": date}
             records.append(rec)
             out_path.write_text(json.dumps(records, indent=1))

@@ -182,113 +182,89 @@ def make_grain_force(features: Features):
             motion = wall_motion[motion_offset + grain_world[i]]
             wy = motion[0]
             vy = motion[1]
-        n_slots = neighbor_count[i]
-        n_planes = int(0)
-        touch_in = int(0)
-        if wp.static(has_planes):
-            n_planes = plane_point.shape[0]
-            if wp.static(friction):
-                touch_in = plane_touch[i]
-        touch = touch_in
-        # slots 0 .. n_slots-1 are listed partners, then one virtual slot per flat wall: one inlined law
-        for k in range(n_slots + n_planes):
-            slot = int(0)
-            entry = int(0)
-            j = int(0)
-            was_touching = bool(False)
-            d = zero2
-            radsum = ri
-            is_plane = k >= n_slots
-            if not is_plane:
-                slot = k * n_grains + i
-                if wp.static(not slot_major):
-                    slot = i * capacity + k
-                entry = neighbor_index[slot]
-                j = entry & PARTNER_MASK
-                was_touching = entry != j
-                # position and radius first: a third of the listed pairs do not touch and need nothing else
-                xj = zero2
-                rj = s_t(0.0)
-                if j < n_grains:
-                    xj = x[j]
-                    rj = grain_radius[j]
-                else:
-                    if wp.static(has_walls):
-                        b = j - n_grains
-                        xj = wall_position[b]
-                        rj = wall_radius[b]
-                        if wp.static(moving):
-                            if wall_moving[b] != 0:
-                                xj = vec2(xj[0], xj[1] + wy)
-                d = xi - xj
-                radsum = ri + rj
-                if wp.dot(d, d) >= radsum * radsum:
-                    if wp.static(friction):
-                        if was_touching:
-                            neighbor_index[slot] = j  # separated: the history is void from now on
-                    continue
+        for k in range(neighbor_count[i]):
+            slot = k * n_grains + i
+            if wp.static(not slot_major):
+                slot = i * capacity + k
+            entry = neighbor_index[slot]
+            j = entry & PARTNER_MASK
+            was_touching = entry != j
+            # position and radius first: a third of the listed pairs do not touch and need nothing else
+            xj = zero2
+            rj = s_t(0.0)
+            if j < n_grains:
+                xj = x[j]
+                rj = grain_radius[j]
             else:
-                if wp.static(has_planes):
-                    p = k - n_slots
-                    nrm = plane_normal[p]
-                    dist = wp.dot(xi - plane_point[p], nrm)
-                    bit = 1 << p
-                    was_touching = (touch & bit) != 0
-                    if dist * dist > ri * ri or dist <= s_t(0.0):
-                        touch = touch & ~bit
-                        continue
-                    touch = touch | bit
-                    d = nrm * dist
-                    slot = p * n_grains + i
-                    j = p
-            # the pair touches: gather what the law needs (LAMMPS: frozen partners and flat walls have
-            # m_eff = m_i; a flat wall has R_eff = R_i)
-            v_rel = vi
+                if wp.static(has_walls):
+                    b = j - n_grains
+                    xj = wall_position[b]
+                    rj = wall_radius[b]
+                    if wp.static(moving):
+                        if wall_moving[b] != 0:
+                            xj = vec2(xj[0], xj[1] + wy)
+            d = xi - xj
+            radsum = ri + rj
+            if wp.dot(d, d) >= radsum * radsum:
+                if wp.static(friction):
+                    if was_touching:
+                        neighbor_index[slot] = j  # separated: the history is void from now on
+                continue
+            vj = zero2
             w_sum = wi
             m_eff = mi
-            r_eff = ri
-            mat = mat_i
-            if not is_plane:
-                if j < n_grains:
-                    rj = grain_radius[j]  # not radsum - ri: that rounds, and the pair must stay antisymmetric
-                    v_rel = vi - v[j]
-                    w_sum = wi + omega[j] * rj
-                    mj = grain_mass[j]
-                    m_eff = mi * mj / (mi + mj)
-                    mat = mat_i + grain_material[j]
-                    r_eff = ri * rj / radsum
-                else:
-                    if wp.static(has_walls):
-                        b = j - n_grains
-                        rj = wall_radius[b]
-                        mat = mat_i + wall_material[b]
-                        r_eff = ri * rj / radsum
-                        if wp.static(moving):
-                            if wall_moving[b] != 0:
-                                v_rel = vec2(vi[0], vi[1] - vy)
+            mat = 0
+            if j < n_grains:
+                vj = v[j]
+                w_sum = wi + omega[j] * rj
+                mj = grain_mass[j]
+                m_eff = mi * mj / (mi + mj)
+                mat = mat_i + grain_material[j]
             else:
-                if wp.static(has_planes):
-                    mat = mat_i + plane_material[j]
+                if wp.static(has_walls):
+                    b = j - n_grains
+                    mat = mat_i + wall_material[b]
+                    if wp.static(moving):
+                        if wall_moving[b] != 0:
+                            vj = vec2(s_t(0.0), vy)
             s = zero2
             if wp.static(friction):
                 if was_touching:
-                    if is_plane:
-                        s = plane_history[slot]
-                    else:
-                        s = history[slot]
-                elif not is_plane:
-                    neighbor_index[slot] = j | TOUCHING  # a new contact starts from zero history
-            force, tor, s_new = law(d, v_rel, w_sum, radsum, r_eff, m_eff, pair_params[mat], s, dt, update)
-            if wp.static(friction):
-                if is_plane:
-                    plane_history[slot] = s_new
+                    s = history[slot]
                 else:
-                    history[slot] = s_new
+                    neighbor_index[slot] = j | TOUCHING  # a new contact starts from zero history
+            force, tor, s_new = law(d, vi - vj, w_sum, radsum, ri * rj / radsum, m_eff, pair_params[mat], s, dt, update)
+            if wp.static(friction):
+                history[slot] = s_new
             f = f + force
             tau = tau - ri * tor
-        if wp.static(has_planes and friction):
-            if touch != touch_in:
-                plane_touch[i] = touch
+        if wp.static(has_planes):
+            touch_in = int(0)
+            if wp.static(friction):
+                touch_in = plane_touch[i]
+            touch = touch_in
+            for p in range(plane_point.shape[0]):
+                nrm = plane_normal[p]
+                dist = wp.dot(xi - plane_point[p], nrm)
+                bit = 1 << p
+                if dist * dist > ri * ri or dist <= s_t(0.0):
+                    touch = touch & ~bit
+                    continue
+                slot = p * n_grains + i
+                s = zero2
+                if wp.static(friction):
+                    if (touch & bit) != 0:
+                        s = plane_history[slot]
+                    touch = touch | bit
+                force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi,
+                                        pair_params[mat_i + plane_material[p]], s, dt, update)
+                if wp.static(friction):
+                    plane_history[slot] = s_new
+                f = f + force
+                tau = tau - ri * tor
+            if wp.static(friction):
+                if touch != touch_in:
+                    plane_touch[i] = touch
         return f + gravity * mi, tau
 
     return grain_force
