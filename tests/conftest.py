@@ -10,7 +10,7 @@ import warpgran as wg  # noqa: E402
 
 
 def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12, friction: bool = True,
-                 gamma_t: float = 0.0, moving: bool = True, planes: bool = True):
+                 gamma_t: float = 0.0, moving: bool = True, planes: bool = True, shared_vibration: bool = False):
     """A small random batch: per world, bidisperse grains in a 6 x 6 box with overlaps up to 3 % of the
     radius sum, random velocities and spins, a line of wall particles along y = 0 and side planes x = 0, x = 6."""
     rng = np.random.default_rng(seed)
@@ -37,7 +37,8 @@ def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12
         b.add_plane(point=(0.0, 0.0), normal=(1.0, 0.0), material=1)
         b.add_plane(point=(6.0, 0.0), normal=(-1.0, 0.0), material=1)
     if moving:
-        b.set_vibration(amplitude=rng.uniform(0.001, 0.01, worlds), frequency=10.0)
+        amp = rng.uniform(0.001, 0.01, 1 if shared_vibration else worlds)
+        b.set_vibration(amplitude=amp, frequency=10.0)
     return b.finalize("cpu", precision=precision, domain=(0.0, -1.0, 6.0, 6.5))
 
 

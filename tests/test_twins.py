@@ -65,10 +65,19 @@ def test_forces_match_reference(seed, precision):
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("gamma_t", [0.0, 300.0])
 def test_trajectory_matches_reference(seed, precision, gamma_t):
+    check_trajectory(random_batch(seed, precision, gamma_t=gamma_t), precision)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_trajectory_with_one_vibration_for_all_worlds(seed):
+    """Per-world parameters given once (length 1) broadcast to every world."""
+    check_trajectory(random_batch(seed, "float64", worlds=4, shared_vibration=True), "float64")
+
+
+def check_trajectory(model, precision):
     """The full algorithm (rebuilds, history, vibrating walls, planes) against the numpy twin: 200 steps in
     float64; in float32 30 steps, since position rounding (ulp(x)/2 per drift) feeds the overlap delta, which
     cancels ~3 digits, and the contact forces then amplify it step by step."""
-    model = random_batch(seed, precision, gamma_t=gamma_t)
     dt = 1e-4
     sim = wg.Simulator(model, dt=dt, skin=0.05)
     ref = ReferenceSimulator(model, model.state(), sim.control, dt)

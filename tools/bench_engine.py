@@ -117,6 +117,29 @@ def contacts_per_grain_of(packing):
     return contacts_per_grain(sim)
 
 
+def step_only_graph_rate(sim, steps=20000, repeats=3):
+    """Diagnostic: the same step kernels captured without the per-step rebuild check (and so not a valid
+    simulation beyond the skin): what one world costs when only the step kernel is on the critical path."""
+    from warpgran.integrate import step
+
+    k = sim.graph_steps
+    with wp.ScopedCapture(device=sim.model.device, force_module_load=True) as cap:
+        a, b = sim.state, sim._spare
+        for j in range(k):
+            step(sim.model, a, b, sim.control, sim.neighbors, wall_motion=sim.wall_motion, substep=j, dt=sim.dt,
+                 **sim._launch)
+            a, b = b, a
+    times = []
+    for _ in range(repeats):
+        wp.synchronize_device(sim.model.device)
+        t0 = time.perf_counter()
+        for _ in range(steps // k):
+            wp.capture_launch(cap.graph)
+        wp.synchronize_device(sim.model.device)
+        times.append(time.perf_counter() - t0)
+    return sim.model.grain_count * (steps // k) * k / statistics.median(times)
+
+
 def time_run(sim, steps, repeats):
     times = []
     for _ in range(repeats):
@@ -283,6 +306,9 @@ def main():
             "scene": "settled paper hopper, W=20, L=4.2 lid closed, Gamma=14 vibrating walls, side planes",
             "date": date, **meta,
         }
+        if worlds == 1 and dev.is_cuda:
+            rec["step_kernel_only_grain_steps_per_s"] = step_only_graph_rate(sim)
+            print(f"   R=1 diagnostic: step kernels alone in a graph {rec['step_kernel_only_grain_steps_per_s']:.3e}")
         print(f"{prec:8s} R={worlds:5d} block={block_dim:4d} maxreg={max_registers or '-':>4} steps={steps:6d} "
               f"{rate:.3e} grain-steps/s ({rec['fraction_of_floor']:.2f} of floor "
               f"{rec['floor_grain_steps_per_s']:.2e}, {per:.0f} B/grain-step)", flush=True)

@@ -53,7 +53,7 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
         plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
         plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
         gravity: vec2, grain_active: wp.array(dtype=wp.int32),
-        vibration_amplitude: wp.array(dtype=wp.float64), wall_motion: wp.array(dtype=vec2), substep: int,
+        vibration_amplitude: wp.array(dtype=wp.float64), wall_motion: wp.array(dtype=vec2), motion_row: int,
         x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
         neighbor_count: wp.array(dtype=wp.int32), x_ref: wp.array(dtype=vec2),
         dt: s_t, kicks: int, update: int, skin: s_t,
@@ -69,9 +69,7 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
             v_out[i] = v_in[i]
             omega_out[i] = omega_in[i]
             return
-        motion_offset = int(0)
-        if wp.static(moving):
-            motion_offset = substep * vibration_amplitude.shape[0]
+        motion_offset = motion_row  # start of this step's row of the wall-motion table (R entries a row)
         f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
                              wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
                              material_count, gravity, wall_motion, motion_offset, x_in, v_in, omega_in,
@@ -115,13 +113,13 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
     steps and ``substep`` is this step's row in it (the time of ``state_in.x``). ``setup`` makes this
     LAMMPS's setup force evaluation (no history update) followed by a single half-kick and the drift.
     The caller must rebuild ``neighbors`` when the kernel raises ``neighbors.rebuild_any``. With ``record``
-    the launch is not run but returned as a ``wp.Launch`` to replay (``substep`` settable by name).
+    the launch is not run but returned as a ``wp.Launch`` to replay (set ``motion_row`` = substep * R by name).
     """
     p = model.precision
     return wp.launch(make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
               block_dim=block_dim,
               inputs=model_inputs(model, control) + [
-                  control.vibration_amplitude, wall_motion.table, int(substep),
+                  control.vibration_amplitude, wall_motion.table, int(substep) * model.world_count,
                   state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.x_ref,
                   p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
               outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch, state_out.x, state_out.v, state_out.omega,

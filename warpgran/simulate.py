@@ -86,7 +86,7 @@ class Simulator:
                                            wall_motion=self.wall_motion, substep=substep, dt=self.dt, record=True,
                                            **self._launch)
             cmd = self._recorded[key]
-            cmd.set_param_by_name("substep", substep)
+            cmd.set_param_by_name("motion_row", substep * self.model.world_count)
             cmd.launch()
         self.state, self._spare = self._spare, self.state
         wp.capture_if(self.neighbors.rebuild_any, on_true=self._rebuild)

@@ -31,14 +31,14 @@ def _tabulate_kernel(features: Features):
     def tabulate_wall_motion(
         vibration_amplitude: wp.array(dtype=wp.float64), vibration_frequency: wp.array(dtype=wp.float64),
         vibration_start: wp.array(dtype=wp.float64), clock: wp.array(dtype=wp.int64), step0: wp.float64,
-        dt: wp.float64, table: wp.array(dtype=vec2),
+        dt: wp.float64, world_count: int, table: wp.array(dtype=vec2),
     ):
         k, w = wp.tid()
         amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
         omega = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
         t = (wp.float64(clock[0]) + step0 + wp.float64(k)) * dt
         phase = omega * (t - vibration_start[w % vibration_start.shape[0]])
-        table[k * vibration_amplitude.shape[0] + w] = vec2(s_t(amp * wp.sin(phase)), s_t(amp * omega * wp.cos(phase)))
+        table[k * world_count + w] = vec2(s_t(amp * wp.sin(phase)), s_t(amp * omega * wp.cos(phase)))
 
     return tabulate_wall_motion
 
@@ -68,5 +68,5 @@ class WallMotion:
         wp.launch(_tabulate_kernel(self.model.features), dim=(steps, self.model.world_count),
                   device=self.model.device,
                   inputs=[control.vibration_amplitude, control.vibration_frequency, control.vibration_start, clock,
-                          wp.float64(step0), wp.float64(dt)],
+                          wp.float64(step0), wp.float64(dt), self.model.world_count],
                   outputs=[self.table])
