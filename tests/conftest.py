@@ -10,7 +10,8 @@ import warpgran as wg  # noqa: E402
 
 
 def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12, friction: bool = True,
-                 gamma_t: float = 0.0, moving: bool = True, planes: bool = True, shared_vibration: bool = False):
+                 gamma_t: float = 0.0, moving: bool = True, planes: bool = True, shared_vibration: bool = False,
+                 pair_list: str | None = None):
     """A small random batch: per world, bidisperse grains in a 6 x 6 box with overlaps up to 3 % of the
     radius sum, random velocities and spins, a line of wall particles along y = 0 and side planes x = 0, x = 6."""
     rng = np.random.default_rng(seed)
@@ -39,7 +40,7 @@ def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12
     if moving:
         amp = rng.uniform(0.001, 0.01, 1 if shared_vibration else worlds)
         b.set_vibration(amplitude=amp, frequency=10.0)
-    return b.finalize("cpu", precision=precision, domain=(0.0, -1.0, 6.0, 6.5))
+    return b.finalize("cpu", precision=precision, domain=(0.0, -1.0, 6.0, 6.5), pair_list=pair_list)
 
 
 @pytest.fixture(params=["float32", "float64"])
@@ -47,7 +48,7 @@ def precision(request):
     return request.param
 
 
-def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float = 2.5e-3):
+def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float = 2.5e-3, pair_list=None):
     """The settled 1600-grain paper hopper of tools/data (outlet closed by the lid), vibrating walls."""
     from pathlib import Path
 
@@ -61,4 +62,10 @@ def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float
         hp.add_hopper(b, geom, world=w, lid=True)
     hp.add_side_planes(b, geom)
     b.set_vibration(amplitude=amplitude, frequency=10.0)
-    return b.finalize("cpu", precision=precision, domain=(0.0, -2.0, geom.width, 102.0))
+    return b.finalize("cpu", precision=precision, domain=(0.0, -2.0, geom.width, 102.0), pair_list=pair_list)
+
+
+@pytest.fixture(params=["half", "full"])
+def pair_list(request):
+    """Both force paths run on the CPU: the half list (CPU default) and the full gather list (the CUDA path)."""
+    return request.param

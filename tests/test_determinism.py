@@ -41,8 +41,9 @@ def test_history_survives_rebuilds(seed):
 
 
 def test_touching_pair_histories_are_antisymmetric():
-    """Pair (i, j) is evaluated by both grains; their two histories stay exact negatives (settled hopper)."""
-    sim = trajectory(settled_hopper(), 300, skin=0.2)
+    """With a full list (the CUDA path) pair (i, j) is evaluated by both grains; their two histories stay exact
+    negatives (settled hopper)."""
+    sim = trajectory(settled_hopper(pair_list="full"), 300, skin=0.2)
     n = sim.model.grain_count
     table = {(i, j): h for i, d in enumerate(sim.neighbors.contact_histories()) for j, h in d.items()}
     pairs = [(i, j) for (i, j) in table if j < n]
@@ -52,9 +53,9 @@ def test_touching_pair_histories_are_antisymmetric():
 
 
 @pytest.mark.parametrize("precision", ["float32", "float64"])
-def test_world_alone_equals_world_in_batch(precision):
+def test_world_alone_equals_world_in_batch(precision, pair_list):
     """World k run alone and inside a batch of 64 gives bitwise the same trajectory."""
-    batch = random_batch(11, precision, worlds=64, grains=10)
+    batch = random_batch(11, precision, worlds=64, grains=10, pair_list=pair_list)
     big = trajectory(batch, 400, skin=0.05)
     k = 37
     # rebuild the same world as a one-world model from the batch's own initial data
@@ -76,13 +77,14 @@ def test_world_alone_equals_world_in_batch(precision):
     ctl = big.control
     amp, freq = ctl.vibration_amplitude.numpy(), ctl.vibration_frequency.numpy()
     b.set_vibration(amplitude=amp[k % amp.size], frequency=freq[k % freq.size])
-    alone = trajectory(b.finalize("cpu", precision=precision, domain=batch.domain), 400, skin=0.05)
+    alone = trajectory(b.finalize("cpu", precision=precision, domain=batch.domain, pair_list=pair_list), 400,
+                       skin=0.05)
     for name in ("x", "v", "omega", "f", "torque"):
         assert np.array_equal(getattr(big.state, name).numpy()[sel], getattr(alone.state, name).numpy()), name
 
 
-def test_same_input_twice_is_bitwise_identical(precision):
-    a = trajectory(random_batch(5, precision), 500, skin=0.05)
-    b = trajectory(random_batch(5, precision), 500, skin=0.05)
+def test_same_input_twice_is_bitwise_identical(precision, pair_list):
+    a = trajectory(random_batch(5, precision, pair_list=pair_list), 500, skin=0.05)
+    b = trajectory(random_batch(5, precision, pair_list=pair_list), 500, skin=0.05)
     for name in ("x", "v", "omega", "f", "torque"):
         assert np.array_equal(getattr(a.state, name).numpy(), getattr(b.state, name).numpy()), name

@@ -22,7 +22,8 @@ def scene(*, gamma_t=0.0, mu=0.5, moving=False, planes=True):
     b.add_wall_particles(world=0, positions=[[1.0, -0.1], [1.5, -0.1]], radii=0.5, moving=moving)
     if planes:
         b.add_plane(point=(0.0, 0.0), normal=(1.0, 0.0))
-    return b.finalize("cpu", precision="float64", domain=(0.0, -1.0, 4.0, 3.0))
+    # the full list: the fused step kernel holds the whole force law (the CUDA path)
+    return b.finalize("cpu", precision="float64", domain=(0.0, -1.0, 4.0, 3.0), pair_list="full")
 
 
 def test_tangential_dashpot_compiled_only_when_gamma_t_is_used():

@@ -13,41 +13,42 @@ SEEDS = range(6)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_neighbor_lists_match_brute_force(seed, precision):
-    model = random_batch(seed, precision)
+def test_neighbor_lists_match_brute_force(seed, precision, pair_list):
+    model = random_batch(seed, precision, pair_list=pair_list)
     sim = wg.Simulator(model, dt=1e-4, skin=0.15)
     sim.run(1)
     x = sim.neighbors.x_ref.numpy().astype(np.float64)
     active = sim.control.grain_active.numpy()
-    expected = brute_force_neighbors(model, x, active, 0.15)
+    expected = brute_force_neighbors(model, x, active, 0.15, half=pair_list == "half")
     # float32 positions: pairs within a rounding of the cutoff may go either way
     got = sim.neighbors.pairs()
     for i, (g, e) in enumerate(zip(got, expected)):
         if precision == "float64":
             assert g == e, f"grain {i}"
         else:
-            loose = brute_force_neighbors(model, x, active, 0.15 + 1e-5)[i]
-            tight = brute_force_neighbors(model, x, active, 0.15 - 1e-5)[i]
+            loose = brute_force_neighbors(model, x, active, 0.15 + 1e-5, half=pair_list == "half")[i]
+            tight = brute_force_neighbors(model, x, active, 0.15 - 1e-5, half=pair_list == "half")[i]
             assert tight <= g <= loose, f"grain {i}"
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_deactivated_grains_leave_lists(seed):
-    model = random_batch(seed, "float64")
+def test_deactivated_grains_leave_lists(seed, pair_list):
+    model = random_batch(seed, "float64", pair_list=pair_list)
     control = model.control()
     control.deactivate([1, 5, 20])
     sim = wg.Simulator(model, dt=1e-4, skin=0.15, control=control)
     sim.run(1)
     got = sim.neighbors.pairs()
-    expected = brute_force_neighbors(model, sim.neighbors.x_ref.numpy(), control.grain_active.numpy(), 0.15)
+    expected = brute_force_neighbors(model, sim.neighbors.x_ref.numpy(), control.grain_active.numpy(), 0.15,
+                                     half=pair_list == "half")
     assert got == expected
     assert all(not ({1, 5, 20} & g) for g in got)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_forces_match_reference(seed, precision):
+def test_forces_match_reference(seed, precision, pair_list):
     """One force evaluation with history update from zero history (so F_t = -h kt v_slip dt, capped)."""
-    model = random_batch(seed, precision, gamma_t=300.0)
+    model = random_batch(seed, precision, gamma_t=300.0, pair_list=pair_list)
     state, control = model.state(), model.control()
     sim = wg.Simulator(model, dt=1e-4, skin=0.15, state=state, control=control)
     sim.request_rebuild()
@@ -64,8 +65,8 @@ def test_forces_match_reference(seed, precision):
 
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("gamma_t", [0.0, 300.0])
-def test_trajectory_matches_reference(seed, precision, gamma_t):
-    check_trajectory(random_batch(seed, precision, gamma_t=gamma_t), precision)
+def test_trajectory_matches_reference(seed, precision, gamma_t, pair_list):
+    check_trajectory(random_batch(seed, precision, gamma_t=gamma_t, pair_list=pair_list), precision)
 
 
 @pytest.mark.parametrize("seed", range(2))

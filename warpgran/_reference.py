@@ -16,9 +16,9 @@ import numpy as np
 __all__ = ["brute_force_neighbors", "ReferenceSimulator"]
 
 
-def brute_force_neighbors(model, x: np.ndarray, active: np.ndarray, skin: float) -> list[set[int]]:
-    """Partners of each grain: grains j != i and wall particles (as N + b) of the same world with
-    |x_i - x_j| < R_i + R_j + skin. Inactive grains have none and are nobody's partner."""
+def brute_force_neighbors(model, x: np.ndarray, active: np.ndarray, skin: float, half: bool = False) -> list[set[int]]:
+    """Partners of each grain: grains j != i (j > i with ``half``) and wall particles (as N + b) of the same
+    world with |x_i - x_j| < R_i + R_j + skin. Inactive grains have none and are nobody's partner."""
     n = model.grain_count
     r = model.grain_radius_np
     world = model.grain_world_np
@@ -30,6 +30,8 @@ def brute_force_neighbors(model, x: np.ndarray, active: np.ndarray, skin: float)
         d = np.linalg.norm(x - x[i], axis=1)
         ok = (d < r[i] + r + skin) & (world == world[i]) & (active != 0)
         ok[i] = False
+        if half:
+            ok[: i + 1] = False
         out[i].update(np.flatnonzero(ok).tolist())
         if len(wx):
             dw = np.linalg.norm(wx - x[i], axis=1)

@@ -119,6 +119,8 @@ def make_grain_force(features: Features):
 
     ``grain_force(i, model arrays..., wall_motion, motion_offset, x, v, omega, neighbours..., dt, update)``
     loops the grain's neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g.
+    With a half list it also subtracts each pair's force (and R_j-weighted torque) from the partner's
+    accumulator ``f_acc``, ``tau_acc`` (unused with a full list).
     A moving wall particle of world w sits at its rest position plus (0, wall_motion[motion_offset + w][0])
     and moves with (0, wall_motion[motion_offset + w][1]) (:mod:`warpgran.walls` tabulates the motion law).
     Sums follow LAMMPS's order where it matters: contacts, then flat walls, then gravity. A grain whose
@@ -133,6 +135,7 @@ def make_grain_force(features: Features):
     has_walls = features.wall_particles
     has_planes = features.planes
     slot_major = features.slot_major
+    half = features.half_list
 
     @wp.func
     def grain_force(
@@ -161,6 +164,8 @@ def make_grain_force(features: Features):
         history: wp.array(dtype=vec2),
         plane_history: wp.array(dtype=vec2),
         plane_touch: wp.array(dtype=wp.int32),
+        f_acc: wp.array(dtype=vec2),
+        tau_acc: wp.array(dtype=s_t),
         dt: s_t,
         update: int,
     ):
@@ -238,6 +243,10 @@ def make_grain_force(features: Features):
                 history[slot] = s_new
             f = f + force
             tau = tau - ri * tor
+            if wp.static(half):
+                if j < n_grains:  # the reaction on the partner (half list: it does not evaluate this pair)
+                    wp.atomic_sub(f_acc, j, force)
+                    wp.atomic_sub(tau_acc, j, grain_radius[j] * tor)
         if wp.static(has_planes):
             touch_in = int(0)
             if wp.static(friction):
@@ -272,7 +281,9 @@ def make_grain_force(features: Features):
 
 @functools.lru_cache(maxsize=None)
 def make_contact_force_kernel(features: Features):
-    """Kernel: total force and torque on every active grain (updates the histories in place)."""
+    """Kernel: total force and torque on every active grain (updates the histories in place). With a half
+    list the outputs must be zero on entry: they accumulate the partners' reactions."""
+    half = features.half_list
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     vec5 = wp.types.vector(5, s_t)
@@ -287,7 +298,7 @@ def make_contact_force_kernel(features: Features):
         plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
         plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
         gravity: vec2, grain_active: wp.array(dtype=wp.int32),
-        wall_motion: wp.array(dtype=vec2), motion_offset: int,
+        wall_motion: wp.array(dtype=vec2), motion_row: int,
         x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
         neighbor_count: wp.array(dtype=wp.int32),
         dt: s_t, update: int,
@@ -300,10 +311,16 @@ def make_contact_force_kernel(features: Features):
             return
         f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
                              wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
-                             material_count, gravity, wall_motion, motion_offset, x_in, v_in, omega_in,
-                             neighbor_count, neighbor_index, history, plane_history, plane_touch, dt, update)
-        f_out[i] = f
-        torque_out[i] = tau
+                             material_count, gravity, wall_motion, motion_row, x_in, v_in, omega_in,
+                             neighbor_count, neighbor_index, history, plane_history, plane_touch, f_out,
+                             torque_out, dt, update)
+        if wp.static(half):
+            # lower-index partners have already added their reactions (CPU threads run in order)
+            f_out[i] = f_out[i] + f
+            torque_out[i] = torque_out[i] + tau
+        else:
+            f_out[i] = f
+            torque_out[i] = tau
 
     return contact_force_kernel
 
@@ -332,6 +349,8 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     motion = WallMotion(model, steps=1)
     motion.tabulate(control, t0=t, dt=dt)
     kernel = make_contact_force_kernel(model.features)
+    state.f.zero_()
+    state.torque.zero_()
     wp.launch(kernel, dim=model.grain_count, device=model.device,
               inputs=model_inputs(model, control) + [
                   motion.table, 0, state.x, state.v, state.omega, neighbors.count,

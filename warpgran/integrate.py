@@ -26,23 +26,69 @@ import functools
 import numpy as np
 import warp as wp
 
-from .contact import make_grain_force, model_inputs
+from .contact import make_contact_force_kernel, make_grain_force, model_inputs
 from .model import SOLID_SPHERE_INERTIA, Control, Features, Model, State
 
-__all__ = ["make_step_kernel", "step", "full_step"]
+__all__ = ["make_kick_drift", "make_step_kernel", "step", "full_step"]
+
+
+@functools.lru_cache(maxsize=None)
+def make_kick_drift(features: Features):
+    """``kick_drift(i, ..., f, tau, ...)``: the two half-kicks and the drift of grain i (LAMMPS order), its
+    outputs, and the neighbour-list validity check that raises its world's rebuild flag."""
+    s_t = features.precision.scalar
+    vec2 = features.precision.vec2
+    moving = features.moving_walls
+    inertia = SOLID_SPHERE_INERTIA
+
+    @wp.func
+    def kick_drift(i: int, f: vec2, tau: s_t, grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
+                   grain_world: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
+                   x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
+                   x_ref: wp.array(dtype=vec2), dt: s_t, kicks: int, skin: s_t,
+                   x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
+                   world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
+        m = grain_mass[i]
+        r = grain_radius[i]
+        dtf = s_t(0.5) * dt
+        dtfm = dtf / m
+        dtirotate = (dtf / s_t(inertia)) / (r * r * m)
+        v = v_in[i] + f * dtfm
+        w = omega_in[i] + dtirotate * tau
+        if kicks == 2:
+            v = v + f * dtfm
+            w = w + dtirotate * tau
+        x = x_in[i] + v * dt
+        x_out[i] = x
+        v_out[i] = v
+        omega_out[i] = w
+        # neighbour-list validity: a pair can only have closed by the grains' displacement since the last
+        # rebuild plus the wall particles' vibration amplitude (they are binned at rest)
+        world = grain_world[i]
+        limit = s_t(0.5) * skin
+        if wp.static(moving):
+            limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]])))
+        moved = x - x_ref[i]
+        if wp.dot(moved, moved) > limit * limit:
+            wp.atomic_max(world_rebuild, world, 1)
+            wp.atomic_max(rebuild_any, 0, 1)
+
+    return kick_drift
 
 
 @functools.lru_cache(maxsize=None)
 def make_step_kernel(features: Features, max_registers: int | None = None):
     """The fused force + leapfrog kernel for a model's features (see module docstring); ``max_registers``
     caps the registers per thread on CUDA (more resident threads to hide memory latency, at the price of
-    spills; docs/performance.md has the measurements)."""
+    spills; docs/performance.md has the measurements). With a half list (CPU) this is the second of two
+    kernels: the forces have been accumulated into ``f_out``, ``torque_out`` by the contact-force kernel, and
+    it zeroes ``f_in``, ``torque_in`` (stale from here on) so that the next step can accumulate into them."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     vec5 = wp.types.vector(5, s_t)
     grain_force = make_grain_force(features)
-    moving = features.moving_walls
-    inertia = SOLID_SPHERE_INERTIA
+    kick_drift = make_kick_drift(features)
+    half = features.half_list
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
     def step_kernel(
@@ -59,47 +105,35 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
         dt: s_t, kicks: int, update: int, skin: s_t,
         neighbor_index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
         plane_history: wp.array(dtype=vec2), plane_touch: wp.array(dtype=wp.int32),
+        f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t),
         x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
         f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
         world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
     ):
         i = wp.tid()
+        if wp.static(half):
+            f_in[i] = vec2(s_t(0.0), s_t(0.0))
+            torque_in[i] = s_t(0.0)
         if grain_active[i] == 0:
             x_out[i] = x_in[i]
             v_out[i] = v_in[i]
             omega_out[i] = omega_in[i]
             return
-        motion_offset = motion_row  # start of this step's row of the wall-motion table (R entries a row)
-        f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
-                             wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
-                             material_count, gravity, wall_motion, motion_offset, x_in, v_in, omega_in,
-                             neighbor_count, neighbor_index, history, plane_history, plane_touch, dt, update)
-        m = grain_mass[i]
-        r = grain_radius[i]
-        dtf = s_t(0.5) * dt
-        dtfm = dtf / m
-        dtirotate = (dtf / s_t(inertia)) / (r * r * m)
-        v = v_in[i] + f * dtfm
-        w = omega_in[i] + dtirotate * tau
-        if kicks == 2:
-            v = v + f * dtfm
-            w = w + dtirotate * tau
-        x = x_in[i] + v * dt
-        x_out[i] = x
-        v_out[i] = v
-        omega_out[i] = w
-        f_out[i] = f
-        torque_out[i] = tau
-        # neighbour-list validity: a pair can only have closed by the grains' displacement since the last rebuild
-        # plus the wall particles' vibration amplitude (they are binned at rest)
-        world = grain_world[i]
-        limit = s_t(0.5) * skin
-        if wp.static(moving):
-            limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]])))
-        moved = x - x_ref[i]
-        if wp.dot(moved, moved) > limit * limit:
-            wp.atomic_max(world_rebuild, world, 1)
-            wp.atomic_max(rebuild_any, 0, 1)
+        f = vec2(s_t(0.0), s_t(0.0))
+        tau = s_t(0.0)
+        if wp.static(half):
+            f = f_out[i]
+            tau = torque_out[i]
+        else:
+            f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position,
+                                 wall_radius, wall_material, wall_moving, plane_point, plane_normal, plane_material,
+                                 pair_params, material_count, gravity, wall_motion, motion_row, x_in, v_in,
+                                 omega_in, neighbor_count, neighbor_index, history, plane_history, plane_touch,
+                                 f_out, torque_out, dt, update)
+            f_out[i] = f
+            torque_out[i] = tau
+        kick_drift(i, f, tau, grain_radius, grain_mass, grain_world, vibration_amplitude, x_in, v_in, omega_in,
+                   x_ref, dt, kicks, skin, x_out, v_out, omega_out, world_rebuild, rebuild_any)
 
     return step_kernel
 
@@ -113,18 +147,33 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
     steps and ``substep`` is this step's row in it (the time of ``state_in.x``). ``setup`` makes this
     LAMMPS's setup force evaluation (no history update) followed by a single half-kick and the drift.
     The caller must rebuild ``neighbors`` when the kernel raises ``neighbors.rebuild_any``. With ``record``
-    the launch is not run but returned as a ``wp.Launch`` to replay (set ``motion_row`` = substep * R by name).
+    the launches are not run but returned as a list of ``wp.Launch`` to replay (set ``motion_row`` =
+    substep * R by name). With a half list (CPU) a step is two launches, forces then kick-drift.
     """
     p = model.precision
-    return wp.launch(make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
-              block_dim=block_dim,
-              inputs=model_inputs(model, control) + [
-                  control.vibration_amplitude, wall_motion.table, int(substep) * model.world_count,
-                  state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.x_ref,
-                  p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
-              outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch, state_out.x, state_out.v, state_out.omega,
-                       state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],
-              record_cmd=record)
+    launches = []
+    if model.features.half_list:
+        # forces first, accumulated into state_out.f / state_out.torque (zeroed by the previous step)
+        launches.append(wp.launch(
+            make_contact_force_kernel(model.features), dim=model.grain_count, device=model.device,
+            inputs=model_inputs(model, control) + [
+                wall_motion.table, int(substep) * model.world_count, state_in.x, state_in.v, state_in.omega,
+                neighbors.count, p.scalar(dt), 0 if setup else 1],
+            outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch,
+                     state_out.f, state_out.torque],
+            record_cmd=record))
+    launches.append(wp.launch(
+        make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
+        block_dim=block_dim,
+        inputs=model_inputs(model, control) + [
+            control.vibration_amplitude, wall_motion.table, int(substep) * model.world_count,
+            state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.x_ref,
+            p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
+        outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch,
+                 state_in.f, state_in.torque, state_out.x, state_out.v, state_out.omega,
+                 state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],
+        record_cmd=record))
+    return launches if record else None
 
 
 def full_step(model: Model, state: State, dt: float) -> dict[str, np.ndarray]:

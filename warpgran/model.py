@@ -72,7 +72,11 @@ class Features:
     compiles no tangential dashpot; ``moving_walls=False`` allocates no wall-motion control and evaluates no
     motion law; ``wall_particles`` and ``planes`` drop their loops when absent. ``slot_major`` is the layout of
     the per-slot neighbour arrays: slot k of grain i at ``k * N + i`` on CUDA (consecutive threads read
-    consecutive words) and at ``i * K + k`` on the CPU (one grain's slots share cache lines).
+    consecutive words) and at ``i * K + k`` on the CPU (one grain's slots share cache lines). ``half_list``:
+    each pair is listed once, by its lower grain index, evaluated once and its reaction scattered to the partner
+    (LAMMPS ``newton_pair on``; the CPU default, half the pair work, and still deterministic since CPU kernels
+    run their threads in order); otherwise every grain lists all its partners and gathers its own force
+    without atomics (the CUDA path, bitwise reproducible in parallel).
     """
 
     precision: Precision
@@ -82,6 +86,7 @@ class Features:
     wall_particles: bool
     planes: bool
     slot_major: bool = True
+    half_list: bool = False
 
 
 class Model:
@@ -332,13 +337,20 @@ class ModelBuilder:
             return np.zeros(shape, dtype=dtype)
         return np.concatenate([p[key] for p in parts]).astype(dtype)
 
-    def finalize(self, device=None, *, precision="float64", domain=None) -> Model:
+    def finalize(self, device=None, *, precision="float64", domain=None, pair_list=None) -> Model:
         """Check everything and make the :class:`Model` on ``device`` (``"cpu"``, ``"cuda"``, or None for
         Warp's default). ``domain`` = (xmin, ymin, xmax, ymax) of the neighbour grid of each world; by default
         the bounding box of all grains and wall particles (grains that later leave it are still found, but
-        are binned into the border cells)."""
+        are binned into the border cells). ``pair_list`` "half" (CPU only) or "full"; by default half on the
+        CPU and full on CUDA (see :class:`Features`)."""
         prec = Precision.parse(precision)
         dev = wp.get_device(device)
+        if pair_list is None:
+            pair_list = "full" if dev.is_cuda else "half"
+        if pair_list not in ("half", "full"):
+            raise ConfigError(f"pair_list = {pair_list!r}: allowed values are 'half' and 'full'")
+        if pair_list == "half" and dev.is_cuda:
+            raise ConfigError("pair_list = 'half' needs float atomics on CUDA (not reproducible): use 'full' there")
         g = {k: self._gather(self._grains, k, s, t) for k, s, t in [
             ("x", (0, 2), np.float64), ("v", (0, 2), np.float64), ("omega", (0,), np.float64),
             ("radius", (0,), np.float64), ("mass", (0,), np.float64), ("world", (0,), np.int32),
@@ -364,6 +376,7 @@ class ModelBuilder:
             wall_particles=len(w["radius"]) > 0,
             planes=len(self._planes) > 0,
             slot_major=dev.is_cuda,
+            half_list=pair_list == "half",
         )
         if domain is None:
             lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)

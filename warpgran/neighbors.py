@@ -8,8 +8,9 @@ Algorithm (Allen & Tildesley, *Computer Simulation of Liquids*, 2nd ed., §5.3, 
    particles closer than one cell stay in the same or adjacent cells) at the cost of speed;
 2. a stable radix sort of (key, particle index) groups the particles by cell, each cell a contiguous range;
 3. each grain of a world that needs a rebuild scans the 3 x 3 cells around it and lists every particle
-   closer than R_i + R_j + skin, in the fixed order of the sorted cells, so the list (and with it the order
-   of the force sums) depends only on the world's own configuration;
+   closer than R_i + R_j + skin (with a half list only partners j > i), in the fixed order of the sorted
+   cells, so the list (and with it the order of the force sums) depends only on the world's own
+   configuration;
 4. for each listed partner the tangential history of the old list is looked up by partner id and carried
    over; a new partner starts with zero history.
 
@@ -46,6 +47,7 @@ def _kernels(features: Features):
     vec2 = features.precision.vec2
     friction = features.friction
     slot_major = features.slot_major
+    half = features.half_list
 
     @wp.func
     def slot_of(i: int, k: int, n: int, capacity: int):
@@ -129,6 +131,9 @@ def _kernels(features: Features):
                     p = sorted_values[t]
                     if p == i:
                         continue
+                    if wp.static(half):
+                        if p < i:  # the pair belongs to the lower index (wall particles, p >= N, always to i)
+                            continue
                     xp = vec2(s_t(0.0), s_t(0.0))
                     rp = s_t(0.0)
                     if p < n:

@@ -85,9 +85,9 @@ class Simulator:
                 self._recorded[key] = step(self.model, self.state, self._spare, self.control, self.neighbors,
                                            wall_motion=self.wall_motion, substep=substep, dt=self.dt, record=True,
                                            **self._launch)
-            cmd = self._recorded[key]
-            cmd.set_param_by_name("motion_row", substep * self.model.world_count)
-            cmd.launch()
+            for cmd in self._recorded[key]:
+                cmd.set_param_by_name("motion_row", substep * self.model.world_count)
+                cmd.launch()
         self.state, self._spare = self._spare, self.state
         wp.capture_if(self.neighbors.rebuild_any, on_true=self._rebuild)
 
