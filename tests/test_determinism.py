@@ -88,3 +88,18 @@ def test_same_input_twice_is_bitwise_identical(precision, pair_list):
     b = trajectory(random_batch(5, precision, pair_list=pair_list), 500, skin=0.05)
     for name in ("x", "v", "omega", "f", "torque"):
         assert np.array_equal(getattr(a.state, name).numpy(), getattr(b.state, name).numpy()), name
+
+
+def test_graph_replay_equals_eager_steps(pair_list):
+    """Captured chunks (with the conditional rebuild inside) replayed after odd eager remainders give bitwise
+    the same trajectory as stepping eagerly: the graph path that CUDA runs is exercised here on the CPU."""
+    runs = {}
+    for graph in (False, True):
+        model = random_batch(2, "float64", worlds=3, moving=False, pair_list=pair_list)
+        sim = wg.Simulator(model, dt=1e-4, skin=0.004, graph_steps=10, graph=graph)
+        for n in (1, 23, 40, 7, 30, 19, 60):
+            sim.run(n)
+        runs[graph] = sim
+    assert runs[False].neighbors.rebuild_count > 5
+    for name in ("x", "v", "omega", "f", "torque"):
+        assert np.array_equal(getattr(runs[False].state, name).numpy(), getattr(runs[True].state, name).numpy()), name

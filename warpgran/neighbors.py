@@ -186,11 +186,13 @@ def _kernels(features: Features):
         x_ref[i] = x[i]
 
     @wp.kernel(module="unique", enable_backward=False)
-    def clear_flags(world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
+    def clear_flags(world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
+                    rebuilds: wp.array(dtype=wp.int64)):
         w = wp.tid()
         world_rebuild[w] = 0
         if w == 0:
             rebuild_any[0] = 0
+            rebuilds[0] = rebuilds[0] + wp.int64(1)
 
     return cell_keys, cell_ranges, build_lists, commit_lists, clear_flags
 
@@ -257,7 +259,12 @@ class NeighborList:
         self.world_rebuild = wp.ones(r, dtype=wp.int32, device=dev)
         self.rebuild_any = wp.ones(1, dtype=wp.int32, device=dev)
         self.overflow = wp.zeros(r, dtype=wp.int32, device=dev)
-        self.rebuild_count = 0  # host-side count of rebuild passes (only exact when not graph-captured)
+        self._rebuilds = wp.zeros(1, dtype=wp.int64, device=dev)
+
+    @property
+    def rebuild_count(self) -> int:
+        """Number of rebuild passes so far (counted on the device, so exact inside graphs; a host sync)."""
+        return int(self._rebuilds.numpy()[0])
 
     @property
     def bytes_per_grain(self) -> int:
@@ -303,8 +310,8 @@ class NeighborList:
         wp.launch(commit_lists, dim=m.grain_count, device=dev,
                   inputs=[m.grain_world, self.world_rebuild, x, self._new_count, self._new_index, self._new_history],
                   outputs=[self.count, self.index, self.history, self.x_ref])
-        wp.launch(clear_flags, dim=m.world_count, device=dev, inputs=[], outputs=[self.world_rebuild, self.rebuild_any])
-        self.rebuild_count += 1
+        wp.launch(clear_flags, dim=m.world_count, device=dev, inputs=[],
+                  outputs=[self.world_rebuild, self.rebuild_any, self._rebuilds])
 
     def check_overflow(self) -> None:
         """Raise :class:`CapacityError` if any world overflowed its neighbour capacity (host synchronisation)."""

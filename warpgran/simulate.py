@@ -6,13 +6,15 @@
     4. half-kick
     5. rebuild neighbours where the skin is used up (per world; :mod:`warpgran.neighbors`)
 
-On CUDA the steps are captured in a CUDA graph of ``graph_steps`` steps, the rebuild as a conditional node,
-so a run costs one graph launch per chunk and no host synchronisation inside it. After each chunk the host
-checks the neighbour capacity (one small copy) and raises :class:`~warpgran.errors.CapacityError` on
-overflow. On the CPU the same kernels run eagerly.
+The steps are captured in a graph of ``graph_steps`` steps, the rebuild as a conditional node (a CUDA graph
+on the GPU; Warp's launch recording on the CPU, the same code), so a run costs one graph launch per chunk and
+no host synchronisation inside it. After each chunk the host checks the neighbour capacity (one small copy)
+and raises :class:`~warpgran.errors.CapacityError` on overflow. A remainder shorter than a chunk runs
+eagerly.
 """
 
 
+import functools
 import math
 
 import numpy as np
@@ -38,13 +40,16 @@ class Simulator:
     ``dt`` time step (time units sqrt(d1/g)); ``neighbor_capacity`` neighbour slots per grain; ``skin`` extra
     search distance (length); ``graph_steps`` steps per captured CUDA graph (even; ignored on the CPU).
     ``block_dim`` and ``max_registers`` tune the step kernel's launch on CUDA (docs/performance.md).
+    ``graph``: capture chunks of ``graph_steps`` steps and replay them (CUDA graphs with a conditional node
+    for the rebuild; on the CPU Warp's launch recording, which removes the per-launch Python cost); default
+    on where supported. The same captured code runs on the CPU in the tests.
     ``state`` and ``control`` default to the builder's initial ones. ``self.state`` is the current state
     (positions at ``self.time``).
     """
 
     def __init__(self, model: Model, *, dt: float, neighbor_capacity: int = 32, skin: float = 0.1,
                  state: State | None = None, control: Control | None = None, graph_steps: int = 50,
-                 block_dim: int = 256, max_registers: int | None = None):
+                 block_dim: int = 256, max_registers: int | None = None, graph: bool | None = None):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
             raise ConfigError(f"dt = {dt!r}: must be finite and > 0 (time step in sqrt(d1/g))")
         if not (isinstance(graph_steps, int) and graph_steps >= 2 and graph_steps % 2 == 0):
@@ -60,9 +65,11 @@ class Simulator:
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
         self._launch = {"block_dim": int(block_dim), "max_registers": max_registers}
-        self._graph = None
+        self._graphs = {}  # one per starting buffer: an odd eager chunk leaves the state in the other one
         self._recorded = {}
-        self._use_graph = model.device.is_cuda and wp.is_conditional_graph_supported()
+        if graph is None:
+            graph = wp.is_conditional_graph_supported() if model.device.is_cuda else True
+        self._use_graph = bool(graph)
 
     @property
     def time(self) -> float:
@@ -72,6 +79,7 @@ class Simulator:
     # -- one step -------------------------------------------------------------------------------------------
     def _rebuild(self):
         self.neighbors.rebuild(self.state.x, self.control)
+
 
     def _step(self, substep: int, setup: bool = False):
         if setup or self._use_graph:
@@ -89,7 +97,9 @@ class Simulator:
                 cmd.set_param_by_name("motion_row", substep * self.model.world_count)
                 cmd.launch()
         self.state, self._spare = self._spare, self.state
-        wp.capture_if(self.neighbors.rebuild_any, on_true=self._rebuild)
+        # bind the positions now: inside a graph the body is replayed long after the Python buffer swap
+        wp.capture_if(self.neighbors.rebuild_any,
+                      on_true=functools.partial(self.neighbors.rebuild, self.state.x, self.control))
 
     def _setup(self):
         self.neighbors.request_rebuild()
@@ -120,9 +130,10 @@ class Simulator:
         while steps:
             chunk = min(steps, self.graph_steps)
             if self._use_graph and chunk == self.graph_steps:
-                if self._graph is None:
-                    self._capture()
-                wp.capture_launch(self._graph)
+                key = id(self.state)
+                if key not in self._graphs:
+                    self._graphs[key] = self._capture()
+                wp.capture_launch(self._graphs[key])
             else:
                 self.wall_motion.tabulate(self.control, dt=self.dt, steps=chunk, clock=self.clock)
                 for k in range(chunk):
@@ -152,7 +163,7 @@ class Simulator:
                 self._step(k)
             wp.launch(_advance_clock, dim=1, inputs=[self.graph_steps], outputs=[self.clock], device=self.model.device)
         assert self.state is first
-        self._graph = capture.graph
+        return capture.graph
 
     def synchronize(self) -> None:
         wp.synchronize_device(self.model.device)
