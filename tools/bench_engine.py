@@ -40,7 +40,7 @@ PACKING = ROOT / "tools" / "data" / "hopper_settled_1600.npz"
 GAMMA, FREQ = 14.0, 10.0
 
 
-def build(packing, worlds, device, precision):
+def build(packing, worlds, device, precision, pair_list=None):
     geom = hp.HopperGeometry(width=float(packing["width"]), outlet=float(packing["outlet"]))
     b = wg.ModelBuilder(materials=hp.paper_materials(), world_count=worlds)
     for w in range(worlds):
@@ -50,7 +50,7 @@ def build(packing, worlds, device, precision):
     amp = GAMMA * math.sqrt(2.0) / (2.0 * math.pi * FREQ) ** 2
     b.set_vibration(amplitude=amp, frequency=FREQ)
     top = float(packing["x"][:, 1].max()) + 2.0
-    return b.finalize(device, precision=precision, domain=(0.0, -2.0, geom.width, top))
+    return b.finalize(device, precision=precision, domain=(0.0, -2.0, geom.width, top), pair_list=pair_list)
 
 
 def copy_bandwidth(device, nbytes=1 << 30, repeats=10):
@@ -155,7 +155,7 @@ CPU_REFERENCE = ROOT / "tools" / "data" / "cpu_check_2worlds_400steps.npz"
 
 
 def check_run(packing, device):
-    model = build(packing, 2, device, "float64")
+    model = build(packing, 2, device, "float64", pair_list="full")  # the CUDA algorithm on both devices
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32)
     sim.run(400)
     return sim.state.x.numpy()
