@@ -322,7 +322,7 @@ def main():
         launch = (args.block_dim, args.max_registers)
         if args.tune and dev.is_cuda:
             caps = [0, 72, 64] if prec == "float32" else [0, 96, 80]
-            variants = [(bd, cap) for bd in (256, 128) for cap in caps]
+            variants = [(256, 0)] + [(128, cap) for cap in caps]
             tuned = [(measure(prec, args.tune_worlds, bd, cap)["grain_steps_per_s"], bd, cap) for bd, cap in variants]
             launch = max(tuned)[1:]
             print(f"{prec}: fastest launch block_dim={launch[0]} max_registers={launch[1] or None}", flush=True)
