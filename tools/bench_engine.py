@@ -321,8 +321,8 @@ def main():
     for prec in args.precision:
         launch = (args.block_dim, args.max_registers)
         if args.tune and dev.is_cuda:
-            caps = [0, 72, 64] if prec == "float32" else [0, 96, 80]
-            variants = [(256, 0)] + [(128, cap) for cap in caps]
+            variants = ([(256, 0), (128, 0), (128, 72), (128, 64)] if prec == "float32"
+                        else [(128, 0), (128, 96)])
             tuned = [(measure(prec, args.tune_worlds, bd, cap)["grain_steps_per_s"], bd, cap) for bd, cap in variants]
             launch = max(tuned)[1:]
             print(f"{prec}: fastest launch block_dim={launch[0]} max_registers={launch[1] or None}", flush=True)
