@@ -98,3 +98,28 @@ def check_trajectory(model, precision):
     np.testing.assert_allclose(v, v_half_ref, rtol=0, atol=tol_v)
     if precision == "float64":
         assert sim.neighbors.rebuild_count > 2, "the run should have exercised rebuilds"
+
+
+def test_deactivation_during_a_run_matches_reference(pair_list):
+    """Grains removed mid-run leave every kernel and list at once; the rest goes on as in the numpy twin.
+    Removal after ``sim.run(60)`` takes effect from the force at x(60), which the reference evaluates inside its
+    60th step: so it is removed there after 59 steps."""
+    model = random_batch(3, "float64", pair_list=pair_list)
+    dt = 1e-4
+    sim = wg.Simulator(model, dt=dt, skin=0.05)
+    ref = ReferenceSimulator(model, model.state(), sim.control, dt)
+    sim.run(60)
+    for _ in range(59):
+        ref.step()
+    gone = [2, 7, 30]
+    frozen = sim.state.x.numpy()[gone].copy()
+    sim.deactivate(gone)
+    ref.active[gone] = 0
+    sim.run(60)
+    for _ in range(61):
+        ref.step()
+    x = sim.state.x.numpy()
+    np.testing.assert_array_equal(x[gone], frozen)
+    keep = np.setdiff1d(np.arange(model.grain_count), gone)
+    np.testing.assert_allclose(x[keep], ref.x[keep, :2], rtol=0, atol=1e-11)
+    assert all(not (set(gone) & p) for p in sim.neighbors.pairs())

@@ -95,8 +95,8 @@ class Model:
     Device arrays (N = ``grain_count`` grains over all worlds, B = ``wall_particle_count``, P = ``plane_count``,
     M = ``material_count``; real arrays in the model's precision):
 
-    * ``grain_radius`` (N,) length; ``grain_inv_mass`` (N,) 1/mass; ``grain_mass`` (N,) mass;
-      ``grain_inv_inertia`` (N,) 1/(0.4 m R^2); ``grain_material`` (N,) int32; ``grain_world`` (N,) int32.
+    * ``grain_radius`` (N,) length; ``grain_mass`` (N,) mass (the inertia is 0.4 m R^2);
+      ``grain_material`` (N,) int32; ``grain_world`` (N,) int32.
     * ``wall_position`` (B,) vec2, rest position of each frozen wall particle (its motion law adds to it);
       ``wall_radius`` (B,); ``wall_material`` (B,) int32; ``wall_world`` (B,) int32;
       ``wall_moving`` (B,) int32, 1 where the particle follows its world's vibration (only with moving walls).
@@ -111,7 +111,6 @@ class Model:
     def __init__(self, **fields):
         for key, value in fields.items():
             object.__setattr__(self, key, value)
-        object.__setattr__(self, "_frozen", True)
 
     def __setattr__(self, key, value):
         raise AttributeError(f"Model is immutable (tried to set {key!r}); build a new one with ModelBuilder")
@@ -196,7 +195,8 @@ class Control:
         self.vibration_start.assign(vib["start"])
 
     def deactivate(self, grains) -> None:
-        """Mark grains (indices) as gone; the caller must rebuild their worlds' neighbour lists."""
+        """Mark grains (indices) as gone before a run starts; during a run use
+        :meth:`warpgran.simulate.Simulator.deactivate`, which also rebuilds their worlds' neighbour lists."""
         active = self.grain_active.numpy()
         active[np.asarray(grains, dtype=np.int64)] = 0
         self.grain_active.assign(active)
@@ -388,7 +388,6 @@ class ModelBuilder:
 
         s, v2 = prec.scalar, prec.vec2
         npf = prec.numpy
-        inertia = SOLID_SPHERE_INERTIA * g["mass"] * g["radius"] ** 2
         planes = self._planes
         plane_point = np.array([p[0] for p in planes], dtype=np.float64).reshape(-1, 2)
         plane_normal = np.array([p[1] for p in planes], dtype=np.float64).reshape(-1, 2)
@@ -410,8 +409,6 @@ class ModelBuilder:
             domain=domain,
             grain_radius=arr(g["radius"].astype(npf), s),
             grain_mass=arr(g["mass"].astype(npf), s),
-            grain_inv_mass=arr((1.0 / g["mass"]).astype(npf), s),
-            grain_inv_inertia=arr((1.0 / inertia).astype(npf), s),
             grain_material=arr(g["material"], wp.int32),
             grain_world=arr(g["world"], wp.int32),
             wall_position=arr(w["x"].astype(npf), v2),

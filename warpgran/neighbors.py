@@ -266,15 +266,6 @@ class NeighborList:
         """Number of rebuild passes so far (counted on the device, so exact inside graphs; a host sync)."""
         return int(self._rebuilds.numpy()[0])
 
-    @property
-    def bytes_per_grain(self) -> int:
-        """Device bytes of the lists and histories per grain (both buffers)."""
-        s = 4 if self.model.precision.scalar == wp.float32 else 8
-        per = 2 * (4 + 4 * self.capacity) + 2 * s
-        if self.model.features.friction:
-            per += 2 * 2 * s * self.capacity + 2 * s * self.model.plane_count
-        return per
-
     def request_rebuild(self, worlds=None) -> None:
         """Flag worlds (all by default) to rebuild their lists before the next force evaluation."""
         flags = self.world_rebuild.numpy()

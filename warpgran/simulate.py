@@ -109,6 +109,13 @@ class Simulator:
         wp.launch(_advance_clock, dim=1, inputs=[1], outputs=[self.clock], device=self.model.device)
         self.steps = 1
 
+    def deactivate(self, grains) -> None:
+        """Remove grains (indices) from their worlds: every kernel skips them from now on and their worlds'
+        neighbour lists are rebuilt at once."""
+        grains = np.asarray(grains, dtype=np.int64)
+        self.control.deactivate(grains)
+        self.request_rebuild(np.unique(self.model.grain_world_np[grains]))
+
     def request_rebuild(self, worlds=None) -> None:
         """Rebuild the neighbour lists of ``worlds`` (all by default) before the next step, e.g. after
         grains were deactivated or moved by hand."""
