@@ -1,0 +1,182 @@
+"""warpgran.stats on synthetic data with known answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from warpgran import stats
+
+
+def random_walk(rng, walkers, frames, dims=1):
+    return np.cumsum(np.concatenate([np.zeros((walkers, 1, dims)), rng.normal(size=(walkers, frames - 1, dims))],
+                                    axis=1), axis=1)
+
+
+def batch_se(values, batches=20):
+    """Standard error of a statistic from the spread of its value over independent batches."""
+    v = np.asarray(values)
+    return v.std(ddof=1) / math.sqrt(len(v))
+
+
+@pytest.mark.parametrize("dims", [1, 3])
+def test_fft_tamsd_equals_direct_twin(dims):
+    rng = np.random.default_rng(1)
+    x = random_walk(rng, 1, 700, dims)[0]
+    lags = [1, 2, 5, 17, 100, 349]
+    for T in (None, 699, 500):
+        np.testing.assert_allclose(stats.tamsd(x, lags, T), stats.tamsd_direct(x, lags, T), rtol=1e-10)
+
+
+def test_msd_and_tamsd_of_simple_trajectories():
+    t = np.arange(50, dtype=float)
+    ts, msd, count = stats.ensemble_msd([t[:, None], t[:30, None]])
+    np.testing.assert_allclose(msd, ts.astype(float) ** 2)
+    assert count[0] == 2 and count[40] == 1
+    np.testing.assert_allclose(stats.tamsd(t, [1, 7, 20]), [1.0, 49.0, 400.0])
+    still = np.full((80, 3), 2.5)
+    assert np.all(stats.ensemble_msd([still])[1] == 0.0)
+    assert np.allclose(stats.tamsd(still, [1, 10, 40]), 0.0, atol=1e-12)
+
+
+def test_inputs_are_not_mutated():
+    rng = np.random.default_rng(2)
+    x = random_walk(rng, 3, 200)
+    times = rng.exponential(size=50)
+    cens = rng.random(50) < 0.3
+    copies = [a.copy() for a in (x, times, cens)]
+    stats.ensemble_msd(list(x))
+    stats.tamsd(x[0], [1, 5])
+    stats.ergodicity_breaking(x[:, 5, 0])
+    stats.kaplan_meier(times, cens)
+    stats.ccdf(times)
+    stats.log_binned_pdf(times)
+    for a, b in zip((x, times, cens), copies):
+        assert np.array_equal(a, b)
+
+
+def test_brownian_eb_formulas_agree_in_the_frame_limit():
+    # the discrete exact value tends to the continuous one as frames per lag grow
+    exact = stats.ergodicity_breaking_brownian(1000, 10000, continuous=True)
+    assert exact == pytest.approx(0.14403, abs=5e-6)
+    assert stats.ergodicity_breaking_brownian(1000, 10000) == pytest.approx(exact, rel=2e-3)
+
+
+@pytest.mark.slow
+def test_brownian_tamsd_and_eb_against_exact_values():
+    """Gaussian random walk, T = 1000 frames, Delta = 100 (Delta/T = 0.1), 40 000 walkers: <delta^2> equals
+    the MSD sigma^2 Delta; EB equals the exact value within 3 standard errors (SE ~ 1e-3 from the spread of 40
+    batches), and the leading-order 4 Delta/(3 T), 7 % lower, is rejected."""
+    rng = np.random.default_rng(3)
+    T, lag, batches = 1000, 100, 40
+    d2 = []
+    for _ in range(batches):
+        x = random_walk(rng, 1000, T + 1)[..., 0]
+        d2.append(((x[:, lag:] - x[:, :-lag]) ** 2).mean(axis=1))
+    np.testing.assert_allclose(d2[-1][:3], [stats.tamsd(w, [lag])[0] for w in x[:3]], rtol=1e-10)
+    d2 = np.array(d2)
+    assert d2.mean() == pytest.approx(lag, rel=3 * d2.std() / math.sqrt(d2.size) / lag)
+    eb = stats.ergodicity_breaking(d2.ravel())[1]
+    se = batch_se([stats.ergodicity_breaking(b)[1] for b in d2])  # SE of the pooled value ~ batch spread / sqrt(40)
+    exact = stats.ergodicity_breaking_brownian(lag, T)
+    assert abs(eb - exact) < 3 * se
+    leading = 4 * lag / (3 * T)
+    assert abs(eb - leading) > 3 * se
+    assert se < 0.3 * (exact - leading)
+
+
+@pytest.mark.parametrize("alpha", [0.3, 0.6])
+def test_ctrw_tamsd_mean_is_the_msd_increment_average(alpha):
+    """For unbiased jumps <(x(t+D) - x(t))^2> = <x^2(t+D)> - <x^2(t)>, so the ensemble TAMSD equals the frame
+    average of MSD increments at every D/T; and <delta^2> grows linearly in D for D << T (Lubelski et al. 2008)."""
+    rng = np.random.default_rng(4)
+    T = 2000
+    x = stats.ctrw(1500, T, alpha, rng)
+    t, msd, _ = stats.ensemble_msd(list(x))
+    lags = np.array([5, 10, 20, 200, 500, 1000])
+    d2 = np.array([stats.tamsd(w, lags) for w in x])
+    mean = d2.mean(axis=0)
+    se = d2.std(axis=0) / math.sqrt(len(x))
+    predicted = np.array([(msd[k:] - msd[: T + 1 - k]).mean() for k in lags])
+    # the MSD is itself estimated from the same walkers; 4 SE of the TAMSD covers both
+    assert np.all(np.abs(mean - predicted) < 4 * se + 0.02 * predicted)
+    ratio = mean[1] / mean[0], mean[2] / mean[1]
+    assert ratio == pytest.approx((2.0, 2.0), rel=0.15)
+
+
+def test_ctrw_msd_exponent_and_jump_count_eb():
+    """MSD ~ t^alpha; the EB of the jump count n(T)/<n(T)> approaches 2 Gamma(1+a)^2 / Gamma(1+2a) - 1
+    (SPEC §5: 0.8145 +- 0.002 at alpha = 0.3, T = 1e6 by Monte Carlo with the same law)."""
+    rng = np.random.default_rng(5)
+    alpha, T, n = 0.3, 1e6, 40000
+    total = np.zeros(n)
+    counts = np.zeros(n)
+    alive = np.ones(n, dtype=bool)
+    while alive.any():
+        w = rng.random(alive.sum()) ** (-1.0 / alpha)
+        total[alive] += w
+        counts[alive] += total[alive] <= T
+        alive &= total <= T
+    _, eb = stats.ergodicity_breaking(counts)
+    batches = [stats.ergodicity_breaking(b)[1] for b in counts.reshape(20, -1)]
+    se = np.std(batches, ddof=1) / math.sqrt(20)
+    assert abs(eb - 0.8145) < 3 * se + 0.002
+    limit = 2 * math.gamma(1 + alpha) ** 2 / math.gamma(1 + 2 * alpha) - 1
+    assert limit == pytest.approx(0.8029, abs=1e-4)
+    x = stats.ctrw(800, 3000, alpha, rng)
+    t, msd, _ = stats.ensemble_msd(list(x))
+    slope = np.polyfit(np.log(t[100:]), np.log(msd[100:]), 1)[0]
+    assert slope == pytest.approx(alpha, abs=0.05)
+
+
+def test_kaplan_meier_on_censored_exponential_sample():
+    rng = np.random.default_rng(6)
+    n = 3000
+    t_true = rng.exponential(size=n)
+    c_time = rng.uniform(0.0, 3.0, n)
+    times = np.minimum(t_true, c_time)
+    censored = c_time < t_true
+    km = stats.kaplan_meier(times, censored, confidence=0.99)
+    assert km.n == n and km.n_censored == censored.sum() > 500
+    grid = np.array([0.1, 0.5, 1.0, 1.5, 2.0])
+    k = np.searchsorted(km.time, grid, side="right") - 1
+    exact = np.exp(-grid)
+    # within 4 Greenwood standard errors at every grid point, and the band widens as the risk set shrinks
+    assert np.all(np.abs(km(grid) - exact) < 4 * km.standard_error[k])
+    width = km.upper[k] - km.lower[k]
+    assert np.all(np.diff(width / km.survival[k]) > 0)
+    assert km.median() == pytest.approx(math.log(2), abs=0.04)
+
+
+def test_kaplan_meier_matches_lifelines():
+    lifelines = pytest.importorskip("lifelines")
+    rng = np.random.default_rng(7)
+    times = np.round(rng.exponential(size=400), 2)  # ties included
+    censored = rng.random(400) < 0.25
+    km = stats.kaplan_meier(times, censored, confidence=0.95)
+    ref = lifelines.KaplanMeierFitter(alpha=0.05).fit(times, event_observed=~censored)
+    sf = ref.survival_function_.iloc[:, 0]
+    ci = ref.confidence_interval_survival_function_
+    at = np.asarray(sf.index)
+    np.testing.assert_allclose(km(at), sf.values, rtol=1e-12)
+    ev = np.isin(at, km.time)
+    np.testing.assert_allclose(km.lower, ci.iloc[:, 0].values[ev], rtol=1e-6)
+    np.testing.assert_allclose(km.upper, ci.iloc[:, 1].values[ev], rtol=1e-6)
+
+
+def test_uncensored_kaplan_meier_equals_paper_ccdf():
+    rng = np.random.default_rng(8)
+    times = np.round(rng.lognormal(3.0, 2.0, 500), 1)
+    tau, p = stats.ccdf(times)
+    np.testing.assert_allclose(stats.kaplan_meier(times).ccdf(tau), p, rtol=1e-12)
+    assert p[0] == 1.0 and p[-1] == pytest.approx(np.mean(times == times.max()))
+
+
+def test_log_binned_pdf_normalisation_and_shape():
+    rng = np.random.default_rng(9)
+    t = rng.exponential(size=200000)
+    centres, dens, counts, edges = stats.log_binned_pdf(t, bins_per_decade=4)
+    assert (dens * np.diff(edges)).sum() == pytest.approx(1.0, abs=1e-12)
+    ok = counts > 500
+    np.testing.assert_allclose(dens[ok], ((np.exp(-edges[:-1]) - np.exp(-edges[1:])) / np.diff(edges))[ok], rtol=0.05)
+    del centres

@@ -1,0 +1,285 @@
+"""Statistics of unclogging times and arch-shape trajectories (pure numpy; SPEC §5).
+
+Unclogging times (one per replica, in vibration periods; censored replicas had not unclogged at T_max):
+
+* :func:`ccdf` -- the paper's estimator P(t >= tau) of the uncensored times;
+* :func:`kaplan_meier` -- the survival function with right-censoring and a Greenwood confidence band;
+* :func:`log_binned_pdf` -- p(t) on logarithmic bins.
+
+Arch-angle trajectories (arrays of shape (frames, N_phi), one per arch, of different lengths; one frame per
+vibration period):
+
+* :func:`ensemble_msd` -- <phi^2(t)> over the arches alive at t;
+* :func:`tamsd` -- the time-averaged MSD delta^2(Delta, T) of one trajectory by FFT, O(n log n), with the
+  direct O(n Delta) twin :func:`tamsd_direct`;
+* :func:`ergodicity_breaking` -- xi = delta^2 / <delta^2> and EB = <xi^2> - <xi>^2;
+* :func:`ctrw` -- continuous-time random walks with power-law waiting times, sampled on frames, to set the
+  data beside the model.
+
+No function modifies its inputs.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+
+__all__ = [
+    "ccdf",
+    "KaplanMeier",
+    "kaplan_meier",
+    "log_binned_pdf",
+    "ensemble_msd",
+    "tamsd",
+    "tamsd_direct",
+    "ergodicity_breaking",
+    "ergodicity_breaking_brownian",
+    "ctrw",
+]
+
+
+def _times(times) -> np.ndarray:
+    t = np.asarray(times, dtype=np.float64).ravel()
+    if t.size == 0:
+        raise ValueError("times: empty; at least one time is needed")
+    if not np.isfinite(t).all() or (t < 0).any():
+        raise ValueError("times: every time must be finite and >= 0")
+    return t
+
+
+def ccdf(times) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's complementary CDF of measured (uncensored) times: for each recorded time tau_i (sorted
+    ascending), the fraction of times >= tau_i,
+
+        P(t >= tau_i) = #{j : t_j >= tau_i} / n.
+
+    Returns (tau sorted, P); ties share the value of their first occurrence.
+    """
+    t = np.sort(_times(times))
+    n = t.size
+    first = np.searchsorted(t, t, side="left")
+    return t, (n - first) / n
+
+
+@dataclasses.dataclass(frozen=True)
+class KaplanMeier:
+    """Kaplan-Meier estimate (Kaplan & Meier, J. Am. Stat. Assoc. 53, 457, 1958) at the distinct event
+    times ``time``: ``survival`` S(t) = P(T > t) = prod_{t_j <= t} (1 - d_j / n_j) with d_j events among n_j
+    at risk; ``standard_error`` Greenwood's S sqrt(sum d_j / (n_j (n_j - d_j))); ``lower``/``upper`` the
+    pointwise band from Greenwood's variance on the log(-log S) scale (Kalbfleisch & Prentice, 2002, §1.4);
+    ``at_risk`` n_j and ``events`` d_j."""
+
+    time: np.ndarray
+    survival: np.ndarray
+    standard_error: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    at_risk: np.ndarray
+    events: np.ndarray
+    n: int
+    n_censored: int
+
+    def __call__(self, t) -> np.ndarray:
+        """S(t) = P(T > t) at any times (right-continuous step function, 1 before the first event)."""
+        k = np.searchsorted(self.time, np.asarray(t, dtype=np.float64), side="right")
+        return np.concatenate([[1.0], self.survival])[k]
+
+    def ccdf(self, t) -> np.ndarray:
+        """P(T >= t) = S(t-), the quantity the paper's estimator :func:`ccdf` gives without censoring."""
+        k = np.searchsorted(self.time, np.asarray(t, dtype=np.float64), side="left")
+        return np.concatenate([[1.0], self.survival])[k]
+
+    def median(self) -> float:
+        """Smallest event time with S(t) <= 1/2; NaN if the survival never falls that low (too many censored)."""
+        k = np.flatnonzero(self.survival <= 0.5)
+        return float(self.time[k[0]]) if k.size else math.nan
+
+
+def kaplan_meier(times, censored=None, *, confidence: float = 0.95) -> KaplanMeier:
+    """Kaplan-Meier survival of ``times`` where ``censored[i]`` marks a replica still clogged at ``times[i]``
+    (right-censored: it is at risk up to and including that time, as is standard)."""
+    t = _times(times)
+    c = np.zeros(t.size, dtype=bool) if censored is None else np.asarray(censored, dtype=bool).ravel()
+    if c.shape != t.shape:
+        raise ValueError(f"censored: {c.size} flags for {t.size} times")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence = {confidence}: must be in (0, 1)")
+    order = np.argsort(t, kind="stable")
+    t, c = t[order], c[order]
+    uniq = np.unique(t[~c])
+    at_risk = t.size - np.searchsorted(t, uniq, side="left")
+    events = np.searchsorted(t[~c], uniq, side="right") - np.searchsorted(t[~c], uniq, side="left")
+    surv = np.cumprod(1.0 - events / at_risk)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        green = np.cumsum(events / (at_risk * (at_risk - events)))
+        z = _normal_quantile(0.5 + 0.5 * confidence)
+        log_s = np.log(surv)
+        se = np.sqrt(green) / np.abs(log_s)
+        lo = np.exp(-np.exp(np.log(-log_s) + z * se))
+        hi = np.exp(-np.exp(np.log(-log_s) - z * se))
+    lo = np.where(surv > 0, lo, 0.0)
+    hi = np.where(surv > 0, hi, 0.0)
+    lo = np.where(np.isfinite(lo), lo, surv)
+    hi = np.where(np.isfinite(hi), hi, surv)
+    with np.errstate(invalid="ignore"):
+        se_s = np.where(surv > 0, surv * np.sqrt(green), 0.0)
+    return KaplanMeier(uniq, surv, se_s, lo, hi, at_risk, events, int(t.size), int(c.sum()))
+
+
+def _normal_quantile(p: float) -> float:
+    """Inverse of the standard normal CDF (bisection on math.erf; exact to 1e-12)."""
+    lo, hi = -10.0, 10.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if 0.5 * (1.0 + math.erf(mid / math.sqrt(2.0))) < p:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def log_binned_pdf(times, *, bins_per_decade: int = 5, lo: float | None = None, hi: float | None = None):
+    """Probability density p(t) on logarithmic bins: counts / (n * bin width), with n all the times given
+    (so a censored tail simply has no mass). Returns (geometric bin centres, density, counts, edges); times
+    <= 0 are left out."""
+    t = _times(times)
+    t = t[t > 0]
+    lo = t.min() if lo is None else lo
+    hi = t.max() if hi is None else hi
+    decades = math.log10(hi / lo)
+    nb = max(1, int(math.ceil(decades * bins_per_decade)))
+    edges = lo * 10.0 ** (np.arange(nb + 1) * decades / nb)
+    edges[-1] = hi * (1 + 1e-12)
+    counts, _ = np.histogram(t, bins=edges)
+    dens = counts / (t.size * np.diff(edges))
+    return np.sqrt(edges[:-1] * edges[1:]), dens, counts, edges
+
+
+def _traj(x) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.shape[0] < 1:
+        raise ValueError(f"trajectory of shape {np.shape(x)}: expected (frames, dims)")
+    return a
+
+
+def ensemble_msd(trajectories) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ensemble MSD <phi^2(t)> = (1/N(t)) sum_i |phi_i(t) - phi_i(0)|^2 over the N(t) trajectories that have a
+    frame t (paper SI, Eq. S1). Returns (t in frames, MSD, N(t))."""
+    trajs = [_traj(x) for x in trajectories]
+    n = max(len(x) for x in trajs)
+    total = np.zeros(n)
+    count = np.zeros(n, dtype=np.int64)
+    for x in trajs:
+        d = ((x - x[0]) ** 2).sum(axis=1)
+        total[: len(x)] += d
+        count[: len(x)] += 1
+    return np.arange(n), total / count, count
+
+
+def _check_lags(lags, frames):
+    lags = np.asarray(lags, dtype=np.int64).ravel()
+    if (lags < 1).any() or (lags >= frames).any():
+        raise ValueError(f"lags must be in 1 .. {frames - 1} (frames - 1)")
+    return lags
+
+
+def tamsd_direct(x, lags, T: int | None = None) -> np.ndarray:
+    """Time-averaged MSD of one trajectory over frames 0..T (T + 1 frames; default all):
+
+        delta^2(Delta, T) = 1/(T - Delta + 1) sum_{t=0}^{T-Delta} |x(t + Delta) - x(t)|^2
+
+    (the frame sum of the integral of Lubelski, Sokolov & Klafter, PRL 100, 250602, 2008). Direct O(T) per lag.
+    """
+    a = _traj(x)
+    a = a[: (len(a) if T is None else T + 1)]
+    lags = _check_lags(lags, len(a))
+    return np.array([((a[k:] - a[:-k]) ** 2).sum(axis=1).mean() for k in lags])
+
+
+def tamsd(x, lags, T: int | None = None) -> np.ndarray:
+    """:func:`tamsd_direct` by FFT in O(T log T) for all lags at once (Kneller et al., J. Chem. Phys. 135,
+    2011, 'nMoldyn'): sum_t |x(t+k) - x(t)|^2 = S_k - 2 A_k with A the autocorrelation by FFT and S_k the
+    running sums of |x|^2 from both ends."""
+    a = _traj(x)
+    a = a[: (len(a) if T is None else T + 1)]
+    n = len(a)
+    lags = _check_lags(lags, n)
+    sq = (a * a).sum(axis=1)
+    csum = np.concatenate([[0.0], np.cumsum(sq)])
+    size = 1 << int(math.ceil(math.log2(2 * n)))
+    f = np.fft.rfft(a, n=size, axis=0)
+    acf = np.fft.irfft((f * f.conj()).real.sum(axis=1), n=size)[:n]
+    k = lags
+    m = n - k
+    s = (csum[n] - csum[k]) + csum[m]  # sum_{t=k}^{n-1} |x_t|^2 + sum_{t=0}^{m-1} |x_t|^2
+    return (s - 2.0 * acf[k]) / m
+
+
+def ergodicity_breaking(delta2) -> tuple[np.ndarray, float]:
+    """xi_i = delta_i^2 / <delta^2> over an ensemble (last axis) and EB = <xi^2> - <xi>^2 (He, Burov,
+    Metzler & Barkai, PRL 101, 058101, 2008). Returns (xi, EB) with EB as an array if delta2 is 2D."""
+    d = np.asarray(delta2, dtype=np.float64)
+    xi = d / d.mean(axis=-1, keepdims=True)
+    return xi, (xi * xi).mean(axis=-1) - xi.mean(axis=-1) ** 2
+
+
+def ergodicity_breaking_brownian(delta: int, T: int, *, continuous: bool = False) -> float:
+    """EB of the TAMSD of a discrete Gaussian random walk over frames 0..T at lag ``delta`` (exact: with
+    M = T - delta + 1 terms, EB = 2 / (M^2 delta^2) sum_{s,t} max(0, delta - |s - t|)^2), or with
+    ``continuous`` the Brownian-motion result EB = 4 Delta / (3 tau) - Delta^2 / (3 tau^2), tau = T - Delta,
+    for Delta <= T / 2 (SPEC §5; Deng & Barkai, PRE 79, 011112, 2009 give its leading term)."""
+    if continuous:
+        tau = T - delta
+        return 4.0 * delta / (3.0 * tau) - delta**2 / (3.0 * tau**2)
+    m = T - delta + 1
+    lag = np.arange(m)
+    weight = np.where(lag == 0, m, 2 * (m - lag))  # pairs (s, t) with |s - t| = lag
+    c = np.maximum(0, delta - lag).astype(np.float64)
+    return float(2.0 * (weight * c * c).sum() / (m * m * delta * delta))
+
+
+def ctrw(walkers: int, T: int, alpha: float, rng: np.random.Generator, *, dims: int = 1, t0: float = 1.0,
+         cutoff: float | None = None, jump: float = 1.0, bounds: float | None = None) -> np.ndarray:
+    """Continuous-time random walks sampled at frames 0..T: (walkers, T + 1, dims) positions.
+
+    Waiting times are Pareto, w = t0 U^(-1/alpha) (psi(w) ~ w^(-1-alpha), 0 < alpha < 1), optionally
+    truncated at ``cutoff``; each jump moves one random dimension by +-``jump``. With ``bounds`` the walk
+    reflects at +-bounds. The walk starts at 0 at t = 0 with a fresh waiting time (non-equilibrium start),
+    as the arches do when the vibration starts.
+    """
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha = {alpha}: must be in (0, 1)")
+    if walkers < 1 or T < 1 or dims < 1:
+        raise ValueError("walkers, T and dims must be >= 1")
+    out = np.zeros((walkers, T + 1, dims))
+    frames = np.arange(T + 1, dtype=np.float64)
+    for w in range(walkers):
+        times = []
+        total = 0.0
+        while total <= T:
+            block = t0 * rng.random(64) ** (-1.0 / alpha)
+            if cutoff is not None:
+                block = np.minimum(block, cutoff)
+            cum = total + np.cumsum(block)
+            times.append(cum)
+            total = cum[-1]
+        jt = np.concatenate(times)
+        jt = jt[jt <= T]
+        k = jt.size
+        steps = np.zeros((k, dims))
+        steps[np.arange(k), rng.integers(0, dims, k)] = rng.choice([-jump, jump], k)
+        if bounds is None:
+            pos = np.cumsum(steps, axis=0)
+        else:
+            pos = np.zeros((k, dims))
+            cur = np.zeros(dims)
+            for j in range(k):
+                cur = cur + steps[j]
+                over = np.abs(cur) > bounds
+                cur[over] = np.sign(cur[over]) * (2 * bounds - np.abs(cur[over]))
+                pos[j] = cur
+        idx = np.searchsorted(jt, frames, side="right")
+        out[w] = np.vstack([np.zeros((1, dims)), pos])[idx]
+    return out
