@@ -180,3 +180,33 @@ def test_log_binned_pdf_normalisation_and_shape():
     ok = counts > 500
     np.testing.assert_allclose(dens[ok], ((np.exp(-edges[:-1]) - np.exp(-edges[1:])) / np.diff(edges))[ok], rtol=0.05)
     del centres
+
+
+def test_piecewise_tamsd_equals_frame_tamsd():
+    rng = np.random.default_rng(10)
+    T = 3000
+    for times, pos in stats.ctrw_events(20, T, 0.5, rng, t0=3.0):
+        frames = np.zeros(T + 1)
+        c = np.ceil(times).astype(int)
+        for k, ck in enumerate(c):
+            frames[ck:] = pos[k]
+        lags = [1, 7, 300, 1500, 2999]
+        np.testing.assert_allclose(stats.tamsd_piecewise(times, pos, lags, T), stats.tamsd_direct(frames, lags),
+                                   rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("alpha,T,ratio,expected", [(0.3, 1e6, 0.1, 3.56), (0.6, 1e6, 0.1, 1.174),
+                                                    (0.3, 1e6, 1e-3, 1.242), (0.6, 1e6, 1e-3, 0.493)])
+def test_ctrw_eb_matches_spec_monte_carlo(alpha, T, ratio, expected):
+    """EB of a 1D Pareto CTRW (t0 = 1, jumps +-1) at finite Delta/T against the Monte Carlo values of SPEC §5
+    (far above the Delta/T -> 0 limit 2 Gamma(1+a)^2 / Gamma(1+2a) - 1 at Delta/T = 0.1). 8000 walkers; the
+    tolerance is 3 standard errors measured from 16 batches."""
+    rng = np.random.default_rng(11)
+    T = int(T)
+    lag = int(round(ratio * T))
+    d2 = np.array([stats.tamsd_piecewise(t, x, [lag], T)[0] for t, x in stats.ctrw_events(8000, T, alpha, rng)])
+    eb = stats.ergodicity_breaking(d2)[1]
+    se = batch_se([stats.ergodicity_breaking(b)[1] for b in d2.reshape(16, -1)])
+    assert abs(eb - expected) < 3 * se, (eb, se)
+    assert se < 0.08 * expected

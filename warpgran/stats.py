@@ -14,7 +14,8 @@ vibration period):
   direct O(n Delta) twin :func:`tamsd_direct`;
 * :func:`ergodicity_breaking` -- xi = delta^2 / <delta^2> and EB = <xi^2> - <xi>^2;
 * :func:`ctrw` -- continuous-time random walks with power-law waiting times, sampled on frames, to set the
-  data beside the model.
+  data beside the model; :func:`ctrw_events` gives the same walks as jump lists and :func:`tamsd_piecewise`
+  their frame TAMSD exactly in O(jumps), so that T = 1e6 .. 1e8 frames cost nothing.
 
 No function modifies its inputs.
 """
@@ -35,6 +36,8 @@ __all__ = [
     "ergodicity_breaking",
     "ergodicity_breaking_brownian",
     "ctrw",
+    "ctrw_events",
+    "tamsd_piecewise",
 ]
 
 
@@ -283,3 +286,50 @@ def ctrw(walkers: int, T: int, alpha: float, rng: np.random.Generator, *, dims: 
         idx = np.searchsorted(jt, frames, side="right")
         out[w] = np.vstack([np.zeros((1, dims)), pos])[idx]
     return out
+
+
+def ctrw_events(walkers: int, T: float, alpha: float, rng: np.random.Generator, *, t0: float = 1.0,
+                cutoff: float | None = None, jump: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """1D CTRWs up to time T as events: per walker (jump times, positions after each jump), Pareto waits
+    w = t0 U^(-1/alpha) (optionally truncated at ``cutoff``), jumps +-``jump``; the walker is at 0 before its
+    first jump. The same law as :func:`ctrw`."""
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha = {alpha}: must be in (0, 1)")
+    out = []
+    for _ in range(walkers):
+        chunks, total = [], 0.0
+        while total <= T:
+            block = t0 * rng.random(64) ** (-1.0 / alpha)
+            if cutoff is not None:
+                block = np.minimum(block, cutoff)
+            cum = total + np.cumsum(block)
+            chunks.append(cum)
+            total = cum[-1]
+        times = np.concatenate(chunks)
+        times = times[times <= T]
+        out.append((times, np.cumsum(rng.choice([-jump, jump], times.size))))
+    return out
+
+
+def tamsd_piecewise(jump_times: np.ndarray, positions: np.ndarray, lags, T: int) -> np.ndarray:
+    """Exact frame TAMSD (:func:`tamsd_direct`'s definition, frames 0..T) of a path that is 0 before
+    ``jump_times[0]`` and ``positions[k]`` from ``jump_times[k]`` on. The frame values change only at
+    c_k = ceil(jump_times[k]), so the increment x(t + D) - x(t) is constant between consecutive points of
+    {0, c_k, c_k - D}: O(jumps log jumps) per lag instead of O(T)."""
+    c = np.ceil(np.asarray(jump_times, dtype=np.float64)).astype(np.int64)
+    vals = np.concatenate([[0.0], np.asarray(positions, dtype=np.float64)])
+
+    def at(t):
+        return vals[np.searchsorted(c, t, side="right")]
+
+    out = []
+    for lag in np.asarray(lags, dtype=np.int64).ravel():
+        if not 1 <= lag <= T - 1:
+            raise ValueError(f"lag = {lag}: must be in 1 .. T - 1 = {T - 1}")
+        m = T - lag + 1  # pairs t = 0 .. T - lag
+        b = np.concatenate([[0], c, c - lag])
+        b = np.unique(b[(b >= 0) & (b < m)])
+        widths = np.diff(np.concatenate([b, [m]]))
+        inc = at(b + lag) - at(b)
+        out.append(float((widths * inc * inc).sum() / m))
+    return np.array(out)
