@@ -182,6 +182,14 @@ def test_log_binned_pdf_normalisation_and_shape():
     del centres
 
 
+def test_piecewise_tamsd_continuous_limit():
+    """A path with one jump of size 1 at time s: the continuous TAMSD is the fraction of [0, T - D] in which
+    the window straddles the jump, min(s, T - D) - max(0, s - D) over T - D."""
+    T, lag, s = 1000, 100, 437.3
+    got = stats.tamsd_piecewise(np.array([s]), np.array([1.0]), [lag], T, continuous=True)[0]
+    assert got == pytest.approx((min(s, T - lag) - max(0.0, s - lag)) / (T - lag), rel=1e-12)
+
+
 def test_piecewise_tamsd_equals_frame_tamsd():
     rng = np.random.default_rng(10)
     T = 3000
@@ -199,14 +207,18 @@ def test_piecewise_tamsd_equals_frame_tamsd():
 @pytest.mark.parametrize("alpha,T,ratio,expected", [(0.3, 1e6, 0.1, 3.56), (0.6, 1e6, 0.1, 1.174),
                                                     (0.3, 1e6, 1e-3, 1.242), (0.6, 1e6, 1e-3, 0.493)])
 def test_ctrw_eb_matches_spec_monte_carlo(alpha, T, ratio, expected):
-    """EB of a 1D Pareto CTRW (t0 = 1, jumps +-1) at finite Delta/T against the Monte Carlo values of SPEC §5
-    (far above the Delta/T -> 0 limit 2 Gamma(1+a)^2 / Gamma(1+2a) - 1 at Delta/T = 0.1). 8000 walkers; the
-    tolerance is 3 standard errors measured from 16 batches."""
+    """EB of the continuous-time TAMSD of a 1D Pareto CTRW (t0 = 1, jumps +-1) at finite Delta/T against the
+    Monte Carlo values of SPEC §5 (far above the Delta/T -> 0 limit 2 Gamma(1+a)^2 / Gamma(1+2a) - 1 at
+    Delta/T = 0.1). 8000 walkers; the tolerance is 3 standard errors measured from 16 batches. The frame-sampled
+    TAMSD of the same walks (one frame per unit time) is lower by a few per cent at most at these lags."""
     rng = np.random.default_rng(11)
     T = int(T)
     lag = int(round(ratio * T))
-    d2 = np.array([stats.tamsd_piecewise(t, x, [lag], T)[0] for t, x in stats.ctrw_events(8000, T, alpha, rng)])
+    walks = stats.ctrw_events(8000, T, alpha, rng)
+    d2 = np.array([stats.tamsd_piecewise(t, x, [lag], T, continuous=True)[0] for t, x in walks])
     eb = stats.ergodicity_breaking(d2)[1]
     se = batch_se([stats.ergodicity_breaking(b)[1] for b in d2.reshape(16, -1)])
     assert abs(eb - expected) < 3 * se, (eb, se)
     assert se < 0.08 * expected
+    frames = np.array([stats.tamsd_piecewise(t, x, [lag], T)[0] for t, x in walks])
+    assert stats.ergodicity_breaking(frames)[1] == pytest.approx(eb, rel=0.05)

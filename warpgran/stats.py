@@ -311,25 +311,30 @@ def ctrw_events(walkers: int, T: float, alpha: float, rng: np.random.Generator, 
     return out
 
 
-def tamsd_piecewise(jump_times: np.ndarray, positions: np.ndarray, lags, T: int) -> np.ndarray:
-    """Exact frame TAMSD (:func:`tamsd_direct`'s definition, frames 0..T) of a path that is 0 before
-    ``jump_times[0]`` and ``positions[k]`` from ``jump_times[k]`` on. The frame values change only at
+def tamsd_piecewise(jump_times: np.ndarray, positions: np.ndarray, lags, T: int, *,
+                    continuous: bool = False) -> np.ndarray:
+    """Exact TAMSD of a path that is 0 before ``jump_times[0]`` and ``positions[k]`` from ``jump_times[k]`` on.
+
+    Frames (default): :func:`tamsd_direct`'s definition over frames 0..T; the frame values change only at
     c_k = ceil(jump_times[k]), so the increment x(t + D) - x(t) is constant between consecutive points of
-    {0, c_k, c_k - D}: O(jumps log jumps) per lag instead of O(T)."""
-    c = np.ceil(np.asarray(jump_times, dtype=np.float64)).astype(np.int64)
+    {0, c_k, c_k - D}. ``continuous``: the integral 1/(T - D) int_0^{T-D} (x(t + D) - x(t))^2 dt of SPEC §5,
+    with breakpoints {0, tau_k, tau_k - D}. O(jumps log jumps) per lag instead of O(T).
+    """
+    tau = np.asarray(jump_times, dtype=np.float64)
+    c = tau if continuous else np.ceil(tau)
     vals = np.concatenate([[0.0], np.asarray(positions, dtype=np.float64)])
 
     def at(t):
         return vals[np.searchsorted(c, t, side="right")]
 
     out = []
-    for lag in np.asarray(lags, dtype=np.int64).ravel():
+    for lag in np.asarray(lags, dtype=np.float64).ravel():
         if not 1 <= lag <= T - 1:
             raise ValueError(f"lag = {lag}: must be in 1 .. T - 1 = {T - 1}")
-        m = T - lag + 1  # pairs t = 0 .. T - lag
-        b = np.concatenate([[0], c, c - lag])
-        b = np.unique(b[(b >= 0) & (b < m)])
-        widths = np.diff(np.concatenate([b, [m]]))
+        span = (T - lag) if continuous else (T - lag + 1)  # integral length, or number of frame pairs
+        b = np.concatenate([[0.0], c, c - lag])
+        b = np.unique(b[(b >= 0) & (b < span)])
+        widths = np.diff(np.concatenate([b, [span]]))
         inc = at(b + lag) - at(b)
-        out.append(float((widths * inc * inc).sum() / m))
+        out.append(float((widths * inc * inc).sum() / span))
     return np.array(out)
