@@ -224,3 +224,42 @@ def test_ctrw_eb_matches_spec_monte_carlo(alpha, T, ratio, expected):
     assert se < 0.08 * expected
     frames = np.array([stats.tamsd_piecewise(t, x, [lag], T)[0] for t, x in walks])
     assert stats.ergodicity_breaking(frames)[1] == pytest.approx(eb, rel=0.05)
+
+
+def test_ensemble_protocol_selects_arches_alive_long_enough():
+    rng = np.random.default_rng(12)
+    trajs = [random_walk(rng, 1, n, 2)[0] for n in (60, 320, 1200)]
+    ens = stats.ensemble_tamsd(trajs, [50, 300, 1000], [100, 500], [10, 40, 200])
+    assert list(ens.count) == [2, 1]
+    assert list(ens.members[0]) == [1, 2] and list(ens.members[1]) == [2]
+    # Delta < 0.5 T: at T = 100 only lags 10 and 40
+    assert np.isnan(ens.mean[0, 2]) and np.isfinite(ens.mean[0, :2]).all() and np.isfinite(ens.mean[1]).all()
+    np.testing.assert_allclose(ens.delta2[1][0], stats.tamsd_direct(trajs[2], [10, 40, 200], 500))
+
+
+def test_eb_by_ratio_on_brownian_ensemble():
+    """Pooled over (Delta, T) pairs with Delta/T in a bin, EB of Brownian walks is the exact value of the bin."""
+    rng = np.random.default_rng(13)
+    x = random_walk(rng, 2000, 1201)
+    ens = stats.ensemble_tamsd(list(x), np.full(2000, 5000), [600, 1000, 1100], [60, 100, 110], margin=100)
+    centres, eb, xi = stats.eb_by_ratio(ens, [0.09, 0.11])
+    pairs = [(60, 600), (100, 1000), (100, 1100), (110, 1100)]  # Delta/T in [0.09, 0.11)
+    assert len(xi[0]) == 2000 * len(pairs)
+    exact = np.mean([stats.ergodicity_breaking_brownian(d, T) for d, T in pairs])
+    assert eb[0] == pytest.approx(exact, rel=0.08)
+
+
+@pytest.mark.slow
+def test_alpha_fits_recover_the_ctrw_exponent():
+    """CTRW with alpha = 0.3 (t0 = 1): alpha from <delta^2> ~ Delta T^(alpha - 1) at fixed Delta and from the MSD
+    ~ t^alpha, each within 3 bootstrap errors (plus 0.05 for the finite-T corrections of the scaling form)."""
+    rng = np.random.default_rng(14)
+    T = 10000
+    x = stats.ctrw(300, T, 0.3, rng)
+    life = np.full(300, T + 100)
+    # measured: 0.38 +- 0.035 and 0.365 +- 0.037 (the t^alpha forms are asymptotic in t / t0)
+    a_t, e_t = stats.fit_alpha_tamsd(list(x), life, [1000, 2000, 4000, 8000, 10000], 50, resamples=30, rng=rng)
+    assert abs(a_t - 0.3) < 3 * e_t + 0.05
+    a_m, e_m = stats.fit_alpha_msd(list(x), (100, T), resamples=30, rng=rng)
+    assert abs(a_m - 0.3) < 3 * e_m + 0.05
+    assert e_t < 0.1 and e_m < 0.1

@@ -38,6 +38,11 @@ __all__ = [
     "ctrw",
     "ctrw_events",
     "tamsd_piecewise",
+    "TamsdEnsemble",
+    "ensemble_tamsd",
+    "eb_by_ratio",
+    "fit_alpha_tamsd",
+    "fit_alpha_msd",
 ]
 
 
@@ -338,3 +343,113 @@ def tamsd_piecewise(jump_times: np.ndarray, positions: np.ndarray, lags, T: int,
         inc = at(b + lag) - at(b)
         out.append(float((widths * inc * inc).sum() / span))
     return np.array(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class TamsdEnsemble:
+    """TAMSDs of an ensemble of arches on a grid of measurement times T and lags Delta (frames).
+
+    ``delta2[k]`` (n_k, len(lags)) holds delta^2_i(Delta, T_k) of the n_k arches in the ensemble at T_k
+    (``members[k]`` their indices), NaN where Delta >= ``max_lag_fraction`` T_k; ``mean`` (len(T), len(lags))
+    is <delta^2(Delta, T)> (NaN where no arch or no valid lag); ``count`` n_k.
+    """
+
+    T: np.ndarray
+    lags: np.ndarray
+    delta2: list
+    members: list
+    mean: np.ndarray
+    count: np.ndarray
+
+
+def ensemble_tamsd(trajectories, lifetimes, T_values, lags, *, margin: int = 100,
+                   max_lag_fraction: float = 0.5) -> TamsdEnsemble:
+    """The paper's protocol (SI, "TAMSD: averaging protocol"): at each measurement time T the ensemble holds
+    the arches whose lifetime (unclogging time, frames) is at least T + ``margin``, so that every T ends
+    ``margin`` periods before the arch breaks; lags are restricted to Delta < max_lag_fraction T; the TAMSD of
+    each arch over frames 0..T by FFT (:func:`tamsd`); <delta^2> = (1/N(T)) sum_i delta_i^2."""
+    trajs = [_traj(x) for x in trajectories]
+    life = np.asarray(lifetimes, dtype=np.float64).ravel()
+    if life.size != len(trajs):
+        raise ValueError(f"lifetimes: {life.size} values for {len(trajs)} trajectories")
+    Ts = np.asarray(T_values, dtype=np.int64).ravel()
+    lags = np.asarray(lags, dtype=np.int64).ravel()
+    d2, members, mean, count = [], [], np.full((Ts.size, lags.size), np.nan), np.zeros(Ts.size, dtype=np.int64)
+    for k, T in enumerate(Ts):
+        idx = [i for i, x in enumerate(trajs) if life[i] >= T + margin and len(x) > T]
+        ok = lags < max_lag_fraction * T
+        rows = np.full((len(idx), lags.size), np.nan)
+        for r, i in enumerate(idx):
+            if ok.any():
+                rows[r, ok] = tamsd(trajs[i], lags[ok], int(T))
+        d2.append(rows)
+        members.append(np.array(idx, dtype=np.int64))
+        count[k] = len(idx)
+        if idx:
+            mean[k, ok] = rows[:, ok].mean(axis=0)
+    return TamsdEnsemble(Ts, lags, d2, members, mean, count)
+
+
+def eb_by_ratio(ens: TamsdEnsemble, ratio_edges) -> tuple[np.ndarray, np.ndarray, list]:
+    """EB versus Delta/T: xi = delta^2 / <delta^2> at each (Delta, T) of the ensemble, pooled over all
+    (Delta, T) whose ratio falls in each bin of ``ratio_edges`` (the paper's "averaged phi(xi)"), and
+    EB = <xi^2> - <xi>^2 of the pooled xi. Returns (bin centres, EB, pooled xi per bin for phi(xi))."""
+    edges = np.asarray(ratio_edges, dtype=np.float64)
+    pooled = [[] for _ in range(edges.size - 1)]
+    for k, T in enumerate(ens.T):
+        rows = ens.delta2[k]
+        if rows.shape[0] < 2:
+            continue
+        for j, lag in enumerate(ens.lags):
+            col = rows[:, j]
+            if np.isnan(col).any():
+                continue
+            b = np.searchsorted(edges, lag / T, side="right") - 1
+            if 0 <= b < len(pooled):
+                pooled[b].append(col / col.mean())
+    xi = [np.concatenate(p) if p else np.array([]) for p in pooled]
+    eb = np.array([x.var() if x.size else np.nan for x in xi])
+    return np.sqrt(edges[:-1] * edges[1:]), eb, xi
+
+
+def _bootstrap(stat, n_items: int, rng, resamples: int):
+    draws = []
+    for _ in range(resamples):
+        draws.append(stat(rng.integers(0, n_items, n_items)))
+    draws = np.array(draws)
+    return float(np.nanstd(draws, ddof=1))
+
+
+def fit_alpha_tamsd(trajectories, lifetimes, T_values, lag: int, *, margin: int = 100, resamples: int = 200,
+                    rng=None) -> tuple[float, float]:
+    """alpha from <delta^2(Delta, T)> ~ Delta / T^(1 - alpha) at a fixed lag Delta << T: the least-squares
+    slope s of log <delta^2> against log T gives alpha = 1 + s (Lubelski et al. 2008; He et al. 2008). The
+    uncertainty is the standard deviation over ``resamples`` bootstrap resamplings of the arches."""
+    trajs = list(trajectories)
+    life = np.asarray(lifetimes, dtype=np.float64)
+    rng = np.random.default_rng(0) if rng is None else rng
+
+    def stat(sel):
+        ens = ensemble_tamsd([trajs[i] for i in sel], life[sel], T_values, [lag], margin=margin)
+        m = ens.mean[:, 0]
+        ok = np.isfinite(m) & (m > 0)
+        if ok.sum() < 2:
+            return np.nan
+        return 1.0 + np.polyfit(np.log(ens.T[ok]), np.log(m[ok]), 1)[0]
+
+    return stat(np.arange(len(trajs))), _bootstrap(stat, len(trajs), rng, resamples)
+
+
+def fit_alpha_msd(trajectories, t_range, *, resamples: int = 200, rng=None) -> tuple[float, float]:
+    """alpha from the ensemble MSD ~ t^alpha: least-squares slope of log <phi^2(t)> on log t over frames
+    t_range[0] <= t <= t_range[1]; uncertainty by bootstrap over the arches."""
+    trajs = [_traj(x) for x in trajectories]
+    rng = np.random.default_rng(0) if rng is None else rng
+    lo, hi = int(t_range[0]), int(t_range[1])
+
+    def stat(sel):
+        t, msd, n = ensemble_msd([trajs[i] for i in sel])
+        ok = (t >= max(lo, 1)) & (t <= hi) & (msd > 0)
+        return np.polyfit(np.log(t[ok]), np.log(msd[ok]), 1)[0]
+
+    return stat(np.arange(len(trajs))), _bootstrap(stat, len(trajs), rng, resamples)
