@@ -263,3 +263,16 @@ def test_alpha_fits_recover_the_ctrw_exponent():
     a_m, e_m = stats.fit_alpha_msd(list(x), (100, T), resamples=30, rng=rng)
     assert abs(a_m - 0.3) < 3 * e_m + 0.05
     assert e_t < 0.1 and e_m < 0.1
+
+
+def test_model_beside_data_helpers():
+    assert stats.eb_limit(0.3) == pytest.approx(0.8029, abs=1e-4)
+    assert stats.eb_limit(0.6) == pytest.approx(0.4492, abs=1e-4)
+    rng = np.random.default_rng(15)
+    eb = stats.ctrw_eb(0.6, 1e5, [1e-3, 0.1], walkers=3000, rng=rng)
+    assert eb[0] < eb[1]  # EB grows with Delta/T, from near the limit towards ~1.2 at 0.1
+    assert eb[0] == pytest.approx(stats.eb_limit(0.6), rel=0.25)
+    sample = rng.exponential(size=50000)
+    centres, dens = stats.xi_distribution(sample)
+    assert (dens * 0.1).sum() == pytest.approx(np.mean(sample < 6.0), rel=1e-12)
+    np.testing.assert_allclose(dens[:20], np.exp(-centres[:20]), rtol=0.05)

@@ -43,6 +43,9 @@ __all__ = [
     "eb_by_ratio",
     "fit_alpha_tamsd",
     "fit_alpha_msd",
+    "eb_limit",
+    "ctrw_eb",
+    "xi_distribution",
 ]
 
 
@@ -453,3 +456,29 @@ def fit_alpha_msd(trajectories, t_range, *, resamples: int = 200, rng=None) -> t
         return np.polyfit(np.log(t[ok]), np.log(msd[ok]), 1)[0]
 
     return stat(np.arange(len(trajs))), _bootstrap(stat, len(trajs), rng, resamples)
+
+
+def eb_limit(alpha: float) -> float:
+    """EB of a power-law CTRW in the limit Delta/T -> 0: 2 Gamma(1+a)^2 / Gamma(1+2a) - 1 (He et al. 2008)."""
+    return 2.0 * math.gamma(1.0 + alpha) ** 2 / math.gamma(1.0 + 2.0 * alpha) - 1.0
+
+
+def ctrw_eb(alpha: float, T: float, ratios, *, walkers: int = 4000, rng=None, t0: float = 1.0) -> np.ndarray:
+    """The model beside the data: EB of the continuous-time TAMSD of 1D Pareto CTRWs (exponent ``alpha``,
+    scale t0) at measurement time T and each Delta/T in ``ratios``, by simulation with :func:`ctrw_events`
+    (its relative standard error is about 1.5-4.6 / sqrt(walkers), SPEC §5)."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    walks = ctrw_events(walkers, T, alpha, rng, t0=t0)
+    lags = np.maximum(1.0, np.round(np.asarray(ratios, dtype=np.float64) * T))
+    d2 = np.array([tamsd_piecewise(t, x, lags, int(T), continuous=True) for t, x in walks])
+    return ergodicity_breaking(d2.T)[1]
+
+
+def xi_distribution(xi, bins=None) -> tuple[np.ndarray, np.ndarray]:
+    """phi(xi): the normalised histogram (density) of xi = delta^2 / <delta^2>; default 60 bins on [0, 6].
+    Returns (bin centres, density)."""
+    x = np.asarray(xi, dtype=np.float64).ravel()
+    edges = np.linspace(0.0, 6.0, 61) if bins is None else np.asarray(bins, dtype=np.float64)
+    dens, edges = np.histogram(x, bins=edges, density=False)
+    dens = dens / (x.size * np.diff(edges)) if x.size else dens.astype(float)
+    return 0.5 * (edges[:-1] + edges[1:]), dens
