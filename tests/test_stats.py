@@ -275,4 +275,7 @@ def test_model_beside_data_helpers():
     sample = rng.exponential(size=50000)
     centres, dens = stats.xi_distribution(sample)
     assert (dens * 0.1).sum() == pytest.approx(np.mean(sample < 6.0), rel=1e-12)
-    np.testing.assert_allclose(dens[:20], np.exp(-centres[:20]), rtol=0.05)
+    lo, hi = centres - 0.05, centres + 0.05
+    expected = (np.exp(-lo) - np.exp(-hi)) / 0.1
+    sigma = np.sqrt(expected * 0.1 * sample.size) / (sample.size * 0.1)  # Poisson error of each bin
+    assert np.all(np.abs(dens - expected) < 4 * sigma)
