@@ -1,4 +1,5 @@
-"""Command line: ``warpgran settle`` (batched fill and settle of small hoppers; the README's main job).
+"""Command line: ``warpgran settle`` (batched fill and settle of small hoppers; the README's main job) and
+``warpgran analyze`` (the paper's figures and numbers from a results file).
 
 Run ``warpgran --help`` or ``warpgran settle --help``.
 """
@@ -47,6 +48,18 @@ def _parser():
                    help="stop when every world's kinetic energy per grain is below this (default 1e-4)")
     s.add_argument("--max-time", type=_positive_float, default=40.0, help="time limit in sqrt(d1/g) (default 40)")
     s.add_argument("--out", default="settle.h5", help="HDF5 output file (default settle.h5)")
+    a = sub.add_parser(
+        "analyze", help="the paper's figures and numbers from a results file",
+        description="Read RESULTS.h5 (schema: docs/results.md) and write into --out the unclogging-time CCDF "
+                    "and PDF per (Gamma, L), and for arches with angle series the TAMSD, <delta^2> against T, "
+                    "phi(xi) and EB against Delta/T beside a CTRW of the same alpha and T, and the ensemble MSD "
+                    "(PNG), plus summary.json and summary.txt.")
+    a.add_argument("results", help="HDF5 results file")
+    a.add_argument("--out", default="analysis", help="output folder (default ./analysis)")
+    a.add_argument("--margin", type=_positive_int, default=100,
+                   help="periods between the end of a TAMSD window and the arch's unclogging (default 100)")
+    a.add_argument("--walkers", type=_positive_int, default=2000,
+                   help="CTRW walkers simulated for the model EB beside the data (default 2000)")
     return ap
 
 
@@ -99,10 +112,26 @@ def settle(args) -> int:
     return 0 if settled.all() else 1
 
 
+def analyze(args) -> int:
+    from pathlib import Path
+
+    from .analyze import analyze as run
+
+    if not Path(args.results).is_file():
+        print(f"warpgran analyze: {args.results}: no such file", file=sys.stderr)
+        return 2
+    res = run(args.results, args.out, margin=args.margin, walkers=args.walkers)
+    print(res["table"], end="")
+    print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "settle":
         return settle(args)
+    if args.command == "analyze":
+        return analyze(args)
     return 2
 
 

@@ -1,4 +1,5 @@
-"""HDF5 output (h5py, imported lazily): run metadata and the results of a batched settle.
+"""HDF5 output (h5py, imported lazily): run metadata, the results of a batched settle, and hopper results
+(one row per replica, schema in docs/results.md).
 
 Schema of a settle file (every length in d1, time in sqrt(d1/g), energy in M g d1):
 
@@ -15,7 +16,7 @@ import sys
 import numpy as np
 import warp as wp
 
-__all__ = ["SettleWriter", "read_settle"]
+__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ResultsWriter", "read_results"]
 
 
 class SettleWriter:
@@ -75,4 +76,110 @@ def read_settle(path) -> dict:
     with h5py.File(path, "r") as f:
         out = {k: f["settle"][k][()] for k in f["settle"]}
         out["attrs"] = dict(f.attrs)
+    return out
+
+
+# -- results of hopper runs -------------------------------------------------------------------------------------
+RESULTS_FIELDS = {
+    "gamma": "f8", "outlet_width": "f8", "unclog_time": "f8", "censored": "?", "grains_left": "i4",
+    "arch_size": "i4", "t_max": "f8", "seed": "i8",
+}
+"""Per-replica columns of ``replicas`` (see docs/results.md): unclog_time in vibration periods, NaN if censored."""
+
+
+class ResultsWriter:
+    """Appends replicas (and optional stroboscopic arch-angle series) to a results file as they finish; each
+    append is flushed, so a killed run leaves a readable file with every finished replica.
+
+    ``attrs``: run metadata stored as root attributes (scene text, versions, device, dt, ...).
+    """
+
+    def __init__(self, path, *, attrs: dict | None = None, max_angles: int = 16):
+        import h5py
+
+        from . import __version__
+
+        self.file = h5py.File(path, "w")
+        self.file.attrs["warpgran_version"] = __version__
+        self.file.attrs["warp_version"] = wp.config.version
+        self.file.attrs["created"] = datetime.datetime.now().isoformat(timespec="seconds")
+        for k, v in (attrs or {}).items():
+            self.file.attrs[k] = v
+        g = self.file.create_group("replicas")
+        for name, dt in RESULTS_FIELDS.items():
+            g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,))
+        g["unclog_time"].attrs["units"] = "vibration periods (NaN: censored at t_max)"
+        g.create_dataset("arch_angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
+                         chunks=(1024, max_angles), fillvalue=np.nan)
+        g["arch_angles"].attrs["units"] = "degrees, measured on the outlet side, NaN-padded"
+        s = self.file.create_group("arch_series")
+        s.create_dataset("angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
+                         chunks=(4096, max_angles), fillvalue=np.nan)
+        s.create_dataset("replica", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+        s.create_dataset("start", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+        s.create_dataset("length", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+        self.max_angles = max_angles
+
+    @staticmethod
+    def _append(ds, values):
+        values = np.asarray(values)
+        n = ds.shape[0]
+        ds.resize((n + values.shape[0],) + ds.shape[1:])
+        ds[n:] = values
+        return n
+
+    def add_replica(self, *, angles=None, series=None, **fields) -> int:
+        """Append one replica: every field of RESULTS_FIELDS, its initial arch angles (degrees) and, optionally,
+        its stroboscopic angle series (frames, N_phi), one frame per vibration period. Returns its row."""
+        missing = set(RESULTS_FIELDS) - set(fields)
+        unknown = set(fields) - set(RESULTS_FIELDS)
+        if missing or unknown:
+            raise ValueError(f"replica fields: missing {sorted(missing)}, unknown {sorted(unknown)}")
+        g = self.file["replicas"]
+        row = None
+        for name in RESULTS_FIELDS:
+            row = self._append(g[name], [fields[name]])
+        pad = np.full((1, self.max_angles), np.nan)
+        if angles is not None:
+            a = np.asarray(angles, dtype=np.float64).ravel()
+            pad[0, : a.size] = a
+        self._append(g["arch_angles"], pad)
+        if series is not None:
+            x = np.asarray(series, dtype=np.float64)
+            x = x.reshape(len(x), -1)
+            block = np.full((len(x), self.max_angles), np.nan)
+            block[:, : x.shape[1]] = x
+            s = self.file["arch_series"]
+            start = self._append(s["angles"], block)
+            self._append(s["replica"], [row])
+            self._append(s["start"], [start])
+            self._append(s["length"], [len(x)])
+        self.file.flush()
+        return row
+
+    def close(self):
+        self.file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_results(path) -> dict:
+    """A results file as numpy arrays: ``replicas`` (dict of columns), ``arch_angles`` (n, max_angles),
+    ``series`` (dict replica row -> (frames, N_phi) angle array), ``attrs``."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        g = f["replicas"]
+        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS}, "arch_angles": g["arch_angles"][()],
+               "attrs": dict(f.attrs), "series": {}}
+        s = f["arch_series"]
+        angles = s["angles"][()]
+        for r, start, length in zip(s["replica"][()], s["start"][()], s["length"][()]):
+            block = angles[start:start + length]
+            keep = ~np.all(np.isnan(block), axis=0)
+            out["series"][int(r)] = block[:, keep]
     return out

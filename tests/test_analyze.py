@@ -1,0 +1,69 @@
+"""``warpgran analyze`` on a small synthetic results file: every figure and the summary."""
+
+import json
+
+import numpy as np
+import pytest
+
+from warpgran.cli import main
+from warpgran.io import ResultsWriter, read_results
+from warpgran import stats
+
+
+@pytest.fixture(scope="module")
+def results_file(tmp_path_factory):
+    """Two Gamma values, exponential unclogging times (some censored), and CTRW-like angle series for arches
+    with N_phi = 3 and 5."""
+    path = tmp_path_factory.mktemp("res") / "results.h5"
+    rng = np.random.default_rng(0)
+    with ResultsWriter(path, attrs={"scene": "synthetic"}) as w:
+        for gamma, scale in ((2.8, 3000.0), (14.0, 300.0)):
+            for k in range(60):
+                t = rng.exponential(scale)
+                t_max = 2000.0
+                n_phi = 3 if k % 2 else 5
+                series = None
+                if k < 30:
+                    frames = 1400
+                    walk = stats.ctrw(1, frames - 1, 0.3, rng, dims=n_phi)[0]
+                    series = 150.0 + 2.0 * walk
+                    t = max(t, frames + 100.0)
+                w.add_replica(gamma=gamma, outlet_width=4.2, unclog_time=np.nan if t > t_max else t,
+                              censored=t > t_max, grains_left=900, arch_size=n_phi + 2, t_max=t_max, seed=k,
+                              angles=np.full(n_phi, 150.0), series=series)
+    return path
+
+
+def test_results_round_trip(results_file):
+    r = read_results(results_file)
+    assert r["replicas"]["gamma"].size == 120
+    assert np.isnan(r["replicas"]["unclog_time"][r["replicas"]["censored"]]).all()
+    assert len(r["series"]) == 60 and r["series"][0].shape == (1400, 5) and r["series"][1].shape == (1400, 3)
+    assert r["attrs"]["scene"] == "synthetic"
+
+
+def test_analyze_writes_every_figure_and_the_summary(results_file, tmp_path, capsys):
+    out = tmp_path / "analysis"
+    assert main(["analyze", str(results_file), "--out", str(out), "--walkers", "300"]) == 0
+    printed = capsys.readouterr().out
+    assert "alpha_TAMSD" in printed and "wrote" in printed
+    doc = json.loads((out / "summary.json").read_text())
+    assert {g["gamma"] for g in doc["groups"]} == {2.8, 14.0}
+    for g in doc["groups"]:
+        assert g["n"] == 60 and 0 <= g["n_censored"] < 60
+        assert set(g["arches"]) == {"3", "5"}
+        for a in g["arches"].values():
+            assert 0.0 < a["alpha_msd"] < 1.0 and a["eb_0.1_0.4"] > 0
+    names = set(doc["figures"])
+    assert {"ccdf.png", "pdf.png"} <= names
+    for prefix in ("tamsd_gamma", "tamsd_vs_T_", "eb_", "msd_"):
+        assert sum(n.startswith(prefix) for n in names) == 4
+    for n in names:
+        data = (out / n).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+    assert (out / "summary.txt").read_text().count("\n") == 1 + 4
+
+
+def test_analyze_refuses_a_missing_file(tmp_path, capsys):
+    assert main(["analyze", str(tmp_path / "nope.h5")]) == 2
+    assert "no such file" in capsys.readouterr().err
