@@ -279,3 +279,16 @@ def test_model_beside_data_helpers():
     expected = (np.exp(-lo) - np.exp(-hi)) / 0.1
     sigma = np.sqrt(expected * 0.1 * sample.size) / (sample.size * 0.1)  # Poisson error of each bin
     assert np.all(np.abs(dens - expected) < 4 * sigma)
+
+
+def test_grid_tamsd_equals_direct_twin():
+    rng = np.random.default_rng(16)
+    x = random_walk(rng, 1, 900, 4)[0]
+    lags, Ts = [1, 3, 50, 400], [10, 100, 399, 400, 899]
+    grid = stats.tamsd_grid(x, lags, Ts)
+    for a, T in enumerate(Ts):
+        for b, lag in enumerate(lags):
+            if lag > T:
+                assert np.isnan(grid[a, b])
+            else:
+                assert grid[a, b] == pytest.approx(stats.tamsd_direct(x, [lag], T)[0], rel=1e-10)

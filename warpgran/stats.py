@@ -33,6 +33,7 @@ __all__ = [
     "ensemble_msd",
     "tamsd",
     "tamsd_direct",
+    "tamsd_grid",
     "ergodicity_breaking",
     "ergodicity_breaking_brownian",
     "ctrw",
@@ -228,6 +229,30 @@ def tamsd(x, lags, T: int | None = None) -> np.ndarray:
     return (s - 2.0 * acf[k]) / m
 
 
+def tamsd_grid(x, lags, T_values) -> np.ndarray:
+    """:func:`tamsd_direct` on a whole grid at once: (len(T_values), len(lags)), NaN where Delta > T. For each
+    lag one cumulative sum of the squared increments gives every T in O(frames), so a grid of n_lags lags
+    and any number of T costs O(n_lags * frames) per trajectory (the FFT of :func:`tamsd` costs
+    O(frames log frames) per T)."""
+    a = _traj(x)
+    lags = np.asarray(lags, dtype=np.int64).ravel()
+    Ts = np.asarray(T_values, dtype=np.int64).ravel()
+    if (Ts >= len(a)).any() or (Ts < 1).any():
+        raise ValueError(f"T_values must be in 1 .. {len(a) - 1} (frames - 1)")
+    out = np.full((Ts.size, lags.size), np.nan)
+    for j, k in enumerate(lags):
+        if k < 1:
+            raise ValueError("lags must be >= 1")
+        if k > Ts.max():
+            continue
+        inc = ((a[k:] - a[:-k]) ** 2).sum(axis=1)
+        csum = np.concatenate([[0.0], np.cumsum(inc)])
+        ok = Ts >= k
+        m = Ts[ok] - k + 1
+        out[ok, j] = csum[m] / m
+    return out
+
+
 def ergodicity_breaking(delta2) -> tuple[np.ndarray, float]:
     """xi_i = delta_i^2 / <delta^2> over an ensemble (last axis) and EB = <xi^2> - <xi>^2 (He, Burov,
     Metzler & Barkai, PRL 101, 058101, 2008). Returns (xi, EB) with EB as an array if delta2 is 2D."""
@@ -370,7 +395,8 @@ def ensemble_tamsd(trajectories, lifetimes, T_values, lags, *, margin: int = 100
     """The paper's protocol (SI, "TAMSD: averaging protocol"): at each measurement time T the ensemble holds
     the arches whose lifetime (unclogging time, frames) is at least T + ``margin``, so that every T ends
     ``margin`` periods before the arch breaks; lags are restricted to Delta < max_lag_fraction T; the TAMSD of
-    each arch over frames 0..T by FFT (:func:`tamsd`); <delta^2> = (1/N(T)) sum_i delta_i^2."""
+    each arch over frames 0..T on the whole grid at once (:func:`tamsd_grid`); <delta^2> = (1/N(T)) sum_i
+    delta_i^2."""
     trajs = [_traj(x) for x in trajectories]
     life = np.asarray(lifetimes, dtype=np.float64).ravel()
     if life.size != len(trajs):
@@ -378,13 +404,18 @@ def ensemble_tamsd(trajectories, lifetimes, T_values, lags, *, margin: int = 100
     Ts = np.asarray(T_values, dtype=np.int64).ravel()
     lags = np.asarray(lags, dtype=np.int64).ravel()
     d2, members, mean, count = [], [], np.full((Ts.size, lags.size), np.nan), np.zeros(Ts.size, dtype=np.int64)
+    # every arch's whole (T, lag) grid once (tamsd_grid), then the ensembles per T pick their rows
+    grids = {}
+    for i, x in enumerate(trajs):
+        usable = Ts[(life[i] >= Ts + margin) & (len(x) > Ts)]
+        if usable.size:
+            grids[i] = dict(zip(usable.tolist(), tamsd_grid(x, lags, usable)))
     for k, T in enumerate(Ts):
-        idx = [i for i, x in enumerate(trajs) if life[i] >= T + margin and len(x) > T]
+        idx = [i for i in grids if int(T) in grids[i]]
         ok = lags < max_lag_fraction * T
         rows = np.full((len(idx), lags.size), np.nan)
         for r, i in enumerate(idx):
-            if ok.any():
-                rows[r, ok] = tamsd(trajs[i], lags[ok], int(T))
+            rows[r, ok] = grids[i][int(T)][ok]
         d2.append(rows)
         members.append(np.array(idx, dtype=np.int64))
         count[k] = len(idx)
