@@ -292,3 +292,28 @@ def test_grid_tamsd_equals_direct_twin():
                 assert np.isnan(grid[a, b])
             else:
                 assert grid[a, b] == pytest.approx(stats.tamsd_direct(x, [lag], T)[0], rel=1e-10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("alpha", [0.3, 0.6])
+def test_ctrw_ensemble_tamsd_matches_the_exact_formula(alpha):
+    """SPEC §5: for unbiased jumps <delta^2> = <x^2(1)> [T^(1+a) - D^(1+a) - (T-D)^(1+a)] / ((1+a)(T-D)) at every
+    D/T, with <x^2(t)> = <x^2(1)> t^a; for Pareto waits (t0 = 1) <x^2(1)> = 1/(Gamma(1-a) Gamma(1+a)) (the
+    renewal asymptote, reached at T = 1e6 to well within the 4000-walker error). Within 3 standard errors."""
+    rng = np.random.default_rng(20)
+    T = 10**6
+    walks = stats.ctrw_events(4000, T, alpha, rng)
+    k = 1.0 / (math.gamma(1 - alpha) * math.gamma(1 + alpha))
+    for ratio in (1e-3, 1e-2, 0.1, 0.5):
+        lag = ratio * T
+        d2 = np.array([stats.tamsd_piecewise(t, x, [lag], T, continuous=True)[0] for t, x in walks])
+        exact = k * (T ** (1 + alpha) - lag ** (1 + alpha) - (T - lag) ** (1 + alpha)) / ((1 + alpha) * (T - lag))
+        assert abs(d2.mean() - exact) < 3 * d2.std() / math.sqrt(d2.size), (ratio, d2.mean(), exact)
+
+
+def test_kaplan_meier_quantiles():
+    km = stats.kaplan_meier([1.0, 2.0, 3.0, 4.0, 5.0], [False, False, True, False, True])
+    # S: 0.8 after t=1, 0.6 after t=2, (3 censored), 0.3 after t=4
+    np.testing.assert_allclose(km.survival, [0.8, 0.6, 0.3])
+    assert km.quantile(0.2) == 1.0 and km.quantile(0.4) == 2.0 and km.quantile(0.5) == 4.0
+    assert km.median() == 4.0 and math.isnan(km.quantile(0.8))

@@ -81,6 +81,7 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
                "mean_unclog_time": float(np.mean(t[~cens])) if (~cens).any() else None,
                "mean_censoring": "mean over unclogged replicas only (censored ones left out: a lower bound)",
                "median_unclog_time": km.median(), "median_method": "Kaplan-Meier (censoring handled)",
+               "quantiles_unclog_time": {f"{q:g}": km.quantile(q) for q in (0.1, 0.25, 0.5, 0.75, 0.9)},
                "arches": {}}
         fd = {"gamma": gamma, "L": L, "times": times, "censored": cens, "km": km, "arches": {}}
         with_series = [i for i in idx if int(i) in results["series"]]

@@ -101,10 +101,15 @@ class KaplanMeier:
         k = np.searchsorted(self.time, np.asarray(t, dtype=np.float64), side="left")
         return np.concatenate([[1.0], self.survival])[k]
 
-    def median(self) -> float:
-        """Smallest event time with S(t) <= 1/2; NaN if the survival never falls that low (too many censored)."""
-        k = np.flatnonzero(self.survival <= 0.5)
+    def quantile(self, q: float) -> float:
+        """Smallest event time with S(t) <= 1 - q (the q-quantile of the unclogging time); NaN if the survival
+        never falls that low (too many censored replicas to tell)."""
+        k = np.flatnonzero(self.survival <= 1.0 - q + 1e-12)
         return float(self.time[k[0]]) if k.size else math.nan
+
+    def median(self) -> float:
+        """:meth:`quantile` (0.5)."""
+        return self.quantile(0.5)
 
 
 def kaplan_meier(times, censored=None, *, confidence: float = 0.95) -> KaplanMeier:
