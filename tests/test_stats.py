@@ -317,3 +317,14 @@ def test_kaplan_meier_quantiles():
     np.testing.assert_allclose(km.survival, [0.8, 0.6, 0.3])
     assert km.quantile(0.2) == 1.0 and km.quantile(0.4) == 2.0 and km.quantile(0.5) == 4.0
     assert km.median() == 4.0 and math.isnan(km.quantile(0.8))
+
+
+def test_ctrw_bounds_and_cutoff():
+    rng = np.random.default_rng(21)
+    x = stats.ctrw(50, 5000, 0.5, rng, dims=2, bounds=3.0)
+    assert np.abs(x).max() <= 3.0 and np.abs(x).max() == 3.0
+    # waiting times truncated at 20: normal diffusion once t >> 20 (MSD slope 1)
+    x = stats.ctrw(1000, 4000, 0.3, rng, cutoff=20.0)
+    t, msd, _ = stats.ensemble_msd(list(x))
+    slope = np.polyfit(np.log(t[500:]), np.log(msd[500:]), 1)[0]
+    assert slope == pytest.approx(1.0, abs=0.05)

@@ -281,6 +281,20 @@ def ergodicity_breaking_brownian(delta: int, T: int, *, continuous: bool = False
     return float(2.0 * (weight * c * c).sum() / (m * m * delta * delta))
 
 
+def _jump_times(T, alpha, rng, t0, cutoff) -> np.ndarray:
+    """Renewal times up to T of Pareto waits w = t0 U^(-1/alpha) (truncated at ``cutoff`` if given)."""
+    chunks, total = [], 0.0
+    while total <= T:
+        block = t0 * rng.random(64) ** (-1.0 / alpha)
+        if cutoff is not None:
+            block = np.minimum(block, cutoff)
+        cum = total + np.cumsum(block)
+        chunks.append(cum)
+        total = cum[-1]
+    times = np.concatenate(chunks)
+    return times[times <= T]
+
+
 def ctrw(walkers: int, T: int, alpha: float, rng: np.random.Generator, *, dims: int = 1, t0: float = 1.0,
          cutoff: float | None = None, jump: float = 1.0, bounds: float | None = None) -> np.ndarray:
     """Continuous-time random walks sampled at frames 0..T: (walkers, T + 1, dims) positions.
@@ -297,17 +311,7 @@ def ctrw(walkers: int, T: int, alpha: float, rng: np.random.Generator, *, dims: 
     out = np.zeros((walkers, T + 1, dims))
     frames = np.arange(T + 1, dtype=np.float64)
     for w in range(walkers):
-        times = []
-        total = 0.0
-        while total <= T:
-            block = t0 * rng.random(64) ** (-1.0 / alpha)
-            if cutoff is not None:
-                block = np.minimum(block, cutoff)
-            cum = total + np.cumsum(block)
-            times.append(cum)
-            total = cum[-1]
-        jt = np.concatenate(times)
-        jt = jt[jt <= T]
+        jt = _jump_times(T, alpha, rng, t0, cutoff)
         k = jt.size
         steps = np.zeros((k, dims))
         steps[np.arange(k), rng.integers(0, dims, k)] = rng.choice([-jump, jump], k)
@@ -335,16 +339,7 @@ def ctrw_events(walkers: int, T: float, alpha: float, rng: np.random.Generator, 
         raise ValueError(f"alpha = {alpha}: must be in (0, 1)")
     out = []
     for _ in range(walkers):
-        chunks, total = [], 0.0
-        while total <= T:
-            block = t0 * rng.random(64) ** (-1.0 / alpha)
-            if cutoff is not None:
-                block = np.minimum(block, cutoff)
-            cum = total + np.cumsum(block)
-            chunks.append(cum)
-            total = cum[-1]
-        times = np.concatenate(chunks)
-        times = times[times <= T]
+        times = _jump_times(T, alpha, rng, t0, cutoff)
         out.append((times, np.cumsum(rng.choice([-jump, jump], times.size))))
     return out
 
