@@ -61,8 +61,8 @@ def test_static_walls_allocate_and_evaluate_no_motion():
 
 
 def test_no_planes_compiles_no_plane_loop():
-    assert "nrm = plane_normal[p]" not in generated_source(make_step_kernel(scene(planes=False).features))
-    assert "nrm = plane_normal[p]" in generated_source(make_step_kernel(scene(planes=True).features))
+    assert "nrm = m.plane_normal[p]" not in generated_source(make_step_kernel(scene(planes=False).features))
+    assert "nrm = m.plane_normal[p]" in generated_source(make_step_kernel(scene(planes=True).features))
 
 
 def test_features_select_distinct_kernels():

@@ -17,7 +17,7 @@ h = sqrt(delta R_eff)::
     if |F_t| > mu |F_n|: rescale s and F_t to the Coulomb cap (s only if |s| != 0, else F_t = 0)
     f_i += F_n + F_t ; tau_i -= R_i n x F_t
 
-The history s of pair (i, j) is stored by i, from i's side, and flagged valid by the :data:`TOUCHING` bit of the
+The history s of pair (i, j) is stored by i, from i's side, and flagged valid by the ``TOUCHING`` bit of the
 list entry (per grain and flat wall, by a bit of ``plane_touch``); j stores its own copy, which is bitwise -s since
 every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are gathered per grain from its
 own neighbour list (each pair is evaluated by both partners), so there are no float atomics and a run is
@@ -30,16 +30,10 @@ import functools
 
 import warp as wp
 
-from .model import Features, Model, State, Control
+from .model import Control, Features, Model, State, model_arrays_type
+from .neighbors import PARTNER_MASK, TOUCHING, neighbor_arrays_type
 
-__all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces",
-           "TOUCHING", "PARTNER_MASK"]
-
-TOUCHING = wp.constant(1 << 30)
-"""Flag bit of a neighbour-list entry whose pair touched at the last force evaluation (its history is valid);
-a pair that is not flagged starts from zero history, so separation needs no write to the history."""
-PARTNER_MASK = wp.constant((1 << 30) - 1)
-"""The partner id bits of a neighbour-list entry."""
+__all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -128,7 +122,8 @@ def make_grain_force(features: Features):
     """
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
-    vec5 = wp.types.vector(5, s_t)
+    ModelArrays = model_arrays_type(features)
+    NeighborArrays = neighbor_arrays_type(features)
     law = make_contact_law(features)
     friction = features.friction
     moving = features.moving_walls
@@ -140,43 +135,26 @@ def make_grain_force(features: Features):
     @wp.func
     def grain_force(
         i: int,
-        grain_radius: wp.array(dtype=s_t),
-        grain_mass: wp.array(dtype=s_t),
-        grain_material: wp.array(dtype=wp.int32),
-        grain_world: wp.array(dtype=wp.int32),
-        wall_position: wp.array(dtype=vec2),
-        wall_radius: wp.array(dtype=s_t),
-        wall_material: wp.array(dtype=wp.int32),
-        wall_moving: wp.array(dtype=wp.int32),
-        plane_point: wp.array(dtype=vec2),
-        plane_normal: wp.array(dtype=vec2),
-        plane_material: wp.array(dtype=wp.int32),
-        pair_params: wp.array(dtype=vec5),
-        material_count: int,
-        gravity: vec2,
+        m: ModelArrays,
+        nb: NeighborArrays,
         wall_motion: wp.array(dtype=vec2),
         motion_offset: int,
         x: wp.array(dtype=vec2),
         v: wp.array(dtype=vec2),
         omega: wp.array(dtype=s_t),
-        neighbor_count: wp.array(dtype=wp.int32),
-        neighbor_index: wp.array(dtype=wp.int32),
-        history: wp.array(dtype=vec2),
-        plane_history: wp.array(dtype=vec2),
-        plane_touch: wp.array(dtype=wp.int32),
         f_acc: wp.array(dtype=vec2),
         tau_acc: wp.array(dtype=s_t),
         dt: s_t,
         update: int,
     ):
-        n_grains = grain_radius.shape[0]
-        capacity = neighbor_index.shape[0] // n_grains
+        n_grains = m.grain_radius.shape[0]
+        capacity = nb.index.shape[0] // n_grains
         xi = x[i]
         vi = v[i]
-        ri = grain_radius[i]
-        mi = grain_mass[i]
+        ri = m.grain_radius[i]
+        mi = m.grain_mass[i]
         wi = omega[i] * ri
-        mat_i = grain_material[i] * material_count
+        mat_i = m.grain_material[i] * m.material_count
         f = vec2(s_t(0.0), s_t(0.0))
         tau = s_t(0.0)
         zero2 = vec2(s_t(0.0), s_t(0.0))
@@ -184,14 +162,14 @@ def make_grain_force(features: Features):
         wy = s_t(0.0)
         vy = s_t(0.0)
         if wp.static(moving):
-            motion = wall_motion[motion_offset + grain_world[i]]
+            motion = wall_motion[motion_offset + m.grain_world[i]]
             wy = motion[0]
             vy = motion[1]
-        for k in range(neighbor_count[i]):
+        for k in range(nb.count[i]):
             slot = k * n_grains + i
             if wp.static(not slot_major):
                 slot = i * capacity + k
-            entry = neighbor_index[slot]
+            entry = nb.index[slot]
             j = entry & PARTNER_MASK
             was_touching = entry != j
             # position and radius first: a third of the listed pairs do not touch and need nothing else
@@ -199,21 +177,21 @@ def make_grain_force(features: Features):
             rj = s_t(0.0)
             if j < n_grains:
                 xj = x[j]
-                rj = grain_radius[j]
+                rj = m.grain_radius[j]
             else:
                 if wp.static(has_walls):
                     b = j - n_grains
-                    xj = wall_position[b]
-                    rj = wall_radius[b]
+                    xj = m.wall_position[b]
+                    rj = m.wall_radius[b]
                     if wp.static(moving):
-                        if wall_moving[b] != 0:
+                        if m.wall_moving[b] != 0:
                             xj = vec2(xj[0], xj[1] + wy)
             d = xi - xj
             radsum = ri + rj
             if wp.dot(d, d) >= radsum * radsum:
                 if wp.static(friction):
                     if was_touching:
-                        neighbor_index[slot] = j  # separated: the history is void from now on
+                        nb.index[slot] = j  # separated: the nb.history is void from now on
                 continue
             vj = zero2
             w_sum = wi
@@ -222,39 +200,39 @@ def make_grain_force(features: Features):
             if j < n_grains:
                 vj = v[j]
                 w_sum = wi + omega[j] * rj
-                mj = grain_mass[j]
+                mj = m.grain_mass[j]
                 m_eff = mi * mj / (mi + mj)
-                mat = mat_i + grain_material[j]
+                mat = mat_i + m.grain_material[j]
             else:
                 if wp.static(has_walls):
                     b = j - n_grains
-                    mat = mat_i + wall_material[b]
+                    mat = mat_i + m.wall_material[b]
                     if wp.static(moving):
-                        if wall_moving[b] != 0:
+                        if m.wall_moving[b] != 0:
                             vj = vec2(s_t(0.0), vy)
             s = zero2
             if wp.static(friction):
                 if was_touching:
-                    s = history[slot]
+                    s = nb.history[slot]
                 else:
-                    neighbor_index[slot] = j | TOUCHING  # a new contact starts from zero history
-            force, tor, s_new = law(d, vi - vj, w_sum, radsum, ri * rj / radsum, m_eff, pair_params[mat], s, dt, update)
+                    nb.index[slot] = j | TOUCHING  # a new contact starts from zero nb.history
+            force, tor, s_new = law(d, vi - vj, w_sum, radsum, ri * rj / radsum, m_eff, m.pair_params[mat], s, dt, update)
             if wp.static(friction):
-                history[slot] = s_new
+                nb.history[slot] = s_new
             f = f + force
             tau = tau - ri * tor
             if wp.static(half):
                 if j < n_grains:  # the reaction on the partner (half list: it does not evaluate this pair)
                     wp.atomic_sub(f_acc, j, force)
-                    wp.atomic_sub(tau_acc, j, grain_radius[j] * tor)
+                    wp.atomic_sub(tau_acc, j, m.grain_radius[j] * tor)
         if wp.static(has_planes):
             touch_in = int(0)
             if wp.static(friction):
-                touch_in = plane_touch[i]
+                touch_in = nb.plane_touch[i]
             touch = touch_in
-            for p in range(plane_point.shape[0]):
-                nrm = plane_normal[p]
-                dist = wp.dot(xi - plane_point[p], nrm)
+            for p in range(m.plane_point.shape[0]):
+                nrm = m.plane_normal[p]
+                dist = wp.dot(xi - m.plane_point[p], nrm)
                 bit = 1 << p
                 if dist * dist > ri * ri or dist <= s_t(0.0):
                     touch = touch & ~bit
@@ -263,18 +241,18 @@ def make_grain_force(features: Features):
                 s = zero2
                 if wp.static(friction):
                     if (touch & bit) != 0:
-                        s = plane_history[slot]
+                        s = nb.plane_history[slot]
                     touch = touch | bit
                 force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi,
-                                        pair_params[mat_i + plane_material[p]], s, dt, update)
+                                        m.pair_params[mat_i + m.plane_material[p]], s, dt, update)
                 if wp.static(friction):
-                    plane_history[slot] = s_new
+                    nb.plane_history[slot] = s_new
                 f = f + force
                 tau = tau - ri * tor
             if wp.static(friction):
                 if touch != touch_in:
-                    plane_touch[i] = touch
-        return f + gravity * mi, tau
+                    nb.plane_touch[i] = touch
+        return f + m.gravity * mi, tau
 
     return grain_force
 
@@ -286,34 +264,20 @@ def make_contact_force_kernel(features: Features):
     half = features.half_list
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
-    vec5 = wp.types.vector(5, s_t)
+    ModelArrays = model_arrays_type(features)
+    NeighborArrays = neighbor_arrays_type(features)
     grain_force = make_grain_force(features)
 
     @wp.kernel(module="unique", enable_backward=False)
     def contact_force_kernel(
-        grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
-        grain_material: wp.array(dtype=wp.int32), grain_world: wp.array(dtype=wp.int32),
-        wall_position: wp.array(dtype=vec2), wall_radius: wp.array(dtype=s_t),
-        wall_material: wp.array(dtype=wp.int32), wall_moving: wp.array(dtype=wp.int32),
-        plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
-        plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
-        gravity: vec2, grain_active: wp.array(dtype=wp.int32),
-        wall_motion: wp.array(dtype=vec2), motion_row: int,
-        x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-        neighbor_count: wp.array(dtype=wp.int32),
-        dt: s_t, update: int,
-        neighbor_index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
-        plane_history: wp.array(dtype=vec2), plane_touch: wp.array(dtype=wp.int32),
-        f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
+        m: ModelArrays, grain_active: wp.array(dtype=wp.int32), wall_motion: wp.array(dtype=vec2), motion_row: int,
+        x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t), dt: s_t, update: int,
+        nb: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
     ):
         i = wp.tid()
         if grain_active[i] == 0:
             return
-        f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position, wall_radius,
-                             wall_material, wall_moving, plane_point, plane_normal, plane_material, pair_params,
-                             material_count, gravity, wall_motion, motion_row, x_in, v_in, omega_in,
-                             neighbor_count, neighbor_index, history, plane_history, plane_touch, f_out,
-                             torque_out, dt, update)
+        f, tau = grain_force(i, m, nb, wall_motion, motion_row, x_in, v_in, omega_in, f_out, torque_out, dt, update)
         if wp.static(half):
             # lower-index partners have already added their reactions (CPU threads run in order)
             f_out[i] = f_out[i] + f
@@ -323,18 +287,6 @@ def make_contact_force_kernel(features: Features):
             torque_out[i] = tau
 
     return contact_force_kernel
-
-
-def model_inputs(model: Model, control: Control) -> list:
-    """The model and control arrays in the order every grain kernel takes them (model first, then control)."""
-    p = model.precision
-    return [
-        model.grain_radius, model.grain_mass, model.grain_material, model.grain_world,
-        model.wall_position, model.wall_radius, model.wall_material, model.wall_moving,
-        model.plane_point, model.plane_normal, model.plane_material, model.pair_params, model.material_count,
-        p.vec2(*model.gravity),
-        control.grain_active,
-    ]
 
 
 def compute_forces(model: Model, state: State, control: Control, neighbors, *, t: float, dt: float,
@@ -352,8 +304,6 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     state.f.zero_()
     state.torque.zero_()
     wp.launch(kernel, dim=model.grain_count, device=model.device,
-              inputs=model_inputs(model, control) + [
-                  motion.table, 0, state.x, state.v, state.omega, neighbors.count,
-                  p.scalar(dt), 1 if update_history else 0],
-              outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch,
-                       state.f, state.torque])
+              inputs=[model.arrays, control.grain_active, motion.table, 0, state.x, state.v, state.omega,
+                      p.scalar(dt), 1 if update_history else 0],
+              outputs=[neighbors.arrays, state.f, state.torque])

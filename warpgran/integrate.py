@@ -26,8 +26,9 @@ import functools
 import numpy as np
 import warp as wp
 
-from .contact import make_contact_force_kernel, make_grain_force, model_inputs
-from .model import SOLID_SPHERE_INERTIA, Control, Features, Model, State
+from .contact import make_contact_force_kernel, make_grain_force
+from .model import SOLID_SPHERE_INERTIA, Control, Features, Model, State, model_arrays_type
+from .neighbors import neighbor_arrays_type
 
 __all__ = ["make_kick_drift", "make_step_kernel", "step", "full_step"]
 
@@ -38,18 +39,18 @@ def make_kick_drift(features: Features):
     outputs, and the neighbour-list validity check that raises its world's rebuild flag."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
+    ModelArrays = model_arrays_type(features)
     moving = features.moving_walls
     inertia = SOLID_SPHERE_INERTIA
 
     @wp.func
-    def kick_drift(i: int, f: vec2, tau: s_t, grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
-                   grain_world: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
+    def kick_drift(i: int, f: vec2, tau: s_t, model: ModelArrays, vibration_amplitude: wp.array(dtype=wp.float64),
                    x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
                    x_ref: wp.array(dtype=vec2), dt: s_t, kicks: int, skin: s_t,
                    x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
                    world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
-        m = grain_mass[i]
-        r = grain_radius[i]
+        m = model.grain_mass[i]
+        r = model.grain_radius[i]
         dtf = s_t(0.5) * dt
         dtfm = dtf / m
         dtirotate = (dtf / s_t(inertia)) / (r * r * m)
@@ -64,7 +65,7 @@ def make_kick_drift(features: Features):
         omega_out[i] = w
         # neighbour-list validity: a pair can only have closed by the grains' displacement since the last
         # rebuild plus the wall particles' vibration amplitude (they are binned at rest)
-        world = grain_world[i]
+        world = model.grain_world[i]
         limit = s_t(0.5) * skin
         if wp.static(moving):
             limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]])))
@@ -85,27 +86,19 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     it zeroes ``f_in``, ``torque_in`` (stale from here on) so that the next step can accumulate into them."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
-    vec5 = wp.types.vector(5, s_t)
+    ModelArrays = model_arrays_type(features)
+    NeighborArrays = neighbor_arrays_type(features)
     grain_force = make_grain_force(features)
     kick_drift = make_kick_drift(features)
     half = features.half_list
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
     def step_kernel(
-        grain_radius: wp.array(dtype=s_t), grain_mass: wp.array(dtype=s_t),
-        grain_material: wp.array(dtype=wp.int32), grain_world: wp.array(dtype=wp.int32),
-        wall_position: wp.array(dtype=vec2), wall_radius: wp.array(dtype=s_t),
-        wall_material: wp.array(dtype=wp.int32), wall_moving: wp.array(dtype=wp.int32),
-        plane_point: wp.array(dtype=vec2), plane_normal: wp.array(dtype=vec2),
-        plane_material: wp.array(dtype=wp.int32), pair_params: wp.array(dtype=vec5), material_count: int,
-        gravity: vec2, grain_active: wp.array(dtype=wp.int32),
-        vibration_amplitude: wp.array(dtype=wp.float64), wall_motion: wp.array(dtype=vec2), motion_row: int,
+        m: ModelArrays, grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
+        wall_motion: wp.array(dtype=vec2), motion_row: int,
         x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-        neighbor_count: wp.array(dtype=wp.int32), x_ref: wp.array(dtype=vec2),
         dt: s_t, kicks: int, update: int, skin: s_t,
-        neighbor_index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
-        plane_history: wp.array(dtype=vec2), plane_touch: wp.array(dtype=wp.int32),
-        f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t),
+        nb: NeighborArrays, f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t),
         x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
         f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
         world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
@@ -125,15 +118,12 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
             f = f_out[i]
             tau = torque_out[i]
         else:
-            f, tau = grain_force(i, grain_radius, grain_mass, grain_material, grain_world, wall_position,
-                                 wall_radius, wall_material, wall_moving, plane_point, plane_normal, plane_material,
-                                 pair_params, material_count, gravity, wall_motion, motion_row, x_in, v_in,
-                                 omega_in, neighbor_count, neighbor_index, history, plane_history, plane_touch,
-                                 f_out, torque_out, dt, update)
+            f, tau = grain_force(i, m, nb, wall_motion, motion_row, x_in, v_in, omega_in, f_out, torque_out, dt,
+                                 update)
             f_out[i] = f
             torque_out[i] = tau
-        kick_drift(i, f, tau, grain_radius, grain_mass, grain_world, vibration_amplitude, x_in, v_in, omega_in,
-                   x_ref, dt, kicks, skin, x_out, v_out, omega_out, world_rebuild, rebuild_any)
+        kick_drift(i, f, tau, m, vibration_amplitude, x_in, v_in, omega_in, nb.x_ref, dt, kicks, skin, x_out, v_out,
+                   omega_out, world_rebuild, rebuild_any)
 
     return step_kernel
 
@@ -156,21 +146,17 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
         # forces first, accumulated into state_out.f / state_out.torque (zeroed by the previous step)
         launches.append(wp.launch(
             make_contact_force_kernel(model.features), dim=model.grain_count, device=model.device,
-            inputs=model_inputs(model, control) + [
-                wall_motion.table, int(substep) * model.world_count, state_in.x, state_in.v, state_in.omega,
-                neighbors.count, p.scalar(dt), 0 if setup else 1],
-            outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch,
-                     state_out.f, state_out.torque],
+            inputs=[model.arrays, control.grain_active, wall_motion.table, int(substep) * model.world_count,
+                    state_in.x, state_in.v, state_in.omega, p.scalar(dt), 0 if setup else 1],
+            outputs=[neighbors.arrays, state_out.f, state_out.torque],
             record_cmd=record))
     launches.append(wp.launch(
         make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
         block_dim=block_dim,
-        inputs=model_inputs(model, control) + [
-            control.vibration_amplitude, wall_motion.table, int(substep) * model.world_count,
-            state_in.x, state_in.v, state_in.omega, neighbors.count, neighbors.x_ref,
-            p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
-        outputs=[neighbors.index, neighbors.history, neighbors.plane_history, neighbors.plane_touch,
-                 state_in.f, state_in.torque, state_out.x, state_out.v, state_out.omega,
+        inputs=[model.arrays, control.grain_active, control.vibration_amplitude, wall_motion.table,
+                int(substep) * model.world_count, state_in.x, state_in.v, state_in.omega,
+                p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
+        outputs=[neighbors.arrays, state_in.f, state_in.torque, state_out.x, state_out.v, state_out.omega,
                  state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],
         record_cmd=record))
     return launches if record else None

@@ -17,10 +17,10 @@ inputs (vibration amplitude and frequency) have a leading dimension of 1 or ``wo
 Units: small-grain diameter d1 = 1, small-grain mass M = 1, gravity g = 1 (SPEC §1).
 """
 
-from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 
 import numpy as np
@@ -29,7 +29,8 @@ import warp as wp
 from .errors import ConfigError
 from .materials import MaterialTable
 
-__all__ = ["Precision", "Features", "Model", "State", "Control", "ModelBuilder", "SOLID_SPHERE_INERTIA"]
+__all__ = ["Precision", "Features", "Model", "State", "Control", "ModelBuilder", "SOLID_SPHERE_INERTIA",
+           "model_arrays_type"]
 
 SOLID_SPHERE_INERTIA = 0.4
 """Moment of inertia factor of a solid sphere, I = 0.4 m R^2 (LAMMPS ``fix nve/sphere``, also in 2D)."""
@@ -89,6 +90,34 @@ class Features:
     half_list: bool = False
 
 
+@functools.lru_cache(maxsize=None)
+def model_arrays_type(features: "Features"):
+    """The ``wp.struct`` that carries a model's device arrays into kernels (one argument instead of 14);
+    field meanings as in :class:`Model`."""
+    s_t, vec2 = features.precision.scalar, features.precision.vec2
+    vec5 = wp.types.vector(5, s_t)
+
+    @wp.struct
+    class ModelArrays:
+        grain_radius: wp.array(dtype=s_t)
+        grain_mass: wp.array(dtype=s_t)
+        grain_material: wp.array(dtype=wp.int32)
+        grain_world: wp.array(dtype=wp.int32)
+        wall_position: wp.array(dtype=vec2)
+        wall_radius: wp.array(dtype=s_t)
+        wall_material: wp.array(dtype=wp.int32)
+        wall_moving: wp.array(dtype=wp.int32)
+        plane_point: wp.array(dtype=vec2)
+        plane_normal: wp.array(dtype=vec2)
+        plane_material: wp.array(dtype=wp.int32)
+        pair_params: wp.array(dtype=vec5)
+        material_count: int
+        world_count: int
+        gravity: vec2
+
+    return ModelArrays
+
+
 class Model:
     """Immutable description of a batch of worlds; made only by :meth:`ModelBuilder.finalize`.
 
@@ -103,6 +132,8 @@ class Model:
     * ``plane_point`` (P,) vec2, a point on each flat wall; ``plane_normal`` (P,) vec2, unit normal pointing
       into the grains' side; ``plane_material`` (P,) int32. Planes are shared by all worlds.
     * ``pair_params`` (M*M,) vec5 (kn, kt, gamma_n, gamma_t, mu) of material pair (a, b) at row a*M + b.
+
+    ``arrays``: the same device arrays in one ``wp.struct`` (:func:`model_arrays_type`) for kernels.
 
     Host attributes: ``gravity`` (gx, gy) acceleration; ``domain`` (xmin, ymin, xmax, ymax) of the neighbour
     grid of every world; ``features``; ``device``; and numpy copies ``*_np`` of the geometry for analysis.
@@ -397,7 +428,7 @@ class ModelBuilder:
         def arr(values, dtype):
             return wp.array(values, dtype=dtype, device=dev)
 
-        return Model(
+        fields = dict(
             device=dev,
             features=features,
             world_count=self.world_count,
@@ -429,6 +460,13 @@ class ModelBuilder:
             _initial=dict(x=g["x"], v=g["v"], omega=g["omega"]),
             _vibration=self._vibration,
         )
+        arrays = model_arrays_type(features)()
+        for name in ("grain_radius", "grain_mass", "grain_material", "grain_world", "wall_position", "wall_radius",
+                     "wall_material", "wall_moving", "plane_point", "plane_normal", "plane_material", "pair_params",
+                     "material_count", "world_count"):
+            setattr(arrays, name, fields[name])
+        arrays.gravity = v2(*fields["gravity"])
+        return Model(arrays=arrays, **fields)
 
     def _used_pair_values(self, g, w, table):
         m = self.materials.count

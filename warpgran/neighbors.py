@@ -35,10 +35,32 @@ import numpy as np
 import warp as wp
 
 from .errors import CapacityError, ConfigError
-from .contact import PARTNER_MASK
 from .model import Control, Features, Model
 
-__all__ = ["NeighborList"]
+__all__ = ["NeighborList", "neighbor_arrays_type", "TOUCHING", "PARTNER_MASK"]
+
+TOUCHING = wp.constant(1 << 30)
+"""Flag bit of a neighbour-list entry whose pair touched at the last force evaluation (its history is valid);
+a pair that is not flagged starts from zero history, so separation needs no write to the history."""
+PARTNER_MASK = wp.constant((1 << 30) - 1)
+"""The partner id bits of a neighbour-list entry."""
+
+
+@functools.lru_cache(maxsize=None)
+def neighbor_arrays_type(features: Features):
+    """The ``wp.struct`` that carries a :class:`NeighborList`'s arrays into the force kernels."""
+    vec2 = features.precision.vec2
+
+    @wp.struct
+    class NeighborArrays:
+        count: wp.array(dtype=wp.int32)
+        index: wp.array(dtype=wp.int32)
+        history: wp.array(dtype=vec2)
+        plane_history: wp.array(dtype=vec2)
+        plane_touch: wp.array(dtype=wp.int32)
+        x_ref: wp.array(dtype=vec2)
+
+    return NeighborArrays
 
 
 @functools.lru_cache(maxsize=None)
@@ -208,6 +230,7 @@ class NeighborList:
     * ``history`` (K*N,) vec2, tangential displacement s of each slot from the grain's side (length), and
       ``plane_history`` (P*N,) vec2 per grain and flat wall; both None when the model has no friction;
     * ``x_ref`` (N,) vec2, positions at each world's last rebuild;
+    * ``arrays``: count, index, history, plane_history, plane_touch and x_ref in one ``wp.struct``;
     * ``world_rebuild`` (R,) int32 flags, ``rebuild_any`` (1,) int32, ``overflow`` (R,) int32 (the largest
       candidate count seen above the capacity, 0 if none).
     """
@@ -259,6 +282,9 @@ class NeighborList:
         self.world_rebuild = wp.ones(r, dtype=wp.int32, device=dev)
         self.rebuild_any = wp.ones(1, dtype=wp.int32, device=dev)
         self.overflow = wp.zeros(r, dtype=wp.int32, device=dev)
+        self.arrays = neighbor_arrays_type(model.features)()
+        for name in ("count", "index", "history", "plane_history", "plane_touch", "x_ref"):
+            setattr(self.arrays, name, getattr(self, name))
         self._rebuilds = wp.zeros(1, dtype=wp.int64, device=dev)
 
     @property
