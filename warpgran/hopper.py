@@ -89,36 +89,33 @@ def lattice_fill(geometry: HopperGeometry, count: int, rng: np.random.Generator,
 
 
 def random_fill(geometry: HopperGeometry, candidates: int, rng: np.random.Generator, *, radii=(0.5, 0.6),
-                y_range=(25.0, 400.0)) -> tuple[np.ndarray, np.ndarray]:
+                y_range=(25.0, 400.0), cutoff: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The paper's fill: ``candidates`` grains dropped uniformly in the container between heights
-    ``y_range``, 50/50 bidisperse; every candidate that overlaps an earlier kept one is deleted.
-    Returns (positions, radii) of the kept grains in order of height."""
-    rad = np.where(rng.random(candidates) < 0.5, radii[0], radii[1])
+    ``y_range``, 50/50 bidisperse, then overlaps deleted as LAMMPS ``delete_atoms overlap cutoff`` does: in
+    creation order, a candidate is deleted if any candidate not yet deleted lies within ``cutoff`` of it
+    (default: the largest diameter). With the paper's 50000 candidates between heights 25 and 400 in W = 20
+    this leaves 1550-1650 grains, as the paper reports. Returns (positions, radii) sorted by height."""
+    rad = np.where(rng.random(candidates) < 0.5, radii[0], radii[1]).astype(np.float64)
     x = rng.uniform(rad, geometry.width - rad)
     y = rng.uniform(y_range[0], y_range[1], size=candidates)
-    order = np.argsort(y, kind="stable")
-    x, y, rad = x[order], y[order], rad[order]
-    kept: list[int] = []
-    cell = 2.0 * max(radii)
+    cut = 2.0 * max(radii) if cutoff is None else float(cutoff)
+    cx = (x // cut).astype(np.int64)
+    cy = ((y - y_range[0]) // cut).astype(np.int64)
     grid: dict[tuple[int, int], list[int]] = {}
+    for i, key in enumerate(zip(cx.tolist(), cy.tolist())):
+        grid.setdefault(key, []).append(i)
+    alive = np.ones(candidates, dtype=bool)
+    cut2 = cut * cut
     for i in range(candidates):
-        cx, cy = int(x[i] // cell), int(y[i] // cell)
-        ok = True
-        for gx in (cx - 1, cx, cx + 1):
-            for gy in (cy - 1, cy, cy + 1):
-                for j in grid.get((gx, gy), ()):
-                    if (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 < (rad[i] + rad[j]) ** 2:
-                        ok = False
-                        break
-                if not ok:
-                    break
-            if not ok:
-                break
-        if ok:
-            kept.append(i)
-            grid.setdefault((cx, cy), []).append(i)
-    kept_arr = np.array(kept, dtype=np.int64)
-    return np.stack([x[kept_arr], y[kept_arr]], axis=1), rad[kept_arr]
+        near = [j for gx in (cx[i] - 1, cx[i], cx[i] + 1) for gy in (cy[i] - 1, cy[i], cy[i] + 1)
+                for j in grid.get((gx, gy), ()) if j != i and alive[j]]
+        if near:
+            near = np.array(near)
+            if ((x[near] - x[i]) ** 2 + (y[near] - y[i]) ** 2 < cut2).any():
+                alive[i] = False
+    keep = np.flatnonzero(alive)
+    keep = keep[np.argsort(y[keep], kind="stable")]
+    return np.stack([x[keep], y[keep]], axis=1), rad[keep]
 
 
 GRAIN, WALL = 0, 1
