@@ -38,7 +38,7 @@ class Simulator:
     """Advances a :class:`~warpgran.model.Model`'s worlds in time.
 
     ``dt`` time step (time units sqrt(d1/g)); ``neighbor_capacity`` neighbour slots per grain; ``skin`` extra
-    search distance (length); ``graph_steps`` steps per captured CUDA graph (even; ignored on the CPU).
+    search distance (length); ``graph_steps`` steps per captured graph (even).
     ``block_dim`` and ``max_registers`` tune the step kernel's launch on CUDA (docs/performance.md).
     ``graph``: capture chunks of ``graph_steps`` steps and replay them (CUDA graphs with a conditional node
     for the rebuild; on the CPU Warp's launch recording, which removes the per-launch Python cost); default
@@ -80,14 +80,13 @@ class Simulator:
     def _rebuild(self):
         self.neighbors.rebuild(self.state.x, self.control)
 
-
     def _step(self, substep: int, setup: bool = False):
         if setup or self._use_graph:
             step(self.model, self.state, self._spare, self.control, self.neighbors, wall_motion=self.wall_motion,
                  substep=substep, dt=self.dt, setup=setup, **self._launch)
         else:
-            # eager path: replay a recorded launch (packing 40 kernel arguments per step would cost as much as
-            # the step itself for a small world on the CPU)
+            # eager path: replay recorded launches (packing the kernel arguments anew each step would cost as
+            # much as the step itself for a small world on the CPU)
             key = id(self.state)
             if key not in self._recorded:
                 self._recorded[key] = step(self.model, self.state, self._spare, self.control, self.neighbors,
