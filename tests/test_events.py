@@ -63,3 +63,33 @@ def test_grains_leaving_through_the_outlet_are_removed_and_counted(pair_list):
     frozen = x[gone].copy()
     sim.run(200)
     np.testing.assert_array_equal(sim.state.x.numpy()[gone], frozen)
+
+
+def test_opening_the_lid_lets_the_grains_out(pair_list):
+    """Removing the lid's wall particles takes them out of every list at once; the grains resting on it fall
+    through the outlet and leave, while a second world whose lid stays shut keeps all its grains."""
+    import warp as wp
+
+    geom = hp.HopperGeometry(width=8.0, outlet=5.0)
+    b = wg.ModelBuilder(materials=hp.paper_materials(), world_count=2)
+    lids = []
+    for w in range(2):
+        pos, rad = hp.lattice_fill(geom, 20, np.random.default_rng(w))
+        b.add_grains(world=w, positions=pos, radii=rad, material=hp.GRAIN)
+        lids.append(hp.add_hopper(b, geom, world=w, lid=True, moving=False))
+    hp.add_side_planes(b, geom)
+    model = b.finalize("cpu", precision="float64", domain=(0.0, -30.0, geom.width, 16.0), pair_list=pair_list)
+    sim = wg.Simulator(model, dt=1e-4, skin=0.1)
+    exits = wp.zeros(2, dtype=wp.int32, device="cpu")
+    sim.run(40000)  # fall and come to rest on the lids
+    remove_below(model, sim.state, sim.control, sim.neighbors, y_exit=-1.0, exits=exits)
+    assert exits.numpy().sum() == 0
+    sim.remove_wall_particles(lids[0])
+    n = model.grain_count
+    listed = set().union(*sim.neighbors.pairs())
+    assert not ({n + int(b_) for b_ in lids[0]} & listed)
+    for _ in range(40):
+        sim.run(1000)
+        remove_below(model, sim.state, sim.control, sim.neighbors, y_exit=-1.0, exits=exits)
+    e = exits.numpy()
+    assert e[0] > 5 and e[1] == 0

@@ -143,13 +143,16 @@ def lid_wall_particles(geometry: HopperGeometry) -> np.ndarray:
     return np.stack([xs, np.zeros_like(xs)], axis=1)
 
 
-def add_hopper(builder, geometry: HopperGeometry, *, world: int, lid: bool, moving: bool = True) -> None:
-    """Add one world's wall particles (inclined walls, moving when ``moving``; the static lid when ``lid``)."""
+def add_hopper(builder, geometry: HopperGeometry, *, world: int, lid: bool, moving: bool = True) -> np.ndarray:
+    """Add one world's wall particles (inclined walls, moving when ``moving``; the static lid when ``lid``).
+    Returns the lid's wall-particle indices (empty without a lid), to open it with
+    :meth:`warpgran.simulate.Simulator.remove_wall_particles`."""
     builder.add_wall_particles(world=world, positions=inclined_wall_particles(geometry),
                                radii=geometry.wall_radius, material=WALL, moving=moving)
     if lid:
-        builder.add_wall_particles(world=world, positions=lid_wall_particles(geometry),
-                                   radii=geometry.wall_radius, material=WALL, moving=False)
+        return builder.add_wall_particles(world=world, positions=lid_wall_particles(geometry),
+                                          radii=geometry.wall_radius, material=WALL, moving=False)
+    return np.array([], dtype=np.int64)
 
 
 def add_side_planes(builder, geometry: HopperGeometry) -> None:

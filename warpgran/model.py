@@ -197,6 +197,8 @@ class Control:
 
     * ``grain_active`` (N,) int32: 0 for a grain that has left (every kernel skips it, it is in no
       neighbour list and its state is frozen).
+    * ``wall_active`` (B,) int32: 0 for a wall particle that was removed (an opened lid): it is in no
+      neighbour list from the next rebuild of its world on.
     * With moving walls only: ``vibration_amplitude`` (R,) float64, A; ``vibration_frequency`` (R,) float64,
       f; ``vibration_start`` (R,) float64, t0. Moving wall particles of world w sit at
       y = y0 + A sin(2 pi f (t - t0)) with v_y = 2 pi f A cos(2 pi f (t - t0)) (LAMMPS ``fix move wiggle``).
@@ -206,6 +208,7 @@ class Control:
     def __init__(self, model: Model):
         self.model = model
         self.grain_active = wp.ones(model.grain_count, dtype=wp.int32, device=model.device)
+        self.wall_active = wp.ones(max(1, model.wall_particle_count), dtype=wp.int32, device=model.device)
         if model.features.moving_walls:
             vib = model._vibration
             self.vibration_amplitude = wp.array(vib["amplitude"], dtype=wp.float64, device=model.device)

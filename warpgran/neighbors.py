@@ -2,7 +2,7 @@
 
 Algorithm (Allen & Tildesley, *Computer Simulation of Liquids*, 2nd ed., §5.3, with a Verlet skin):
 
-1. every particle (active grains, then wall particles at their rest positions) gets the key
+1. every particle (active grains, then the wall particles still present, at their rest positions) gets the key
    ``world * cells_per_world + cy * nx + cx`` of the cell it lies in; positions outside the world's
    ``domain`` are clamped to the border cells, which keeps the search exact (clamping is monotone, so
    particles closer than one cell stay in the same or adjacent cells) at the cost of speed;
@@ -81,6 +81,7 @@ def _kernels(features: Features):
     def cell_keys(
         x: wp.array(dtype=vec2), grain_world: wp.array(dtype=wp.int32), grain_active: wp.array(dtype=wp.int32),
         wall_position: wp.array(dtype=vec2), wall_world: wp.array(dtype=wp.int32),
+        wall_active: wp.array(dtype=wp.int32),
         origin: vec2, inv_cell: vec2, nx: int, ny: int, sentinel: int,
         keys: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.int32),
     ):
@@ -96,6 +97,10 @@ def _kernels(features: Features):
             pos = x[p]
             w = grain_world[p]
         else:
+            if wall_active[p - n] == 0:  # a removed wall particle (an opened lid) is nobody's partner
+                keys[p] = sentinel
+                values[p] = p
+                return
             pos = wall_position[p - n]
             w = wall_world[p - n]
         fx = wp.clamp((pos[0] - origin[0]) * inv_cell[0], s_t(0.0), s_t(nx - 1))
@@ -310,7 +315,7 @@ class NeighborList:
         dev = m.device
         count = self.particle_count
         wp.launch(cell_keys, dim=count, device=dev,
-                  inputs=[x, m.grain_world, control.grain_active, m.wall_position, m.wall_world,
+                  inputs=[x, m.grain_world, control.grain_active, m.wall_position, m.wall_world, control.wall_active,
                           self.origin, self.inv_cell, self.nx, self.ny, self.sentinel],
                   outputs=[self._keys, self._values])
         wp.utils.radix_sort_pairs(self._keys, self._values, count)

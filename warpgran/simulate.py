@@ -115,6 +115,15 @@ class Simulator:
         self.control.deactivate(grains)
         self.request_rebuild(np.unique(self.model.grain_world_np[grains]))
 
+    def remove_wall_particles(self, walls) -> None:
+        """Take wall particles (indices) out of their worlds, e.g. the lid that closes the outlet while a
+        hopper fills; their worlds' neighbour lists are rebuilt at once."""
+        walls = np.asarray(walls, dtype=np.int64)
+        active = self.control.wall_active.numpy()
+        active[walls] = 0
+        self.control.wall_active.assign(active)
+        self.request_rebuild(np.unique(self.model.wall_world_np[walls]))
+
     def request_rebuild(self, worlds=None) -> None:
         """Rebuild the neighbour lists of ``worlds`` (all by default) before the next step, e.g. after
         grains were deactivated or moved by hand."""
