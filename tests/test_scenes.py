@@ -15,7 +15,8 @@ SCENES = sorted((Path(__file__).parents[1] / "scenes").glob("*.toml"))
 def test_every_scene_loads_and_runs(path):
     scene = load_scene(path)
     assert scene.text == path.read_text() and scene.name == path.stem
-    model = build_fill(scene, seeds=[1, 2])
+    model, lids = build_fill(scene, seeds=[1, 2])
+    assert len(lids) > 0 and (model.wall_position_np[lids, 1] == 0.0).all()
     n = np.bincount(model.grain_world_np)
     assert (n > 50).all()
     r = model.grain_radius_np
@@ -42,7 +43,7 @@ def test_paper_scene_has_the_paper_values():
     assert s.materials.grain_grain.kt == pytest.approx(2e5 * 2 / 7, rel=1e-15)
     assert s.vibration.gamma == [2.8, 5.6, 8.4, 11.2, 14.0]
     assert s.vibration.amplitude(14.0) == pytest.approx(14.0 * 2**0.5 / (20 * np.pi) ** 2)
-    model = build_fill(s, seeds=[3])
+    model, _ = build_fill(s, seeds=[3])
     assert 1500 <= model.grain_count <= 1700  # the paper: 1550-1650 grains from 50000 candidates
 
 

@@ -48,6 +48,19 @@ def _parser():
                    help="stop when every world's kinetic energy per grain is below this (default 1e-4)")
     s.add_argument("--max-time", type=_positive_float, default=40.0, help="time limit in sqrt(d1/g) (default 40)")
     s.add_argument("--out", default="settle.h5", help="HDF5 output file (default settle.h5)")
+    r = sub.add_parser(
+        "run", help="the clog-unclog protocol for a batch of replicas of a scene",
+        description="Fill, settle, open, clog and vibrate REPLICAS hoppers of SCENE (one world each, seeds "
+                    "--seed .. --seed + REPLICAS - 1) at each --gamma, and append every finished replica to --out "
+                    "(schema: docs/results.md). Progress (stages, rate) on stderr.")
+    r.add_argument("scene", help="scene file (scenes/*.toml)")
+    r.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
+    r.add_argument("--replicas", type=_positive_int, default=4, help="replicas per Gamma (default 4)")
+    r.add_argument("--gamma", type=_positive_float, nargs="+", help="vibration strengths (default: the scene's)")
+    r.add_argument("--seed", type=int, default=1, help="seed of the first replica (default 1)")
+    r.add_argument("--check-steps", type=_positive_int, default=1000,
+                   help="steps between the host's looks at the worlds (default 1000 = one period at dt 1e-4)")
+    r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")
     a = sub.add_parser(
         "analyze", help="the paper's figures and numbers from a results file",
         description="Read RESULTS.h5 (schema: docs/results.md) and write into --out the unclogging-time CCDF "
@@ -126,10 +139,43 @@ def analyze(args) -> int:
     return 0
 
 
+def run(args) -> int:
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
+    from .errors import ConfigError
+    from .io import ResultsWriter
+    from .protocol import run_replicas
+    from .scene import load_scene
+
+    try:
+        scene = load_scene(args.scene)
+    except (ConfigError, OSError) as e:
+        print(f"warpgran run: {e}", file=sys.stderr)
+        return 2
+    gammas = args.gamma or scene.vibration.gamma
+    seeds = list(range(args.seed, args.seed + args.replicas))
+    with ResultsWriter(args.out, attrs={"scene": scene.text, "scene_path": scene.path, "device": args.device,
+                                        "dt": scene.numerics.dt, "seeds": seeds}) as writer:
+        for g in gammas:
+            print(f"Gamma = {g:g}: {args.replicas} replicas of {scene.name} on {args.device}", file=sys.stderr)
+            res = run_replicas(scene, seeds=seeds, gamma=g, device=args.device, writer=writer,
+                               check_steps=args.check_steps)
+            done = [r for r in res if not r.get("rejected")]
+            print(f"Gamma = {g:g}: {len(done)} clogged and vibrated, {len(res) - len(done)} rejected, "
+                  f"{sum(r['censored'] for r in done)} censored; unclogging times (periods): "
+                  + ", ".join("censored" if r["censored"] else f"{r['unclog_time']:g}" for r in done))
+    print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "settle":
         return settle(args)
+    if args.command == "run":
+        return run(args)
     if args.command == "analyze":
         return analyze(args)
     return 2

@@ -4,6 +4,7 @@
   accumulated in float64 by one thread per world over its grains in index order (deterministic: no float
   atomics). Velocities are the stored half-step ones (v(t - dt/2), :class:`~warpgran.model.State`), which
   differ from LAMMPS's full-step thermo by O(dt f/m).
+* :func:`count_below` -- per world, the active grains whose centre is below a line (the unclogging event);
 * :func:`remove_below` -- grains whose centre is below y_exit leave their world (the outlet's exit): they are
   deactivated, counted per world (int atomics, exact), and their worlds' neighbour lists are flagged for
   rebuild, all on the device.
@@ -18,7 +19,7 @@ import warp as wp
 
 from .model import SOLID_SPHERE_INERTIA, Control, Features, Model, State
 
-__all__ = ["WorldIndex", "world_kinetic_energy", "remove_below"]
+__all__ = ["WorldIndex", "world_kinetic_energy", "remove_below", "count_below"]
 
 
 class WorldIndex:
@@ -74,14 +75,22 @@ def _kernels(features: Features):
             wp.atomic_max(world_rebuild, w, 1)
             wp.atomic_max(rebuild_any, 0, 1)
 
-    return kinetic_energy, below
+    @wp.kernel(module="unique", enable_backward=False)
+    def count_below_kernel(grain_world: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2), y_line: s_t,
+                           grain_active: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        if grain_active[i] != 0:
+            if x[i][1] < y_line:
+                wp.atomic_add(count, grain_world[i], 1)
+
+    return kinetic_energy, below, count_below_kernel
 
 
 def world_kinetic_energy(model: Model, state: State, control: Control, index: WorldIndex, *, energy: wp.array,
                          active_count: wp.array) -> None:
     """Fill ``energy`` (R,) float64 with each world's kinetic energy (M g d1) and ``active_count`` (R,) int32
     with its active grains (device only, graph-safe)."""
-    kernel, _ = _kernels(model.features)
+    kernel = _kernels(model.features)[0]
     wp.launch(kernel, dim=model.world_count, device=model.device,
               inputs=[model.grain_mass, model.grain_radius, control.grain_active, state.v, state.omega,
                       index.grains, index.offsets],
@@ -93,8 +102,17 @@ def remove_below(model: Model, state: State, control: Control, neighbors, *, y_e
     """Deactivate every active grain with y < ``y_exit``, add them to ``exits`` (R,) int32 per world and rebuild
     the neighbour lists of those worlds at once (a conditional rebuild, so device only and graph-safe): the
     next force evaluation no longer sees them."""
-    _, kernel = _kernels(model.features)
+    kernel = _kernels(model.features)[1]
     wp.launch(kernel, dim=model.grain_count, device=model.device,
               inputs=[model.grain_world, state.x, model.precision.scalar(y_exit)],
               outputs=[control.grain_active, exits, neighbors.world_rebuild, neighbors.rebuild_any])
     wp.capture_if(neighbors.rebuild_any, on_true=functools.partial(neighbors.rebuild, state.x, control))
+
+
+def count_below(model: Model, state: State, control: Control, *, y_line: float, count: wp.array) -> None:
+    """count[w] = number of active grains of world w whose centre is below ``y_line`` (``count`` is zeroed
+    first; device only). The unclogging event: the first grain centre below the outlet."""
+    count.zero_()
+    wp.launch(_kernels(model.features)[2], dim=model.grain_count, device=model.device,
+              inputs=[model.grain_world, state.x, model.precision.scalar(y_line), control.grain_active],
+              outputs=[count])

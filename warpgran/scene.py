@@ -171,7 +171,8 @@ def _materials(scene: Scene):
 def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None):
     """The fill-and-settle model of ``len(seeds)`` worlds: each world filled by the scene's random drop with
     its own seed, outlet closed by the lid, inclined walls ready to vibrate at ``gamma`` (default the scene's
-    first; the amplitude starts at 0, the protocol switches it on). Returns the Model."""
+    first; the amplitude starts at 0, the protocol switches it on). Returns the Model and the wall-particle
+    indices of the lids (to open with :meth:`warpgran.simulate.Simulator.remove_wall_particles`)."""
     from . import hopper as hp
     from .model import ModelBuilder
 
@@ -181,13 +182,15 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     b = ModelBuilder(materials=_materials(scene), world_count=len(seeds))
     radii = tuple(0.5 * d for d in scene.grains.diameters)
     top = 0.0
+    lids = []
     for w, seed in enumerate(seeds):
         pos, rad = hp.random_fill(geom, scene.grains.candidates, np.random.default_rng(seed), radii=radii,
                                   y_range=scene.grains.fill_height)
         b.add_grains(world=w, positions=pos, radii=rad, masses=(2.0 * rad) ** 3, material=hp.GRAIN)
-        hp.add_hopper(b, geom, world=w, lid=True, moving=True)
+        lids.append(hp.add_hopper(b, geom, world=w, lid=True, moving=True))
         top = max(top, float(pos[:, 1].max()) if len(pos) else 0.0)
     hp.add_side_planes(b, geom)
-    b.set_vibration(amplitude=0.0, frequency=scene.vibration.frequency)
-    return b.finalize(device, precision=scene.numerics.precision, domain=(0.0, -2.0, geom.width, top + 2.0),
-                      pair_list=pair_list)
+    b.set_vibration(amplitude=np.zeros(len(seeds)), frequency=scene.vibration.frequency, start=np.zeros(len(seeds)))
+    model = b.finalize(device, precision=scene.numerics.precision, domain=(0.0, -2.0, geom.width, top + 2.0),
+                       pair_list=pair_list)
+    return model, np.concatenate(lids)
