@@ -67,3 +67,16 @@ def test_analyze_writes_every_figure_and_the_summary(results_file, tmp_path, cap
 def test_analyze_refuses_a_missing_file(tmp_path, capsys):
     assert main(["analyze", str(tmp_path / "nope.h5")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_results_file_left_open_by_a_killed_run_is_readable(tmp_path):
+    path = tmp_path / "killed.h5"
+    w = ResultsWriter(path, attrs={"scene": "s"})
+    for k in range(3):
+        w.add_replica(gamma=14.0, outlet_width=4.2, unclog_time=10.0 * (k + 1), censored=False, grains_left=700,
+                      arch_size=5, t_max=100.0, seed=k, angles=[150, 160, 170], series=np.ones((4, 3)) * k)
+    # no close(): read it as another process would after a crash
+    r = read_results(path)
+    np.testing.assert_array_equal(r["replicas"]["unclog_time"], [10.0, 20.0, 30.0])
+    assert sorted(r["series"]) == [0, 1, 2] and r["series"][2][0, 0] == 2.0
+    w.close()
