@@ -117,7 +117,7 @@ class ReferenceSimulator:
             w = self.m.wall_world_np[b]
             a = self.amp[w % len(self.amp)]
             om = 2.0 * math.pi * self.freq[w % len(self.freq)]
-            ph = om * (t - self.start[w % len(self.start)])
+            ph = om * ((round(t / self.dt) - round(self.start[w % len(self.start)] / self.dt)) * self.dt)
             pos[1] += a * math.sin(ph)
             vel[1] = a * om * math.cos(ph)
         return pos, vel

@@ -74,6 +74,8 @@ def run_replicas(scene: Scene, *, seeds, gamma: float, device="cpu", writer=None
     t_vib = np.full(R, np.nan)
     results = [None] * R
     t0 = time.perf_counter()
+    tty = progress is not None and hasattr(progress, "isatty") and progress.isatty()
+    last_report, last_counts = -math.inf, None
 
     def finish(w, **fields):
         row = dict(gamma=gamma, outlet_width=scene.hopper.outlet, seed=seeds[w], **fields)
@@ -135,10 +137,15 @@ def run_replicas(scene: Scene, *, seeds, gamma: float, device="cpu", writer=None
                            grains_left=info["grains_left"], arch_size=info["arch_size"], angles=info["angles"],
                            t_max=scene.protocol.t_max_periods)
         if progress is not None:
+            # a live line on a terminal; in a log, one line when a world changes stage or every 30 s
             counts = {s.name.lower(): int((stage == s).sum()) for s in Stage}
-            rate = model.grain_count * sim.steps / (time.perf_counter() - t0)
-            print(f"\r t = {now:8.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items()) +
-                  f"  ({rate:.2e} grain-steps/s)", end="", file=progress, flush=True)
-    if progress is not None:
+            wall = time.perf_counter() - t0
+            if tty or counts != last_counts or wall - last_report > 30.0:
+                rate = model.grain_count * sim.steps / wall
+                line = (f" t = {now:8.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items()) +
+                        f"  ({rate:.2e} grain-steps/s, {wall:.0f} s)")
+                print(("\r" + line) if tty else line, end="" if tty else "\n", file=progress, flush=True)
+                last_report, last_counts = wall, counts
+    if tty:
         print(file=progress)
     return results

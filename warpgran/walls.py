@@ -4,6 +4,10 @@ Moving wall particles of world w follow its vibration (:class:`~warpgran.model.C
 
     y(t) = y0 + A_w sin(2 pi f_w (t - t0_w)),   v_y(t) = 2 pi f_w A_w cos(2 pi f_w (t - t0_w))
 
+with t - t0_w evaluated as (n - round(t0_w / dt)) dt from the step index n: the start is rounded to a whole
+step, and the phase is a function of the steps since the start alone (not of the global clock), which makes a
+recycled world's trajectory independent of when and in which slot it started.
+
 A motion law depends on the world and the time only, so it is evaluated once per world and step -- in float64,
 so that the phase keeps its precision over 2e6 vibration periods -- into a table of ``steps x R`` entries
 (offset, velocity), for a whole chunk of steps in one launch before the chunk. The force kernel reads its row:
@@ -36,8 +40,10 @@ def _tabulate_kernel(features: Features):
         k, w = wp.tid()
         amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
         omega = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
-        t = (wp.float64(clock[0]) + step0 + wp.float64(k)) * dt
-        phase = omega * (t - vibration_start[w % vibration_start.shape[0]])
+        # whole steps since the start: the phase depends on the time since the world's own start only, not on
+        # the global clock, so a replica started at any step of any batch sees the same wall motion bit for bit
+        since = wp.float64(clock[0]) + step0 + wp.float64(k) - wp.round(vibration_start[w % vibration_start.shape[0]] / dt)
+        phase = omega * (since * dt)
         table[k * world_count + w] = vec2(s_t(amp * wp.sin(phase)), s_t(amp * omega * wp.cos(phase)))
 
     return tabulate_wall_motion
