@@ -1,4 +1,5 @@
-"""The clog-unclog protocol on the small hopper scene (CPU): settle, open, clog, vibrate, unclog or censor."""
+"""The clog-unclog protocol on the small hopper scene (CPU): settle, open, clog, vibrate, unclog or censor; the
+pool reused from a results file; the sweep over L."""
 
 from pathlib import Path
 
@@ -7,33 +8,110 @@ import pytest
 
 from warpgran.cli import main
 from warpgran.io import read_results
-from warpgran.protocol import run_replicas
+from warpgran.pool import read_pool
+from warpgran.protocol import Replica, run_vibration
 from warpgran.scene import load_scene
 
 SMALL = Path(__file__).parents[1] / "scenes" / "hopper_small.toml"
 
 
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "results.h5"
+    assert main(["run", str(SMALL), "--replicas", "3", "--gamma", "14", "--slots", "2", "--out", str(out)]) == 0
+    return out
+
+
 @pytest.mark.slow
-def test_small_hopper_clogs_and_strong_vibration_unclogs(tmp_path, capsys):
-    out = tmp_path / "results.h5"
-    assert main(["run", str(SMALL), "--replicas", "3", "--gamma", "14", "--out", str(out)]) == 0
-    assert "wrote" in capsys.readouterr().out
-    res = read_results(out)
+def test_small_hopper_clogs_and_strong_vibration_unclogs(small_run, capsys):
+    res = read_results(small_run)
     rep = res["replicas"]
-    assert rep["gamma"].size >= 2  # rejected clogs (too few grains left) are not rows
+    assert rep["gamma"].size == 3  # three accepted clogs (rejected ones are listed in pool_rejected)
     scene = load_scene(SMALL)
     assert (rep["grains_left"] >= scene.protocol.min_grains).all()
     assert (rep["arch_size"] >= 2).all()
     unclogged = ~rep["censored"]
     assert unclogged.any()
     assert (rep["unclog_time"][unclogged] > 0).all() and (rep["unclog_time"][unclogged] < rep["t_max"][unclogged]).all()
+    assert np.isnan(rep["unclog_time"][~unclogged]).all()
     assert res["attrs"]["scene"] == SMALL.read_text()
+    pool = read_pool(small_run)
+    assert sorted(rep["pool_state"]) == [0, 1, 2] and len(pool) == 3
+    assert [pool[k].seed for k in rep["pool_state"]] == list(rep["seed"])
+    assert [pool[k].grain_count for k in rep["pool_state"]] == list(rep["grains_left"])
 
 
 @pytest.mark.slow
-def test_short_t_max_censors():
+def test_the_pool_is_reused_across_gamma(small_run, tmp_path):
+    """The states of a results file vibrated again: the same Gamma gives bitwise the same unclogging times
+    (a replica is a function of its state and Gamma), and another Gamma runs from the same states."""
+    out = tmp_path / "again.h5"
+    assert main(["run", str(SMALL), "--pool", str(small_run), "--replicas", "3", "--gamma", "14", "20",
+                 "--slots", "4", "--out", str(out)]) == 0
+    first, again = read_results(small_run)["replicas"], read_results(out)["replicas"]
+    sel = again["gamma"] == 14.0
+    order_a = np.argsort(first["seed"])
+    order_b = np.argsort(again["seed"][sel])
+    assert np.array_equal(first["unclog_time"][order_a], again["unclog_time"][sel][order_b], equal_nan=True)
+    assert sorted(again["seed"][~sel]) == sorted(first["seed"])
+
+
+@pytest.mark.slow
+def test_sweep_over_outlet_widths(tmp_path):
+    out = tmp_path / "sweep.h5"
+    assert main(["sweep", str(SMALL), "--outlet", "2.6", "2.2", "--replicas", "1", "--gamma", "8", "--t-max", "3",
+                 "--record-angles", "--out", str(out)]) == 0
+    res = read_results(out)
+    rep = res["replicas"]
+    assert sorted(rep["outlet_width"]) == [2.2, 2.6]
+    pool = read_pool(out)
+    assert sorted(s.outlet_width for s in pool) == [2.2, 2.6]
+    for row in range(len(rep["gamma"])):
+        series = res["series"][row]
+        frames = 1 + round(rep["unclog_time"][row]) if not rep["censored"][row] else 4
+        assert series.shape == (frames, rep["arch_size"][row] - 2)
+        np.testing.assert_array_equal(series[0], res["arch_angles"][row, : rep["arch_size"][row] - 2])
+
+
+@pytest.mark.slow
+def test_resume_after_a_kill(small_run, tmp_path):
+    """A run killed after its first replica: --resume keeps the pool and that replica, runs the two missing
+    ones (bitwise as in the whole run) and, asked for one more replica, makes one more clogged state from the
+    next fill seed."""
+    import shutil
+
+    import h5py
+
+    out = tmp_path / "killed.h5"
+    shutil.copy(small_run, out)
+    with h5py.File(out, "r+") as f:  # as if killed after the first replica
+        for name in f["replicas"]:
+            ds = f["replicas"][name]
+            ds.resize((1,) + ds.shape[1:])
+    assert main(["run", str(SMALL), "--replicas", "4", "--gamma", "14", "--slots", "4", "--resume",
+                 "--out", str(out)]) == 0
+    whole, resumed = read_results(small_run)["replicas"], read_results(out)["replicas"]
+    assert len(resumed["seed"]) == 4 and sorted(resumed["pool_state"]) == [0, 1, 2, 3]
+    pool = read_pool(out)
+    assert len(pool) == 4 and pool[3].seed > max(p.seed for p in pool[:3])
+    for k in range(3):
+        a = whole["unclog_time"][whole["pool_state"] == k]
+        b = resumed["unclog_time"][resumed["pool_state"] == k]
+        assert np.array_equal(a, b, equal_nan=True)
+    # a file of another scene is not resumed
+    other = tmp_path / "other.toml"
+    other.write_text(SMALL.read_text().replace("t_max_periods = 500.0", "t_max_periods = 400.0"))
+    assert main(["run", str(other), "--resume", "--out", str(out)]) == 2
+
+
+def test_bad_outlet_is_refused(capsys):
+    assert main(["sweep", str(SMALL), "--outlet", "9.5", "--out", "never.h5"]) == 2
+    assert "hopper" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_short_t_max_censors(small_run):
     scene = load_scene(SMALL)
-    scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(update={"t_max_periods": 2.0})})
-    res = run_replicas(scene, seeds=[1, 2], gamma=2.8, progress=None)
-    done = [r for r in res if not r.get("rejected")]
-    assert done and all(r["censored"] and np.isnan(r["unclog_time"]) for r in done)
+    pool = read_pool(small_run)
+    res = run_vibration(scene, pool, [Replica(k, 2.8, 2.0) for k in range(len(pool))], slots=2, progress=None)
+    assert all(r["censored"] and np.isnan(r["unclog_time"]) and r["t_max"] == 2.0 for r in res)

@@ -1,7 +1,8 @@
-"""Command line: ``warpgran settle`` (batched fill and settle of small hoppers; the README's main job) and
-``warpgran analyze`` (the paper's figures and numbers from a results file).
+"""Command line: ``warpgran run`` (the clog-unclog protocol of a scene; the README's main job), ``warpgran
+sweep`` (the same over Gamma x L), ``warpgran analyze`` (the paper's figures and numbers from a results file)
+and ``warpgran settle`` (a batched fill and settle of small hoppers).
 
-Run ``warpgran --help`` or ``warpgran settle --help``.
+Run ``warpgran --help`` or ``warpgran run --help``.
 """
 
 import argparse
@@ -48,19 +49,45 @@ def _parser():
                    help="stop when every world's kinetic energy per grain is below this (default 1e-4)")
     s.add_argument("--max-time", type=_positive_float, default=40.0, help="time limit in sqrt(d1/g) (default 40)")
     s.add_argument("--out", default="settle.h5", help="HDF5 output file (default settle.h5)")
-    r = sub.add_parser(
-        "run", help="the clog-unclog protocol for a batch of replicas of a scene",
-        description="Fill, settle, open, clog and vibrate REPLICAS hoppers of SCENE (one world each, seeds "
-                    "--seed .. --seed + REPLICAS - 1) at each --gamma, and append every finished replica to --out "
-                    "(schema: docs/results.md). Progress (stages, rate) on stderr.")
-    r.add_argument("scene", help="scene file (scenes/*.toml)")
-    r.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
-    r.add_argument("--replicas", type=_positive_int, default=4, help="replicas per Gamma (default 4)")
-    r.add_argument("--gamma", type=_positive_float, nargs="+", help="vibration strengths (default: the scene's)")
-    r.add_argument("--seed", type=int, default=1, help="seed of the first replica (default 1)")
-    r.add_argument("--check-steps", type=_positive_int, default=1000,
-                   help="steps between the host's looks at the worlds (default 1000 = one period at dt 1e-4)")
-    r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")
+    for name in ("run", "sweep"):
+        sweep = name == "sweep"
+        r = sub.add_parser(
+            name,
+            help=("the protocol over Gamma x outlet width L, one clogged-state pool per L" if sweep else
+                  "the clog-unclog protocol for a batch of replicas of a scene"),
+            description=(
+                "Make a pool of REPLICAS clogged states of SCENE (fill seeds --seed, --seed + 1, ...; rejected "
+                "clogs are skipped and listed), then vibrate every state at every --gamma until it unclogs or "
+                "the scene's t_max_periods passes (censored), --slots worlds at a time: a finished slot takes "
+                "the next replica, so the batch stays full. The pool, every finished replica and, with "
+                "--record-angles, the arch angles once per period are appended to --out as they come "
+                "(schema: docs/results.md), so a killed run keeps what finished. Progress (replicas done, "
+                "censored, rate, ETA) on stderr."
+                + (" sweep repeats this for each --outlet L (a pool per L, reused for every Gamma)." if sweep else
+                   " With --pool, the clogged states come from an earlier results file instead.")))
+        r.add_argument("scene", help="scene file (scenes/*.toml)")
+        r.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
+        r.add_argument("--replicas", type=_positive_int, default=4,
+                       help="clogged states in the pool, each vibrated at every Gamma (default 4)")
+        r.add_argument("--gamma", type=_positive_float, nargs="+", help="vibration strengths (default: the scene's)")
+        if sweep:
+            r.add_argument("--outlet", type=_positive_float, nargs="+",
+                           help="outlet widths L in d1 (default: the scene's)")
+        else:
+            r.add_argument("--pool", help="take the clogged states from this results file (its pool group)")
+        r.add_argument("--seed", type=int, default=1, help="fill seed of the first pool state (default 1)")
+        r.add_argument("--slots", type=_positive_int, default=64,
+                       help="worlds per batch, for the pool and for the vibration (default 64)")
+        r.add_argument("--record-angles", action="store_true",
+                       help="record the arch's opening angles once per vibration period (for TAMSD)")
+        r.add_argument("--check-steps", type=_positive_int, default=1000,
+                       help="steps between the host's looks at the worlds while making the pool (default 1000); "
+                            "the vibration is looked at once per period")
+        r.add_argument("--t-max", type=_positive_float, help="censoring time in periods (default: the scene's)")
+        r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")
+        r.add_argument("--resume", action="store_true",
+                       help="continue --out if it exists (same scene): keep its pool and finished replicas, make "
+                            "the missing states and run the missing replicas")
     a = sub.add_parser(
         "analyze", help="the paper's figures and numbers from a results file",
         description="Read RESULTS.h5 (schema: docs/results.md) and write into --out the unclogging-time CCDF "
@@ -139,34 +166,103 @@ def analyze(args) -> int:
     return 0
 
 
+def _rejected_seeds(file, outlet_width: float) -> list[int]:
+    if "pool_rejected/seed" not in file:
+        return []
+    g = file["pool_rejected"]
+    return [int(s) for s, L in zip(g["seed"][()], g["outlet_width"][()]) if np.isclose(L, outlet_width)]
+
+
 def run(args) -> int:
+    """``warpgran run`` and ``warpgran sweep``."""
+    from pathlib import Path
+
     import warp as wp
 
     wp.config.quiet = True
     wp.config.log_level = wp.LOG_WARNING
     from .errors import ConfigError
     from .io import ResultsWriter
-    from .protocol import run_replicas
-    from .scene import load_scene
+    from .pool import read_pool
+    from .protocol import make_pool, replicas_for, run_vibration
+    from .scene import load_scene, with_outlet
 
+    name = f"warpgran {args.command}"
     try:
         scene = load_scene(args.scene)
+        if args.t_max is not None:
+            scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(
+                update={"t_max_periods": args.t_max})})
+        outlets = getattr(args, "outlet", None) or [scene.hopper.outlet]
+        scenes = [with_outlet(scene, L) for L in outlets]
+        pool_from = read_pool(args.pool, outlet_width=scene.hopper.outlet) if getattr(args, "pool", None) else None
     except (ConfigError, OSError) as e:
-        print(f"warpgran run: {e}", file=sys.stderr)
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+    if pool_from is not None and len(pool_from) < args.replicas:
+        print(f"{name}: {args.pool} holds {len(pool_from)} clogged states of L = {scene.hopper.outlet:g}, "
+              f"fewer than --replicas {args.replicas}", file=sys.stderr)
         return 2
     gammas = args.gamma or scene.vibration.gamma
-    seeds = list(range(args.seed, args.seed + args.replicas))
-    with ResultsWriter(args.out, attrs={"scene": scene.text, "scene_path": scene.path, "device": args.device,
-                                        "dt": scene.numerics.dt, "seeds": seeds}) as writer:
+    t0 = time.perf_counter()
+    attrs = {"scene": scene.text, "scene_path": scene.path, "device": args.device, "dt": scene.numerics.dt,
+             "precision": scene.numerics.precision, "first_seed": args.seed, "command": " ".join(sys.argv)}
+    resume = bool(getattr(args, "resume", False)) and Path(args.out).exists()
+    rows = []
+    try:
+        writer = ResultsWriter(args.out, attrs=attrs, resume=resume,
+                               pool_dtype="f4" if scene.numerics.precision == "float32" else "f8")
+    except (ValueError, OSError) as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+    with writer:
+        if resume and writer.file.attrs.get("scene") != scene.text:
+            print(f"{name}: {args.out} was written for another scene text; cannot resume it with {args.scene}",
+                  file=sys.stderr)
+            return 2
+        for sc in scenes:
+            L = sc.hopper.outlet
+            have = read_pool(writer.file, outlet_width=L, with_rows=True) if writer.pool_size else []
+            have = have[: args.replicas]
+            if pool_from is not None and not have:
+                states = pool_from[: args.replicas]
+                first = writer.add_pool(states)
+                have = list(zip(range(first, first + len(states)), states))
+                print(f"L = {L:g}: {len(states)} clogged states from {args.pool}", file=sys.stderr)
+            if len(have) < args.replicas:
+                tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
+                seed = max(tried) + 1 if tried else args.seed
+                print(f"L = {L:g}: making {args.replicas - len(have)} clogged states of {sc.name} on {args.device}"
+                      f" (fill seeds from {seed}" + (f"; {len(have)} already in {args.out})" if have else ")"),
+                      file=sys.stderr)
+
+                def save(got, rej, L=L):
+                    first = writer.add_pool(got, rej, outlet_width=L)
+                    have.extend(zip(range(first, first + len(got)), got))
+
+                make_pool(sc, count=args.replicas - len(have), first_seed=seed, slots=args.slots,
+                          device=args.device, check_steps=args.check_steps, on_batch=save)
+                print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
+                      f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
+            pool_rows = [r for r, _ in have]
+            states = [s for _, s in have]
+            done = writer.done()
+            reps = [r for r in replicas_for(sc, len(states), gammas) if (pool_rows[r.state], r.gamma) not in done]
+            if len(reps) < len(states) * len(gammas):
+                print(f"L = {L:g}: {len(states) * len(gammas) - len(reps)} replicas already in {args.out}",
+                      file=sys.stderr)
+            print(f"L = {L:g}: vibrating {len(reps)} replicas (Gamma = {', '.join(f'{g:g}' for g in gammas)}) "
+                  f"in {min(args.slots, max(1, len(reps)))} slots", file=sys.stderr)
+            rows += run_vibration(sc, states, reps, slots=args.slots, device=args.device, writer=writer,
+                                  record_angles=args.record_angles, pool_rows=pool_rows)
+    for L in sorted({r["outlet_width"] for r in rows}):
         for g in gammas:
-            print(f"Gamma = {g:g}: {args.replicas} replicas of {scene.name} on {args.device}", file=sys.stderr)
-            res = run_replicas(scene, seeds=seeds, gamma=g, device=args.device, writer=writer,
-                               check_steps=args.check_steps)
-            done = [r for r in res if not r.get("rejected")]
-            print(f"Gamma = {g:g}: {len(done)} clogged and vibrated, {len(res) - len(done)} rejected, "
-                  f"{sum(r['censored'] for r in done)} censored; unclogging times (periods): "
-                  + ", ".join("censored" if r["censored"] else f"{r['unclog_time']:g}" for r in done))
-    print(f"wrote {args.out}")
+            sel = [r for r in rows if r["outlet_width"] == L and r["gamma"] == g]
+            times = [r["unclog_time"] for r in sel if not r["censored"]]
+            mean = f"{np.mean(times):.4g}" if times else "-"
+            print(f"L = {L:g}  Gamma = {g:g}: {len(sel)} replicas, {len(sel) - len(times)} censored, mean "
+                  f"unclogging time of the unclogged {mean} periods")
+    print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
     return 0
 
 
@@ -174,7 +270,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "settle":
         return settle(args)
-    if args.command == "run":
+    if args.command in ("run", "sweep"):
         return run(args)
     if args.command == "analyze":
         return analyze(args)

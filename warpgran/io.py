@@ -82,7 +82,7 @@ def read_settle(path) -> dict:
 # -- results of hopper runs -------------------------------------------------------------------------------------
 RESULTS_FIELDS = {
     "gamma": "f8", "outlet_width": "f8", "unclog_time": "f8", "censored": "?", "grains_left": "i4",
-    "arch_size": "i4", "t_max": "f8", "seed": "i8",
+    "arch_size": "i4", "t_max": "f8", "seed": "i8", "pool_state": "i8",
 }
 """Per-replica columns of ``replicas`` (see docs/results.md): unclog_time in vibration periods, NaN if censored."""
 
@@ -94,11 +94,22 @@ class ResultsWriter:
     ``attrs``: run metadata stored as root attributes (scene text, versions, device, dt, ...).
     """
 
-    def __init__(self, path, *, attrs: dict | None = None, max_angles: int = 16):
+    def __init__(self, path, *, attrs: dict | None = None, max_angles: int = 16, resume: bool = False,
+                 pool_dtype: str = "f8"):
         import h5py
 
         from . import __version__
 
+        self.pool_dtype = pool_dtype
+        if resume:
+            # append to an earlier run's file (``warpgran run --resume``): its datasets are kept as they are
+            self.file = h5py.File(path, "r+")
+            if "replicas" not in self.file:
+                self.file.close()
+                raise ValueError(f"{path}: not a warpgran results file (no replicas group); cannot resume")
+            self.max_angles = int(self.file["replicas/arch_angles"].shape[1])
+            self.file.attrs["resumed"] = datetime.datetime.now().isoformat(timespec="seconds")
+            return
         self.file = h5py.File(path, "w")
         self.file.attrs["warpgran_version"] = __version__
         self.file.attrs["warp_version"] = wp.config.version
@@ -157,6 +168,39 @@ class ResultsWriter:
         self.file.flush()
         return row
 
+    def add_pool(self, states, rejected=(), *, outlet_width: float = float("nan")) -> int:
+        """Append clogged states (:class:`~warpgran.pool.ClogState`) to the file's pool and the rejected clogs
+        ((seed, grains_left) pairs, at ``outlet_width``) to ``pool_rejected``; returns the pool row of
+        the first appended state (replicas refer to pool rows in ``pool_state``)."""
+        from .pool import write_pool
+
+        first = self.pool_size
+        write_pool(self.file, list(states), dtype=self.pool_dtype)
+        g = self.file.require_group("pool_rejected")
+        if "seed" not in g:
+            g.create_dataset("seed", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+            g.create_dataset("grains_left", shape=(0,), maxshape=(None,), dtype="i4", chunks=(1024,))
+            g.create_dataset("outlet_width", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+        rejected = list(rejected)
+        if rejected:
+            L = states[0].outlet_width if states else outlet_width
+            self._append(g["seed"], [s for s, _ in rejected])
+            self._append(g["grains_left"], [n for _, n in rejected])
+            self._append(g["outlet_width"], [L] * len(rejected))
+        self.file.flush()
+        return first
+
+    def done(self) -> set:
+        """(pool_state, gamma) of every replica already in the file."""
+        g = self.file["replicas"]
+        if "pool_state" not in g:
+            return set()
+        return set(zip(g["pool_state"][()].tolist(), g["gamma"][()].tolist()))
+
+    @property
+    def pool_size(self) -> int:
+        return int(self.file["pool/seed"].shape[0]) if "pool/seed" in self.file else 0
+
     def close(self):
         self.file.close()
 
@@ -174,7 +218,7 @@ def read_results(path) -> dict:
 
     with h5py.File(path, "r") as f:
         g = f["replicas"]
-        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS}, "arch_angles": g["arch_angles"][()],
+        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS if k in g}, "arch_angles": g["arch_angles"][()],
                "attrs": dict(f.attrs), "series": {}}
         s = f["arch_series"]
         angles = s["angles"][()]

@@ -357,6 +357,28 @@ class NeighborList:
             return a.reshape(k, n, *a.shape[1:])
         return np.swapaxes(a.reshape(n, k, *a.shape[1:]), 0, 1)
 
+    def grain_range_slots(self, name: str, start: int, stop: int) -> np.ndarray:
+        """Host copy of per-slot array ``name`` (``index`` raw, flag bits kept, or ``history``) for grains
+        ``start .. stop-1`` as (K, n) or (K, n, 2), copying only that range from the device."""
+        n, k = self.model.grain_count, self.capacity
+        arr = getattr(self, name)
+        if self.model.features.slot_major:
+            return np.stack([arr[s * n + start: s * n + stop].numpy() for s in range(k)])
+        a = arr[start * k: stop * k].numpy()
+        return np.swapaxes(a.reshape(stop - start, k, *a.shape[1:]), 0, 1)
+
+    def set_grain_range_slots(self, name: str, start: int, values: np.ndarray) -> None:
+        """Write (K, n[, 2]) ``values`` into per-slot array ``name`` for grains ``start .. start+n-1``."""
+        n, k = self.model.grain_count, self.capacity
+        arr = getattr(self, name)
+        values = np.ascontiguousarray(values)
+        stop = start + values.shape[1]
+        if self.model.features.slot_major:
+            for s in range(k):
+                arr[s * n + start: s * n + stop].assign(values[s])
+        else:
+            arr[start * k: stop * k].assign(np.ascontiguousarray(np.swapaxes(values, 0, 1)).reshape(-1, *values.shape[2:]))
+
     def contact_histories(self) -> list[dict[int, np.ndarray]]:
         """Per grain, the tangential history of every pair that touched at the last force evaluation,
         keyed by partner (grain j, or N + b for wall particle b)."""

@@ -1,151 +1,306 @@
-"""The clog-unclog protocol per world (SPEC §3), for a batch of replicas in one simulation.
+"""The clog-unclog protocol (SPEC §3): a pool of clogged states, then the unclogging of each under vibration.
 
-Each world goes through its own stages with its own clock; the host looks at all worlds every
-``check_steps`` steps (a few small per-world arrays computed on the device, :mod:`warpgran.events`):
+**Making the pool** (:func:`make_pool`), one world per fill seed, all in one batch, each world with its own
+stage and clock; the host looks at the worlds every ``check_steps`` steps (small per-world arrays computed on
+the device, :mod:`warpgran.events`):
 
 1. SETTLE -- filled (the scene's random drop) with the outlet closed by a lid, until the world's kinetic
-   energy is below ``protocol.settle_kinetic_energy`` (or ``settle_time_limit``);
+   energy is below ``protocol.settle_kinetic_energy`` or the time passes ``protocol.settle_time``;
 2. FLOW -- the lid is removed; grains below the outlet (y < -exit_depth) leave the world; clogged when no
    grain has left for ``protocol.clog_time`` and the kinetic energy is below ``protocol.clog_kinetic_energy``;
-   a clog with fewer than ``protocol.min_grains`` grains left is rejected;
-3. VIBRATE -- the clogging arch is detected (:mod:`warpgran.arches`), the inclined walls vibrate at
-   (f, Gamma) from this moment, until the first grain centre passes below the outlet (y < 0): the unclogging
-   time, in vibration periods, measured to one check interval; or until ``protocol.t_max_periods``
-   (right-censored);
-4. DONE.
+   a clog with fewer than ``protocol.min_grains`` grains left is rejected; an accepted one is captured
+   (:class:`~warpgran.pool.ClogState`) with its clogging arch (:mod:`warpgran.arches`).
 
-This version runs one replica per world (no recycling of finished worlds) and checks the unclogging at the
-check interval, so a time is known to ``check_steps`` steps; results are appended to a
-:class:`~warpgran.io.ResultsWriter` as worlds finish.
+Batches are repeated with the next seeds until the pool has the requested number of states. Every fill
+world's trajectory depends on its seed alone (the neighbour grid is the scene's, stages change at the same
+checks in any batch), so the pool for seeds 1..n is the same whatever the batch size.
+
+**Unclogging** (:func:`run_vibration`): a batch of ``slots`` worlds; each :class:`Replica` (a pool state, a
+Gamma, a censoring time) is loaded into a free slot, whose inclined walls vibrate at (f, Gamma) from that
+step on, until the first grain centre passes below the outlet (y < 0; the unclogging time in periods,
+resolved to one check interval) or ``t_max_periods`` (right-censored). A finished slot takes the next replica
+at once, so the batch stays full (recycling); Gammas mix freely in one batch. A replica's result is bitwise
+independent of its slot and batch (:mod:`warpgran.pool`). With ``record_angles`` the host looks once per
+vibration period and records the arch's opening angles (a stroboscopic series, frame 0 at the start).
 """
 
+import dataclasses
 import enum
 import math
 import sys
 import time
+from collections import deque
 
 import numpy as np
 import warp as wp
 
-from .arches import find_arch
+from .arches import find_arch, opening_angles
+from .errors import ConfigError
 from .events import WorldIndex, count_below, remove_below, world_kinetic_energy
-from .scene import Scene, build_fill
+from .pool import ClogState, build_slots, capture_state, clear_slot, load_state
+from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
 
-__all__ = ["Stage", "run_replicas"]
+__all__ = ["Stage", "Replica", "make_pool", "run_vibration", "replicas_for"]
 
 
 class Stage(enum.IntEnum):
     SETTLE = 0
     FLOW = 1
-    VIBRATE = 2
-    DONE = 3
-    REJECTED = 4
+    CLOGGED = 2
+    REJECTED = 3
 
 
-def run_replicas(scene: Scene, *, seeds, gamma: float, device="cpu", writer=None, check_steps: int = 1000,
-                 settle_time_limit: float = 200.0, exit_depth: float = 1.0, progress=sys.stderr) -> list[dict]:
-    """Run the protocol for one replica per seed at vibration ``gamma``; returns a dict per replica (and
-    appends each finished replica to ``writer``)."""
-    from . import hopper as hp
+@dataclasses.dataclass(frozen=True)
+class Replica:
+    """One unclogging run: pool state ``state`` (index into the pool list) vibrated at ``gamma`` until it
+    unclogs or ``t_max_periods`` periods have passed."""
 
-    seeds = list(seeds)
-    model, lid_walls = build_fill(scene, seeds=seeds, device=device)
+    state: int
+    gamma: float
+    t_max_periods: float
+
+
+def replicas_for(scene: Scene, pool_size: int, gammas) -> list[Replica]:
+    """Every pool state at every Gamma, Gamma-major, censored at the scene's ``t_max_periods``."""
+    return [Replica(k, float(g), scene.protocol.t_max_periods) for g in gammas for k in range(pool_size)]
+
+
+class _Progress:
+    """A live line on a terminal; in a log, a line when the counts change or every 30 s."""
+
+    def __init__(self, stream, what: str):
+        self.stream = stream
+        self.what = what
+        self.tty = stream is not None and hasattr(stream, "isatty") and stream.isatty()
+        self.t0 = time.perf_counter()
+        self.last, self.last_key = -math.inf, None
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def show(self, key, text: str) -> None:
+        if self.stream is None:
+            return
+        wall = self.elapsed()
+        if self.tty or key != self.last_key or wall - self.last > 30.0:
+            line = f" {self.what}: {text} [{wall:.0f} s]"
+            print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", file=self.stream, flush=True)
+            self.last, self.last_key = wall, key
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=self.stream)
+
+
+def _eta(done: int, total: int, wall: float) -> str:
+    if done == 0 or done >= total:
+        return "ETA -"
+    s = wall / done * (total - done)
+    return "ETA " + (f"{s / 3600:.1f} h" if s > 5400 else f"{s / 60:.1f} min" if s > 90 else f"{s:.0f} s")
+
+
+def make_pool(scene: Scene, *, count: int, first_seed: int = 1, slots: int = 64, device="cpu", check_steps=1000,
+              exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None, max_seeds=None):
+    """Clogged states of ``count`` accepted clogs (fill seeds ``first_seed``, ``first_seed`` + 1, ... in order,
+    rejected ones skipped), in batches of at most ``slots`` worlds. Returns ``(states, rejected)`` where
+    ``rejected`` lists (seed, grains_left) of the rejected clogs. ``on_batch(states, rejected)`` is called after
+    each batch with that batch's results (to save them as they come). ``max_seeds`` (default 10 count + 10)
+    bounds the seeds tried."""
+    if not (isinstance(count, (int, np.integer)) and count >= 1):
+        raise ConfigError(f"pool count = {count!r}: must be an integer >= 1")
+    max_seeds = 10 * count + 10 if max_seeds is None else max_seeds
+    states, rejected = [], []
+    seed = first_seed
+    bar = _Progress(progress, f"pool L={scene.hopper.outlet:g}")
+    while len(states) < count:
+        if seed - first_seed >= max_seeds:
+            raise RuntimeError(f"only {len(states)} of {count} clogs accepted from {max_seeds} fill seeds "
+                               f"({len(rejected)} rejected with fewer than {scene.protocol.min_grains} grains left)")
+        need = count - len(states)
+        # expect the rejection fraction seen so far (at least one world more than needed)
+        tried = len(states) + len(rejected)
+        frac = (len(states) / tried) if tried else 1.0
+        batch = int(min(slots, max(need + 1, math.ceil(need / max(frac, 0.1)))))
+        seeds = list(range(seed, seed + batch))
+        seed += batch
+        got, rej = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), count, pair_list,
+                               need=need)
+        states.extend(got)
+        rejected.extend(rej)
+        if on_batch is not None:
+            on_batch(got, rej)
+    bar.close()
+    return states, rejected
+
+
+def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before, target, pair_list, need=None):
+    """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected.
+    With ``need``, stop as soon as the first seeds, in order up to the first unfinished one, hold ``need``
+    accepted clogs (the rest of the batch is dropped: the pool is the first ``need`` accepted seeds)."""
+    model, lid_walls = build_fill(scene, seeds=seeds, device=device, pair_list=pair_list)
     R = model.world_count
-    num = scene.numerics
-    check_steps = max(2, (check_steps // 2) * 2)
-    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity,
-                    graph_steps=check_steps)
-    geom = hp.HopperGeometry(width=scene.hopper.width, outlet=scene.hopper.outlet, angle=scene.hopper.angle,
-                             wall_diameter=scene.hopper.wall_diameter, wall_spacing=scene.hopper.wall_spacing)
+    num, prot = scene.numerics, scene.protocol
+    check_steps = max(2, (int(check_steps) // 2) * 2)
+    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=check_steps)
+    geom = geometry_of(scene)
     lid = np.zeros(model.wall_particle_count, dtype=bool)
     lid[lid_walls] = True
     index = WorldIndex(model)
     energy = wp.zeros(R, dtype=wp.float64, device=model.device)
     active = wp.zeros(R, dtype=wp.int32, device=model.device)
     exits = wp.zeros(R, dtype=wp.int32, device=model.device)
-    unclog = wp.zeros(R, dtype=wp.int32, device=model.device)
-    period = 1.0 / scene.vibration.frequency
-    amp = np.zeros(R)
-    start = np.zeros(R)
     stage = np.full(R, Stage.SETTLE)
     last_exit = np.zeros(R)
     last_exits = np.zeros(R, dtype=np.int64)
-    t_vib = np.full(R, np.nan)
-    results = [None] * R
-    t0 = time.perf_counter()
-    tty = progress is not None and hasattr(progress, "isatty") and progress.isatty()
-    last_report, last_counts = -math.inf, None
+    accepted, rejected = {}, []
 
-    def finish(w, **fields):
-        row = dict(gamma=gamma, outlet_width=scene.hopper.outlet, seed=seeds[w], **fields)
-        results[w] = row
-        if writer is not None:
-            angles = row.pop("angles", None)
-            writer.add_replica(angles=angles, **{k: row[k] for k in ("gamma", "outlet_width", "unclog_time",
-                                                                      "censored", "grains_left", "arch_size",
-                                                                      "t_max", "seed")})
-            row["angles"] = angles
+    def enough():
+        if need is None:
+            return False
+        unfinished = np.flatnonzero(stage < Stage.CLOGGED)
+        first_open = unfinished[0] if unfinished.size else R
+        return sum(1 for w in accepted if w < first_open) >= need
 
-    while (stage < Stage.DONE).any():
+    while (stage < Stage.CLOGGED).any() and not enough():
         sim.run(check_steps)
         now = sim.time
         world_kinetic_energy(model, sim.state, sim.control, index, energy=energy, active_count=active)
         ke, left = energy.numpy(), active.numpy()
-        flowing = stage == Stage.FLOW
-        if flowing.any():
+        if (stage == Stage.FLOW).any():
             remove_below(model, sim.state, sim.control, sim.neighbors, y_exit=-exit_depth, exits=exits)
         ex = exits.numpy()
-        vib = stage == Stage.VIBRATE
-        if vib.any():
-            count_below(model, sim.state, sim.control, y_line=0.0, count=unclog)
-            below = unclog.numpy() > 0
-        else:
-            below = np.zeros(R, dtype=bool)
-        x = None
+        x = on = None
         for w in range(R):
-            if stage[w] == Stage.SETTLE and (ke[w] < scene.protocol.settle_kinetic_energy or now > settle_time_limit):
+            if stage[w] == Stage.SETTLE and (ke[w] < prot.settle_kinetic_energy or now >= prot.settle_time):
                 sim.remove_wall_particles(np.flatnonzero(lid & (model.wall_world_np == w)))
                 stage[w], last_exit[w], last_exits[w] = Stage.FLOW, now, ex[w]
             elif stage[w] == Stage.FLOW:
                 if ex[w] > last_exits[w]:
                     last_exit[w], last_exits[w] = now, ex[w]
-                elif now - last_exit[w] > scene.protocol.clog_time and ke[w] < scene.protocol.clog_kinetic_energy:
-                    if left[w] < scene.protocol.min_grains:
+                elif now - last_exit[w] > prot.clog_time and ke[w] < prot.clog_kinetic_energy:
+                    if left[w] < prot.min_grains:
                         stage[w] = Stage.REJECTED
-                        results[w] = dict(seed=seeds[w], rejected=True, grains_left=int(left[w]))
+                        rejected.append((seeds[w], int(left[w])))
                         continue
                     if x is None:
                         x = sim.state.x.numpy().astype(np.float64)
                         on = sim.control.grain_active.numpy() != 0
                     sel = np.flatnonzero((model.grain_world_np == w) & on)
-                    walls = model.wall_world_np == w
-                    arch = find_arch(x[sel], model.grain_radius_np[sel], model.wall_position_np[walls & ~lid],
-                                     model.wall_radius_np[walls & ~lid], outlet_center=geom.width / 2)
-                    results[w] = dict(arch_size=len(arch.grains), angles=arch.angles, grains_left=int(left[w]))
-                    amp[w], start[w], t_vib[w] = scene.vibration.amplitude(gamma), now, now
-                    sim.control.set_vibration(amp, scene.vibration.frequency, start)
-                    stage[w] = Stage.VIBRATE
-            elif stage[w] == Stage.VIBRATE:
-                elapsed = round((now - t_vib[w]) / period, 9)
-                if below[w] or elapsed >= scene.protocol.t_max_periods:
-                    info = results[w]
-                    amp[w] = 0.0
-                    sim.control.set_vibration(amp, scene.vibration.frequency, start)
-                    stage[w] = Stage.DONE
-                    finish(w, unclog_time=elapsed if below[w] else math.nan, censored=not below[w],
-                           grains_left=info["grains_left"], arch_size=info["arch_size"], angles=info["angles"],
-                           t_max=scene.protocol.t_max_periods)
-        if progress is not None:
-            # a live line on a terminal; in a log, one line when a world changes stage or every 30 s
-            counts = {s.name.lower(): int((stage == s).sum()) for s in Stage}
-            wall = time.perf_counter() - t0
-            if tty or counts != last_counts or wall - last_report > 30.0:
-                rate = model.grain_count * sim.steps / wall
-                line = (f" t = {now:8.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items()) +
-                        f"  ({rate:.2e} grain-steps/s, {wall:.0f} s)")
-                print(("\r" + line) if tty else line, end="" if tty else "\n", file=progress, flush=True)
-                last_report, last_counts = wall, counts
-    if tty:
-        print(file=progress)
+                    walls = (model.wall_world_np == w) & ~lid
+                    arch = find_arch(x[sel], model.grain_radius_np[sel], model.wall_position_np[walls],
+                                     model.wall_radius_np[walls], outlet_center=geom.width / 2)
+                    # arch.grains index the world's active grains, the order capture_state stores them in
+                    accepted[w] = capture_state(sim, w, exclude_walls=lid, seed=seeds[w],
+                                                outlet_width=scene.hopper.outlet, arch_grains=arch.grains,
+                                                arch_angles=arch.angles)
+                    stage[w] = Stage.CLOGGED
+        counts = {s.name.lower(): int((stage == s).sum()) for s in Stage}
+        done = done_before + len(accepted)
+        bar.show(tuple(counts.values()), f"t = {now:7.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items())
+                 + f"  accepted {done}/{target}  ({model.grain_count * sim.steps / bar.elapsed():.2e} grain-steps/s)")
+    order = sorted(accepted)
+    if need is not None and len(order) >= need:
+        order = order[:need]
+        rejected = [(s, n) for s, n in rejected if s < seeds[order[-1]]]
+    return [accepted[w] for w in order], rejected
+
+
+def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], *, slots: int = 64, device="cpu",
+                  writer=None, check_steps: int | None = None, record_angles: bool = False, progress=sys.stderr,
+                  pair_list=None, pool_rows=None) -> list[dict]:
+    """Vibrate each replica's clogged state until it unclogs or is censored, ``slots`` worlds at a time with
+    recycling. Returns one dict per replica (in order) and appends each to ``writer`` as it finishes
+    (``pool_state``: ``pool_rows[state]``, the state's row in the file's pool; default the index itself).
+
+    ``check_steps``: steps between the host's looks (default, and required with ``record_angles``: one
+    vibration period, which must then be a whole number of steps)."""
+    num = scene.numerics
+    period = 1.0 / scene.vibration.frequency
+    spp = period / num.dt
+    if record_angles or check_steps is None:
+        if abs(spp - round(spp)) > 1e-9 * spp:
+            raise ConfigError(f"one vibration period is {spp:g} steps (1 / (f dt)); it must be a whole number for "
+                              "checks once per period: change numerics.dt or vibration.frequency")
+        if record_angles and check_steps not in (None, round(spp)):
+            raise ConfigError(f"check_steps = {check_steps}: with record_angles it must be one period ({round(spp)})")
+        check_steps = int(round(spp))
+    if check_steps % 2:
+        raise ConfigError(f"check_steps = {check_steps}: must be even (the step alternates two state buffers)")
+    for r in replicas:
+        if not (0 <= r.state < len(pool)):
+            raise ConfigError(f"replica state = {r.state}: must index the pool (0 .. {len(pool) - 1})")
+        if not (r.gamma >= 0 and r.t_max_periods > 0):
+            raise ConfigError(f"replica gamma = {r.gamma}, t_max_periods = {r.t_max_periods}: need >= 0 and > 0")
+    results: list = [None] * len(replicas)
+    if not replicas:
+        return results
+    S = int(min(slots, len(replicas)))
+    capacity = max(pool[r.state].grain_count for r in replicas)
+    model = build_slots(scene, slots=S, capacity=capacity, device=device, pair_list=pair_list)
+    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=check_steps)
+    sim.control.grain_active.zero_()
+    sim.setup()
+    g0 = np.array([np.flatnonzero(model.grain_world_np == w)[0] for w in range(S)])
+    unclog = wp.zeros(S, dtype=wp.int32, device=model.device)
+    amp, start = np.zeros(S), np.zeros(S)
+    job = [None] * S
+    t_start = np.zeros(S, dtype=np.int64)
+    series = [None] * S
+    queue = deque(range(len(replicas)))
+    done = censored = 0
+    bar = _Progress(progress, f"unclog L={scene.hopper.outlet:g}")
+
+    def start_next(w):
+        if not queue:
+            job[w] = None
+            clear_slot(sim, w)
+            amp[w] = 0.0
+            return
+        k = queue.popleft()
+        r = replicas[k]
+        st = pool[r.state]
+        load_state(sim, w, st)
+        job[w], t_start[w] = k, sim.steps
+        amp[w], start[w] = scene.vibration.amplitude(r.gamma), sim.steps * num.dt
+        series[w] = [opening_angles(st.x[st.arch_grains])] if record_angles else None
+
+    for w in range(S):
+        start_next(w)
+    sim.control.set_vibration(amp, scene.vibration.frequency, start)
+    while any(j is not None for j in job):
+        sim.run(check_steps)
+        count_below(model, sim.state, sim.control, y_line=0.0, count=unclog)
+        below = unclog.numpy() > 0
+        x = sim.state.x.numpy().astype(np.float64) if record_angles else None
+        changed = False
+        for w in range(S):
+            k = job[w]
+            if k is None:
+                continue
+            r = replicas[k]
+            st = pool[r.state]
+            elapsed = (sim.steps - t_start[w]) / spp
+            if record_angles:
+                series[w].append(opening_angles(x[g0[w] + st.arch_grains]))
+            if below[w] or elapsed >= r.t_max_periods - 1e-9:
+                row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if below[w] else math.nan,
+                           censored=not below[w], grains_left=st.grain_count, arch_size=len(st.arch_grains),
+                           t_max=r.t_max_periods, seed=st.seed,
+                           pool_state=int(pool_rows[r.state]) if pool_rows is not None else r.state)
+                angles = np.asarray(series[w]) if record_angles else None
+                if writer is not None:
+                    writer.add_replica(angles=st.arch_angles, series=angles, **row)
+                results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w)
+                done += 1
+                censored += not below[w]
+                start_next(w)
+                changed = True
+        if changed:
+            sim.control.set_vibration(amp, scene.vibration.frequency, start)
+        running = sum(j is not None for j in job)
+        bar.show((done, censored), f"done {done}/{len(replicas)}  censored {censored}  running {running}  "
+                 f"{done / max(bar.elapsed(), 1e-9) * 60:.3g} replicas/min  {_eta(done, len(replicas), bar.elapsed())}"
+                 f"  ({model.grain_count * sim.steps / max(bar.elapsed(), 1e-9):.2e} slot-grain-steps/s)")
+    bar.close()
     return results

@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from .errors import ConfigError
 from .materials import ContactParameters, MaterialTable
 
-__all__ = ["Scene", "load_scene", "build_fill"]
+__all__ = ["Scene", "load_scene", "build_fill", "geometry_of", "with_outlet"]
 
 
 class _Strict(BaseModel):
@@ -105,6 +105,7 @@ class ProtocolSpec(_Strict):
     """Thresholds of the clog-unclog protocol (SPEC §3)."""
 
     settle_kinetic_energy: float = Field(1e-12, gt=0, description="settled when total KE is below this")
+    settle_time: float = Field(200.0, gt=0, description="or when this time (sqrt(d1/g)) has passed")
     clog_time: float = Field(20.0, gt=0, description="no exit for this long (sqrt(d1/g)) means clogged")
     clog_kinetic_energy: float = Field(1e-6, gt=0, description="and total KE below this")
     min_grains: int = Field(600, ge=0, description="clogs with fewer grains left are rejected")
@@ -158,6 +159,19 @@ def load_scene(path) -> Scene:
         raise ConfigError(f"{p}: invalid scene\n" + "\n".join(lines)) from None
 
 
+def with_outlet(scene: Scene, outlet: float) -> Scene:
+    """The scene with outlet width L = ``outlet``, validated like a file (a ConfigError names the key)."""
+    if outlet == scene.hopper.outlet:
+        return scene
+    data = scene.model_dump()
+    data["hopper"]["outlet"] = float(outlet)
+    try:
+        return Scene(**data)
+    except ValidationError as e:
+        raise ConfigError("; ".join(f"{'.'.join(map(str, err['loc']))} = {err.get('input')!r}: {err['msg']}"
+                                    for err in e.errors())) from None
+
+
 def _materials(scene: Scene):
     from .hopper import GRAIN, WALL
 
@@ -168,6 +182,15 @@ def _materials(scene: Scene):
     return table
 
 
+def geometry_of(scene: Scene):
+    """The scene's :class:`~warpgran.hopper.HopperGeometry`."""
+    from . import hopper as hp
+
+    h = scene.hopper
+    return hp.HopperGeometry(width=h.width, outlet=h.outlet, angle=h.angle, wall_diameter=h.wall_diameter,
+                             wall_spacing=h.wall_spacing)
+
+
 def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None):
     """The fill-and-settle model of ``len(seeds)`` worlds: each world filled by the scene's random drop with
     its own seed, outlet closed by the lid, inclined walls ready to vibrate at ``gamma`` (default the scene's
@@ -176,8 +199,7 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     from . import hopper as hp
     from .model import ModelBuilder
 
-    geom = hp.HopperGeometry(width=scene.hopper.width, outlet=scene.hopper.outlet, angle=scene.hopper.angle,
-                             wall_diameter=scene.hopper.wall_diameter, wall_spacing=scene.hopper.wall_spacing)
+    geom = geometry_of(scene)
     seeds = list(seeds)
     b = ModelBuilder(materials=_materials(scene), world_count=len(seeds))
     radii = tuple(0.5 * d for d in scene.grains.diameters)
@@ -191,6 +213,9 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
         top = max(top, float(pos[:, 1].max()) if len(pos) else 0.0)
     hp.add_side_planes(b, geom)
     b.set_vibration(amplitude=np.zeros(len(seeds)), frequency=scene.vibration.frequency, start=np.zeros(len(seeds)))
-    model = b.finalize(device, precision=scene.numerics.precision, domain=(0.0, -2.0, geom.width, top + 2.0),
+    # the neighbour grid is the scene's (not the batch's highest grain), so a world's fill does not depend on
+    # the other seeds of its batch
+    model = b.finalize(device, precision=scene.numerics.precision,
+                       domain=(0.0, -2.0, geom.width, max(top, scene.grains.fill_height[1]) + 2.0),
                        pair_list=pair_list)
     return model, np.concatenate(lids)

@@ -100,6 +100,14 @@ class Simulator:
         wp.capture_if(self.neighbors.rebuild_any,
                       on_true=functools.partial(self.neighbors.rebuild, self.state.x, self.control))
 
+    def setup(self) -> None:
+        """Perform the setup force evaluation now (what the first :meth:`run` does, step 1), if not done yet:
+        a batch whose slots are filled later starts its clock first, so that every slot is loaded into a
+        running simulation the same way."""
+        if self.steps == 0:
+            self._check_vibration()
+            self._setup()
+
     def _setup(self):
         self.neighbors.request_rebuild()
         self._rebuild()

@@ -1,0 +1,135 @@
+"""Clogged states and recycling: capture and load continue a world's dynamics, the pool survives HDF5, and a
+recycled replica's result does not depend on its slot or batch (bitwise)."""
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from conftest import settled_hopper
+
+import warpgran as wg
+from warpgran import hopper as hp
+from warpgran.pool import build_slots, capture_state, load_state, read_pool, write_pool
+from warpgran.protocol import Replica, make_pool, run_vibration
+from warpgran.scene import load_scene
+
+SCENES = Path(__file__).parents[1] / "scenes"
+
+
+def _opened_hopper(pair_list):
+    """The settled paper hopper (float64, no vibration) with its lid removed and 300 steps of flow."""
+    model = settled_hopper(precision="float64", amplitude=0.0, pair_list=pair_list)
+    geom = hp.HopperGeometry(width=20.0, outlet=4.2)
+    lid_pos = hp.lid_wall_particles(geom)
+    lid = np.isin(np.round(model.wall_position_np, 9).view([("x", "f8"), ("y", "f8")]).ravel(),
+                  np.round(lid_pos, 9).view([("x", "f8"), ("y", "f8")]).ravel())
+    sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100)
+    sim.run(100)
+    sim.remove_wall_particles(np.flatnonzero(lid))
+    sim.run(300)
+    return sim, lid
+
+
+@pytest.mark.parametrize("pair_list", ["half", "full"])
+def test_loaded_state_continues_the_world(pair_list):
+    scene = load_scene(SCENES / "hopper_paper.toml")
+    scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": "float64"})})
+    sim, lid = _opened_hopper(pair_list)
+    st = capture_state(sim, 0, exclude_walls=lid)
+    assert st.contact_grain.size > 1000 and (st.plane_touch != 0).any()
+    n = st.grain_count
+
+    def run_slot(state):
+        model = build_slots(scene, slots=2, capacity=n + 7, pair_list=pair_list)
+        s = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100)
+        s.control.grain_active.zero_()
+        s.setup()
+        load_state(s, 1, state)
+        s.run(400)
+        g0 = n + 7
+        assert (s.control.grain_active.numpy()[:g0] == 0).all()
+        return s.state.x.numpy()[g0:g0 + n]
+
+    sim.request_rebuild([0])  # the loaded world is rebuilt too; the list order still differs (other grid)
+    sim.run(400)
+    x_ref = sim.state.x.numpy()[sim.control.grain_active.numpy() != 0]
+    err = np.abs(run_slot(st) - x_ref).max()
+    assert err < 1e-11
+    # the springs matter: without them the same continuation is off by far more than rounding
+    st.contact_history[:] = 0.0
+    st.plane_history[:] = 0.0
+    bare_err = np.abs(run_slot(st) - x_ref).max()
+    assert bare_err > 1e3 * max(err, 1e-15)
+
+
+def test_pool_hdf5_round_trip_and_layouts(tmp_path):
+    sim, lid = _opened_hopper("half")
+    a = capture_state(sim, 0, exclude_walls=lid, seed=7, outlet_width=4.2, arch_grains=[3, 5, 9],
+                      arch_angles=[120.0])
+    sim.run(100)
+    b = capture_state(sim, 0, exclude_walls=lid, seed=8, outlet_width=4.2, arch_grains=[1, 2], arch_angles=[])
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        write_pool(f, [a])
+        write_pool(f, [b])
+    back = read_pool(tmp_path / "p.h5")
+    assert len(back) == 2
+    for orig, got in zip((a, b), back):
+        for name in ("x", "v", "omega", "f", "torque", "radius", "mass", "material", "plane_touch", "plane_history",
+                     "contact_grain", "contact_partner", "contact_history", "arch_grains", "arch_angles"):
+            assert np.array_equal(getattr(orig, name), getattr(got, name)), name
+        assert (got.seed, got.outlet_width, got.pair_list) == (orig.seed, orig.outlet_width, orig.pair_list)
+    # half -> full -> half gives the same contacts; the full list holds every grain pair twice
+    g, p, h = a.contacts_for("full")
+    n = a.grain_count
+    assert (p < n).sum() == 2 * (a.contact_partner < n).sum()
+    full = type(a)(**{**a.__dict__, "contact_grain": g, "contact_partner": p, "contact_history": h,
+                      "pair_list": "full"})
+    g2, p2, h2 = full.contacts_for("half")
+    key = np.lexsort((p2, g2))
+    key0 = np.lexsort((a.contact_partner, a.contact_grain))
+    assert np.array_equal(g2[key], a.contact_grain[key0]) and np.array_equal(h2[key], a.contact_history[key0])
+    assert read_pool(tmp_path / "p.h5", outlet_width=3.0) == []
+
+
+@pytest.fixture(scope="module")
+def small_pool():
+    scene = load_scene(SCENES / "hopper_small.toml")
+    states, rejected = make_pool(scene, count=2, first_seed=1, slots=3, progress=None)
+    return scene, states, rejected
+
+
+@pytest.mark.slow
+def test_pool_states_are_clogged_and_batch_independent(small_pool):
+    scene, states, rejected = small_pool
+    assert len(states) == 2 and [s.seed for s in states] == sorted(s.seed for s in states)
+    for s in states:
+        assert s.grain_count >= scene.protocol.min_grains
+        assert len(s.arch_grains) >= 2 and len(s.arch_angles) == len(s.arch_grains) - 2
+        assert (s.x[:, 1] > -1.0).all()
+    # the first seed's clog made alone is the same state, bit for bit
+    alone, _ = make_pool(scene, count=1, first_seed=states[0].seed, slots=1, progress=None)
+    for name in ("x", "v", "omega", "f", "torque", "contact_history", "plane_history"):
+        assert np.array_equal(getattr(alone[0], name), getattr(states[0], name)), name
+
+
+@pytest.mark.slow
+def test_recycled_replica_is_bitwise_slot_independent(small_pool):
+    scene, states, _ = small_pool
+    # float64 (the pool's float32 states are loaded exactly), where a wall phase rounded differently at another
+    # start step would show
+    scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": "float64"})})
+    target = Replica(1, 14.0, 12.0)
+    alone = run_vibration(scene, states, [target], slots=1, record_angles=True, progress=None)[0]
+    # 32 slots: slot 17's first replica is censored after one period, so the target (the 33rd) goes there
+    batch = [Replica(k % 2, 2.8, 12.0) for k in range(32)]
+    batch[17] = Replica(0, 14.0, 1.0)
+    res = run_vibration(scene, states, batch + [target], slots=32, record_angles=True, progress=None)
+    recycled = res[32]
+    assert recycled["slot"] == 17 and alone["slot"] == 0
+    assert len(recycled["series"]) == len(alone["series"]) > 2
+    assert np.array_equal(recycled["series"], alone["series"])  # every period's arch angles, bit for bit
+    assert recycled["censored"] == alone["censored"]
+    assert np.array_equal(recycled["unclog_time"], alone["unclog_time"], equal_nan=True)
+    # and the angles moved: the comparison is not of a frozen state
+    assert np.abs(np.diff(alone["series"], axis=0)).max() > 0

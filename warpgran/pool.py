@@ -1,0 +1,374 @@
+"""Clogged states: one hopper world frozen at the moment it clogged, stored, and loaded into a slot of a batch.
+
+The unclogging protocol (SPEC §3) starts every replica from a clogged state. The states are made once
+(:func:`warpgran.protocol.make_pool`), kept in the results file (:func:`write_pool` / :func:`read_pool`,
+schema in docs/results.md) and reused for every Gamma, as the paper did. A vibration batch
+(:func:`build_slots`) has a fixed number of slots, each a world with room for ``capacity`` grains; a slot
+whose replica finished takes the next one (:func:`load_state`), so the batch stays full.
+
+A :class:`ClogState` holds everything the next step reads, so a loaded world continues the clogged world's
+dynamics, not a restart of it: positions at t, velocities and spins at t - dt/2, forces and torques at t - dt
+(:class:`warpgran.model.State`), the grains' radii, masses and materials, and the tangential spring of every
+touching contact (grain-grain, grain-wall-particle and grain-plane), with partners as indices local to the
+world. After a load the slot's neighbour lists are rebuilt, carrying the stored springs over by partner.
+
+Slot independence. A replica's trajectory is a function of its clogged state and its Gamma only, bit for bit,
+whatever slot, batch or step it starts in: the grains of a slot are loaded in the stored order (the lists and
+so the force sums follow the relative order of a world's grains); the neighbour grid is the same for every
+slot and set by the scene (:func:`slot_domain`), not by what the batch holds; the wall phase is a function of
+the whole steps since the slot's start (:mod:`warpgran.walls`); worlds never read each other's data.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from .errors import CapacityError, ConfigError
+from .neighbors import PARTNER_MASK, TOUCHING
+
+__all__ = ["ClogState", "capture_state", "load_state", "clear_slot", "build_slots", "slot_domain",
+           "write_pool", "read_pool", "POOL_GRAIN_FIELDS"]
+
+POOL_GRAIN_FIELDS = ("x", "v", "omega", "f", "torque", "radius", "mass", "material", "plane_touch")
+
+
+@dataclasses.dataclass
+class ClogState:
+    """One clogged world. Per grain (n of them, in the world's order): ``x`` (n, 2) at t, ``v`` (n, 2) and
+    ``omega`` (n,) at t - dt/2, ``f`` (n, 2) and ``torque`` (n,) at t - dt, ``radius``, ``mass`` (n,),
+    ``material`` (n,) int32, ``plane_touch`` (n,) int32 bits of the flat walls touched, ``plane_history``
+    (n, P, 2) their springs. Contacts (m of them, as listed by the neighbour list of layout ``pair_list``,
+    "half" or "full"): ``contact_grain`` (m,) local grain, ``contact_partner`` (m,) local grain j < n or
+    n + b for the world's b-th inclined-wall particle, ``contact_history`` (m, 2) the spring s from the
+    grain's side (length). ``seed`` of the fill, ``outlet_width`` L, ``arch_grains`` the clogging arch (local
+    indices, left to right) and ``arch_angles`` its opening angles (degrees) at the clog, ``time`` the clog's
+    time in the run that made it (sqrt(d1/g)). Lengths in d1, times in sqrt(d1/g), masses in m1."""
+
+    seed: int
+    outlet_width: float
+    x: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    f: np.ndarray
+    torque: np.ndarray
+    radius: np.ndarray
+    mass: np.ndarray
+    material: np.ndarray
+    plane_touch: np.ndarray
+    plane_history: np.ndarray
+    contact_grain: np.ndarray
+    contact_partner: np.ndarray
+    contact_history: np.ndarray
+    pair_list: str
+    arch_grains: np.ndarray
+    arch_angles: np.ndarray
+    time: float = float("nan")
+
+    @property
+    def grain_count(self) -> int:
+        return len(self.radius)
+
+    def contacts_for(self, pair_list: str):
+        """(grain, partner, history) in the layout ``pair_list``: a half list keeps each grain pair once, on
+        the lower index; a full list has it on both grains, the partner's spring being -s (the same relative
+        tangential displacement seen from the other side, LAMMPS ``pair gran/hertz/history``)."""
+        g, p, h = self.contact_grain, self.contact_partner, self.contact_history
+        n = self.grain_count
+        if pair_list == self.pair_list:
+            return g, p, h
+        pair = p < n
+        if pair_list == "full":  # half -> full: add the mirror of every grain pair
+            return (np.concatenate([g, p[pair]]), np.concatenate([p, g[pair]]),
+                    np.concatenate([h, -h[pair]]))
+        keep = ~pair | (p > g)  # full -> half
+        return g[keep], p[keep], h[keep]
+
+
+def _world_range(model, w: int) -> tuple[int, int]:
+    idx = np.flatnonzero(model.grain_world_np == w)
+    if idx.size == 0:
+        return 0, 0
+    if idx[-1] - idx[0] + 1 != idx.size:
+        raise ConfigError(f"world {w}: its grains are not contiguous (build worlds one after another)")
+    return int(idx[0]), int(idx[-1]) + 1
+
+
+def _walls_of(model, w: int, exclude=None) -> np.ndarray:
+    walls = model.wall_world_np == w
+    if exclude is not None:
+        walls &= ~exclude
+    return np.flatnonzero(walls)
+
+
+def capture_state(sim, w: int, *, exclude_walls=None, seed: int = -1, outlet_width: float = float("nan"),
+                  arch_grains=(), arch_angles=()) -> ClogState:
+    """The current state of world ``w`` of ``sim`` (a :class:`~warpgran.simulate.Simulator`): its active grains
+    in index order and every touching contact. ``exclude_walls`` (B,) bool marks wall particles that are not
+    part of the stored geometry (the removed lid); they must not be touched. ``arch_grains`` are indices into
+    the world's active grains."""
+    m = sim.model
+    g0, g1 = _world_range(m, w)
+    active = sim.control.grain_active[g0:g1].numpy() != 0
+    sel = np.flatnonzero(active)
+    n = sel.size
+    local = np.full(g1 - g0, -1, dtype=np.int64)
+    local[sel] = np.arange(n)
+    walls = _walls_of(m, w, exclude_walls)
+    wall_local = np.full(m.wall_particle_count, -1, dtype=np.int64)
+    wall_local[walls] = np.arange(walls.size)
+
+    def grab(arr, dims):
+        a = arr[g0:g1].numpy().astype(np.float64)[sel]
+        return a.reshape(n, *dims)
+
+    st = sim.state
+    nb = sim.neighbors
+    P = m.plane_count
+    friction = m.features.friction
+    cg, cp, ch = (np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int32), np.zeros((0, 2)))
+    plane_touch = np.zeros(n, dtype=np.int32)
+    plane_history = np.zeros((n, P, 2))
+    if friction:
+        count = nb.count[g0:g1].numpy()[sel]
+        raw = nb.grain_range_slots("index", g0, g1)[:, sel]
+        hist = nb.grain_range_slots("history", g0, g1)[:, sel].astype(np.float64)
+        slot = np.arange(nb.capacity)[:, None]
+        touching = (slot < count[None]) & ((raw & int(TOUCHING)) != 0)
+        k_idx, i_idx = np.nonzero(touching)
+        partner = raw[k_idx, i_idx] & int(PARTNER_MASK)
+        is_grain = partner < m.grain_count
+        loc = np.empty(partner.size, dtype=np.int64)
+        gp = partner[is_grain] - g0
+        if gp.size and (gp.min() < 0 or gp.max() >= g1 - g0 or (local[gp] < 0).any()):
+            raise ConfigError(f"world {w}: a contact partner is outside the world or inactive (rebuild first)")
+        loc[is_grain] = local[gp]
+        wb = wall_local[partner[~is_grain] - m.grain_count]
+        if (wb < 0).any():
+            raise ConfigError(f"world {w}: a grain touches an excluded or foreign wall particle")
+        loc[~is_grain] = n + wb
+        order = np.lexsort((k_idx, i_idx))  # by grain, then by slot
+        cg = i_idx[order].astype(np.int32)
+        cp = loc[order].astype(np.int32)
+        ch = hist[k_idx, i_idx][order]
+        if P:
+            plane_touch = nb.plane_touch[g0:g1].numpy()[sel].astype(np.int32)
+            ph = np.stack([nb.plane_history[p * m.grain_count + g0: p * m.grain_count + g1].numpy()[sel]
+                           for p in range(P)], axis=1).astype(np.float64)
+            bits = (plane_touch[:, None] >> np.arange(P)[None]) & 1
+            plane_history = np.where(bits[..., None] != 0, ph, 0.0)
+    return ClogState(
+        seed=int(seed), outlet_width=float(outlet_width),
+        x=grab(st.x, (2,)), v=grab(st.v, (2,)), omega=grab(st.omega, ()), f=grab(st.f, (2,)),
+        torque=grab(st.torque, ()), radius=m.grain_radius_np[g0:g1][sel].astype(np.float64),
+        mass=m.grain_mass_np[g0:g1][sel].astype(np.float64),
+        material=m.grain_material_np[g0:g1][sel].astype(np.int32),
+        plane_touch=plane_touch, plane_history=plane_history, contact_grain=cg, contact_partner=cp,
+        contact_history=ch, pair_list="half" if m.features.half_list else "full",
+        arch_grains=np.asarray(arch_grains, dtype=np.int64), arch_angles=np.asarray(arch_angles, dtype=np.float64),
+        time=float(sim.time))
+
+
+def _slot_rows(sim, w: int):
+    g0, g1 = _world_range(sim.model, w)
+    return g0, g1 - g0
+
+
+def load_state(sim, w: int, state: ClogState) -> None:
+    """Put ``state`` into slot ``w`` of ``sim`` (made by :func:`build_slots`): its grains (properties and
+    dynamics), its contact springs, every other grain of the slot inactive; the slot's neighbour lists are
+    rebuilt at once. The slot's per-grain properties (radius, mass, material) are the one part of a
+    :class:`~warpgran.model.Model` that changes during a run: a slot takes a new replica."""
+    m = sim.model
+    g0, cap = _slot_rows(sim, w)
+    n = state.grain_count
+    if n > cap:
+        raise CapacityError(f"clogged state (seed {state.seed}) has {n} grains but slot {w} holds {cap}; "
+                            f"build the slots with capacity >= {n}")
+    npf = m.precision.numpy
+    P = m.plane_count
+    if state.plane_history.shape[1:] != (P, 2):
+        raise ConfigError(f"clogged state (seed {state.seed}) has {state.plane_history.shape[1]} flat walls, "
+                          f"the model {P}")
+    B = _walls_of(m, w).size
+    if state.contact_partner.size and state.contact_partner.max() >= n + B:
+        raise ConfigError(f"clogged state (seed {state.seed}) touches wall particle "
+                          f"{int(state.contact_partner.max()) - n} but slot {w} has {B}")
+    for name, values in (("grain_radius", state.radius), ("grain_mass", state.mass)):
+        getattr(m, name)[g0:g0 + n].assign(values.astype(npf))
+        getattr(m, name + "_np")[g0:g0 + n] = values
+    m.grain_material[g0:g0 + n].assign(state.material.astype(np.int32))
+    m.grain_material_np[g0:g0 + n] = state.material
+    st = sim.state
+    st.x[g0:g0 + n].assign(state.x.astype(npf))
+    st.v[g0:g0 + n].assign(state.v.astype(npf))
+    st.omega[g0:g0 + n].assign(state.omega.astype(npf))
+    st.f[g0:g0 + n].assign(state.f.astype(npf))
+    st.torque[g0:g0 + n].assign(state.torque.astype(npf))
+    active = np.zeros(cap, dtype=np.int32)
+    active[:n] = 1
+    sim.control.grain_active[g0:g0 + cap].assign(active)
+    nb = sim.neighbors
+    if m.features.friction:
+        g, p, h = state.contacts_for("half" if m.features.half_list else "full")
+        count = np.bincount(g, minlength=cap).astype(np.int32)
+        if count.size and count.max() > nb.capacity:
+            raise CapacityError(f"clogged state (seed {state.seed}): a grain has {int(count.max())} contacts but "
+                                f"the neighbour capacity is {nb.capacity} slots")
+        walls = _walls_of(m, w)
+        partner = (g0 + p).astype(np.int64)
+        on_wall = p >= n
+        partner[on_wall] = m.grain_count + walls[p[on_wall] - n]
+        order = np.argsort(g, kind="stable")
+        g, partner, h = g[order], partner[order], h[order]
+        first = np.concatenate([[0], np.cumsum(count)])[g]
+        slot = np.arange(g.size) - first
+        index = np.zeros((nb.capacity, cap), dtype=np.int32)
+        hist = np.zeros((nb.capacity, cap, 2), dtype=npf)
+        index[slot, g] = partner | int(TOUCHING)
+        hist[slot, g] = h
+        nb.count[g0:g0 + cap].assign(count)
+        nb.set_grain_range_slots("index", g0, index)
+        nb.set_grain_range_slots("history", g0, hist)
+        if P:
+            touch = np.zeros(cap, dtype=np.int32)
+            touch[:n] = state.plane_touch
+            nb.plane_touch[g0:g0 + cap].assign(touch)
+            for q in range(P):
+                ph = np.zeros((cap, 2), dtype=npf)
+                ph[:n] = state.plane_history[:, q]
+                nb.plane_history[q * m.grain_count + g0: q * m.grain_count + g0 + cap].assign(ph)
+    else:
+        nb.count[g0:g0 + cap].zero_()
+    sim.request_rebuild([w])
+
+
+def clear_slot(sim, w: int) -> None:
+    """Empty slot ``w``: every grain inactive (skipped by all kernels), its lists rebuilt (empty)."""
+    g0, cap = _slot_rows(sim, w)
+    sim.control.grain_active[g0:g0 + cap].zero_()
+    sim.request_rebuild([w])
+
+
+def slot_domain(scene) -> tuple[float, float, float, float]:
+    """The neighbour grid of every vibration slot: set by the scene alone (the hopper's width and the fill's top,
+    above which no grain ever is), so that the lists, and with them the force sums, do not depend on what else
+    a batch holds. Grains outside are clamped to the border cells (exact, :mod:`warpgran.neighbors`)."""
+    return (0.0, -2.0, float(scene.hopper.width), float(scene.grains.fill_height[1]) + 2.0)
+
+
+def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=None):
+    """The model of a vibration batch: ``slots`` worlds of the scene's hopper (no lid, inclined walls that
+    vibrate) with room for ``capacity`` grains each, all inactive until :func:`load_state` fills them. The
+    placeholder grains have the scene's largest diameter (so the neighbour cells fit every grain)."""
+    from . import hopper as hp
+    from .model import ModelBuilder
+    from .scene import _materials, geometry_of
+
+    if not (isinstance(slots, (int, np.integer)) and slots >= 1):
+        raise ConfigError(f"slots = {slots!r}: must be an integer >= 1")
+    if not (isinstance(capacity, (int, np.integer)) and capacity >= 1):
+        raise ConfigError(f"slot capacity = {capacity!r}: must be an integer >= 1 (grains per slot)")
+    geom = geometry_of(scene)
+    r_max = 0.5 * max(scene.grains.diameters)
+    pos, rad = hp.lattice_fill(geom, int(capacity), np.random.default_rng(0), radii=(r_max, r_max), jitter=0.0)
+    b = ModelBuilder(materials=_materials(scene), world_count=int(slots))
+    for w in range(int(slots)):
+        b.add_grains(world=w, positions=pos, radii=rad, masses=(2.0 * rad) ** 3, material=hp.GRAIN)
+        hp.add_hopper(b, geom, world=w, lid=False, moving=True)
+    hp.add_side_planes(b, geom)
+    b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency, start=np.zeros(int(slots)))
+    return b.finalize(device, precision=scene.numerics.precision, domain=slot_domain(scene), pair_list=pair_list)
+
+
+# -- HDF5 --------------------------------------------------------------------------------------------------
+def write_pool(file, states, *, dtype: str = "f8") -> None:
+    """Append ``states`` to the ``pool`` group of an open h5py ``file`` (created if absent; ragged per-state
+    data concatenated with offsets, schema in docs/results.md) and flush. ``dtype`` of the real-valued
+    per-grain and per-contact data, fixed when the group is created: "f4" is exact for the states of a
+    float32 run and halves the file; the data are gzip-compressed (a paper-size pool is about 1e3 states of
+    1600 grains)."""
+    if not states and "pool" not in file:
+        return
+    g = file.require_group("pool")
+    if "grain_offset" not in g:
+        g.create_dataset("grain_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
+        g.create_dataset("contact_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
+        g.create_dataset("arch_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
+        g.create_dataset("angle_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
+        for name, dt in (("seed", "i8"), ("outlet_width", "f8"), ("time", "f8"), ("half_list", "?")):
+            g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,))
+        P = states[0].plane_history.shape[1] if states else 0
+        shapes = {"x": (2,), "v": (2,), "omega": (), "f": (2,), "torque": (), "radius": (), "mass": (),
+                  "material": (), "plane_touch": (), "plane_history": (P, 2)}
+        packed = dict(compression="gzip", compression_opts=4, shuffle=True)
+        for name, shp in shapes.items():
+            dt = "i4" if name in ("material", "plane_touch") else dtype
+            g.create_dataset(name, shape=(0, *shp), maxshape=(None, *shp), dtype=dt, chunks=(4096, *shp), **packed)
+        g.create_dataset("contact_grain", shape=(0,), maxshape=(None,), dtype="i4", chunks=(8192,), **packed)
+        g.create_dataset("contact_partner", shape=(0,), maxshape=(None,), dtype="i4", chunks=(8192,), **packed)
+        g.create_dataset("contact_history", shape=(0, 2), maxshape=(None, 2), dtype=dtype, chunks=(8192, 2),
+                         **packed)
+        g.create_dataset("arch_grains", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+        g.create_dataset("arch_angles", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+        g.attrs["units"] = "lengths d1, times sqrt(d1/g), masses m1; v, omega at t - dt/2, f, torque at t - dt"
+
+    def append(name, values):
+        ds = g[name]
+        values = np.asarray(values)
+        k = ds.shape[0]
+        ds.resize((k + values.shape[0],) + ds.shape[1:])
+        ds[k:] = values
+
+    for s in states:
+        for name in POOL_GRAIN_FIELDS + ("plane_history",):
+            append(name, getattr(s, name))
+        append("contact_grain", s.contact_grain)
+        append("contact_partner", s.contact_partner)
+        append("contact_history", s.contact_history.reshape(-1, 2))
+        append("arch_grains", s.arch_grains)
+        append("arch_angles", s.arch_angles)
+        append("grain_offset", [g["grain_offset"][-1] + s.grain_count])
+        append("contact_offset", [g["contact_offset"][-1] + s.contact_grain.size])
+        append("arch_offset", [g["arch_offset"][-1] + s.arch_grains.size])
+        append("angle_offset", [g["angle_offset"][-1] + s.arch_angles.size])
+        append("seed", [s.seed])
+        append("outlet_width", [s.outlet_width])
+        append("time", [s.time])
+        append("half_list", [s.pair_list == "half"])
+    file.flush()
+
+
+def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: bool = False) -> list:
+    """Every clogged state of a file's ``pool`` group (optionally only those of outlet width L), as float64
+    arrays; with ``with_rows``, (pool row, state) pairs."""
+    import h5py
+
+    own = not isinstance(path_or_file, h5py.File)
+    f = h5py.File(path_or_file, "r") if own else path_or_file
+    try:
+        if "pool" not in f:
+            raise ConfigError(f"{f.filename}: no clogged-state pool in this file")
+        g = f["pool"]
+        data = {k: g[k][()] for k in g}
+        for k in ("x", "v", "omega", "f", "torque", "radius", "mass", "plane_history", "contact_history"):
+            data[k] = data[k].astype(np.float64)
+    finally:
+        if own:
+            f.close()
+    go, co, ao, po = data["grain_offset"], data["contact_offset"], data["arch_offset"], data["angle_offset"]
+    out = []
+    for k in range(len(data["seed"])):
+        a, b = go[k], go[k + 1]
+        c, d = co[k], co[k + 1]
+        e, h = ao[k], ao[k + 1]
+        s = ClogState(
+            seed=int(data["seed"][k]), outlet_width=float(data["outlet_width"][k]),
+            **{name: data[name][a:b] for name in POOL_GRAIN_FIELDS}, plane_history=data["plane_history"][a:b],
+            contact_grain=data["contact_grain"][c:d], contact_partner=data["contact_partner"][c:d],
+            contact_history=data["contact_history"][c:d], pair_list="half" if data["half_list"][k] else "full",
+            arch_grains=data["arch_grains"][e:h],
+            arch_angles=data["arch_angles"][po[k]:po[k + 1]],
+            time=float(data["time"][k]))
+        if outlet_width is None or np.isclose(s.outlet_width, outlet_width):
+            out.append((k, s) if with_rows else s)
+    return out
