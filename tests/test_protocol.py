@@ -115,3 +115,39 @@ def test_short_t_max_censors(small_run):
     pool = read_pool(small_run)
     res = run_vibration(scene, pool, [Replica(k, 2.8, 2.0) for k in range(len(pool))], slots=2, progress=None)
     assert all(r["censored"] and np.isnan(r["unclog_time"]) and r["t_max"] == 2.0 for r in res)
+
+
+@pytest.mark.slow
+def test_replay_reproduces_the_unclogging(small_run):
+    """A replica replayed from its pool state alone (another slot capacity, batch and start step) unclogs at
+    the same check: no grain below the outlet one period before its recorded time, at least one at it."""
+    from warpgran.events import count_below
+    from warpgran.protocol import replay
+
+    import warp as wp
+
+    rep = read_results(small_run)["replicas"]
+    k = int(np.flatnonzero(~rep["censored"])[0])
+    state = read_pool(small_run)[int(rep["pool_state"][k])]
+    t = float(rep["unclog_time"][k])
+    below = []
+    count = wp.zeros(1, dtype=wp.int32)
+    for _, sim in replay(load_scene(SMALL), state, float(rep["gamma"][k]), [t - 1.0, t]):
+        count_below(sim.model, sim.state, sim.control, y_line=0.0, count=count)
+        below.append(int(count.numpy()[0]))
+    assert below[0] == 0 and below[1] >= 1
+
+
+@pytest.mark.slow
+def test_render_cli(small_run, tmp_path, capsys):
+    from PIL import Image
+
+    out, gif = tmp_path / "snap.png", tmp_path / "lapse.gif"
+    assert main(["render", str(small_run), "--replica", "0", "--frame", "0", "2", "--size", "320x200",
+                 "--out", str(out), "--gif", str(gif), "--frames", "3", "--gif-size", "160x120",
+                 "--vtp", str(tmp_path / "vtk")]) == 0
+    assert Image.open(out).size == (320, 200)
+    assert Image.open(gif).n_frames == 3
+    assert (tmp_path / "vtk" / "frame.pvd").is_file()
+    assert main(["render", str(small_run), "--replica", "99"]) == 2
+    assert "--replica = 99" in capsys.readouterr().err

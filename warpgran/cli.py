@@ -88,6 +88,29 @@ def _parser():
         r.add_argument("--resume", action="store_true",
                        help="continue --out if it exists (same scene): keep its pool and finished replicas, make "
                             "the missing states and run the missing replicas")
+    v = sub.add_parser(
+        "render", help="offscreen snapshots, a time-lapse GIF and ParaView files of a replica",
+        description="Draw replica --replica of RESULTS.h5 (its row in the replicas group): its clogged state at "
+                    "the start of vibration, or at the --frame times (periods; several frames go side by side), "
+                    "into --out (PNG), and with --gif a time-lapse of --frames frames from the start of "
+                    "vibration to its collapse (or censoring). Frames after the start are recomputed from the "
+                    "replica's clogged state in the file's pool (bitwise the original run on the same kind of "
+                    "device and precision). --vtp DIR also writes the frames as .vtp files and a .pvd index for "
+                    "ParaView. Rendering is offscreen (EGL, else OSMesa): no display needed.")
+    v.add_argument("results", help="HDF5 results file with a pool (warpgran run / sweep)")
+    v.add_argument("--replica", type=int, default=0, help="row of the replica in replicas/ (default 0)")
+    v.add_argument("--frame", type=float, nargs="+", default=[0.0],
+                   help="times in periods since the start of vibration (default 0: the clogged state)")
+    v.add_argument("--out", default="snapshot.png", help="PNG file (default snapshot.png)")
+    v.add_argument("--gif", help="also write a time-lapse GIF here")
+    v.add_argument("--frames", type=_positive_int, default=20, help="frames of the GIF (default 20)")
+    v.add_argument("--vtp", help="also export the frames (or the GIF's frames) as VTK PolyData into this folder")
+    v.add_argument("--color-by", choices=["species", "speed", "force"], default="species")
+    v.add_argument("--size", default="1920x1080", help="PNG size WIDTHxHEIGHT in pixels (default 1920x1080)")
+    v.add_argument("--gif-size", default="640x480", help="GIF size (default 640x480)")
+    v.add_argument("--force-chains", action="store_true", help="draw force chains")
+    v.add_argument("--angles", action="store_true", help="label the arch's opening angles")
+    v.add_argument("--device", default="cpu", help="Warp device for recomputed frames (default cpu)")
     a = sub.add_parser(
         "analyze", help="the paper's figures and numbers from a results file",
         description="Read RESULTS.h5 (schema: docs/results.md) and write into --out the unclogging-time CCDF "
@@ -266,6 +289,87 @@ def run(args) -> int:
     return 0
 
 
+def _size(text: str, key: str):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"{key} = {text!r}: must be WIDTHxHEIGHT in pixels, e.g. 1920x1080") from None
+    if w < 16 or h < 16:
+        raise ValueError(f"{key} = {text!r}: each side must be >= 16 pixels")
+    return w, h
+
+
+def render(args) -> int:
+    """``warpgran render``."""
+    from pathlib import Path
+
+    import warp as wp
+
+    wp.config.quiet = True
+    from .errors import ConfigError
+    from .io import read_results
+    from .pool import read_pool
+
+    name = "warpgran render"
+    try:
+        size, gif_size = _size(args.size, "--size"), _size(args.gif_size, "--gif-size")
+        if not Path(args.results).is_file():
+            raise ConfigError(f"{args.results}: no such file")
+        res = read_results(args.results)
+        rep = res["replicas"]
+        n = len(rep["gamma"])
+        if not (0 <= args.replica < n):
+            raise ConfigError(f"--replica = {args.replica}: the file has replicas 0 .. {n - 1}")
+        if "pool_state" not in rep:
+            raise ConfigError(f"{args.results}: no pool_state column (written before the pool existed)")
+        pool = read_pool(args.results)
+        from .scene import geometry_of, scene_from_text, with_outlet
+
+        scene = with_outlet(scene_from_text(str(res["attrs"]["scene"])), float(rep["outlet_width"][args.replica]))
+        if any(t < 0 for t in args.frame):
+            raise ConfigError(f"--frame = {args.frame}: times must be >= 0 periods")
+    except (ConfigError, ValueError, OSError) as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+    from .protocol import replay
+    from .render import Frame, export_vtp, snapshot, timelapse
+
+    k = args.replica
+    state = pool[int(rep["pool_state"][k])]
+    gamma = float(rep["gamma"][k])
+    end = float(rep["t_max"][k]) if rep["censored"][k] else float(rep["unclog_time"][k])
+    geom = geometry_of(scene)
+    kn = scene.materials.grain_grain.kn
+
+    def frames_at(times):
+        times = sorted(float(t) for t in times)
+        out = []
+        if times and times[0] == 0.0:
+            out.append(Frame.from_state(state, geometry=geom, kn=kn))
+            times = times[1:]
+        for t, sim in replay(scene, state, gamma, times, device=args.device):
+            fr = Frame.from_sim(sim, 0, geometry=geom, arch=state.arch_grains, time=t)
+            out.append(fr)
+            print(f" frame at t = {t:g} periods", file=sys.stderr)
+        return out
+
+    opts = dict(color_by=args.color_by, force_chains=args.force_chains, angle_labels=args.angles)
+    frames = frames_at(args.frame)
+    t0 = time.perf_counter()
+    snapshot(frames, args.out, size=size, **opts)
+    print(f"wrote {args.out} ({len(frames)} frame(s) of replica {k}: Gamma = {gamma:g}, L = "
+          f"{rep['outlet_width'][k]:g}, {'censored at' if rep['censored'][k] else 'unclogged at'} {end:g} periods; "
+          f"{time.perf_counter() - t0:.1f} s to render)")
+    if args.gif:
+        lapse = frames_at(np.linspace(0.0, end, args.frames))
+        count = timelapse(lapse, args.gif, size=gif_size, **opts)
+        print(f"wrote {args.gif} ({count} frames from 0 to {end:g} periods)")
+        frames = lapse
+    if args.vtp:
+        print(f"wrote {export_vtp(frames, args.vtp)}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "settle":
@@ -274,6 +378,8 @@ def main(argv=None) -> int:
         return run(args)
     if args.command == "analyze":
         return analyze(args)
+    if args.command == "render":
+        return render(args)
     return 2
 
 

@@ -41,7 +41,7 @@ from .pool import ClogState, build_slots, capture_state, clear_slot, load_state
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
 
-__all__ = ["Stage", "Replica", "make_pool", "run_vibration", "replicas_for"]
+__all__ = ["Stage", "Replica", "make_pool", "run_vibration", "replicas_for", "replay"]
 
 
 class Stage(enum.IntEnum):
@@ -304,3 +304,29 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
                  f"  ({model.grain_count * sim.steps / max(bar.elapsed(), 1e-9):.2e} slot-grain-steps/s)")
     bar.close()
     return results
+
+
+def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu"):
+    """Run one replica again from its clogged state, alone in a batch of one slot, and yield ``(t, sim)`` at
+    each of ``times`` (periods since the start of vibration, in increasing order; ``sim`` holds the state at
+    t in slot 0). The trajectory is bitwise the original one where the original ran on the same kind of
+    device with the same precision (slot independence, :mod:`warpgran.pool`): a replica's snapshots and its
+    collapse can be recovered from the pool without storing positions."""
+    num = scene.numerics
+    spp = round(1.0 / (scene.vibration.frequency * num.dt))
+    model = build_slots(scene, slots=1, capacity=state.grain_count, device=device)
+    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity,
+                    graph_steps=spp + (spp % 2))
+    sim.control.grain_active.zero_()
+    sim.setup()
+    load_state(sim, 0, state)
+    s0 = sim.steps
+    sim.control.set_vibration(np.array([scene.vibration.amplitude(gamma)]), scene.vibration.frequency,
+                              np.array([s0 * num.dt]))
+    for t in times:
+        target = s0 + int(round(float(t) * spp))
+        if target < sim.steps:
+            raise ConfigError(f"replay times must increase: {t} periods is before the current "
+                              f"{(sim.steps - s0) / spp:g}")
+        sim.run(target - sim.steps)
+        yield (sim.steps - s0) / spp, sim

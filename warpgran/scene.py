@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from .errors import ConfigError
 from .materials import ContactParameters, MaterialTable
 
-__all__ = ["Scene", "load_scene", "build_fill", "geometry_of", "with_outlet"]
+__all__ = ["Scene", "load_scene", "scene_from_text", "build_fill", "geometry_of", "with_outlet"]
 
 
 class _Strict(BaseModel):
@@ -143,7 +143,12 @@ class Scene(_Strict):
 def load_scene(path) -> Scene:
     """Read and validate a scene file; errors name the key, the value and what is allowed."""
     p = Path(path)
-    text = p.read_text()
+    return scene_from_text(p.read_text(), path=str(p))
+
+
+def scene_from_text(text: str, path: str = "<text>") -> Scene:
+    """Validate a scene's TOML text (as stored with every result), like :func:`load_scene`."""
+    p = path
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
