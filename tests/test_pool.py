@@ -133,3 +133,27 @@ def test_recycled_replica_is_bitwise_slot_independent(small_pool):
     assert np.array_equal(recycled["unclog_time"], alone["unclog_time"], equal_nan=True)
     # and the angles moved: the comparison is not of a frozen state
     assert np.abs(np.diff(alone["series"], axis=0)).max() > 0
+
+
+@pytest.mark.slow
+def test_a_failing_replica_is_reported_and_its_neighbours_run_on(small_pool, tmp_path):
+    import copy
+
+    from warpgran.io import ResultsWriter, read_results
+
+    scene, states, _ = small_pool
+    broken = copy.deepcopy(states[0])
+    broken.x[5] = broken.x[6] + 0.05  # two grains on top of each other: the watch stops this replica
+    pool = [states[1], broken]
+    jobs = [Replica(0, 14.0, 6.0), Replica(1, 14.0, 6.0)]
+    with ResultsWriter(tmp_path / "r.h5") as w:
+        both = run_vibration(scene, pool, jobs, slots=2, record_angles=True, progress=None, writer=w)
+    alone = run_vibration(scene, pool, jobs[:1], slots=1, record_angles=True, progress=None)[0]
+    assert both[1]["failed"] and both[1]["failure"].quantity == "overlap" and not both[1]["censored"]
+    assert not both[0]["failed"] and np.array_equal(both[0]["series"], alone["series"])
+    res = read_results(tmp_path / "r.h5")
+    assert res["replicas"]["failed"].tolist() == [False, True] or res["replicas"]["failed"].tolist() == [True, False]
+    import h5py
+
+    with h5py.File(tmp_path / "r.h5") as f:
+        assert f["failures/quantity"][0] == b"overlap" and f["failures/stage"][0] == b"vibrate"

@@ -51,7 +51,7 @@ def test_paper_scene_has_the_paper_values():
     (("[hopper]", "[hopper]\nwidht = 3.0"), r"hopper.widht = 3.0: Extra inputs are not permitted"),
     (("outlet = 4.2", "outlet = -1.0"), r"hopper.outlet = -1.0: Input should be greater than 0"),
     (("mu = 0.8", "mu = -0.8"), r"materials.grain_grain.mu = -0.8: Input should be greater than or equal to 0"),
-    (('precision = "float32"', 'precision = "float16"'), r"numerics.precision = 'float16'"),
+    (('precision = "float64"', 'precision = "float16"'), r"numerics.precision = 'float16'"),
     (("skin = 0.2", "skin = 0.001"), r"numerics.skin = 0.001 must exceed the largest vibration amplitude"),
     (("diameters = [1.0, 1.2]", "diameters = [1.0, 0.0]"), r"grains.diameters .*must be finite and > 0"),
 ])

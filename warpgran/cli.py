@@ -88,6 +88,15 @@ def _parser():
         r.add_argument("--resume", action="store_true",
                        help="continue --out if it exists (same scene): keep its pool and finished replicas, make "
                             "the missing states and run the missing replicas")
+    c = sub.add_parser(
+        "check", help="validate a scene and estimate its critical time step",
+        description="Load and validate SCENE, estimate the critical time step of its contacts (warpgran.guards: "
+                    "the stiffest linearised Hertz contact at the largest impact speed the scene can produce), and "
+                    "print it beside the scene's dt with the margin and the steps per contact. Exit status 1 "
+                    "when dt is within a factor --margin of the estimate (unsafe), 2 for an invalid scene.")
+    c.add_argument("scene", help="scene file (scenes/*.toml)")
+    c.add_argument("--margin", type=_positive_float, default=2.0,
+                   help="required factor between the critical step and dt (default 2)")
     v = sub.add_parser(
         "render", help="offscreen snapshots, a time-lapse GIF and ParaView files of a replica",
         description="Draw replica --replica of RESULTS.h5 (its row in the replicas group): its clogged state at "
@@ -264,7 +273,8 @@ def run(args) -> int:
                     have.extend(zip(range(first, first + len(got)), got))
 
                 make_pool(sc, count=args.replicas - len(have), first_seed=seed, slots=args.slots,
-                          device=args.device, check_steps=args.check_steps, on_batch=save)
+                          device=args.device, check_steps=args.check_steps, on_batch=save,
+                          on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"))
                 print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
                       f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
             pool_rows = [r for r, _ in have]
@@ -281,11 +291,44 @@ def run(args) -> int:
     for L in sorted({r["outlet_width"] for r in rows}):
         for g in gammas:
             sel = [r for r in rows if r["outlet_width"] == L and r["gamma"] == g]
-            times = [r["unclog_time"] for r in sel if not r["censored"]]
+            times = [r["unclog_time"] for r in sel if not (r["censored"] or r["failed"])]
+            failed = sum(r["failed"] for r in sel)
             mean = f"{np.mean(times):.4g}" if times else "-"
-            print(f"L = {L:g}  Gamma = {g:g}: {len(sel)} replicas, {len(sel) - len(times)} censored, mean "
-                  f"unclogging time of the unclogged {mean} periods")
+            print(f"L = {L:g}  Gamma = {g:g}: {len(sel)} replicas, {sum(r['censored'] for r in sel)} censored"
+                  + (f", {failed} FAILED (numerically unstable, see the failures group)" if failed else "")
+                  + f", mean unclogging time of the unclogged {mean} periods")
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+def check(args) -> int:
+    """``warpgran check``."""
+    from .errors import ConfigError
+    from .guards import contact_duration, critical_time_step
+    from .scene import load_scene
+
+    try:
+        scene = load_scene(args.scene)
+    except (ConfigError, OSError) as e:
+        print(f"warpgran check: {e}", file=sys.stderr)
+        return 2
+    crit = critical_time_step(scene)
+    dt = scene.numerics.dt
+    gg = scene.materials.grain_grain
+    r = 0.5 * min(scene.grains.diameters)
+    m = (2 * r) ** 3
+    t_c1 = contact_duration(gg.kn, m / 2, r / 2, 1.0)
+    t_cmax = contact_duration(gg.kn, m / 2, r / 2, crit.v_max)
+    print(f"scene {scene.name} ({args.scene}): valid")
+    print(f"  critical time step  {crit.dt_crit:.3g} sqrt(d1/g)  ({crit.pair} hit at {crit.v_max:.3g} sqrt(g d1), "
+          f"the largest speed of the scene: free fall from the fill's top plus the wall speed)")
+    print(f"  dt                  {dt:.3g}  (margin dt_crit / dt = {crit.dt_crit / dt:.3g}, required {args.margin:g})")
+    print(f"  steps per contact   {t_c1 / dt:.0f} at impact speed 1, {t_cmax / dt:.0f} at {crit.v_max:.3g} "
+          f"(small-grain pair, elastic Hertz duration)")
+    if dt * args.margin > crit.dt_crit:
+        print(f"  UNSAFE: use numerics.dt <= {crit.dt_crit / args.margin:.3g}", file=sys.stderr)
+        return 1
+    print("  dt is safe")
     return 0
 
 
@@ -380,6 +423,8 @@ def main(argv=None) -> int:
         return analyze(args)
     if args.command == "render":
         return render(args)
+    if args.command == "check":
+        return check(args)
     return 2
 
 

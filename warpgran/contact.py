@@ -188,11 +188,15 @@ def make_grain_force(features: Features):
                             xj = vec2(xj[0], xj[1] + wy)
             d = xi - xj
             radsum = ri + rj
-            if wp.dot(d, d) >= radsum * radsum:
+            dd = wp.dot(d, d)
+            if dd >= radsum * radsum:
                 if wp.static(friction):
                     if was_touching:
                         nb.index[slot] = j  # separated: the nb.history is void from now on
                 continue
+            deep = radsum - nb.overlap_limit * wp.min(ri, rj)
+            if dd < deep * deep:
+                nb.deep_overlap[m.grain_world[i]] = 1  # the watch's flag (every writer stores 1)
             vj = zero2
             w_sum = wi
             m_eff = mi
@@ -237,6 +241,8 @@ def make_grain_force(features: Features):
                 if dist * dist > ri * ri or dist <= s_t(0.0):
                     touch = touch & ~bit
                     continue
+                if dist < ri * (s_t(1.0) - nb.overlap_limit):
+                    nb.deep_overlap[m.grain_world[i]] = 1
                 slot = p * n_grains + i
                 s = zero2
                 if wp.static(friction):

@@ -82,7 +82,7 @@ def read_settle(path) -> dict:
 # -- results of hopper runs -------------------------------------------------------------------------------------
 RESULTS_FIELDS = {
     "gamma": "f8", "outlet_width": "f8", "unclog_time": "f8", "censored": "?", "grains_left": "i4",
-    "arch_size": "i4", "t_max": "f8", "seed": "i8", "pool_state": "i8",
+    "arch_size": "i4", "t_max": "f8", "seed": "i8", "pool_state": "i8", "failed": "?",
 }
 """Per-replica columns of ``replicas`` (see docs/results.md): unclog_time in vibration periods, NaN if censored."""
 
@@ -189,6 +189,23 @@ class ResultsWriter:
             self._append(g["outlet_width"], [L] * len(rejected))
         self.file.flush()
         return first
+
+    def add_failure(self, failure, *, seed: int, stage: str, replica: int = -1) -> None:
+        """Record a world stopped by the watch (:class:`~warpgran.guards.Failure`) in ``failures``: the replica
+        row (-1 while making the pool), the fill seed, the stage, the step, the quantity, its value and the
+        suggested dt."""
+        g = self.file.require_group("failures")
+        if "replica" not in g:
+            for name, dt in (("replica", "i8"), ("seed", "i8"), ("step", "i8"), ("value", "f8"),
+                             ("suggested_dt", "f8")):
+                g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(256,))
+            for name in ("stage", "quantity"):
+                g.create_dataset(name, shape=(0,), maxshape=(None,), dtype="S32", chunks=(256,))
+        for name, value in (("replica", replica), ("seed", seed), ("step", failure.step), ("value", failure.value),
+                            ("suggested_dt", failure.suggested_dt), ("stage", stage.encode()),
+                            ("quantity", failure.quantity.encode())):
+            self._append(g[name], [value])
+        self.file.flush()
 
     def done(self) -> set:
         """(pool_state, gamma) of every replica already in the file."""

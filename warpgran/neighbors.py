@@ -59,6 +59,10 @@ def neighbor_arrays_type(features: Features):
         plane_history: wp.array(dtype=vec2)
         plane_touch: wp.array(dtype=wp.int32)
         x_ref: wp.array(dtype=vec2)
+        # the watch (warpgran.guards): set to 1 for world w when a contact of w overlapped by more than
+        # overlap_limit times the smaller radius at any force evaluation
+        deep_overlap: wp.array(dtype=wp.int32)
+        overlap_limit: features.precision.scalar
 
     return NeighborArrays
 
@@ -287,10 +291,18 @@ class NeighborList:
         self.world_rebuild = wp.ones(r, dtype=wp.int32, device=dev)
         self.rebuild_any = wp.ones(1, dtype=wp.int32, device=dev)
         self.overflow = wp.zeros(r, dtype=wp.int32, device=dev)
+        self.deep_overlap = wp.zeros(r, dtype=wp.int32, device=dev)
         self.arrays = neighbor_arrays_type(model.features)()
-        for name in ("count", "index", "history", "plane_history", "plane_touch", "x_ref"):
+        for name in ("count", "index", "history", "plane_history", "plane_touch", "x_ref", "deep_overlap"):
             setattr(self.arrays, name, getattr(self, name))
+        self.set_overlap_limit(0.2)
         self._rebuilds = wp.zeros(1, dtype=wp.int64, device=dev)
+
+    def set_overlap_limit(self, fraction: float) -> None:
+        """The overlap (fraction of the smaller radius) above which a force evaluation flags the world in
+        ``deep_overlap`` (R,) int32 (read and cleared by :class:`warpgran.guards.WorldWatch`)."""
+        self.overlap_limit = float(fraction)
+        self.arrays.overlap_limit = self.model.precision.scalar(fraction)
 
     @property
     def rebuild_count(self) -> int:

@@ -36,7 +36,8 @@ import warp as wp
 
 from .arches import find_arch, opening_angles
 from .errors import ConfigError
-from .events import WorldIndex, count_below, remove_below, world_kinetic_energy
+from .events import count_below, remove_below
+from .guards import WorldWatch, check_time_step
 from .pool import ClogState, build_slots, capture_state, clear_slot, load_state
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
@@ -49,6 +50,7 @@ class Stage(enum.IntEnum):
     FLOW = 1
     CLOGGED = 2
     REJECTED = 3
+    FAILED = 4  # stopped by the watch (warpgran.guards)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,12 +103,14 @@ def _eta(done: int, total: int, wall: float) -> str:
 
 
 def make_pool(scene: Scene, *, count: int, first_seed: int = 1, slots: int = 64, device="cpu", check_steps=1000,
-              exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None, max_seeds=None):
+              exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None, max_seeds=None,
+              on_failure=None):
     """Clogged states of ``count`` accepted clogs (fill seeds ``first_seed``, ``first_seed`` + 1, ... in order,
     rejected ones skipped), in batches of at most ``slots`` worlds. Returns ``(states, rejected)`` where
     ``rejected`` lists (seed, grains_left) of the rejected clogs. ``on_batch(states, rejected)`` is called after
-    each batch with that batch's results (to save them as they come). ``max_seeds`` (default 10 count + 10)
-    bounds the seeds tried."""
+    each batch with that batch's results (to save them as they come), ``on_failure(seed, failure)`` for each
+    fill world the watch stopped (:mod:`warpgran.guards`; it counts as neither accepted nor rejected).
+    ``max_seeds`` (default 10 count + 10) bounds the seeds tried."""
     if not (isinstance(count, (int, np.integer)) and count >= 1):
         raise ConfigError(f"pool count = {count!r}: must be an integer >= 1")
     max_seeds = 10 * count + 10 if max_seeds is None else max_seeds
@@ -125,7 +129,7 @@ def make_pool(scene: Scene, *, count: int, first_seed: int = 1, slots: int = 64,
         seeds = list(range(seed, seed + batch))
         seed += batch
         got, rej = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), count, pair_list,
-                               need=need)
+                               need=need, on_failure=on_failure)
         states.extend(got)
         rejected.extend(rej)
         if on_batch is not None:
@@ -134,7 +138,8 @@ def make_pool(scene: Scene, *, count: int, first_seed: int = 1, slots: int = 64,
     return states, rejected
 
 
-def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before, target, pair_list, need=None):
+def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before, target, pair_list, need=None,
+                on_failure=None):
     """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected.
     With ``need``, stop as soon as the first seeds, in order up to the first unfinished one, hold ``need``
     accepted clogs (the rest of the batch is dropped: the pool is the first ``need`` accepted seeds)."""
@@ -146,9 +151,7 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
     geom = geometry_of(scene)
     lid = np.zeros(model.wall_particle_count, dtype=bool)
     lid[lid_walls] = True
-    index = WorldIndex(model)
-    energy = wp.zeros(R, dtype=wp.float64, device=model.device)
-    active = wp.zeros(R, dtype=wp.int32, device=model.device)
+    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit)
     exits = wp.zeros(R, dtype=wp.int32, device=model.device)
     stage = np.full(R, Stage.SETTLE)
     last_exit = np.zeros(R)
@@ -165,8 +168,13 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
     while (stage < Stage.CLOGGED).any() and not enough():
         sim.run(check_steps)
         now = sim.time
-        world_kinetic_energy(model, sim.state, sim.control, index, energy=energy, active_count=active)
-        ke, left = energy.numpy(), active.numpy()
+        for f in watch.check():
+            stage[f.world] = Stage.FAILED
+            if on_failure is not None:
+                on_failure(seeds[f.world], f)
+            if bar.stream is not None:
+                print(f" fill seed {seeds[f.world]}: {f}", file=bar.stream, flush=True)
+        ke, left = watch.energy, watch.active
         if (stage == Stage.FLOW).any():
             remove_below(model, sim.state, sim.control, sim.neighbors, y_exit=-exit_depth, exits=exits)
         ex = exits.numpy()
@@ -241,6 +249,7 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=check_steps)
     sim.control.grain_active.zero_()
     sim.setup()
+    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit)
     g0 = np.array([np.flatnonzero(model.grain_world_np == w)[0] for w in range(S)])
     unclog = wp.zeros(S, dtype=wp.int32, device=model.device)
     amp, start = np.zeros(S), np.zeros(S)
@@ -261,6 +270,7 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
         r = replicas[k]
         st = pool[r.state]
         load_state(sim, w, st)
+        watch.reset(w)
         job[w], t_start[w] = k, sim.steps
         amp[w], start[w] = scene.vibration.amplitude(r.gamma), sim.steps * num.dt
         series[w] = [opening_angles(st.x[st.arch_grains])] if record_angles else None
@@ -270,6 +280,7 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     sim.control.set_vibration(amp, scene.vibration.frequency, start)
     while any(j is not None for j in job):
         sim.run(check_steps)
+        failures = {f.world: f for f in watch.check()}
         count_below(model, sim.state, sim.control, y_line=0.0, count=unclog)
         below = unclog.numpy() > 0
         x = sim.state.x.numpy().astype(np.float64) if record_angles else None
@@ -281,19 +292,27 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
             r = replicas[k]
             st = pool[r.state]
             elapsed = (sim.steps - t_start[w]) / spp
-            if record_angles:
+            fail = failures.get(w)
+            if record_angles and fail is None:
                 series[w].append(opening_angles(x[g0[w] + st.arch_grains]))
-            if below[w] or elapsed >= r.t_max_periods - 1e-9:
-                row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if below[w] else math.nan,
-                           censored=not below[w], grains_left=st.grain_count, arch_size=len(st.arch_grains),
+            if fail is not None or below[w] or elapsed >= r.t_max_periods - 1e-9:
+                unclogged = bool(below[w]) and fail is None
+                row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if unclogged else math.nan,
+                           censored=not unclogged and fail is None, failed=fail is not None,
+                           grains_left=st.grain_count, arch_size=len(st.arch_grains),
                            t_max=r.t_max_periods, seed=st.seed,
                            pool_state=int(pool_rows[r.state]) if pool_rows is not None else r.state)
                 angles = np.asarray(series[w]) if record_angles else None
                 if writer is not None:
-                    writer.add_replica(angles=st.arch_angles, series=angles, **row)
-                results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w)
+                    written = writer.add_replica(angles=st.arch_angles, series=angles, **row)
+                    if fail is not None:
+                        writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written)
+                if fail is not None and bar.stream is not None:
+                    print(f" replica {k} (pool state {row['pool_state']}, Gamma {r.gamma:g}): {fail}",
+                          file=bar.stream, flush=True)
+                results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w, failure=fail)
                 done += 1
-                censored += not below[w]
+                censored += row["censored"]
                 start_next(w)
                 changed = True
         if changed:

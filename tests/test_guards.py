@@ -1,0 +1,122 @@
+"""Numerical safety: the critical-step estimate, and the per-world watch (trips on constructed unstable cases,
+not on the paper scene at its dt, and a failing world leaves the others bitwise unchanged)."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import settled_hopper
+from scipy.integrate import solve_ivp
+
+import warpgran as wg
+from warpgran.guards import (WorldWatch, check_time_step, contact_duration, contact_step, critical_time_step)
+from warpgran.scene import load_scene
+
+SCENES = Path(__file__).parents[1] / "scenes"
+
+
+@pytest.mark.parametrize("v", [0.1, 1.0, 10.0])
+def test_contact_duration_is_the_elastic_hertz_one(v):
+    kn, m_eff, r_eff = 2e5, 0.5, 0.25
+    k = kn * math.sqrt(r_eff)
+
+    def rhs(t, y):
+        return [y[1], -k * max(y[0], 0.0) ** 1.5 / m_eff]
+
+    def out(t, y):
+        return y[0] if t > 0 else 1.0
+
+    out.terminal, out.direction = True, -1
+    sol = solve_ivp(rhs, (0.0, 1.0), [0.0, v], events=out, rtol=1e-12, atol=1e-15, max_step=1e-4)
+    assert contact_duration(kn, m_eff, r_eff, v) == pytest.approx(sol.t_events[0][0], rel=1e-3)
+
+
+def test_critical_step_of_the_scenes_and_the_warning():
+    for name in ("hopper_paper.toml", "hopper_small.toml"):
+        scene = load_scene(SCENES / name)
+        crit = critical_time_step(scene)
+        assert 10 * scene.numerics.dt < crit.dt_crit  # the scenes' dt is far inside the stable range
+        assert crit.v_max > math.sqrt(2 * scene.grains.fill_height[1])
+    # stiffer and faster means smaller; gamma_n large means the dashpot limit 2/c
+    assert contact_step(2e9, 0, 0.5, 0.25, 10)[0] < contact_step(2e5, 0, 0.5, 0.25, 10)[0]
+    dt, om, c, _ = contact_step(2e5, 1e6, 0.5, 0.25, 1.0)
+    assert dt == pytest.approx(2.0 / c, rel=1e-3)
+    scene = load_scene(SCENES / "hopper_small.toml")
+    bad = scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"dt": 0.01})})
+    with pytest.warns(UserWarning, match="numerics.dt = 0.01 is unsafe"):
+        check_time_step(bad)
+
+
+def _run(model, dt, steps, check, corrupt=None):
+    sim = wg.Simulator(model, dt=dt, skin=0.2, neighbor_capacity=32, graph_steps=check)
+    watch = WorldWatch(sim, dt_crit=1e-3)
+    if corrupt is not None:
+        corrupt(sim)
+    failures = []
+    for _ in range(steps // check):
+        sim.run(check)
+        failures += watch.check()
+    return sim, failures
+
+
+def test_watch_stays_quiet_on_the_paper_scene():
+    # the settled paper hopper vibrating at Gamma = 14 (amplitude 5e-3), paper dt
+    _, failures = _run(settled_hopper(worlds=2, precision="float64", amplitude=5.0e-3), 1e-4, 2000, 200)
+    assert failures == []
+
+
+def test_watch_trips_on_a_much_too_large_dt():
+    _, failures = _run(settled_hopper(worlds=1, precision="float64", amplitude=5.0e-3), 2e-2, 400, 20)
+    assert failures and failures[0].world == 0
+    assert failures[0].quantity in ("non-finite value", "overlap", "kinetic energy jump")
+    assert failures[0].suggested_dt < 2e-2
+
+
+def test_failing_world_stops_and_leaves_the_others_bitwise_unchanged():
+    def plant_overlap(sim):  # two grains of world 1 on top of each other
+        m = sim.model
+        x = sim.state.x.numpy()
+        g = np.flatnonzero(m.grain_world_np == 1)
+        x[g[100]] = x[g[101]] + 0.05
+        sim.state.x.assign(x)
+
+    model = settled_hopper(worlds=3, precision="float64", amplitude=5.0e-3)
+    sim, failures = _run(model, 1e-4, 600, 100, corrupt=plant_overlap)
+    assert [f.world for f in failures] == [1] and failures[0].quantity == "overlap"
+    assert failures[0].step == 100 and failures[0].value > 0.2  # the default max_overlap
+    active = sim.control.grain_active.numpy().reshape(3, -1)
+    assert (active[1] == 0).all() and (active[[0, 2]] != 0).all()
+    clean, none = _run(settled_hopper(worlds=3, precision="float64", amplitude=5.0e-3), 1e-4, 600, 100)
+    assert none == []
+    x, xc = sim.state.x.numpy().reshape(3, -1, 2), clean.state.x.numpy().reshape(3, -1, 2)
+    assert np.array_equal(x[[0, 2]], xc[[0, 2]])
+
+
+def test_check_cli(tmp_path, capsys):
+    from warpgran.cli import main
+
+    assert main(["check", str(SCENES / "hopper_paper.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "critical time step" in out and "dt is safe" in out
+    unsafe = tmp_path / "unsafe.toml"
+    unsafe.write_text((SCENES / "hopper_small.toml").read_text().replace("dt = 1.0e-4", "dt = 5.0e-3"))
+    assert main(["check", str(unsafe)]) == 1
+    assert "UNSAFE" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text((SCENES / "hopper_small.toml").read_text().replace("dt = 1.0e-4", "dt = -1.0"))
+    assert main(["check", str(bad)]) == 2
+    assert "numerics.dt" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kn,v,gamma_n", [(2e5, 1.0, 500.0), (2e7, 10.0, 0.0), (2e9, 0.1, 500.0)])
+def test_critical_step_predicts_the_boundary(kn, v, gamma_n):
+    """Two-grain head-on collisions: stable at 0.8 dt_crit, unstable by 2 dt_crit (docs/accuracy.md states the
+    measured boundary within [1, 2] dt_crit for contacts that are not strongly overdamped)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("stability_map", Path(__file__).parents[1] / "tools" / "stability_map.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.collide(kn, gamma_n, 0.0, v, 1.0, False, "float64", 0.8)["stable"]
+    assert not tool.collide(kn, gamma_n, 0.0, v, 1.0, False, "float64", 2.0)["stable"]
