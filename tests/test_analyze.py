@@ -29,7 +29,7 @@ def results_file(tmp_path_factory):
                     series = 150.0 + 2.0 * walk
                     t = max(t, frames + 100.0)
                 w.add_replica(gamma=gamma, outlet_width=4.2, unclog_time=np.nan if t > t_max else t,
-                              censored=t > t_max, grains_left=900, arch_size=n_phi + 2, t_max=t_max, seed=k, pool_state=k,
+                              censored=t > t_max, grains_left=900, arch_size=n_phi + 2, t_max=t_max, seed=k, pool_state=k, failed=False,
                               angles=np.full(n_phi, 150.0), series=series)
     return path
 
@@ -74,7 +74,7 @@ def test_results_file_left_open_by_a_killed_run_is_readable(tmp_path):
     w = ResultsWriter(path, attrs={"scene": "s"})
     for k in range(3):
         w.add_replica(gamma=14.0, outlet_width=4.2, unclog_time=10.0 * (k + 1), censored=False, grains_left=700,
-                      arch_size=5, t_max=100.0, seed=k, pool_state=k, angles=[150, 160, 170], series=np.ones((4, 3)) * k)
+                      arch_size=5, t_max=100.0, seed=k, pool_state=k, failed=False, angles=[150, 160, 170], series=np.ones((4, 3)) * k)
     # no close(): read it as another process would after a crash
     r = read_results(path)
     np.testing.assert_array_equal(r["replicas"]["unclog_time"], [10.0, 20.0, 30.0])

@@ -72,12 +72,19 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
     rng = np.random.default_rng(0) if rng is None else rng
     rep = results["replicas"]
     summary, figdata = [], []
+    failed_all = rep["failed"].astype(bool) if "failed" in rep else np.zeros(len(rep["gamma"]), dtype=bool)
     for gamma, L, idx in _groups(rep):
+        # replicas stopped by the numerical watch are no observation (neither unclogged nor censored)
+        n_failed = int(failed_all[idx].sum())
+        idx = idx[~failed_all[idx]]
+        if idx.size == 0:
+            continue
         t = rep["unclog_time"][idx]
         cens = rep["censored"][idx].astype(bool)
         times = np.where(cens, rep["t_max"][idx], t)
         km = stats.kaplan_meier(times, cens)
         row = {"gamma": gamma, "outlet_width": L, "n": int(idx.size), "n_censored": int(cens.sum()),
+               "n_failed": n_failed,
                "mean_unclog_time": float(np.mean(t[~cens])) if (~cens).any() else None,
                "mean_censoring": "mean over unclogged replicas only (censored ones left out: a lower bound)",
                "median_unclog_time": km.median(), "median_method": "Kaplan-Meier (censoring handled)",

@@ -38,7 +38,8 @@ class Simulator:
     """Advances a :class:`~warpgran.model.Model`'s worlds in time.
 
     ``dt`` time step (time units sqrt(d1/g)); ``neighbor_capacity`` neighbour slots per grain; ``skin`` extra
-    search distance (length); ``graph_steps`` steps per captured graph (even).
+    search distance (length); ``graph_steps`` steps per captured graph (even; on the CPU the largest even
+    divisor of it up to 50, since recording is slow and replaying cheap there).
     ``block_dim`` and ``max_registers`` tune the step kernel's launch on CUDA (docs/performance.md).
     ``graph``: capture chunks of ``graph_steps`` steps and replay them (CUDA graphs with a conditional node
     for the rebuild; on the CPU Warp's launch recording, which removes the per-launch Python cost); default
@@ -61,6 +62,11 @@ class Simulator:
         self.state = state if state is not None else model.state()
         self._spare = model.state()
         self.clock = wp.zeros(1, dtype=wp.int64, device=model.device)
+        if not model.device.is_cuda:
+            # recording a CPU graph costs about 1 ms per launch (Warp packs every argument once) while a replay
+            # is nearly free: record a short chunk (the largest even divisor of graph_steps up to 50) and replay
+            # it; the chunking does not change the arithmetic of any step
+            graph_steps = max(d for d in range(2, min(graph_steps, 50) + 1, 2) if graph_steps % d == 0)
         self.wall_motion = WallMotion(model, steps=graph_steps)
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
