@@ -56,13 +56,16 @@ def collision_batch(v, dt, precision, copies, device):
     chunk = 2 if steps < 400 else 50
     steps = int(math.ceil(steps / chunk) * chunk)
     sim = wg.Simulator(model, dt=dt, skin=0.05, graph_steps=chunk)
-    sim.run(chunk)  # warm-up (setup step, launch recording or graph capture), not timed
+    # warm-up, not timed: the setup step and one chunk, which records the graph of each state buffer
+    sim.run(chunk + 1)
+    sim.run(chunk)
     sim.synchronize()
+    timed = max(1, (steps - 2 * chunk - 1) // chunk + 1)
     t0 = time.perf_counter()
-    for _ in range(steps // chunk - 1):
+    for _ in range(timed):
         sim.run(chunk)
     sim.synchronize()
-    per_step = (time.perf_counter() - t0) / max(steps - chunk, 1)
+    per_step = (time.perf_counter() - t0) / (timed * chunk)
     seconds = per_step * steps / copies  # the collision's steps at the steady per-step cost
     v_now = sim.state.v.numpy().astype(np.float64)
     cor = (v_now[1, 0] - v_now[0, 0]) / v
@@ -103,7 +106,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--copies", type=int, default=256)
-    ap.add_argument("--skip-hopper", action="store_true")
+    ap.add_argument("--skip-hopper", action="store_true", help="redo the two-body part only (keep the hopper records)")
     args = ap.parse_args()
     wp.config.quiet = True
     dev = wp.get_device(args.device)
@@ -111,6 +114,9 @@ def main():
     tag = "cuda" if dev.is_cuda else "cpu"
     out = {"device": name, "date": datetime.date.today().isoformat(), "two_body": [], "hopper": []}
     path = ROOT / "docs" / "benchmarks" / f"work_precision_{tag}.json"
+    if args.skip_hopper and path.exists():  # keep the hopper records of the last full run
+        old = json.loads(path.read_text())
+        out["hopper"], out["hopper_reference"] = old.get("hopper", []), old.get("hopper_reference")
     for v in (0.1, 1.0, 10.0):
         cor_ref, tc_ref = contact_ode(0.5, 0.25, v)
         dt_crit = contact_step(KN, GN, 0.5, 0.25, v)[0]
