@@ -157,3 +157,22 @@ def test_a_failing_replica_is_reported_and_its_neighbours_run_on(small_pool, tmp
 
     with h5py.File(tmp_path / "r.h5") as f:
         assert f["failures/quantity"][0] == b"overlap" and f["failures/stage"][0] == b"vibrate"
+
+
+@pytest.mark.slow
+def test_checkpointed_replica_continues_bitwise(small_pool):
+    """Stopped after 4 checks and continued from its checkpoint (in another batch, at another step), a
+    replica's angle series and unclogging are bitwise those of the uninterrupted run."""
+    scene, states, _ = small_pool
+    job = [Replica(1, 14.0, 12.0)]
+    whole = run_vibration(scene, states, job, slots=1, record_angles=True, progress=None)[0]
+    checks = iter(range(100))
+    saved = {}
+    part = run_vibration(scene, states, [Replica(0, 2.8, 12.0)] + job, slots=2, record_angles=True, progress=None,
+                         should_stop=lambda: next(checks) >= 3,
+                         on_checkpoint=lambda k, st, n, ser: saved.__setitem__(k, (st, n, ser)))
+    assert part == [None, None] and sorted(saved) == [0, 1] and saved[1][1] == 4000
+    rest = run_vibration(scene, states, [Replica(0, 5.6, 3.0), job[0]], slots=1, record_angles=True,
+                         progress=None, resume_from={1: saved[1]})[1]
+    assert np.array_equal(rest["series"], whole["series"])
+    assert np.array_equal(rest["unclog_time"], whole["unclog_time"], equal_nan=True)

@@ -151,3 +151,20 @@ def test_render_cli(small_run, tmp_path, capsys):
     assert (tmp_path / "vtk" / "frame.pvd").is_file()
     assert main(["render", str(small_run), "--replica", "99"]) == 2
     assert "--replica = 99" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_time_limit_then_resume(small_run, tmp_path, capsys):
+    """--time-limit 0 stops at the first check and saves the running replicas; --resume finishes them with the
+    unclogging times of the uninterrupted run."""
+    out = tmp_path / "limited.h5"
+    args = ["run", str(SMALL), "--pool", str(small_run), "--replicas", "3", "--gamma", "14", "--slots", "3",
+            "--out", str(out)]
+    assert main(args + ["--time-limit", "0"]) == 0
+    assert "continue with --resume" in capsys.readouterr().err
+    assert len(read_results(out)["replicas"]["gamma"]) == 0
+    assert main(args + ["--resume"]) == 0
+    whole, resumed = read_results(small_run)["replicas"], read_results(out)["replicas"]
+    assert sorted(resumed["seed"]) == sorted(whole["seed"])
+    a, b = np.argsort(whole["seed"]), np.argsort(resumed["seed"])
+    assert np.array_equal(whole["unclog_time"][a], resumed["unclog_time"][b], equal_nan=True)

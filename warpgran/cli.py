@@ -85,6 +85,9 @@ def _parser():
                             "the vibration is looked at once per period")
         r.add_argument("--t-max", type=_positive_float, help="censoring time in periods (default: the scene's)")
         r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")
+        r.add_argument("--time-limit", type=float, default=None,
+                       help="stop cleanly after this many seconds (between pool batches, or at a vibration check, "
+                            "saving the running replicas); --resume continues")
         r.add_argument("--resume", action="store_true",
                        help="continue --out if it exists (same scene): keep its pool and finished replicas, make "
                             "the missing states and run the missing replicas")
@@ -241,6 +244,11 @@ def run(args) -> int:
              "precision": scene.numerics.precision, "first_seed": args.seed, "command": " ".join(sys.argv)}
     resume = bool(getattr(args, "resume", False)) and Path(args.out).exists()
     rows = []
+    limit = args.time_limit
+
+    def stop():
+        return limit is not None and time.perf_counter() - t0 > limit
+
     try:
         writer = ResultsWriter(args.out, attrs=attrs, resume=resume,
                                pool_dtype="f4" if scene.numerics.precision == "float32" else "f8")
@@ -274,20 +282,35 @@ def run(args) -> int:
 
                 make_pool(sc, count=args.replicas - len(have), first_seed=seed, slots=args.slots,
                           device=args.device, check_steps=args.check_steps, on_batch=save,
-                          on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"))
+                          on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
+                          should_stop=stop)
                 print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
                       f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
             pool_rows = [r for r, _ in have]
             states = [s for _, s in have]
             done = writer.done()
             reps = [r for r in replicas_for(sc, len(states), gammas) if (pool_rows[r.state], r.gamma) not in done]
+            saved = writer.checkpoints()
+            resume_from = {k: saved[(pool_rows[r.state], r.gamma)] for k, r in enumerate(reps)
+                           if (pool_rows[r.state], r.gamma) in saved}
+            if resume_from:
+                print(f"L = {L:g}: {len(resume_from)} replicas continue from the checkpoint", file=sys.stderr)
             if len(reps) < len(states) * len(gammas):
                 print(f"L = {L:g}: {len(states) * len(gammas) - len(reps)} replicas already in {args.out}",
                       file=sys.stderr)
             print(f"L = {L:g}: vibrating {len(reps)} replicas (Gamma = {', '.join(f'{g:g}' for g in gammas)}) "
                   f"in {min(args.slots, max(1, len(reps)))} slots", file=sys.stderr)
-            rows += run_vibration(sc, states, reps, slots=args.slots, device=args.device, writer=writer,
-                                  record_angles=args.record_angles, pool_rows=pool_rows)
+            pending = []
+            rows += [r for r in run_vibration(
+                sc, states, reps, slots=args.slots, device=args.device, writer=writer,
+                record_angles=args.record_angles, pool_rows=pool_rows, resume_from=resume_from, should_stop=stop,
+                on_checkpoint=lambda k, st, n, ser, reps=reps, rows_=pool_rows: pending.append(
+                    (rows_[reps[k].state], reps[k].gamma, st, n, ser))) if r is not None]
+            writer.save_checkpoints(pending)
+            if pending:
+                print(f"stopped after --time-limit {args.time_limit:g} s: {len(pending)} running replicas saved "
+                      f"in {args.out}; continue with --resume", file=sys.stderr)
+                break
     for L in sorted({r["outlet_width"] for r in rows}):
         for g in gammas:
             sel = [r for r in rows if r["outlet_width"] == L and r["gamma"] == g]

@@ -207,6 +207,53 @@ class ResultsWriter:
             self._append(g[name], [value])
         self.file.flush()
 
+    def save_checkpoints(self, items) -> None:
+        """Replace the file's ``checkpoint`` group by the replicas still running when a run stopped early:
+        ``items`` of (pool_state row, gamma, current ClogState, elapsed steps, angle series or None)."""
+        from .pool import write_pool
+
+        if "checkpoint" in self.file:
+            del self.file["checkpoint"]
+        items = list(items)
+        if not items:
+            self.file.flush()
+            return
+        write_pool(self.file, [it[2] for it in items], dtype="f8", group="checkpoint")
+        g = self.file["checkpoint"]
+        g.create_dataset("pool_state", data=np.array([it[0] for it in items], dtype=np.int64))
+        g.create_dataset("gamma", data=np.array([it[1] for it in items], dtype=np.float64))
+        g.create_dataset("elapsed_steps", data=np.array([it[3] for it in items], dtype=np.int64))
+        frames = [np.zeros((0, self.max_angles)) if it[4] is None else np.asarray(it[4], dtype=np.float64).reshape(len(it[4]), -1)
+                  for it in items]
+        g.create_dataset("series_offset", data=np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64))
+        width = max([f.shape[1] for f in frames] + [1])
+        block = np.full((sum(len(f) for f in frames), width), np.nan)
+        row = 0
+        for f in frames:
+            block[row:row + len(f), : f.shape[1]] = f
+            row += len(f)
+        g.create_dataset("series", data=block)
+        g.attrs["what"] = ("replicas running when the run stopped early: their state at that check (pool layout), "
+                           "elapsed steps and angle series; warpgran run --resume continues them")
+        self.file.flush()
+
+    def checkpoints(self) -> dict:
+        """{(pool_state row, gamma): (ClogState, elapsed steps, list of angle frames)} from ``checkpoint``."""
+        from .pool import read_pool
+
+        if "checkpoint" not in self.file:
+            return {}
+        g = self.file["checkpoint"]
+        states = read_pool(self.file, group="checkpoint")
+        off, block = g["series_offset"][()], g["series"][()]
+        out = {}
+        for k, st in enumerate(states):
+            frames = block[off[k]:off[k + 1]]
+            keep = ~np.all(np.isnan(frames), axis=0) if len(frames) else np.zeros(0, dtype=bool)
+            out[(int(g["pool_state"][k]), float(g["gamma"][k]))] = (st, int(g["elapsed_steps"][k]),
+                                                                  [f[keep] for f in frames])
+        return out
+
     def done(self) -> set:
         """(pool_state, gamma) of every replica already in the file."""
         g = self.file["replicas"]

@@ -281,15 +281,15 @@ def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=Non
 
 
 # -- HDF5 --------------------------------------------------------------------------------------------------
-def write_pool(file, states, *, dtype: str = "f8") -> None:
+def write_pool(file, states, *, dtype: str = "f8", group: str = "pool") -> None:
     """Append ``states`` to the ``pool`` group of an open h5py ``file`` (created if absent; ragged per-state
     data concatenated with offsets, schema in docs/results.md) and flush. ``dtype`` of the real-valued
     per-grain and per-contact data, fixed when the group is created: "f4" is exact for the states of a
     float32 run and halves the file; the data are gzip-compressed (a paper-size pool is about 1e3 states of
     1600 grains)."""
-    if not states and "pool" not in file:
+    if not states and group not in file:
         return
-    g = file.require_group("pool")
+    g = file.require_group(group)
     if "grain_offset" not in g:
         g.create_dataset("grain_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
         g.create_dataset("contact_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
@@ -338,7 +338,7 @@ def write_pool(file, states, *, dtype: str = "f8") -> None:
     file.flush()
 
 
-def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: bool = False) -> list:
+def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: bool = False, group: str = "pool") -> list:
     """Every clogged state of a file's ``pool`` group (optionally only those of outlet width L), as float64
     arrays; with ``with_rows``, (pool row, state) pairs."""
     import h5py
@@ -346,9 +346,9 @@ def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: boo
     own = not isinstance(path_or_file, h5py.File)
     f = h5py.File(path_or_file, "r") if own else path_or_file
     try:
-        if "pool" not in f:
-            raise ConfigError(f"{f.filename}: no clogged-state pool in this file")
-        g = f["pool"]
+        if group not in f:
+            raise ConfigError(f"{f.filename}: no {group} group (clogged states) in this file")
+        g = f[group]
         data = {k: g[k][()] for k in g}
         for k in ("x", "v", "omega", "f", "torque", "radius", "mass", "plane_history", "contact_history"):
             data[k] = data[k].astype(np.float64)

@@ -104,13 +104,14 @@ def _eta(done: int, total: int, wall: float) -> str:
 
 def make_pool(scene: Scene, *, count: int, first_seed: int = 1, slots: int = 64, device="cpu", check_steps=1000,
               exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None, max_seeds=None,
-              on_failure=None):
+              on_failure=None, should_stop=None):
     """Clogged states of ``count`` accepted clogs (fill seeds ``first_seed``, ``first_seed`` + 1, ... in order,
     rejected ones skipped), in batches of at most ``slots`` worlds. Returns ``(states, rejected)`` where
     ``rejected`` lists (seed, grains_left) of the rejected clogs. ``on_batch(states, rejected)`` is called after
     each batch with that batch's results (to save them as they come), ``on_failure(seed, failure)`` for each
     fill world the watch stopped (:mod:`warpgran.guards`; it counts as neither accepted nor rejected).
-    ``max_seeds`` (default 10 count + 10) bounds the seeds tried."""
+    ``max_seeds`` (default 10 count + 10) bounds the seeds tried; ``should_stop()``, asked before each batch,
+    ends the pool early (the states so far are returned)."""
     if not (isinstance(count, (int, np.integer)) and count >= 1):
         raise ConfigError(f"pool count = {count!r}: must be an integer >= 1")
     max_seeds = 10 * count + 10 if max_seeds is None else max_seeds
@@ -118,6 +119,8 @@ def make_pool(scene: Scene, *, count: int, first_seed: int = 1, slots: int = 64,
     seed = first_seed
     bar = _Progress(progress, f"pool L={scene.hopper.outlet:g}")
     while len(states) < count:
+        if should_stop is not None and should_stop():
+            break
         if seed - first_seed >= max_seeds:
             raise RuntimeError(f"only {len(states)} of {count} clogs accepted from {max_seeds} fill seeds "
                                f"({len(rejected)} rejected with fewer than {scene.protocol.min_grains} grains left)")
@@ -216,13 +219,20 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
 
 def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], *, slots: int = 64, device="cpu",
                   writer=None, check_steps: int | None = None, record_angles: bool = False, progress=sys.stderr,
-                  pair_list=None, pool_rows=None) -> list[dict]:
+                  pair_list=None, pool_rows=None, resume_from: dict | None = None, should_stop=None,
+                  on_checkpoint=None) -> list[dict]:
     """Vibrate each replica's clogged state until it unclogs or is censored, ``slots`` worlds at a time with
     recycling. Returns one dict per replica (in order) and appends each to ``writer`` as it finishes
     (``pool_state``: ``pool_rows[state]``, the state's row in the file's pool; default the index itself).
 
     ``check_steps``: steps between the host's looks (default, and required with ``record_angles``: one
-    vibration period, which must then be a whole number of steps)."""
+    vibration period, which must then be a whole number of steps).
+
+    Every world's neighbour lists are rebuilt at every check, so that a replica's trajectory is a function of
+    its state at the checks: ``should_stop()`` (called after each check) ends the run early, and every
+    running replica is handed to ``on_checkpoint(k, state, elapsed_steps, series)`` (its current
+    :class:`~warpgran.pool.ClogState`); ``resume_from`` {replica index: (state, elapsed_steps, series)}
+    continues such replicas, bitwise as if never stopped. Unfinished replicas are None in the returned list."""
     num = scene.numerics
     period = 1.0 / scene.vibration.frequency
     spp = period / num.dt
@@ -269,11 +279,17 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
         k = queue.popleft()
         r = replicas[k]
         st = pool[r.state]
-        load_state(sim, w, st)
+        elapsed_steps = 0
+        if resume_from and k in resume_from:  # a checkpointed replica goes on from where it stopped
+            current, elapsed_steps, saved = resume_from[k]
+            load_state(sim, w, current)
+            series[w] = [np.asarray(f) for f in saved] if record_angles else None
+        else:
+            load_state(sim, w, st)
+            series[w] = [opening_angles(st.x[st.arch_grains])] if record_angles else None
         watch.reset(w)
-        job[w], t_start[w] = k, sim.steps
-        amp[w], start[w] = scene.vibration.amplitude(r.gamma), sim.steps * num.dt
-        series[w] = [opening_angles(st.x[st.arch_grains])] if record_angles else None
+        job[w], t_start[w] = k, sim.steps - int(elapsed_steps)
+        amp[w], start[w] = scene.vibration.amplitude(r.gamma), t_start[w] * num.dt
 
     for w in range(S):
         start_next(w)
@@ -317,6 +333,17 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
                 changed = True
         if changed:
             sim.control.set_vibration(amp, scene.vibration.frequency, start)
+        if should_stop is not None and should_stop():
+            for w in range(S):
+                if job[w] is None:
+                    continue
+                st = pool[replicas[job[w]].state]
+                now_state = capture_state(sim, w, seed=st.seed, outlet_width=st.outlet_width,
+                                          arch_grains=st.arch_grains, arch_angles=st.arch_angles)
+                if on_checkpoint is not None:
+                    on_checkpoint(job[w], now_state, int(sim.steps - t_start[w]), series[w])
+            break
+        sim.request_rebuild()  # every list rebuilt at every check: the trajectory is a function of the checks
         running = sum(j is not None for j in job)
         bar.show((done, censored), f"done {done}/{len(replicas)}  censored {censored}  running {running}  "
                  f"{done / max(bar.elapsed(), 1e-9) * 60:.3g} replicas/min  {_eta(done, len(replicas), bar.elapsed())}"
@@ -330,7 +357,8 @@ def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu")
     each of ``times`` (periods since the start of vibration, in increasing order; ``sim`` holds the state at
     t in slot 0). The trajectory is bitwise the original one where the original ran on the same kind of
     device with the same precision (slot independence, :mod:`warpgran.pool`): a replica's snapshots and its
-    collapse can be recovered from the pool without storing positions."""
+    collapse can be recovered from the pool without storing positions. (The lists are rebuilt once per period
+    as in :func:`run_vibration`, whose checks are once per period by default.)"""
     num = scene.numerics
     spp = round(1.0 / (scene.vibration.frequency * num.dt))
     model = build_slots(scene, slots=1, capacity=state.grain_count, device=device)
@@ -347,5 +375,9 @@ def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu")
         if target < sim.steps:
             raise ConfigError(f"replay times must increase: {t} periods is before the current "
                               f"{(sim.steps - s0) / spp:g}")
-        sim.run(target - sim.steps)
+        while sim.steps < target:  # period by period, with the lists rebuilt at each, as run_vibration does
+            n = min(spp - (sim.steps - s0) % spp, target - sim.steps)
+            sim.run(n)
+            if (sim.steps - s0) % spp == 0:
+                sim.request_rebuild()
         yield (sim.steps - s0) / spp, sim
