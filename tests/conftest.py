@@ -48,7 +48,8 @@ def precision(request):
     return request.param
 
 
-def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float = 2.5e-3, pair_list=None):
+def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float = 2.5e-3, pair_list=None,
+                   slot_major=None):
     """The settled 1600-grain paper hopper of tools/data (outlet closed by the lid), vibrating walls."""
     from pathlib import Path
 
@@ -62,7 +63,8 @@ def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float
         hp.add_hopper(b, geom, world=w, lid=True)
     hp.add_side_planes(b, geom)
     b.set_vibration(amplitude=amplitude, frequency=10.0)
-    return b.finalize("cpu", precision=precision, domain=(0.0, -2.0, geom.width, 102.0), pair_list=pair_list)
+    return b.finalize("cpu", precision=precision, domain=(0.0, -2.0, geom.width, 102.0), pair_list=pair_list,
+                      slot_major=slot_major)
 
 
 @pytest.fixture(params=["half", "full"])

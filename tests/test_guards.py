@@ -120,3 +120,17 @@ def test_critical_step_predicts_the_boundary(kn, v, gamma_n):
     spec.loader.exec_module(tool)
     assert tool.collide(kn, gamma_n, 0.0, v, 1.0, False, "float64", 0.8)["stable"]
     assert not tool.collide(kn, gamma_n, 0.0, v, 1.0, False, "float64", 2.0)["stable"]
+
+
+def test_watch_in_the_cuda_layout():
+    """The watch reads the neighbour list in the CUDA layout too (full list, slot-major; run on the CPU)."""
+    def plant_overlap(sim):
+        x = sim.state.x.numpy()
+        g = np.flatnonzero(sim.model.grain_world_np == 1)
+        x[g[100]] = x[g[101]] + 0.05
+        sim.state.x.assign(x)
+
+    model = settled_hopper(worlds=2, precision="float64", amplitude=5.0e-3, pair_list="full", slot_major=True)
+    assert model.features.slot_major
+    _, failures = _run(model, 1e-4, 200, 100, corrupt=plant_overlap)
+    assert [(f.world, f.quantity) for f in failures] == [(1, "overlap")]

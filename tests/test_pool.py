@@ -17,9 +17,9 @@ from warpgran.scene import load_scene
 SCENES = Path(__file__).parents[1] / "scenes"
 
 
-def _opened_hopper(pair_list):
+def _opened_hopper(pair_list, slot_major=None):
     """The settled paper hopper (float64, no vibration) with its lid removed and 300 steps of flow."""
-    model = settled_hopper(precision="float64", amplitude=0.0, pair_list=pair_list)
+    model = settled_hopper(precision="float64", amplitude=0.0, pair_list=pair_list, slot_major=slot_major)
     geom = hp.HopperGeometry(width=20.0, outlet=4.2)
     lid_pos = hp.lid_wall_particles(geom)
     lid = np.isin(np.round(model.wall_position_np, 9).view([("x", "f8"), ("y", "f8")]).ravel(),
@@ -31,17 +31,18 @@ def _opened_hopper(pair_list):
     return sim, lid
 
 
-@pytest.mark.parametrize("pair_list", ["half", "full"])
-def test_loaded_state_continues_the_world(pair_list):
+@pytest.mark.parametrize("pair_list,slot_major", [("half", False), ("full", False), ("full", True)])
+def test_loaded_state_continues_the_world(pair_list, slot_major):
+    """Also in the CUDA layout (full list, slot-major storage), run here on the CPU."""
     scene = load_scene(SCENES / "hopper_paper.toml")
     scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": "float64"})})
-    sim, lid = _opened_hopper(pair_list)
+    sim, lid = _opened_hopper(pair_list, slot_major)
     st = capture_state(sim, 0, exclude_walls=lid)
     assert st.contact_grain.size > 1000 and (st.plane_touch != 0).any()
     n = st.grain_count
 
     def run_slot(state):
-        model = build_slots(scene, slots=2, capacity=n + 7, pair_list=pair_list)
+        model = build_slots(scene, slots=2, capacity=n + 7, pair_list=pair_list, slot_major=slot_major)
         s = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100)
         s.control.grain_active.zero_()
         s.setup()

@@ -371,12 +371,14 @@ class ModelBuilder:
             return np.zeros(shape, dtype=dtype)
         return np.concatenate([p[key] for p in parts]).astype(dtype)
 
-    def finalize(self, device=None, *, precision="float64", domain=None, pair_list=None) -> Model:
+    def finalize(self, device=None, *, precision="float64", domain=None, pair_list=None,
+                 slot_major: bool | None = None) -> Model:
         """Check everything and make the :class:`Model` on ``device`` (``"cpu"``, ``"cuda"``, or None for
         Warp's default). ``domain`` = (xmin, ymin, xmax, ymax) of the neighbour grid of each world; by default
         the bounding box of all grains and wall particles (grains that later leave it are still found, but
         are binned into the border cells). ``pair_list`` "half" (CPU only) or "full"; by default half on the
-        CPU and full on CUDA (see :class:`Features`)."""
+        CPU and full on CUDA (see :class:`Features`). ``slot_major``: the per-slot storage layout, by default
+        slot-major on CUDA and grain-major on the CPU; the CUDA layout can be chosen on the CPU to test it."""
         prec = Precision.parse(precision)
         dev = wp.get_device(device)
         if pair_list is None:
@@ -409,7 +411,7 @@ class ModelBuilder:
             moving_walls=moving,
             wall_particles=len(w["radius"]) > 0,
             planes=len(self._planes) > 0,
-            slot_major=dev.is_cuda,
+            slot_major=dev.is_cuda if slot_major is None else bool(slot_major),
             half_list=pair_list == "half",
         )
         if domain is None:

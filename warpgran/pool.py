@@ -256,7 +256,7 @@ def slot_domain(scene) -> tuple[float, float, float, float]:
     return (0.0, -2.0, float(scene.hopper.width), float(scene.grains.fill_height[1]) + 2.0)
 
 
-def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=None):
+def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=None, slot_major=None):
     """The model of a vibration batch: ``slots`` worlds of the scene's hopper (no lid, inclined walls that
     vibrate) with room for ``capacity`` grains each, all inactive until :func:`load_state` fills them. The
     placeholder grains have the scene's largest diameter (so the neighbour cells fit every grain)."""
@@ -277,7 +277,8 @@ def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=Non
         hp.add_hopper(b, geom, world=w, lid=False, moving=True)
     hp.add_side_planes(b, geom)
     b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency, start=np.zeros(int(slots)))
-    return b.finalize(device, precision=scene.numerics.precision, domain=slot_domain(scene), pair_list=pair_list)
+    return b.finalize(device, precision=scene.numerics.precision, domain=slot_domain(scene), pair_list=pair_list,
+                      slot_major=slot_major)
 
 
 # -- HDF5 --------------------------------------------------------------------------------------------------
