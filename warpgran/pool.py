@@ -26,7 +26,7 @@ import numpy as np
 from .errors import CapacityError, ConfigError
 from .neighbors import PARTNER_MASK, TOUCHING
 
-__all__ = ["ClogState", "capture_state", "load_state", "clear_slot", "build_slots", "slot_domain",
+__all__ = ["ClogState", "slot_starts", "capture_state", "load_state", "clear_slot", "build_slots", "slot_domain",
            "write_pool", "read_pool", "POOL_GRAIN_FIELDS"]
 
 POOL_GRAIN_FIELDS = ("x", "v", "omega", "f", "torque", "radius", "mass", "material", "plane_touch")
@@ -100,6 +100,15 @@ def _walls_of(model, w: int, exclude=None) -> np.ndarray:
     return np.flatnonzero(walls)
 
 
+def slot_starts(model) -> np.ndarray:
+    """(R,) index of each world's first grain, for a model whose grains are stored world after world (as
+    :func:`build_slots` and :func:`~warpgran.scene.build_fill` make them)."""
+    gw = model.grain_world_np
+    if gw.size and (np.diff(gw) < 0).any():
+        raise ConfigError("the model's grains are not stored world after world")
+    return np.searchsorted(gw, np.arange(model.world_count))
+
+
 def capture_state(sim, w: int, *, exclude_walls=None, seed: int = -1, outlet_width: float = float("nan"),
                   arch_grains=(), arch_angles=()) -> ClogState:
     """The current state of world ``w`` of ``sim`` (a :class:`~warpgran.simulate.Simulator`): its active grains
@@ -168,18 +177,14 @@ def capture_state(sim, w: int, *, exclude_walls=None, seed: int = -1, outlet_wid
         time=float(sim.time))
 
 
-def _slot_rows(sim, w: int):
-    g0, g1 = _world_range(sim.model, w)
-    return g0, g1 - g0
-
-
 def load_state(sim, w: int, state: ClogState) -> None:
     """Put ``state`` into slot ``w`` of ``sim`` (made by :func:`build_slots`): its grains (properties and
     dynamics), its contact springs, every other grain of the slot inactive; the slot's neighbour lists are
     rebuilt at once. The slot's per-grain properties (radius, mass, material) are the one part of a
     :class:`~warpgran.model.Model` that changes during a run: a slot takes a new replica."""
     m = sim.model
-    g0, cap = _slot_rows(sim, w)
+    g0, g1 = _world_range(m, w)
+    cap = g1 - g0
     n = state.grain_count
     if n > cap:
         raise CapacityError(f"clogged state (seed {state.seed}) has {n} grains but slot {w} holds {cap}; "
@@ -244,8 +249,8 @@ def load_state(sim, w: int, state: ClogState) -> None:
 
 def clear_slot(sim, w: int) -> None:
     """Empty slot ``w``: every grain inactive (skipped by all kernels), its lists rebuilt (empty)."""
-    g0, cap = _slot_rows(sim, w)
-    sim.control.grain_active[g0:g0 + cap].zero_()
+    g0, g1 = _world_range(sim.model, w)
+    sim.control.grain_active[g0:g1].zero_()
     sim.request_rebuild([w])
 
 

@@ -38,7 +38,7 @@ from .arches import find_arch, opening_angles
 from .errors import ConfigError
 from .events import count_below, remove_below
 from .guards import WorldWatch, check_time_step
-from .pool import ClogState, build_slots, capture_state, clear_slot, load_state
+from .pool import ClogState, build_slots, capture_state, clear_slot, load_state, slot_starts
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
 
@@ -217,6 +217,17 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
     return [accepted[w] for w in order], rejected
 
 
+def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps) -> Simulator:
+    """A running simulation of empty vibration slots (:func:`~warpgran.pool.build_slots`), its setup step
+    done, so that every replica is loaded into it the same way, whenever it comes."""
+    num = scene.numerics
+    model = build_slots(scene, slots=slots, capacity=capacity, device=device, pair_list=pair_list)
+    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=graph_steps)
+    sim.control.grain_active.zero_()
+    sim.setup()
+    return sim
+
+
 def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], *, slots: int = 64, device="cpu",
                   writer=None, check_steps: int | None = None, record_angles: bool = False, progress=sys.stderr,
                   pair_list=None, pool_rows=None, resume_from: dict | None = None, should_stop=None,
@@ -255,12 +266,10 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
         return results
     S = int(min(slots, len(replicas)))
     capacity = max(pool[r.state].grain_count for r in replicas)
-    model = build_slots(scene, slots=S, capacity=capacity, device=device, pair_list=pair_list)
-    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=check_steps)
-    sim.control.grain_active.zero_()
-    sim.setup()
+    sim = _empty_batch(scene, S, capacity, device, pair_list, check_steps)
+    model = sim.model
     watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit)
-    g0 = np.array([np.flatnonzero(model.grain_world_np == w)[0] for w in range(S)])
+    g0 = slot_starts(model)
     unclog = wp.zeros(S, dtype=wp.int32, device=model.device)
     amp, start = np.zeros(S), np.zeros(S)
     job = [None] * S
@@ -361,11 +370,7 @@ def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu")
     as in :func:`run_vibration`, whose checks are once per period by default.)"""
     num = scene.numerics
     spp = round(1.0 / (scene.vibration.frequency * num.dt))
-    model = build_slots(scene, slots=1, capacity=state.grain_count, device=device)
-    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity,
-                    graph_steps=spp + (spp % 2))
-    sim.control.grain_active.zero_()
-    sim.setup()
+    sim = _empty_batch(scene, 1, state.grain_count, device, None, spp + (spp % 2))
     load_state(sim, 0, state)
     s0 = sim.steps
     sim.control.set_vibration(np.array([scene.vibration.amplitude(gamma)]), scene.vibration.frequency,
