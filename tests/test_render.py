@@ -100,3 +100,17 @@ def test_force_chain_forces_are_hertz():
     assert pairs.tolist() == [[0, 1], [0, 2]]
     np.testing.assert_allclose(fn, [2e5 * 1e-3 * np.sqrt(0.3 / 1.1 * 1e-3), 2e5 * 2e-3 * np.sqrt(0.25 * 2e-3)],
                                rtol=1e-6)
+
+
+def test_frames_side_by_side_share_one_colour_scale():
+    a = _frame()
+    b = _frame()
+    b.v = a.v * 3.0
+    b.v[8] = a.v[8]  # the same speed in both frames: the same colour, whatever the other grains do
+    img, view = snapshot([a, b], size=(800, 300), color_by="speed", return_view=True)
+    ca, ra = view.to_pixel(a.x[8, 0], a.x[8, 1])
+    cb, rb = view.to_pixel(b.x[8, 0] + GEOM.width + 2.0, b.x[8, 1])
+    assert np.array_equal(img[ra, ca], img[rb, cb])
+    c7a, r7a = view.to_pixel(a.x[7, 0], a.x[7, 1])
+    c7b, r7b = view.to_pixel(b.x[7, 0] + GEOM.width + 2.0, b.x[7, 1])
+    assert not np.array_equal(img[r7a, c7a], img[r7b, c7b])  # and a faster grain a different one

@@ -196,18 +196,22 @@ class View:
             np.round(0.5 * h - (np.asarray(y) - self.cy) * k - 0.5).astype(int)
 
 
+def _values(frame, color_by):
+    """The per-grain quantity a colour map shows, and its label."""
+    if color_by == "speed":
+        return np.linalg.norm(frame.v, axis=1), "|v| (sqrt(g d1))"
+    if color_by == "force":
+        return np.linalg.norm(frame.force, axis=1), "|F| (m1 g)"
+    raise ValueError(f"color_by = {color_by!r}: must be 'species', 'speed' or 'force'")
+
+
 def _grain_colors(frame, color_by, cmap, clim):
     import matplotlib
 
     if color_by == "species":
         return np.array([SPECIES_COLORS[s % len(SPECIES_COLORS)] for s in frame.species]), None, None
-    if color_by == "speed":
-        values, label = np.linalg.norm(frame.v, axis=1), "|v| (sqrt(g d1))"
-    elif color_by == "force":
-        values, label = np.linalg.norm(frame.force, axis=1), "|F| (m1 g)"
-    else:
-        raise ValueError(f"color_by = {color_by!r}: must be 'species', 'speed' or 'force'")
-    lo, hi = clim if clim is not None else (0.0, float(values.max()) if values.size and values.max() > 0 else 1.0)
+    values, label = _values(frame, color_by)
+    lo, hi = clim
     rgb = matplotlib.colormaps[cmap]((np.clip(values, lo, hi) - lo) / max(hi - lo, 1e-300))[:, :3]
     return rgb, (lo, hi), label
 
@@ -225,13 +229,16 @@ def snapshot(frames, path=None, *, size=(1920, 1080), color_by="species", cmap="
     w_px, h_px = int(size[0]), int(size[1])
     if w_px < 16 or h_px < 16:
         raise ValueError(f"size = {size!r}: each side must be >= 16 pixels")
+    if color_by != "species" and clim is None:  # one colour scale for every frame (one colour bar)
+        top = max(float(_values(fr, color_by)[0].max(initial=0.0)) for fr in frames)
+        clim = (0.0, top if top > 0 else 1.0)
     pl = pv.Plotter(off_screen=True, window_size=(w_px, h_px))
     pl.set_background(BACKGROUND)
     lo = np.array([np.inf, np.inf])
     hi = -lo
     bar = None
     shift = 0.0
-    for k, fr in enumerate(frames):
+    for fr in frames:
         off = np.array([shift, 0.0])
         shift += fr.width + gap
         rgb, limits, label = _grain_colors(fr, color_by, cmap, clim)
