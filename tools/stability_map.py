@@ -111,7 +111,7 @@ def main():
     rec = {"date": datetime.date.today().isoformat(), "device": "CPU (1 thread)", "factors": factors,
            "criterion": "unstable: non-finite, or KE after > 1.5 x energy in, or passed through",
            "boundaries": boundaries, "cases": cases, "seconds": time.perf_counter() - t0}
-    Path(args.out).write_text(json.dumps(rec, indent=1))
+    Path(args.out).write_text(json.dumps(rec, separators=(",", ":")))  # 2592 cases: kept compact
     valid = [b for b in boundaries if b["valid"]]
     first = [b["first_unstable_s"] for b in valid]
     below = [b for b in valid if b["first_unstable_s"] is not None and b["first_unstable_s"] < 1.0]
