@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 import warpgran as wg
+from warpgran._reference import contact_ode
 
 KN, GN = 2.0e5, 500.0
 # SPEC §2: COR / contact time of the two-body normal contact ODE (m_eff, R_eff)
@@ -18,24 +18,6 @@ SPEC_TABLE = {
     "d1-wall": ((1.0, 0.5), {0.01: (0.877838, 7.136e-2), 0.1: (0.814434, 4.542e-2), 1: (0.724198, 2.910e-2),
                              10: (0.602561, 1.885e-2)}),
 }
-
-
-def contact_ode(m_eff, r_eff, v, kn=KN, gamma_n=GN):
-    """Normal contact ODE m delta'' = -sqrt(delta R)(kn delta + m gamma_n delta'), delta(0) = 0, delta'(0) = v,
-    integrated to delta = 0 (DOP853, rtol 1e-12): returns (COR, contact time)."""
-
-    def rhs(t, y):
-        d, dd = y
-        h = math.sqrt(max(d, 0.0) * r_eff)
-        return [dd, -h * (kn * d + m_eff * gamma_n * dd) / m_eff]
-
-    def end(t, y):
-        return y[0]
-
-    end.terminal, end.direction = True, -1
-    sol = solve_ivp(rhs, (0.0, 10.0), [1e-300, v], method="DOP853", rtol=1e-12, atol=1e-16, events=end)
-    t_end = sol.t_events[0][0]
-    return -sol.y_events[0][0][1] / v, t_end
 
 
 def two_body(kind, v, dt, precision="float64", gamma_n=GN, mu=0.5):

@@ -19,7 +19,6 @@ import datetime
 import json
 import math
 import platform
-import sys
 import time
 from pathlib import Path
 
@@ -28,11 +27,11 @@ import warp as wp
 
 import warpgran as wg
 from warpgran import hopper as hp
+from warpgran._reference import contact_ode
 from warpgran.guards import contact_step
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-from test_physics import KN, GN, contact_ode  # noqa: E402  (the ODE reference of the tests)
+KN, GN = 2.0e5, 500.0  # the paper's grain-grain kn and gamma_n
 
 DTS = [1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3]
 HOPPER_DTS = [1e-5, 2.5e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4]

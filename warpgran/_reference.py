@@ -205,3 +205,24 @@ class ReferenceSimulator:
         self.omega[on] += (dtf / 0.4) * self.torque[on] / (self.radius[on] ** 2 * self.mass[on])[:, None]
         self.v[:, 2] = 0.0
         self.omega[:, :2] = 0.0
+
+
+def contact_ode(m_eff, r_eff, v, kn=2.0e5, gamma_n=500.0):
+    """Normal contact ODE m delta'' = -sqrt(delta R)(kn delta + m gamma_n delta'), delta(0) = 0, delta'(0) = v,
+    integrated to delta = 0 (DOP853, rtol 1e-12): returns (COR, contact time). The high-accuracy reference of
+    the collision tests and of tools/work_precision.py (scipy, a test dependency, imported here)."""
+    from scipy.integrate import solve_ivp
+
+
+    def rhs(t, y):
+        d, dd = y
+        h = math.sqrt(max(d, 0.0) * r_eff)
+        return [dd, -h * (kn * d + m_eff * gamma_n * dd) / m_eff]
+
+    def end(t, y):
+        return y[0]
+
+    end.terminal, end.direction = True, -1
+    sol = solve_ivp(rhs, (0.0, 10.0), [1e-300, v], method="DOP853", rtol=1e-12, atol=1e-16, events=end)
+    t_end = sol.t_events[0][0]
+    return -sol.y_events[0][0][1] / v, t_end
