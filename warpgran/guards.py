@@ -106,7 +106,9 @@ def check_time_step(scene, *, margin: float = 2.0):
 
 @dataclasses.dataclass(frozen=True)
 class Failure:
-    """A world stopped by the watch: ``world``, ``step``, ``quantity`` (its name), ``value``, ``suggested_dt``."""
+    """A world stopped by the watch: ``world``, ``step``, ``quantity`` (its name), ``value``, ``suggested_dt``
+    (half the current dt, or a quarter of the estimated critical step if that is smaller: a rerun should be
+    well inside the stable range, docs/accuracy.md)."""
 
     world: int
     step: int
