@@ -47,7 +47,11 @@ def test_a_killed_run_leaves_a_readable_file(tmp_path):
 
 
 @pytest.mark.parametrize("argv,match", [(["settle", "--worlds", "0"], "must be an integer >= 1"),
-                                         (["settle", "--dt", "-1"], "must be a finite number > 0")])
+                                         (["settle", "--dt", "-1"], "must be a finite number > 0"),
+                                         (["run", "scenes/hopper_small.toml", "--replicas", "2", "--fill-seeds",
+                                           "3"], "not allowed with argument"),
+                                         (["run", "scenes/hopper_small.toml", "--fill-seeds", "0"],
+                                          "must be an integer >= 1")])
 def test_bad_arguments_are_refused(argv, match, capsys):
     with pytest.raises(SystemExit):
         main(argv)

@@ -10,6 +10,7 @@ from conftest import settled_hopper
 
 import warpgran as wg
 from warpgran import hopper as hp
+from warpgran.errors import ConfigError
 from warpgran.pool import build_slots, capture_state, load_state, read_pool, write_pool
 from warpgran.protocol import Replica, make_pool, run_vibration
 from warpgran.scene import load_scene
@@ -112,6 +113,18 @@ def test_pool_states_are_clogged_and_batch_independent(small_pool):
     alone, _ = make_pool(scene, count=1, first_seed=states[0].seed, slots=1, progress=None)
     for name in ("x", "v", "omega", "f", "torque", "contact_history", "plane_history"):
         assert np.array_equal(getattr(alone[0], name), getattr(states[0], name)), name
+
+
+@pytest.mark.slow
+def test_pool_of_fill_seeds_keeps_the_accepted_clogs_of_those_seeds(small_pool):
+    scene, states, rejected = small_pool
+    last = states[-1].seed
+    got, rej = make_pool(scene, seed_count=last, first_seed=1, slots=last, progress=None)
+    assert [s.seed for s in got] == [s.seed for s in states] and rej == rejected
+    for name in ("x", "v", "omega", "contact_history"):
+        assert np.array_equal(getattr(got[-1], name), getattr(states[-1], name)), name
+    with pytest.raises(ConfigError, match="exactly one of count"):
+        make_pool(scene, count=1, seed_count=1, progress=None)
 
 
 @pytest.mark.slow

@@ -123,3 +123,30 @@ def test_deactivation_during_a_run_matches_reference(pair_list):
     keep = np.setdiff1d(np.arange(model.grain_count), gone)
     np.testing.assert_allclose(x[keep], ref.x[keep, :2], rtol=0, atol=1e-11)
     assert all(not (set(gone) & p) for p in sim.neighbors.pairs())
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_close_pairs_match_brute_force(seed):
+    from warpgran.hopper import close_pairs
+
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0.0, [8.0, 30.0], size=(1500, 2))
+    pts[:20] = pts[20:40] + 1e-9  # near-duplicates, pairs inside one cell
+    i, j = close_pairs(pts, 0.9)
+    d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(axis=-1)
+    bi, bj = np.nonzero(np.triu(d2 < 0.81, 1))
+    got = sorted(zip(np.minimum(i, j).tolist(), np.maximum(i, j).tolist()))
+    assert len(got) == len(set(got)), "a pair listed twice"
+    assert got == sorted(zip(bi.tolist(), bj.tolist()))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_fill_matches_the_sequential_deletion(seed):
+    from warpgran.hopper import HopperGeometry, random_fill, random_fill_sequential
+
+    geom = HopperGeometry(width=12.0, outlet=4.2)
+    fast = random_fill(geom, 3000, np.random.default_rng(seed), y_range=(10.0, 60.0))
+    slow = random_fill_sequential(geom, 3000, np.random.default_rng(seed), y_range=(10.0, 60.0))
+    assert 100 < len(fast[1]) < 3000
+    np.testing.assert_array_equal(fast[0], slow[0])
+    np.testing.assert_array_equal(fast[1], slow[1])

@@ -67,8 +67,13 @@ def _parser():
                    " With --pool, the clogged states come from an earlier results file instead.")))
         r.add_argument("scene", help="scene file (scenes/*.toml)")
         r.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
-        r.add_argument("--replicas", type=_positive_int, default=4,
-                       help="clogged states in the pool, each vibrated at every Gamma (default 4)")
+        size = r.add_mutually_exclusive_group()
+        size.add_argument("--replicas", type=_positive_int, default=None,
+                          help="accepted clogged states in the pool, each vibrated at every Gamma (default 4)")
+        size.add_argument("--fill-seeds", type=_positive_int, default=None,
+                          help="instead of --replicas: fill exactly this many hoppers (seeds --seed ...) and keep "
+                               "every accepted clog (the paper's way; with --fill-seeds <= --slots the pool is one "
+                               "batch)")
         r.add_argument("--gamma", type=_positive_float, nargs="+", help="vibration strengths (default: the scene's)")
         if sweep:
             r.add_argument("--outlet", type=_positive_float, nargs="+",
@@ -234,6 +239,11 @@ def run(args) -> int:
     except (ConfigError, OSError) as e:
         print(f"{name}: {e}", file=sys.stderr)
         return 2
+    if args.fill_seeds is not None and pool_from is not None:
+        print(f"{name}: --fill-seeds makes a pool; it cannot be combined with --pool", file=sys.stderr)
+        return 2
+    if args.fill_seeds is None and args.replicas is None:
+        args.replicas = 4
     if pool_from is not None and len(pool_from) < args.replicas:
         print(f"{name}: {args.pool} holds {len(pool_from)} clogged states of L = {scene.hopper.outlet:g}, "
               f"fewer than --replicas {args.replicas}", file=sys.stderr)
@@ -263,13 +273,32 @@ def run(args) -> int:
         for sc in scenes:
             L = sc.hopper.outlet
             have = read_pool(writer.file, outlet_width=L, with_rows=True) if writer.pool_size else []
-            have = have[: args.replicas]
+            if args.fill_seeds is not None:
+                tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
+                seed = max(tried) + 1 if tried else args.seed
+                left = args.seed + args.fill_seeds - seed
+                if left > 0:
+                    print(f"L = {L:g}: filling {left} hoppers of {sc.name} on {args.device} (seeds {seed} .. "
+                          f"{seed + left - 1}" + (f"; {len(have)} states already in {args.out})" if have else ")"),
+                          file=sys.stderr)
+
+                    def save(got, rej, L=L):
+                        first = writer.add_pool(got, rej, outlet_width=L)
+                        have.extend(zip(range(first, first + len(got)), got))
+
+                    make_pool(sc, seed_count=left, first_seed=seed, slots=args.slots, device=args.device,
+                              check_steps=args.check_steps, on_batch=save,
+                              on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
+                              should_stop=stop)
+                    print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
+                          f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
+            have = have if args.fill_seeds is not None else have[: args.replicas]
             if pool_from is not None and not have:
                 states = pool_from[: args.replicas]
                 first = writer.add_pool(states)
                 have = list(zip(range(first, first + len(states)), states))
                 print(f"L = {L:g}: {len(states)} clogged states from {args.pool}", file=sys.stderr)
-            if len(have) < args.replicas:
+            if args.fill_seeds is None and len(have) < args.replicas:
                 tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
                 seed = max(tried) + 1 if tried else args.seed
                 print(f"L = {L:g}: making {args.replicas - len(have)} clogged states of {sc.name} on {args.device}"

@@ -13,7 +13,8 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["HopperGeometry", "inclined_wall_particles", "random_fill", "lattice_fill"]
+__all__ = ["HopperGeometry", "inclined_wall_particles", "random_fill", "random_fill_sequential", "close_pairs",
+           "lattice_fill"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,28 +95,75 @@ def random_fill(geometry: HopperGeometry, candidates: int, rng: np.random.Genera
     ``y_range``, 50/50 bidisperse, then overlaps deleted as LAMMPS ``delete_atoms overlap cutoff`` does: in
     creation order, a candidate is deleted if any candidate not yet deleted lies within ``cutoff`` of it
     (default: the largest diameter). With the paper's 50000 candidates between heights 25 and 400 in W = 20
-    this leaves 1550-1650 grains, as the paper reports. Returns (positions, radii) sorted by height."""
+    this leaves 1550-1650 grains, as the paper reports. Returns (positions, radii) sorted by height.
+
+    The sequential rule has a closed form, used here: candidate i survives exactly when no later candidate
+    lies within the cutoff. (A later neighbour is still alive when i is looked at, so i goes; and if i has
+    no later neighbour, every earlier neighbour j had i as its later neighbour and went before i was looked
+    at.) So one pass over the pairs closer than the cutoff deletes the lower index of each; the tests compare
+    it with the sequential loop (:func:`random_fill_sequential`)."""
+    rad, x, y, cut = _fill_candidates(geometry, candidates, rng, radii, y_range, cutoff)
+    i, j = close_pairs(np.stack([x, y], axis=1), cut)
+    alive = np.ones(candidates, dtype=bool)
+    alive[np.minimum(i, j)] = False  # the earlier of each close pair goes
+    keep = np.flatnonzero(alive)
+    keep = keep[np.argsort(y[keep], kind="stable")]
+    return np.stack([x[keep], y[keep]], axis=1), rad[keep]
+
+
+def random_fill_sequential(geometry: HopperGeometry, candidates: int, rng: np.random.Generator, *,
+                           radii=(0.5, 0.6), y_range=(25.0, 400.0), cutoff: float | None = None):
+    """:func:`random_fill` by the literal sequential rule of LAMMPS ``delete_atoms overlap`` (a loop over the
+    candidates in creation order against all not yet deleted, O(candidates^2)): the brute-force twin of the
+    tests."""
+    rad, x, y, cut = _fill_candidates(geometry, candidates, rng, radii, y_range, cutoff)
+    alive = np.ones(candidates, dtype=bool)
+    for i in range(candidates):
+        near = alive.copy()
+        near[i] = False
+        if ((x[near] - x[i]) ** 2 + (y[near] - y[i]) ** 2 < cut * cut).any():
+            alive[i] = False
+    keep = np.flatnonzero(alive)
+    keep = keep[np.argsort(y[keep], kind="stable")]
+    return np.stack([x[keep], y[keep]], axis=1), rad[keep]
+
+
+def _fill_candidates(geometry, candidates, rng, radii, y_range, cutoff):
     rad = np.where(rng.random(candidates) < 0.5, radii[0], radii[1]).astype(np.float64)
     x = rng.uniform(rad, geometry.width - rad)
     y = rng.uniform(y_range[0], y_range[1], size=candidates)
     cut = 2.0 * max(radii) if cutoff is None else float(cutoff)
-    cx = (x // cut).astype(np.int64)
-    cy = ((y - y_range[0]) // cut).astype(np.int64)
-    grid: dict[tuple[int, int], list[int]] = {}
-    for i, key in enumerate(zip(cx.tolist(), cy.tolist())):
-        grid.setdefault(key, []).append(i)
-    alive = np.ones(candidates, dtype=bool)
-    cut2 = cut * cut
-    for i in range(candidates):
-        near = [j for gx in (cx[i] - 1, cx[i], cx[i] + 1) for gy in (cy[i] - 1, cy[i], cy[i] + 1)
-                for j in grid.get((gx, gy), ()) if j != i and alive[j]]
-        if near:
-            near = np.array(near)
-            if ((x[near] - x[i]) ** 2 + (y[near] - y[i]) ** 2 < cut2).any():
-                alive[i] = False
-    keep = np.flatnonzero(alive)
-    keep = keep[np.argsort(y[keep], kind="stable")]
-    return np.stack([x[keep], y[keep]], axis=1), rad[keep]
+    return rad, x, y, cut
+
+
+def close_pairs(points: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
+    """All pairs of ``points`` (n, 2) closer than ``cut`` (squared distance < cut^2), each once, by a cell
+    list of side ``cut`` in numpy: points sorted by cell; each point's candidates are the later points of its
+    own cell and all points of 4 forward neighbour cells (a half stencil, expanded with ``np.repeat``).
+    Returns two int64 arrays (i, j) of indices into ``points``, i != j, in no particular order."""
+    p = np.asarray(points, dtype=np.float64)
+    n = len(p)
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    c = np.floor((p - p.min(axis=0)) / cut).astype(np.int64)
+    nx = int(c[:, 0].max()) + 3  # one empty cell of padding on each side
+    ny = int(c[:, 1].max()) + 3
+    cell = (c[:, 1] + 1) * nx + (c[:, 0] + 1)
+    order = np.argsort(cell, kind="stable")
+    cs, ps = cell[order], p[order]
+    counts = np.bincount(cs, minlength=nx * ny)
+    begin = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rank = np.arange(n) - begin[cs]  # position of each sorted point in its cell
+    # own cell, later points only; then the cells right, up-left, up, up-right: all points
+    first = np.stack([begin[cs] + rank + 1] + [begin[cs + o] for o in (1, nx - 1, nx, nx + 1)], axis=1)
+    length = np.stack([counts[cs] - rank - 1] + [counts[cs + o] for o in (1, nx - 1, nx, nx + 1)], axis=1)
+    length, first = length.ravel(), first.ravel()
+    rep = np.repeat(np.arange(n * 5), length)
+    a = rep // 5
+    b = first[rep] + (np.arange(len(rep)) - np.repeat(np.cumsum(length) - length, length))
+    d = ps[a] - ps[b]
+    close = (d * d).sum(axis=1) < cut * cut
+    return order[a[close]], order[b[close]]
 
 
 GRAIN, WALL = 0, 1

@@ -102,16 +102,38 @@ def _eta(done: int, total: int, wall: float) -> str:
     return "ETA " + (f"{s / 3600:.1f} h" if s > 5400 else f"{s / 60:.1f} min" if s > 90 else f"{s:.0f} s")
 
 
-def make_pool(scene: Scene, *, count: int, first_seed: int = 1, slots: int = 64, device="cpu", check_steps=1000,
-              exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None, max_seeds=None,
-              on_failure=None, should_stop=None):
+def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, slots: int = 64, device="cpu",
+              check_steps=1000, exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None,
+              max_seeds=None, on_failure=None, should_stop=None, seed_count: int | None = None):
     """Clogged states of ``count`` accepted clogs (fill seeds ``first_seed``, ``first_seed`` + 1, ... in order,
-    rejected ones skipped), in batches of at most ``slots`` worlds. Returns ``(states, rejected)`` where
-    ``rejected`` lists (seed, grains_left) of the rejected clogs. ``on_batch(states, rejected)`` is called after
-    each batch with that batch's results (to save them as they come), ``on_failure(seed, failure)`` for each
-    fill world the watch stopped (:mod:`warpgran.guards`; it counts as neither accepted nor rejected).
-    ``max_seeds`` (default 10 count + 10) bounds the seeds tried; ``should_stop()``, asked before each batch,
-    ends the pool early (the states so far are returned)."""
+    rejected ones skipped), in batches of at most ``slots`` worlds. Or, with ``seed_count`` instead of
+    ``count``, the accepted clogs of exactly the seeds ``first_seed`` .. ``first_seed + seed_count - 1`` (the
+    paper's way: fill so many hoppers, keep those that clogged with enough grains; one batch when
+    ``seed_count <= slots``, so no small last batch waits on its slowest world). Returns ``(states,
+    rejected)`` where ``rejected`` lists (seed, grains_left) of the rejected clogs. ``on_batch(states,
+    rejected)`` is called after each batch with that batch's results (to save them as they come),
+    ``on_failure(seed, failure)`` for each fill world the watch stopped (:mod:`warpgran.guards`; it counts as
+    neither accepted nor rejected). ``max_seeds`` (default 10 count + 10) bounds the seeds tried;
+    ``should_stop()``, asked before each batch, ends the pool early (the states so far are returned)."""
+    if (count is None) == (seed_count is None):
+        raise ConfigError("make_pool: give exactly one of count (accepted clogs) and seed_count (fill seeds)")
+    if seed_count is not None:
+        if not (isinstance(seed_count, (int, np.integer)) and seed_count >= 1):
+            raise ConfigError(f"pool seed_count = {seed_count!r}: must be an integer >= 1")
+        states, rejected = [], []
+        bar = _Progress(progress, f"pool L={scene.hopper.outlet:g}")
+        for start in range(first_seed, first_seed + seed_count, slots):
+            if should_stop is not None and should_stop():
+                break
+            seeds = list(range(start, min(start + slots, first_seed + seed_count)))
+            got, rej = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), None,
+                                   pair_list, on_failure=on_failure)
+            states.extend(got)
+            rejected.extend(rej)
+            if on_batch is not None:
+                on_batch(got, rej)
+        bar.close()
+        return states, rejected
     if not (isinstance(count, (int, np.integer)) and count >= 1):
         raise ConfigError(f"pool count = {count!r}: must be an integer >= 1")
     max_seeds = 10 * count + 10 if max_seeds is None else max_seeds
@@ -209,7 +231,8 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
         counts = {s.name.lower(): int((stage == s).sum()) for s in Stage}
         done = done_before + len(accepted)
         bar.show(tuple(counts.values()), f"t = {now:7.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items())
-                 + f"  accepted {done}/{target}  ({model.grain_count * sim.steps / bar.elapsed():.2e} grain-steps/s)")
+                 + f"  accepted {done}" + (f"/{target}" if target else "")
+                 + f"  ({model.grain_count * sim.steps / bar.elapsed():.2e} grain-steps/s)")
     order = sorted(accepted)
     if need is not None and len(order) >= need:
         order = order[:need]

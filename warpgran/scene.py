@@ -10,7 +10,9 @@ Lengths in small-grain diameters d1, masses in small-grain masses, times in sqrt
 ``periods`` (vibration periods 1/f).
 """
 
+import concurrent.futures
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -210,9 +212,15 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     radii = tuple(0.5 * d for d in scene.grains.diameters)
     top = 0.0
     lids = []
-    for w, seed in enumerate(seeds):
-        pos, rad = hp.random_fill(geom, scene.grains.candidates, np.random.default_rng(seed), radii=radii,
-                                  y_range=scene.grains.fill_height)
+    def fill(seed):
+        return hp.random_fill(geom, scene.grains.candidates, np.random.default_rng(seed), radii=radii,
+                              y_range=scene.grains.fill_height)
+
+    # each world's fill depends on its seed alone; numpy releases the GIL in the array work, so threads fill
+    # a large batch several times faster (0.5 s per paper fill on one core)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, min(len(seeds), os.cpu_count() or 1))) as ex:
+        fills = list(ex.map(fill, seeds))
+    for w, (pos, rad) in enumerate(fills):
         b.add_grains(world=w, positions=pos, radii=rad, masses=(2.0 * rad) ** 3, material=hp.GRAIN)
         lids.append(hp.add_hopper(b, geom, world=w, lid=True, moving=True))
         top = max(top, float(pos[:, 1].max()) if len(pos) else 0.0)
