@@ -10,7 +10,8 @@ from conftest import settled_hopper
 from scipy.integrate import solve_ivp
 
 import warpgran as wg
-from warpgran.guards import (WorldWatch, check_time_step, contact_duration, contact_step, critical_time_step)
+from warpgran.guards import (WorldWatch, check_time_step, contact_duration, contact_step, critical_time_step,
+                             impact_overlap, overlap_limit)
 from warpgran.scene import load_scene
 
 SCENES = Path(__file__).parents[1] / "scenes"
@@ -30,6 +31,28 @@ def test_contact_duration_is_the_elastic_hertz_one(v):
     out.terminal, out.direction = True, -1
     sol = solve_ivp(rhs, (0.0, 1.0), [0.0, v], events=out, rtol=1e-12, atol=1e-15, max_step=1e-4)
     assert contact_duration(kn, m_eff, r_eff, v) == pytest.approx(sol.t_events[0][0], rel=1e-3)
+
+
+@pytest.mark.parametrize("v", [0.3, 28.6])
+def test_impact_overlap_is_the_elastic_hertz_one(v):
+    # a large grain (R = 0.6, m = 1.728) onto a wall particle (R = 0.5): the paper fill's deepest impact
+    kn, m_eff, r_eff = 2e5, 1.728, 0.6 * 0.5 / 1.1
+    k = kn * math.sqrt(r_eff)
+    turn = lambda t, y: y[1]  # noqa: E731
+    turn.terminal, turn.direction = True, -1
+    sol = solve_ivp(lambda t, y: [y[1], -k * max(y[0], 0.0) ** 1.5 / m_eff], (0.0, 1.0), [0.0, v], events=turn,
+                    rtol=1e-12, atol=1e-15, max_step=1e-5)
+    assert contact_step(kn, 0.0, m_eff, r_eff, v)[3] == pytest.approx(sol.y_events[0][0][0], rel=1e-6)
+
+
+def test_overlap_limit_allows_the_fills_impacts_only():
+    scene = load_scene(SCENES / "hopper_paper.toml")
+    frac, pair = impact_overlap(scene)
+    assert pair == "grain-wall particle R = 0.6" and 0.35 < frac < 0.45
+    assert overlap_limit(scene) == pytest.approx(1.5 * frac)
+    # from a clog the fastest contact is the wall's 2 pi f A (0.3 at Gamma = 14): the 0.2 floor
+    a = scene.vibration.amplitude(14.0)
+    assert overlap_limit(scene, 2 * math.pi * scene.vibration.frequency * a) == 0.2
 
 
 def test_critical_step_of_the_scenes_and_the_warning():

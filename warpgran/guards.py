@@ -32,7 +32,7 @@ import warp as wp
 from .model import Features, Model, model_arrays_type
 from .neighbors import PARTNER_MASK
 
-__all__ = ["critical_time_step", "contact_duration", "contact_step", "check_time_step", "CriticalStep", "WorldWatch", "Failure", "NONFINITE", "OVERLAP", "ENERGY"]
+__all__ = ["critical_time_step", "impact_overlap", "overlap_limit", "contact_duration", "contact_step", "check_time_step", "CriticalStep", "WorldWatch", "Failure", "NONFINITE", "OVERLAP", "ENERGY"]
 
 NONFINITE, OVERLAP, ENERGY = 1, 2, 4
 _NAMES = {NONFINITE: "non-finite value", OVERLAP: "overlap", ENERGY: "kinetic energy jump"}
@@ -89,6 +89,39 @@ def critical_time_step(scene, v_max: float | None = None) -> CriticalStep:
             if best is None or dt < best.dt_crit:
                 best = CriticalStep(dt, float(v_max), om, c, d, name)
     return best
+
+
+def impact_overlap(scene, v_max: float | None = None) -> tuple[float, str]:
+    """The deepest overlap an elastic Hertz impact at ``v_max`` (default as :func:`critical_time_step`:
+    free fall from the top of the fill plus the wall speed) makes among the scene's pairs, as a fraction of
+    the smaller radius (the watch's measure), delta_max = (5 m* v^2 / (4 kn sqrt(R*)))^(2/5); returns
+    (fraction, pair). For the paper scene a large grain landing on a wall particle after a fall from
+    height 400 overlaps it by 0.39 of the wall particle's radius."""
+    radii = [0.5 * d for d in scene.grains.diameters]
+    if v_max is None:
+        v_max = critical_time_step(scene).v_max
+    wall_r = 0.5 * scene.hopper.wall_diameter
+    worst = (0.0, "")
+    for ri in radii:
+        mi = (2.0 * ri) ** 3
+        cases = [(f"grain-grain R = {ri:g}, {rj:g}", scene.materials.grain_grain, mi * (2 * rj) ** 3 / (mi + (2 * rj) ** 3),
+                  ri * rj / (ri + rj), min(ri, rj)) for rj in radii]
+        cases += [(f"grain-wall particle R = {ri:g}", scene.materials.grain_wall, mi, ri * wall_r / (ri + wall_r),
+                   min(ri, wall_r)), (f"grain-plane R = {ri:g}", scene.materials.grain_wall, mi, ri, ri)]
+        for name, mat, m_eff, r_eff, r_min in cases:
+            frac = contact_step(mat.kn, mat.gamma_n, m_eff, r_eff, v_max)[3] / r_min
+            if frac > worst[0]:
+                worst = (frac, name)
+    return worst
+
+
+def overlap_limit(scene, v_max: float | None = None, *, margin: float = 1.5, floor: float = 0.2) -> float:
+    """The watch's overlap limit for a stage of a scene whose largest speed is ``v_max`` (default: the fill's
+    free fall): ``margin`` times the deepest physical impact overlap (:func:`impact_overlap`), and at least
+    ``floor``. An overlap beyond it is no impact the scene can make: grains passed through each other or a
+    step was too large. (A fixed limit of 0.2 stopped every paper fill at t = 19, when the first grains
+    dropped from heights up to 400 land at speed ~27, as physics says they overlap by up to 0.39.)"""
+    return max(float(floor), float(margin) * impact_overlap(scene, v_max)[0])
 
 
 def check_time_step(scene, *, margin: float = 2.0):

@@ -37,7 +37,7 @@ import warp as wp
 from .arches import find_arch, opening_angles
 from .errors import ConfigError
 from .events import count_below, remove_below
-from .guards import WorldWatch, check_time_step
+from .guards import WorldWatch, check_time_step, overlap_limit
 from .pool import ClogState, build_slots, capture_state, clear_slot, load_state, slot_starts
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
@@ -176,7 +176,8 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
     geom = geometry_of(scene)
     lid = np.zeros(model.wall_particle_count, dtype=bool)
     lid[lid_walls] = True
-    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit)
+    # the fill's grains land at free-fall speed: the overlap limit allows the deepest impact that makes
+    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene))
     exits = wp.zeros(R, dtype=wp.int32, device=model.device)
     stage = np.full(R, Stage.SETTLE)
     last_exit = np.zeros(R)
@@ -291,7 +292,9 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     capacity = max(pool[r.state].grain_count for r in replicas)
     sim = _empty_batch(scene, S, capacity, device, pair_list, check_steps)
     model = sim.model
-    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit)
+    # from a clog the fastest contact is a vibrating wall's (2 pi f A): the limit is the floor
+    wall_speed = max(2.0 * math.pi * scene.vibration.frequency * scene.vibration.amplitude(r.gamma) for r in replicas)
+    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene, wall_speed))
     g0 = slot_starts(model)
     unclog = wp.zeros(S, dtype=wp.int32, device=model.device)
     amp, start = np.zeros(S), np.zeros(S)
