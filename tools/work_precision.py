@@ -7,6 +7,9 @@
 2. The settled paper hopper (tools/data, 1600 grains, lid closed) vibrating at Gamma = 14 for 5 periods:
    the largest and the RMS position error at t = 0.5 against a float64 run at dt = 1.25e-5 (dt/8 of the
    paper's), and the run time.
+3. Energy balance: the same packing made conservative (no damping, no friction), outlet opened at t = 0, so
+   the pile flows under gravity for 1 time unit; the largest drift of kinetic + gravitational + elastic
+   energy (:func:`energy_run`), against the run time.
 
 Time steps from 1e-5 up to 0.8 of the estimated critical step (warpgran.guards). Writes
 docs/benchmarks/work_precision_<device>.json and docs/images/work_precision_<device>.png, prints a table.
@@ -73,7 +76,7 @@ def collision_batch(v, dt, precision, copies, device):
     b1 = wg.ModelBuilder(materials=mats, gravity=(0.0, 0.0))
     b1.add_grains(world=0, positions=[[-0.5 - gap / 2, 0.0], [0.5 + gap / 2, 0.0]], radii=0.5, masses=1.0,
                   velocities=[[0.5 * v, 0.0], [-0.5 * v, 0.0]])
-    s1 = wg.Simulator(b1.finalize("cpu", precision=precision, domain=(-3.0, -3.0, 3.0, 3.0)), dt=dt, skin=0.05,
+    s1 = wg.Simulator(b1.finalize(device, precision=precision, domain=(-3.0, -3.0, 3.0, 3.0)), dt=dt, skin=0.05,
                       graph=False)
     for _ in range(steps):
         s1.run(1)
@@ -101,6 +104,80 @@ def hopper_run(dt, precision, device):
     return sim.state.x.numpy().astype(np.float64), time.perf_counter() - t0
 
 
+E_END = 1.0  # time units of the energy-balance run (outlet opened at t = 0)
+
+
+def energy_run(dt, precision, device, samples=20):
+    """Energy balance of the settled paper packing made conservative (gamma_n = gamma_t = 0, mu = 0: no
+    dissipation) with the lid taken away at t = 0, so that the pile starts to flow out under gravity for
+    ``E_END`` time units (static walls, so no work is done on the grains either): E = kinetic + gravitational +
+    Hertz elastic energy, U = (2/5) kn sqrt(R*) delta^(5/2) per contact (grain pairs, wall particles, the two
+    side planes with R* = R), must stay constant. The leapfrog's velocities are at half steps; the full-step
+    velocity is v_(n-1/2) + dt/2 a_n with a_n from the same Hertz forces in numpy. Returns (largest |E(t) -
+    E(0)| over ``samples`` times, the kinetic energy at the end (the scale of what moved), seconds of stepping)."""
+    pack = np.load(ROOT / "tools" / "data" / "hopper_settled_1600.npz")
+    geom = hp.HopperGeometry(width=float(pack["width"]), outlet=float(pack["outlet"]))
+    mats = wg.MaterialTable(2)
+    c = wg.ContactParameters(kn=KN, kt=KN * 2 / 7, gamma_n=0.0, gamma_t=0.0, mu=0.0)
+    for a, b_ in ((0, 0), (0, 1), (1, 1)):
+        mats.set(a, b_, c)
+    b = wg.ModelBuilder(materials=mats, world_count=1)
+    b.add_grains(world=0, positions=pack["x"], radii=pack["radius"], material=hp.GRAIN)
+    lid = hp.add_hopper(b, geom, world=0, lid=True, moving=False)
+    hp.add_side_planes(b, geom)
+    model = b.finalize(device, precision=precision, domain=(0.0, -4.0, geom.width, 102.0))
+    r, m = model.grain_radius_np.astype(np.float64), model.grain_mass_np.astype(np.float64)
+    keep = np.setdiff1d(np.arange(model.wall_particle_count), lid)
+    wx, wr = model.wall_position_np[keep].astype(np.float64), model.wall_radius_np[keep].astype(np.float64)
+
+    def energy(x, v_half):
+        f = np.zeros_like(x)
+        f[:, 1] -= m
+        u = 0.0
+        i, j = hp.close_pairs(x, 2.0 * r.max())
+        d = x[i] - x[j]
+        dist = np.linalg.norm(d, axis=1)
+        delta = r[i] + r[j] - dist
+        t = delta > 0
+        i, j, d, dist, delta = i[t], j[t], d[t], dist[t], delta[t]
+        rs = r[i] * r[j] / (r[i] + r[j])
+        u += (0.4 * KN * np.sqrt(rs) * delta**2.5).sum()
+        fn = (KN * delta * np.sqrt(rs * delta))[:, None] * d / dist[:, None]
+        np.add.at(f, i, fn)
+        np.add.at(f, j, -fn)
+        d = x[:, None, :] - wx[None, :, :]
+        dist = np.linalg.norm(d, axis=2)
+        delta = r[:, None] + wr[None, :] - dist
+        gi, wi = np.nonzero(delta > 0)
+        rs = r[gi] * wr[wi] / (r[gi] + wr[wi])
+        dl = delta[gi, wi]
+        u += (0.4 * KN * np.sqrt(rs) * dl**2.5).sum()
+        np.add.at(f, gi, (KN * dl * np.sqrt(rs * dl))[:, None] * d[gi, wi] / dist[gi, wi][:, None])
+        for dist_p, normal in ((x[:, 0], 1.0), (geom.width - x[:, 0], -1.0)):
+            dl = np.maximum(r - dist_p, 0.0)
+            u += (0.4 * KN * np.sqrt(r) * dl**2.5).sum()
+            f[:, 0] += normal * KN * dl * np.sqrt(r * dl)
+        v = v_half + 0.5 * dt * f / m[:, None]
+        return 0.5 * (m * (v * v).sum(axis=1)).sum() + (m * x[:, 1]).sum() + u, 0.5 * (m * (v * v).sum(axis=1)).sum()
+
+    every = int(round(E_END / samples / dt))
+    every += every % 2
+    sim = wg.Simulator(model, dt=dt, skin=0.2, neighbor_capacity=32, graph_steps=max(2, math.gcd(every, 1000)))
+    sim.remove_wall_particles(lid)
+    sim.setup()
+    e0 = None
+    worst, seconds = 0.0, 0.0
+    for _ in range(samples + 1):
+        e, ke = energy(sim.state.x.numpy().astype(np.float64), sim.state.v.numpy().astype(np.float64))
+        e0 = e if e0 is None else e0
+        worst = max(worst, abs(e - e0))
+        t0 = time.perf_counter()
+        sim.run(every)
+        sim.synchronize()
+        seconds += time.perf_counter() - t0
+    return worst, ke, seconds
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cpu")
@@ -116,6 +193,7 @@ def main():
     if args.skip_hopper and path.exists():  # keep the hopper records of the last full run
         old = json.loads(path.read_text())
         out["hopper"], out["hopper_reference"] = old.get("hopper", []), old.get("hopper_reference")
+        out["energy"] = old.get("energy", [])
     for v in (0.1, 1.0, 10.0):
         cor_ref, tc_ref = contact_ode(0.5, 0.25, v)
         dt_crit = contact_step(KN, GN, 0.5, 0.25, v)[0]
@@ -145,6 +223,16 @@ def main():
                 print(f"hopper {prec} dt={dt:.1e}: max |dx| {rec['max_position_error']:.2e}, rms "
                       f"{rec['rms_position_error']:.2e}, {sec:.2f} s", flush=True)
                 path.write_text(json.dumps(out, indent=1))
+        out["energy"] = []
+        for prec in ("float32", "float64"):
+            for dt in HOPPER_DTS:
+                err, ke, sec = energy_run(dt, prec, args.device)
+                rec = {"precision": prec, "dt": dt, "max_energy_error": float(err), "kinetic_energy_end": float(ke),
+                       "relative_to_kinetic": float(err / ke), "seconds": sec}
+                out["energy"].append(rec)
+                print(f"energy {prec} dt={dt:.1e}: max |E - E0| {err:.2e} ({err / ke:.1e} of the final KE "
+                      f"{ke:.0f}), {sec:.2f} s", flush=True)
+                path.write_text(json.dumps(out, indent=1))
     plot(out, ROOT / "docs" / "images" / f"work_precision_{tag}.png")
     print(f"wrote {path}")
 
@@ -155,7 +243,8 @@ def plot(out, png):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3 if out["hopper"] else 2, figsize=(15, 4.5))
+    panels = 2 + bool(out["hopper"]) + bool(out.get("energy"))
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 4.5))
     for ax, key, label in ((axes[0], "cor_rel_error", "COR relative error"),
                            (axes[1], "contact_time_rel_error", "contact-time relative error")):
         for v, marker in ((0.1, "o"), (1.0, "s"), (10.0, "^")):
@@ -178,6 +267,19 @@ def plot(out, png):
                 ax.annotate(f"{r['dt']:.0e}", (r["seconds"], max(r["max_position_error"], 1e-16)), fontsize=6)
         ax.set_xlabel("run time, 1600 grains x 5 periods (s)")
         ax.set_ylabel("position error vs float64 dt = 1.25e-5 (d1)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    if out.get("energy"):
+        ax = axes[-1]
+        for prec, ls in (("float32", "--"), ("float64", "-")):
+            rows = [r for r in out["energy"] if r["precision"] == prec]
+            ax.loglog([r["seconds"] for r in rows], [max(r["relative_to_kinetic"], 1e-16) for r in rows], ls,
+                      marker="o", label=prec)
+            for r in rows:
+                ax.annotate(f"{r['dt']:.0e}", (r["seconds"], max(r["relative_to_kinetic"], 1e-16)), fontsize=6)
+        ax.set_xlabel(f"run time, 1600 grains x {E_END:g} time unit (s)")
+        ax.set_ylabel("max |E(t) - E(0)| / final kinetic energy")
+        ax.set_title("energy balance, conservative contacts, outlet opened", fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(f"warpgran work-precision, {out['device']}, {out['date']}")

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# One GPU session's measurements on a lent device machine (docs/performance.md, docs/accuracy.md, issue of the
+# paper-scale run), run from the checkout there with warp staged under /tmp/site. Everything it measures goes
+# to $OUT as it comes:
+#   1. the engine benchmark, float64 (launch variants tuned at R = 1000) and float32 (block 128, 64 registers),
+#      after its check against the stored CPU result          -> $OUT/engine.json
+#   2. the work-precision diagrams on the GPU (unless WP=0)    -> $OUT/work_precision_cuda.{json,png}
+#   3. the paper-scale run, started detached (tools/paper_run.py): FILL_SEEDS hoppers from fill seed SEED at
+#      Gamma = 14, censored at T_MAX periods, stopping itself after TIME_LIMIT s; this script then waits WAIT s
+#      and exports what it has written                         -> $OUT/paper/
+# Later commands continue with: python tools/paper_run.py wait --dir .dev/paper --seconds S --export $OUT/paper
+set -u
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+: "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+t0=$(date +%s)
+python tools/bench_engine.py --device cuda --precision float64 --tune --grain-steps 2e9 --out "$OUT/engine.json"
+python tools/bench_engine.py --device cuda --precision float32 --block-dim 128 --max-registers 64 \
+    --grain-steps 2e9 --out "$OUT/engine.json"
+echo "bench: $(( $(date +%s) - t0 )) s"
+if [ "$WP" = 1 ]; then
+    python tools/work_precision.py --device cuda && cp docs/benchmarks/work_precision_cuda.json \
+        docs/images/work_precision_cuda.png "$OUT/"
+    echo "work-precision: $(( $(date +%s) - t0 )) s"
+fi
+mkdir -p .dev/paper
+python tools/paper_run.py start --dir .dev/paper -- scenes/hopper_paper.toml --device cuda \
+    --fill-seeds "$FILL_SEEDS" --slots "$FILL_SEEDS" --seed "$SEED" --gamma 14 --t-max "$T_MAX" \
+    --time-limit "$TIME_LIMIT" --out .dev/paper/paper.h5
+python tools/paper_run.py wait --dir .dev/paper --seconds "$WAIT" --export "$OUT/paper"
