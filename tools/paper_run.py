@@ -10,9 +10,9 @@ started it) and each later command waits on it and brings back what it has writt
 
 ``wait`` returns when the run has ended or after ``--seconds``, then writes to ``--export``: the run's log,
 ``status.json`` (running or exit code, wall times) and ``results_light.h5``, the results file without its
-large arrays (every dataset under 4 MB is copied: the replicas table, the pool's per-state rows, failures,
-rejected seeds and the checkpoint's row list; the pool's and the checkpoint's grain and contact arrays, which a
-GPU machine's return path cannot carry for hundreds of states, stay behind). The copy is made from a snapshot
+large arrays (the replicas table, failures, rejected seeds and every other dataset under 4 MB; of the pool and
+the checkpoint only the rows per state: seed, time, offsets, arches, the checkpoint's replica, Gamma and steps;
+their grain and contact arrays, about 330 kB per paper-scene state, stay behind). The copy is made from a snapshot
 of the file taken while the writer is between flushes (h5py opens it read-only; the writer flushes after
 every replica), so it may lack the last replica, never a half-written one.
 """
@@ -30,6 +30,10 @@ import h5py
 
 ROOT = Path(__file__).resolve().parents[1]
 LIGHT_BYTES = 4 << 20
+# of the pool and the checkpoint, only the rows per state (and the offsets and arches), not the grain and
+# contact arrays
+STATE_ROWS = {"seed", "outlet_width", "time", "grain_offset", "contact_offset", "arch_offset", "angle_offset",
+              "arch_grains", "arch_angles", "half_list", "pool_state", "gamma", "elapsed_steps"}
 
 
 def start(args) -> int:
@@ -62,9 +66,10 @@ def light_copy(src: Path, dst: Path) -> None:
         fo.attrs.update(dict(fi.attrs))
 
         def visit(name, obj):
+            top, _, leaf = name.partition("/")
             if isinstance(obj, h5py.Group):
                 fo.require_group(name).attrs.update(dict(obj.attrs))
-            elif obj.size * obj.dtype.itemsize < LIGHT_BYTES:
+            elif (leaf in STATE_ROWS if top in ("pool", "checkpoint") else obj.size * obj.dtype.itemsize < LIGHT_BYTES):
                 fo.create_dataset(name, data=obj[()])
                 fo[name].attrs.update(dict(obj.attrs))
             else:
