@@ -205,6 +205,7 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
             remove_below(model, sim.state, sim.control, sim.neighbors, y_exit=-exit_depth, exits=exits)
         ex = exits.numpy()
         x = on = None
+        done_worlds = []
         for w in range(R):
             if stage[w] == Stage.SETTLE and (ke[w] < prot.settle_kinetic_energy or now >= prot.settle_time):
                 sim.remove_wall_particles(np.flatnonzero(lid & (model.wall_world_np == w)))
@@ -216,6 +217,7 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
                     if left[w] < prot.min_grains:
                         stage[w] = Stage.REJECTED
                         rejected.append((seeds[w], int(left[w])))
+                        done_worlds.append(w)
                         continue
                     if x is None:
                         x = sim.state.x.numpy().astype(np.float64)
@@ -229,6 +231,11 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
                                                 outlet_width=scene.hopper.outlet, arch_grains=arch.grains,
                                                 arch_angles=arch.angles)
                     stage[w] = Stage.CLOGGED
+                    done_worlds.append(w)
+        if done_worlds:
+            # a finished world's grains leave every kernel: the batch's tail costs only the worlds still going
+            # (worlds never read each other, so the others' trajectories are unchanged, bit for bit)
+            sim.deactivate(np.flatnonzero(np.isin(model.grain_world_np, done_worlds)))
         counts = {s.name.lower(): int((stage == s).sum()) for s in Stage}
         done = done_before + len(accepted)
         bar.show(tuple(counts.values()), f"t = {now:7.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items())
