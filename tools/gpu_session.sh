@@ -6,13 +6,13 @@
 #      block 128, 64 registers, R = 1 ... 4000; BENCH=quick: R = 1, 100, 1000; BENCH=0: none), after its check
 #      against the stored CPU result                           -> $OUT/engine.json
 #   2. the work-precision diagrams on the GPU (unless WP=0)    -> $OUT/work_precision_cuda.{json,png}
-#   3. the paper-scale run, started detached (tools/paper_run.py): FILL_SEEDS hoppers from fill seed SEED at
+#   3. (unless PAPER=0) the paper-scale run, started detached (tools/paper_run.py): FILL_SEEDS hoppers from fill seed SEED at
 #      Gamma = 14, censored at T_MAX periods, stopping itself after TIME_LIMIT s; this script then waits WAIT s
 #      and exports what it has written                         -> $OUT/paper/
 # Later commands continue with: python tools/paper_run.py wait --dir .dev/paper --seconds S --export $OUT/paper
 set -u
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-: "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}"
+: "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 t0=$(date +%s)
 if [ "$BENCH" = full ]; then
@@ -31,6 +31,7 @@ if [ "$WP" = 1 ]; then
         docs/images/work_precision_cuda.png "$OUT/"
     echo "work-precision: $(( $(date +%s) - t0 )) s"
 fi
+[ "$PAPER" = 1 ] || exit 0
 mkdir -p .dev/paper
 python tools/paper_run.py start --dir .dev/paper -- scenes/hopper_paper.toml --device cuda \
     --fill-seeds "$FILL_SEEDS" --slots "$FILL_SEEDS" --seed "$SEED" --gamma 14 --t-max "$T_MAX" \
