@@ -69,25 +69,33 @@ def contact_duration(kn: float, m_eff: float, r_eff: float, v: float) -> float:
     return 2.9432 * (5.0 * m_eff * v * v / (4.0 * k)) ** 0.4 / v
 
 
+def _pair_cases(scene):
+    """(name, material, m*, R*, smaller radius) of every kind of contact the scene can make: each grain size
+    against each, against a wall particle (frozen: m* = m) and against a flat plane (R* = R, m* = m)."""
+    radii = [0.5 * d for d in scene.grains.diameters]
+    wall_r = 0.5 * scene.hopper.wall_diameter
+    for ri in radii:
+        mi = (2.0 * ri) ** 3
+        for rj in radii:
+            mj = (2.0 * rj) ** 3
+            yield (f"grain-grain R = {ri:g}, {rj:g}", scene.materials.grain_grain, mi * mj / (mi + mj),
+                   ri * rj / (ri + rj), min(ri, rj))
+        yield (f"grain-wall particle R = {ri:g}", scene.materials.grain_wall, mi, ri * wall_r / (ri + wall_r),
+               min(ri, wall_r))
+        yield f"grain-plane R = {ri:g}", scene.materials.grain_wall, mi, ri, ri
+
+
 def critical_time_step(scene, v_max: float | None = None) -> CriticalStep:
     """The estimated critical time step of a scene's contacts (module docstring). ``v_max`` defaults to
     sqrt(2 g h_top) + 2 pi f A_max (h_top the top of the fill)."""
-    radii = [0.5 * d for d in scene.grains.diameters]
     if v_max is None:
         a = max(scene.vibration.amplitude(g) for g in scene.vibration.gamma)
         v_max = math.sqrt(2.0 * scene.grains.fill_height[1]) + 2.0 * math.pi * scene.vibration.frequency * a
     best = None
-    wall_r = 0.5 * scene.hopper.wall_diameter
-    for ri in radii:
-        mi = (2.0 * ri) ** 3
-        cases = [(f"grain-grain R = {ri:g}, {rj:g}", scene.materials.grain_grain, mi * (2 * rj) ** 3 / (mi + (2 * rj) ** 3),
-                  ri * rj / (ri + rj)) for rj in radii]
-        cases += [(f"grain-wall particle R = {ri:g}", scene.materials.grain_wall, mi, ri * wall_r / (ri + wall_r)),
-                  (f"grain-plane R = {ri:g}", scene.materials.grain_wall, mi, ri)]
-        for name, mat, m_eff, r_eff in cases:
-            dt, om, c, d = contact_step(mat.kn, mat.gamma_n, m_eff, r_eff, v_max)
-            if best is None or dt < best.dt_crit:
-                best = CriticalStep(dt, float(v_max), om, c, d, name)
+    for name, mat, m_eff, r_eff, _ in _pair_cases(scene):
+        dt, om, c, d = contact_step(mat.kn, mat.gamma_n, m_eff, r_eff, v_max)
+        if best is None or dt < best.dt_crit:
+            best = CriticalStep(dt, float(v_max), om, c, d, name)
     return best
 
 
@@ -97,22 +105,10 @@ def impact_overlap(scene, v_max: float | None = None) -> tuple[float, str]:
     the smaller radius (the watch's measure), delta_max = (5 m* v^2 / (4 kn sqrt(R*)))^(2/5); returns
     (fraction, pair). For the paper scene a large grain landing on a wall particle after a fall from
     height 400 overlaps it by 0.39 of the wall particle's radius."""
-    radii = [0.5 * d for d in scene.grains.diameters]
     if v_max is None:
         v_max = critical_time_step(scene).v_max
-    wall_r = 0.5 * scene.hopper.wall_diameter
-    worst = (0.0, "")
-    for ri in radii:
-        mi = (2.0 * ri) ** 3
-        cases = [(f"grain-grain R = {ri:g}, {rj:g}", scene.materials.grain_grain, mi * (2 * rj) ** 3 / (mi + (2 * rj) ** 3),
-                  ri * rj / (ri + rj), min(ri, rj)) for rj in radii]
-        cases += [(f"grain-wall particle R = {ri:g}", scene.materials.grain_wall, mi, ri * wall_r / (ri + wall_r),
-                   min(ri, wall_r)), (f"grain-plane R = {ri:g}", scene.materials.grain_wall, mi, ri, ri)]
-        for name, mat, m_eff, r_eff, r_min in cases:
-            frac = contact_step(mat.kn, mat.gamma_n, m_eff, r_eff, v_max)[3] / r_min
-            if frac > worst[0]:
-                worst = (frac, name)
-    return worst
+    return max((contact_step(mat.kn, mat.gamma_n, m_eff, r_eff, v_max)[3] / r_min, name)
+               for name, mat, m_eff, r_eff, r_min in _pair_cases(scene))
 
 
 def overlap_limit(scene, v_max: float | None = None, *, margin: float = 1.5, floor: float = 0.2) -> float:
