@@ -80,3 +80,58 @@ def test_results_file_left_open_by_a_killed_run_is_readable(tmp_path):
     np.testing.assert_array_equal(r["replicas"]["unclog_time"], [10.0, 20.0, 30.0])
     assert sorted(r["series"]) == [0, 1, 2] and r["series"][2][0, 0] == 2.0
     w.close()
+
+
+def _tiny_state(seed):
+    from warpgran.pool import ClogState
+
+    n = 3
+    z = np.zeros((n, 2))
+    return ClogState(seed=seed, outlet_width=4.2, x=z + 1.0, v=z, omega=np.zeros(n), f=z, torque=np.zeros(n),
+                     radius=np.full(n, 0.5), mass=np.ones(n), material=np.zeros(n, np.int32),
+                     plane_touch=np.zeros(n, np.int32), plane_history=np.zeros((n, 2, 2)),
+                     contact_grain=np.zeros(0, np.int32), contact_partner=np.zeros(0, np.int32),
+                     contact_history=np.zeros((0, 2)), pair_list="full", arch_grains=np.array([0, 1, 2]),
+                     arch_angles=np.array([170.0]), time=100.0)
+
+
+def test_several_files_and_running_replicas_make_one_ensemble(results_file, tmp_path, capsys):
+    from pathlib import Path
+
+    from warpgran.io import read_ensemble
+    from warpgran.scene import load_scene
+
+    scene = load_scene(Path(__file__).parents[1] / "scenes" / "hopper_small.toml")
+    part = tmp_path / "part2.h5"
+    with ResultsWriter(part, attrs={"scene": scene.text}) as w:
+        first = w.add_pool([_tiny_state(1), _tiny_state(2)])
+        w.add_replica(gamma=14.0, outlet_width=4.2, unclog_time=12.0, censored=False, grains_left=3, arch_size=3,
+                      t_max=2000.0, seed=1, pool_state=first, failed=False, angles=np.array([170.0]), series=None)
+        # the second state was still running when the run stopped: 3 periods in
+        steps = int(round(3.0 / (scene.vibration.frequency * scene.numerics.dt)))
+        w.save_checkpoints([(first + 1, 14.0, _tiny_state(2), steps, None)])
+    one = read_results(results_file)
+    both = read_ensemble([results_file, part])
+    rep = both["replicas"]
+    assert rep["gamma"].size == one["replicas"]["gamma"].size + 2
+    assert rep["running"].sum() == 1 and rep["censored"][-1] and rep["t_max"][-1] == pytest.approx(3.0)
+    assert rep["seed"][-1] == 2 and rep["arch_size"][-1] == 3 and np.isnan(rep["unclog_time"][-1])
+    assert both["arch_angles"][-1, 0] == 170.0
+    assert len(both["series"]) == len(one["series"])
+    out = tmp_path / "analysis"
+    assert main(["analyze", str(results_file), str(part), "--out", str(out), "--walkers", "200"]) == 0
+    doc = json.loads((out / "summary.json").read_text())
+    g14 = next(g for g in doc["groups"] if g["gamma"] == 14.0)
+    assert g14["n"] == 62 and g14["n_running"] == 1
+
+
+def test_analyze_a_file_with_no_unclogged_replica(tmp_path):
+    path = tmp_path / "censored.h5"
+    with ResultsWriter(path, attrs={"scene": "synthetic"}) as w:
+        for k in range(3):
+            w.add_replica(gamma=14.0, outlet_width=4.2, unclog_time=np.nan, censored=True, grains_left=900,
+                          arch_size=5, t_max=10.0, seed=k, pool_state=k, failed=False, angles=np.full(3, 150.0),
+                          series=None)
+    assert main(["analyze", str(path), "--out", str(tmp_path / "a")]) == 0
+    doc = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert doc["groups"][0]["n_censored"] == 3 and doc["groups"][0]["mean_unclog_time"] is None

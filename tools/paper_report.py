@@ -27,6 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from warpgran.io import read_ensemble  # noqa: E402
 from warpgran.scene import scene_from_text  # noqa: E402
 from warpgran.stats import kaplan_meier  # noqa: E402
 
@@ -48,17 +49,15 @@ def wall_times(log: str) -> dict:
 def read_run(d: Path) -> dict:
     with h5py.File(d / "results_light.h5", "r") as f:
         scene = scene_from_text(str(f.attrs["scene"]))
-        rep = {k: f["replicas"][k][()] for k in f["replicas"]}
         seeds = f["pool/seed"][()]
-        n_grains = np.diff(f["pool/grain_offset"][()])
         rejected = f["pool_rejected/seed"][()] if "pool_rejected/seed" in f else np.zeros(0)
         failed_pool = int((f["failures/stage"][()] == b"pool").sum()) if "failures/stage" in f else 0
-        ck = {k: f["checkpoint"][k][()] for k in ("pool_state", "gamma", "elapsed_steps")} \
-            if "checkpoint/pool_state" in f else None
         attrs = dict(f.attrs)
+    # finished replicas, and those still running at the run's stop as right-censored at the periods they had run
+    rep = read_ensemble([d / "results_light.h5"])["replicas"]
     log = (d / "run.log").read_text(errors="replace") if (d / "run.log").exists() else ""
-    return {"scene": scene, "rep": rep, "seeds": seeds, "n_grains": n_grains, "rejected": rejected,
-            "failed_pool": failed_pool, "checkpoint": ck, "attrs": attrs, "wall": wall_times(log), "dir": str(d)}
+    return {"scene": scene, "rep": rep, "seeds": seeds, "rejected": rejected, "failed_pool": failed_pool,
+            "attrs": attrs, "wall": wall_times(log), "dir": str(d)}
 
 
 def _finite(obj):
@@ -85,29 +84,21 @@ def main() -> int:
     per_run = []
     for r in runs:
         sc = r["scene"]
-        steps_per_period = round(1.0 / (sc.vibration.frequency * sc.numerics.dt))
         rep = r["rep"]
-        sel = np.isclose(rep["gamma"], args.gamma) & ~rep["failed"].astype(bool)
-        done_t = np.where(rep["censored"][sel].astype(bool), rep["t_max"][sel], rep["unclog_time"][sel])
-        times += done_t.tolist()
-        cens += rep["censored"][sel].astype(bool).tolist()
-        kinds += ["censored" if c else "unclogged" for c in rep["censored"][sel].astype(bool)]
+        g = np.isclose(rep["gamma"], args.gamma)
+        failed = rep["failed"].astype(bool)
+        sel = g & ~failed
+        cen = rep["censored"][sel].astype(bool)
+        times += np.where(cen, rep["t_max"][sel], rep["unclog_time"][sel]).tolist()
+        cens += cen.tolist()
+        kinds += np.where(rep["running"][sel], "running", np.where(cen, "censored", "unclogged")).tolist()
         grains += rep["grains_left"][sel].tolist()
-        running = 0
-        if r["checkpoint"] is not None:
-            ck = r["checkpoint"]
-            k = np.isclose(ck["gamma"], args.gamma)
-            running = int(k.sum())
-            times += (ck["elapsed_steps"][k] / steps_per_period).tolist()
-            cens += [True] * running
-            kinds += ["running"] * running
-            grains += r["n_grains"][ck["pool_state"][k]].tolist()
+        running = int(rep["running"][sel].sum())
         tried = len(r["seeds"]) + len(r["rejected"]) + r["failed_pool"]
         per_run.append({"dir": r["dir"], "fill_seeds": tried, "accepted": int(len(r["seeds"])),
                         "rejected": int(len(r["rejected"])), "failed_in_pool": r["failed_pool"],
-                        "replicas_finished": int(sel.sum()), "replicas_running_at_stop": running,
-                        "failed_in_vibration": int((np.isclose(rep["gamma"], args.gamma)
-                                                    & rep["failed"].astype(bool)).sum()),
+                        "replicas_finished": int(sel.sum()) - running, "replicas_running_at_stop": running,
+                        "failed_in_vibration": int((g & failed).sum()),
                         "dt": float(sc.numerics.dt), "precision": sc.numerics.precision,
                         "command": str(r["attrs"].get("command", "")), **r["wall"]})
     times, cens, kinds = np.asarray(times, float), np.asarray(cens, bool), np.asarray(kinds)
@@ -156,8 +147,11 @@ def main() -> int:
     ax.axvline(PAPER_MEAN, color="k", ls="--", lw=1, label="paper's mean, 1.58e3")
     if rec["mean_unclogged_periods"]:
         ax.axvline(rec["mean_unclogged_periods"], color="C1", ls=":", lw=1.2, label="mean of the unclogged")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+    if km.time.size:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    else:
+        ax.text(0.5, 0.5, "no unclogged replica yet", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("unclogging time t (periods)")
     ax.set_ylabel("P(t >= tau)")
     ax.set_title(f"Gamma = {args.gamma:g}, L = {runs[0]['scene'].hopper.outlet:g} ({args.device})", fontsize=8)

@@ -33,7 +33,8 @@ LIGHT_BYTES = 4 << 20
 # of the pool and the checkpoint, only the rows per state (and the offsets and arches), not the grain and
 # contact arrays
 STATE_ROWS = {"seed", "outlet_width", "time", "grain_offset", "contact_offset", "arch_offset", "angle_offset",
-              "arch_grains", "arch_angles", "half_list", "pool_state", "gamma", "elapsed_steps"}
+              "arch_grains", "arch_angles", "half_list", "pool_state", "gamma", "elapsed_steps", "series",
+              "series_offset"}
 
 
 def start(args) -> int:

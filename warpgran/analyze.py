@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import stats
-from .io import read_results
+from .io import read_ensemble
 
 __all__ = ["analyze", "summarize"]
 
@@ -83,8 +83,9 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
         cens = rep["censored"][idx].astype(bool)
         times = np.where(cens, rep["t_max"][idx], t)
         km = stats.kaplan_meier(times, cens)
+        running = rep["running"][idx].astype(bool) if "running" in rep else np.zeros(idx.size, dtype=bool)
         row = {"gamma": gamma, "outlet_width": L, "n": int(idx.size), "n_censored": int(cens.sum()),
-               "n_failed": n_failed,
+               "n_failed": n_failed, "n_running": int(running.sum()),
                "mean_unclog_time": float(np.mean(t[~cens])) if (~cens).any() else None,
                "mean_censoring": "mean over unclogged replicas only (censored ones left out: a lower bound)",
                "median_unclog_time": km.median(), "median_method": "Kaplan-Meier (censoring handled)",
@@ -121,24 +122,39 @@ def _figures(figdata, out: Path):
         plt.close(fig)
         written.append(name)
 
+    def log_axes(ax, plotted, **labels):
+        # log axes need something positive on them: a group with no unclogged replica (all censored or still
+        # running) draws nothing, and the figure says so instead of failing
+        if plotted:
+            ax.set(xscale="log", yscale="log", **labels)
+            ax.legend(fontsize=7)
+        else:
+            ax.set(**labels)
+            ax.text(0.5, 0.5, "no unclogged replica yet", ha="center", va="center", transform=ax.transAxes)
+
     fig, ax = plt.subplots(figsize=(5, 4))
+    plotted = False
     for fd in figdata:
-        tau, p = stats.ccdf(fd["times"][~fd["censored"]]) if (~fd["censored"]).any() else ([], [])
+        t = fd["times"][~fd["censored"]]
+        if not (t > 0).any():
+            continue
+        tau, p = stats.ccdf(t)
         ax.step(tau, p, where="post", label=f"Γ={fd['gamma']:g}, L={fd['L']:g} (measured)")
         km = fd["km"]
         ax.fill_between(km.time, km.lower, km.upper, step="post", alpha=0.25)
-    ax.set(xscale="log", yscale="log", xlabel="t (periods)", ylabel="P(t ≥ τ)", title="CCDF (band: Kaplan-Meier 95 %)")
-    ax.legend(fontsize=7)
+        plotted = True
+    log_axes(ax, plotted, xlabel="t (periods)", ylabel="P(t ≥ τ)", title="CCDF (band: Kaplan-Meier 95 %)")
     save(fig, "ccdf.png")
 
     fig, ax = plt.subplots(figsize=(5, 4))
+    plotted = False
     for fd in figdata:
         t = fd["times"][~fd["censored"]]
         if t.size and (t > 0).any():
             c, d, n, _ = stats.log_binned_pdf(t)
             ax.plot(c[n > 0], d[n > 0], "o-", ms=3, label=f"Γ={fd['gamma']:g}, L={fd['L']:g}")
-    ax.set(xscale="log", yscale="log", xlabel="t (periods)", ylabel="p(t)", title="PDF, log bins")
-    ax.legend(fontsize=7)
+            plotted = True
+    log_axes(ax, plotted, xlabel="t (periods)", ylabel="p(t)", title="PDF, log bins")
     save(fig, "pdf.png")
 
     for fd in figdata:
@@ -209,10 +225,13 @@ def _table(summary) -> str:
 
 
 def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int = 0) -> dict:
-    """Write the figures, summary.json and summary.txt for a results file into ``out_dir``."""
+    """Write the figures, summary.json and summary.txt for a results file, or for several (one ensemble made
+    in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at its
+    ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results = read_results(path)
+    paths = [path] if isinstance(path, (str, Path)) else list(path)
+    results = read_ensemble(paths)
     summary, figdata = summarize(results, margin=margin, walkers=walkers, rng=np.random.default_rng(seed))
     figures = _figures(figdata, out)
 
@@ -225,7 +244,7 @@ def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int 
             return clean(v.item())
         return v
 
-    doc = {"source": str(path), "margin_periods": margin, "eb_ratio_range": list(EB_RATIOS),
+    doc = {"source": ", ".join(str(p) for p in paths), "margin_periods": margin, "eb_ratio_range": list(EB_RATIOS),
            "groups": [clean(r) for r in summary], "figures": figures}
     (out / "summary.json").write_text(json.dumps(doc, indent=1))
     table = _table(summary)

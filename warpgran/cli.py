@@ -133,8 +133,10 @@ def _parser():
         description="Read RESULTS.h5 (schema: docs/results.md) and write into --out the unclogging-time CCDF "
                     "and PDF per (Gamma, L), and for arches with angle series the TAMSD, <delta^2> against T, "
                     "phi(xi) and EB against Delta/T beside a CTRW of the same alpha and T, and the ensemble MSD "
-                    "(PNG), plus summary.json and summary.txt.")
-    a.add_argument("results", help="HDF5 results file")
+                    "(PNG), plus summary.json and summary.txt. Several files (one ensemble made in parts with "
+                    "disjoint fill seeds) are analysed as one; replicas a run left running at its --time-limit "
+                    "count as right-censored at the periods they had run.")
+    a.add_argument("results", nargs="+", help="HDF5 results file(s)")
     a.add_argument("--out", default="analysis", help="output folder (default ./analysis)")
     a.add_argument("--margin", type=_positive_int, default=100,
                    help="periods between the end of a TAMSD window and the arch's unclogging (default 100)")
@@ -197,9 +199,10 @@ def analyze(args) -> int:
 
     from .analyze import analyze as run
 
-    if not Path(args.results).is_file():
-        print(f"warpgran analyze: {args.results}: no such file", file=sys.stderr)
-        return 2
+    for path in args.results:
+        if not Path(path).is_file():
+            print(f"warpgran analyze: {path}: no such file", file=sys.stderr)
+            return 2
     res = run(args.results, args.out, margin=args.margin, walkers=args.walkers)
     print(res["table"], end="")
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")

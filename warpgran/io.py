@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import warp as wp
 
-__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ResultsWriter", "read_results"]
+__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ResultsWriter", "read_results", "read_ensemble"]
 
 
 class SettleWriter:
@@ -291,3 +291,68 @@ def read_results(path) -> dict:
             keep = ~np.all(np.isnan(block), axis=0)
             out["series"][int(r)] = block[:, keep]
     return out
+
+
+def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
+    """Several results files (disjoint fill seeds: one ensemble made in parts, docs/results.md) as one
+    :func:`read_results` dict, rows in file order. With ``running_as_censored``, each replica a run left in
+    its ``checkpoint`` (still running when it stopped at ``--time-limit``) is a row too, right-censored at
+    the periods it had run (``t_max`` = elapsed steps / steps per period, ``unclog_time`` NaN), marked in the
+    extra column ``running``; its angle series so far is kept. ``attrs`` are the first file's, with
+    ``sources`` listing every file."""
+    import h5py
+
+    from .scene import scene_from_text
+
+    cols = {k: [] for k in RESULTS_FIELDS}
+    cols["running"] = []
+    angles, series, row = [], {}, 0
+    attrs = None
+    for path in ([paths] if isinstance(paths, (str, bytes)) or not hasattr(paths, "__iter__") else paths):
+        res = read_results(path)
+        attrs = dict(res["attrs"]) if attrs is None else attrs
+        rep = res["replicas"]
+        n = len(rep["gamma"])
+        for k in RESULTS_FIELDS:
+            cols[k].append(rep[k] if k in rep else np.zeros(n, dtype=RESULTS_FIELDS[k]))
+        cols["running"].append(np.zeros(n, dtype=bool))
+        angles.append(res["arch_angles"])
+        series.update({row + r: s for r, s in res["series"].items()})
+        row += n
+        if not running_as_censored:
+            continue
+        with h5py.File(path, "r") as f:
+            if "checkpoint/pool_state" not in f:
+                continue
+            g, pool = f["checkpoint"], f["pool"]
+            scene = scene_from_text(str(f.attrs["scene"]))
+            per_period = 1.0 / (scene.vibration.frequency * scene.numerics.dt)
+            ps, gam, steps = g["pool_state"][()], g["gamma"][()], g["elapsed_steps"][()]
+            m = len(ps)
+            n_grains = np.diff(g["grain_offset"][()])
+            arch_off = pool["arch_offset"][()]
+            ang_off = pool["angle_offset"][()]
+            width = res["arch_angles"].shape[1] if res["arch_angles"].ndim == 2 else 16
+            init = np.full((m, width), np.nan)
+            for k, p in enumerate(ps):
+                a = pool["arch_angles"][ang_off[p]:ang_off[p + 1]]
+                init[k, : len(a)] = a
+            values = {"gamma": gam, "outlet_width": pool["outlet_width"][()][ps], "unclog_time": np.full(m, np.nan),
+                      "censored": np.ones(m, bool), "grains_left": n_grains.astype(np.int32),
+                      "arch_size": np.diff(arch_off)[ps].astype(np.int32), "t_max": steps / per_period,
+                      "seed": pool["seed"][()][ps], "pool_state": ps, "failed": np.zeros(m, bool)}
+            for k in RESULTS_FIELDS:
+                cols[k].append(np.asarray(values[k]).astype(RESULTS_FIELDS[k]))
+            cols["running"].append(np.ones(m, dtype=bool))
+            angles.append(init)
+            off, block = g["series_offset"][()], g["series"][()]
+            for k in range(m):
+                s = block[off[k]:off[k + 1]]
+                if len(s):
+                    series[row + k] = s[:, ~np.all(np.isnan(s), axis=0)]
+            row += m
+    width = max(a.shape[1] for a in angles)
+    angles = [np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=np.nan) for a in angles]
+    attrs["sources"] = [str(p) for p in ([paths] if isinstance(paths, (str, bytes)) else paths)]
+    return {"replicas": {k: np.concatenate(v) for k, v in cols.items()}, "arch_angles": np.concatenate(angles),
+            "attrs": attrs, "series": series}
