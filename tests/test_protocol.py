@@ -104,6 +104,32 @@ def test_resume_after_a_kill(small_run, tmp_path):
     assert main(["run", str(other), "--resume", "--out", str(out)]) == 2
 
 
+@pytest.mark.slow
+def test_fill_seeds_resume_fills_only_the_seeds_not_tried(small_run, tmp_path):
+    """--fill-seeds K on a file whose pool came from seeds 1 .. 3: only seed 4 is filled, every accepted clog
+    is vibrated, the finished replicas are kept."""
+    import shutil
+
+    import h5py
+
+    out = tmp_path / "more.h5"
+    shutil.copy(small_run, out)
+    before = read_results(small_run)["replicas"]
+    tried = sorted(p.seed for p in read_pool(small_run))
+    with h5py.File(small_run, "r") as f:
+        tried = sorted(tried + [int(s) for s in f["pool_rejected/seed"][()]])
+    assert main(["run", str(SMALL), "--fill-seeds", str(max(tried) + 1), "--gamma", "14", "--slots", "2",
+                 "--resume", "--out", str(out)]) == 0
+    pool = read_pool(out)
+    with h5py.File(out, "r") as f:
+        rejected = [int(s) for s in f["pool_rejected/seed"][()]]
+    assert sorted([p.seed for p in pool] + rejected) == list(range(1, max(tried) + 2))
+    after = read_results(out)["replicas"]
+    assert sorted(after["pool_state"]) == list(range(len(pool)))
+    for k in range(len(before["seed"])):
+        assert after["unclog_time"][k] == before["unclog_time"][k] or np.isnan(before["unclog_time"][k])
+
+
 def test_bad_outlet_is_refused(capsys):
     assert main(["sweep", str(SMALL), "--outlet", "9.5", "--out", "never.h5"]) == 2
     assert "hopper" in capsys.readouterr().err
