@@ -187,7 +187,7 @@ def settle(args) -> int:
         out.finish(x)
     y_top = np.array([x[world == w, 1].max() for w in range(args.worlds)])
     settled = ke / args.grains < args.ke_per_grain
-    print(f"\n world  grains  KE/grain   top (d1)  settled")
+    print("\n world  grains  KE/grain   top (d1)  settled")
     for w in range(args.worlds):
         print(f" {w:5d}  {args.grains:6d}  {ke[w] / args.grains:.2e}  {y_top[w]:8.2f}  {'yes' if settled[w] else 'no'}")
     print(f"\nwrote {args.out}: {sim.steps} steps, {time.perf_counter() - t0:.1f} s wall")
@@ -276,46 +276,32 @@ def run(args) -> int:
         for sc in scenes:
             L = sc.hopper.outlet
             have = read_pool(writer.file, outlet_width=L, with_rows=True) if writer.pool_size else []
-            if args.fill_seeds is not None:
-                tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
-                seed = max(tried) + 1 if tried else args.seed
-                left = args.seed + args.fill_seeds - seed
-                if left > 0:
-                    print(f"L = {L:g}: filling {left} hoppers of {sc.name} on {args.device} (seeds {seed} .. "
-                          f"{seed + left - 1}" + (f"; {len(have)} states already in {args.out})" if have else ")"),
-                          file=sys.stderr)
-
-                    def save(got, rej, L=L):
-                        first = writer.add_pool(got, rej, outlet_width=L)
-                        have.extend(zip(range(first, first + len(got)), got))
-
-                    make_pool(sc, seed_count=left, first_seed=seed, slots=args.slots, device=args.device,
-                              check_steps=args.check_steps, on_batch=save,
-                              on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
-                              should_stop=stop)
-                    print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
-                          f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
-            have = have if args.fill_seeds is not None else have[: args.replicas]
+            if args.fill_seeds is None:
+                have = have[: args.replicas]
             if pool_from is not None and not have:
                 states = pool_from[: args.replicas]
                 first = writer.add_pool(states)
                 have = list(zip(range(first, first + len(states)), states))
                 print(f"L = {L:g}: {len(states)} clogged states from {args.pool}", file=sys.stderr)
-            if args.fill_seeds is None and len(have) < args.replicas:
-                tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
-                seed = max(tried) + 1 if tried else args.seed
-                print(f"L = {L:g}: making {args.replicas - len(have)} clogged states of {sc.name} on {args.device}"
-                      f" (fill seeds from {seed}" + (f"; {len(have)} already in {args.out})" if have else ")"),
-                      file=sys.stderr)
+            tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
+            seed = max(tried) + 1 if tried else args.seed
+            if args.fill_seeds is not None:  # the seeds --seed .. --seed + K - 1 not tried yet
+                size = {"seed_count": args.seed + args.fill_seeds - seed}
+                what = f"filling {size['seed_count']} hoppers (seeds {seed} .. {args.seed + args.fill_seeds - 1})"
+            else:
+                size = {"count": args.replicas - len(have)}
+                what = f"making {size['count']} clogged states (fill seeds from {seed})"
+            if next(iter(size.values())) > 0:
+                print(f"L = {L:g}: {what} of {sc.name} on {args.device}"
+                      + (f"; {len(have)} states already in {args.out}" if have else ""), file=sys.stderr)
 
                 def save(got, rej, L=L):
                     first = writer.add_pool(got, rej, outlet_width=L)
                     have.extend(zip(range(first, first + len(got)), got))
 
-                make_pool(sc, count=args.replicas - len(have), first_seed=seed, slots=args.slots,
-                          device=args.device, check_steps=args.check_steps, on_batch=save,
-                          on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
-                          should_stop=stop)
+                make_pool(sc, first_seed=seed, slots=args.slots, device=args.device, check_steps=args.check_steps,
+                          on_batch=save, on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
+                          should_stop=stop, **size)
                 print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
                       f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
             pool_rows = [r for r, _ in have]
