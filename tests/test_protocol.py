@@ -126,8 +126,9 @@ def test_fill_seeds_resume_fills_only_the_seeds_not_tried(small_run, tmp_path):
     assert sorted([p.seed for p in pool] + rejected) == list(range(1, max(tried) + 2))
     after = read_results(out)["replicas"]
     assert sorted(after["pool_state"]) == list(range(len(pool)))
-    for k in range(len(before["seed"])):
-        assert after["unclog_time"][k] == before["unclog_time"][k] or np.isnan(before["unclog_time"][k])
+    n = len(before["seed"])  # the finished replicas are kept as they were
+    np.testing.assert_array_equal(after["unclog_time"][:n], before["unclog_time"])
+    np.testing.assert_array_equal(after["pool_state"][:n], before["pool_state"])
 
 
 def test_bad_outlet_is_refused(capsys):

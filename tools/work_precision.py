@@ -165,16 +165,15 @@ def energy_run(dt, precision, device, samples=20):
     sim = wg.Simulator(model, dt=dt, skin=0.2, neighbor_capacity=32, graph_steps=max(2, math.gcd(every, 1000)))
     sim.remove_wall_particles(lid)
     sim.setup()
-    e0 = None
+    e0, _ = energy(sim.state.x.numpy().astype(np.float64), sim.state.v.numpy().astype(np.float64))
     worst, seconds = 0.0, 0.0
-    for _ in range(samples + 1):
-        e, ke = energy(sim.state.x.numpy().astype(np.float64), sim.state.v.numpy().astype(np.float64))
-        e0 = e if e0 is None else e0
-        worst = max(worst, abs(e - e0))
+    for _ in range(samples):
         t0 = time.perf_counter()
         sim.run(every)
         sim.synchronize()
         seconds += time.perf_counter() - t0
+        e, ke = energy(sim.state.x.numpy().astype(np.float64), sim.state.v.numpy().astype(np.float64))
+        worst = max(worst, abs(e - e0))
     return worst, ke, seconds
 
 

@@ -213,7 +213,6 @@ def contact_ode(m_eff, r_eff, v, kn=2.0e5, gamma_n=500.0):
     the collision tests and of tools/work_precision.py (scipy, a test dependency, imported here)."""
     from scipy.integrate import solve_ivp
 
-
     def rhs(t, y):
         d, dd = y
         h = math.sqrt(max(d, 0.0) * r_eff)

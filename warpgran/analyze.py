@@ -230,8 +230,7 @@ def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int 
     ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [path] if isinstance(path, (str, Path)) else list(path)
-    results = read_ensemble(paths)
+    results = read_ensemble(path)
     summary, figdata = summarize(results, margin=margin, walkers=walkers, rng=np.random.default_rng(seed))
     figures = _figures(figdata, out)
 
@@ -244,7 +243,7 @@ def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int 
             return clean(v.item())
         return v
 
-    doc = {"source": ", ".join(str(p) for p in paths), "margin_periods": margin, "eb_ratio_range": list(EB_RATIOS),
+    doc = {"source": ", ".join(results["attrs"]["sources"]), "margin_periods": margin, "eb_ratio_range": list(EB_RATIOS),
            "groups": [clean(r) for r in summary], "figures": figures}
     (out / "summary.json").write_text(json.dumps(doc, indent=1))
     table = _table(summary)

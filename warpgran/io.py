@@ -11,6 +11,7 @@ Schema of a settle file (every length in d1, time in sqrt(d1/g), energy in M g d
 """
 
 import datetime
+import os
 import sys
 
 import numpy as np
@@ -245,14 +246,8 @@ class ResultsWriter:
             return {}
         g = self.file["checkpoint"]
         states = read_pool(self.file, group="checkpoint")
-        off, block = g["series_offset"][()], g["series"][()]
-        out = {}
-        for k, st in enumerate(states):
-            frames = block[off[k]:off[k + 1]]
-            keep = ~np.all(np.isnan(frames), axis=0) if len(frames) else np.zeros(0, dtype=bool)
-            out[(int(g["pool_state"][k]), float(g["gamma"][k]))] = (st, int(g["elapsed_steps"][k]),
-                                                                  [f[keep] for f in frames])
-        return out
+        return {(int(g["pool_state"][k]), float(g["gamma"][k])): (st, int(g["elapsed_steps"][k]), list(frames))
+                for k, (st, frames) in enumerate(zip(states, _checkpoint_series(g)))}
 
     def done(self) -> set:
         """(pool_state, gamma) of every replica already in the file."""
@@ -293,6 +288,16 @@ def read_results(path) -> dict:
     return out
 
 
+def _checkpoint_series(g) -> list:
+    """The angle series of each replica of a ``checkpoint`` group: (frames, N_phi) arrays, NaN padding cut."""
+    off, block = g["series_offset"][()], g["series"][()]
+    out = []
+    for k in range(len(off) - 1):
+        frames = block[off[k]:off[k + 1]]
+        out.append(frames[:, ~np.all(np.isnan(frames), axis=0)] if len(frames) else frames[:, :0])
+    return out
+
+
 def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     """Several results files (disjoint fill seeds: one ensemble made in parts, docs/results.md) as one
     :func:`read_results` dict, rows in file order. With ``running_as_censored``, each replica a run left in
@@ -308,7 +313,8 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     cols["running"] = []
     angles, series, row = [], {}, 0
     attrs = None
-    for path in ([paths] if isinstance(paths, (str, bytes)) or not hasattr(paths, "__iter__") else paths):
+    paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+    for path in paths:
         res = read_results(path)
         attrs = dict(res["attrs"]) if attrs is None else attrs
         rep = res["replicas"]
@@ -332,8 +338,7 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
             n_grains = np.diff(g["grain_offset"][()])
             arch_off = pool["arch_offset"][()]
             ang_off = pool["angle_offset"][()]
-            width = res["arch_angles"].shape[1] if res["arch_angles"].ndim == 2 else 16
-            init = np.full((m, width), np.nan)
+            init = np.full((m, res["arch_angles"].shape[1]), np.nan)
             for k, p in enumerate(ps):
                 a = pool["arch_angles"][ang_off[p]:ang_off[p + 1]]
                 init[k, : len(a)] = a
@@ -345,14 +350,10 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
                 cols[k].append(np.asarray(values[k]).astype(RESULTS_FIELDS[k]))
             cols["running"].append(np.ones(m, dtype=bool))
             angles.append(init)
-            off, block = g["series_offset"][()], g["series"][()]
-            for k in range(m):
-                s = block[off[k]:off[k + 1]]
-                if len(s):
-                    series[row + k] = s[:, ~np.all(np.isnan(s), axis=0)]
+            series.update({row + k: s for k, s in enumerate(_checkpoint_series(g)) if len(s)})
             row += m
     width = max(a.shape[1] for a in angles)
     angles = [np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=np.nan) for a in angles]
-    attrs["sources"] = [str(p) for p in ([paths] if isinstance(paths, (str, bytes)) else paths)]
+    attrs["sources"] = [str(p) for p in paths]
     return {"replicas": {k: np.concatenate(v) for k, v in cols.items()}, "arch_angles": np.concatenate(angles),
             "attrs": attrs, "series": series}

@@ -117,40 +117,28 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
     ``should_stop()``, asked before each batch, ends the pool early (the states so far are returned)."""
     if (count is None) == (seed_count is None):
         raise ConfigError("make_pool: give exactly one of count (accepted clogs) and seed_count (fill seeds)")
-    if seed_count is not None:
-        if not (isinstance(seed_count, (int, np.integer)) and seed_count >= 1):
-            raise ConfigError(f"pool seed_count = {seed_count!r}: must be an integer >= 1")
-        states, rejected = [], []
-        bar = _Progress(progress, f"pool L={scene.hopper.outlet:g}")
-        for start in range(first_seed, first_seed + seed_count, slots):
-            if should_stop is not None and should_stop():
-                break
-            seeds = list(range(start, min(start + slots, first_seed + seed_count)))
-            got, rej = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), None,
-                                   pair_list, on_failure=on_failure)
-            states.extend(got)
-            rejected.extend(rej)
-            if on_batch is not None:
-                on_batch(got, rej)
-        bar.close()
-        return states, rejected
-    if not (isinstance(count, (int, np.integer)) and count >= 1):
-        raise ConfigError(f"pool count = {count!r}: must be an integer >= 1")
-    max_seeds = 10 * count + 10 if max_seeds is None else max_seeds
+    size, name = (count, "count") if count is not None else (seed_count, "seed_count")
+    if not (isinstance(size, (int, np.integer)) and size >= 1):
+        raise ConfigError(f"pool {name} = {size!r}: must be an integer >= 1")
+    max_seeds = (10 * count + 10 if max_seeds is None else max_seeds) if count is not None else seed_count
     states, rejected = [], []
     seed = first_seed
     bar = _Progress(progress, f"pool L={scene.hopper.outlet:g}")
-    while len(states) < count:
+    while (len(states) < count) if count is not None else (seed < first_seed + seed_count):
         if should_stop is not None and should_stop():
             break
-        if seed - first_seed >= max_seeds:
-            raise RuntimeError(f"only {len(states)} of {count} clogs accepted from {max_seeds} fill seeds "
-                               f"({len(rejected)} rejected with fewer than {scene.protocol.min_grains} grains left)")
-        need = count - len(states)
-        # expect the rejection fraction seen so far (at least one world more than needed)
-        tried = len(states) + len(rejected)
-        frac = (len(states) / tried) if tried else 1.0
-        batch = int(min(slots, max(need + 1, math.ceil(need / max(frac, 0.1)))))
+        if count is None:  # the next slots seeds of the range
+            batch, need = min(slots, first_seed + seed_count - seed), None
+        else:
+            if seed - first_seed >= max_seeds:
+                raise RuntimeError(f"only {len(states)} of {count} clogs accepted from {max_seeds} fill seeds "
+                                   f"({len(rejected)} rejected with fewer than {scene.protocol.min_grains} grains "
+                                   "left)")
+            need = count - len(states)
+            # expect the rejection fraction seen so far (at least one world more than needed)
+            tried = len(states) + len(rejected)
+            frac = (len(states) / tried) if tried else 1.0
+            batch = int(min(slots, max(need + 1, math.ceil(need / max(frac, 0.1)))))
         seeds = list(range(seed, seed + batch))
         seed += batch
         got, rej = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), count, pair_list,
@@ -176,7 +164,7 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
     geom = geometry_of(scene)
     lid = np.zeros(model.wall_particle_count, dtype=bool)
     lid[lid_walls] = True
-    # the fill's grains land at free-fall speed: the overlap limit allows the deepest impact that makes
+    # the fill's grains land at free-fall speed: the overlap limit allows the deepest impact such a fall makes
     watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene))
     exits = wp.zeros(R, dtype=wp.int32, device=model.device)
     stage = np.full(R, Stage.SETTLE)

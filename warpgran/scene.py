@@ -212,12 +212,13 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     radii = tuple(0.5 * d for d in scene.grains.diameters)
     top = 0.0
     lids = []
+
     def fill(seed):
         return hp.random_fill(geom, scene.grains.candidates, np.random.default_rng(seed), radii=radii,
                               y_range=scene.grains.fill_height)
 
     # each world's fill depends on its seed alone; numpy releases the GIL in the array work, so threads fill
-    # a large batch several times faster (0.5 s per paper fill on one core)
+    # a batch faster (0.5 s per paper fill on one core; 64 fills in 11.5 s on 2 cores, 2026-12-16)
     with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, min(len(seeds), os.cpu_count() or 1))) as ex:
         fills = list(ex.map(fill, seeds))
     for w, (pos, rad) in enumerate(fills):
