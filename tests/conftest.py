@@ -43,7 +43,7 @@ def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12
     return b.finalize("cpu", precision=precision, domain=(0.0, -1.0, 6.0, 6.5), pair_list=pair_list)
 
 
-@pytest.fixture(params=["float32", "float64"])
+@pytest.fixture(params=["float32", "float64", "mixed"])
 def precision(request):
     return request.param
 

@@ -52,7 +52,7 @@ def test_touching_pair_histories_are_antisymmetric():
         assert np.array_equal(table[(i, j)], -table[(j, i)])
 
 
-@pytest.mark.parametrize("precision", ["float32", "float64"])
+@pytest.mark.parametrize("precision", ["float32", "float64", "mixed"])
 def test_world_alone_equals_world_in_batch(precision, pair_list):
     """World k run alone and inside a batch of 64 gives bitwise the same trajectory."""
     batch = random_batch(11, precision, worlds=64, grains=10, pair_list=pair_list)

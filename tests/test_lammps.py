@@ -3,12 +3,15 @@
 import numpy as np
 import pytest
 
+import warpgran as wg
+
 from lammps_cases import cases, lammps_samples, load, run_samples
 
 # float64 runs the same algorithm operation by operation in LAMMPS's order: measured agreement is bitwise or
 # within a few ulps (<= 5e-16 relative) on every case, so 1e-12 relative is asserted (the bound is
-# 1e-6). float32 keeps ~7 digits of positions, of which the overlap cancels ~2-3.
-TOL = {"float64": 1e-12, "float32": 3e-3}
+# 1e-6). float32 keeps ~7 digits of positions, of which the overlap cancels ~2-3; mixed forms the overlap from
+# float64 positions but computes the force in float32, whose ~7 digits the overlap still cancels ~2-3 of.
+TOL = {"float64": 1e-12, "float32": 3e-3, "mixed": 3e-3}
 
 
 @pytest.mark.parametrize("case", cases("headon_") + cases("oblique_"))
@@ -22,7 +25,7 @@ def test_collision_final_state_matches_lammps(case, precision):
     np.testing.assert_allclose(got["v"][-1], ref["v"][-1], rtol=tol, atol=tol * speed)
     np.testing.assert_allclose(got["omega_z"][-1], ref["omega_z"][-1], rtol=tol, atol=tol * spin)
     # positions: the velocity tolerance integrated over the run, plus half an ulp of rounding per drift
-    eps = np.finfo(precision).eps / 2
+    eps = np.finfo(wg.Precision.parse(precision).position_numpy).eps / 2
     x_tol = tol * speed * fx["dt"] * fx["steps"] + fx["steps"] * eps * np.abs(ref["x"]).max()
     np.testing.assert_allclose(got["x"], ref["x"], rtol=0, atol=x_tol)
 

@@ -2,7 +2,7 @@
 
 Every feature of the paper scene is on: 1600 bidisperse grains per world, two inclined walls of vibrating
 wall particles (Gamma = 14, f = 10), the static lid that closes the outlet, two side planes with tangential
-history, mu = 0.8 / 0.5, float32 or float64. The packing comes from tools/make_packing.py.
+history, mu = 0.8 / 0.5, float32, float64 or mixed (float64 positions, float32 the rest). The packing comes from tools/make_packing.py.
 
     python tools/bench_engine.py --device cuda --worlds 1 10 100 1000 4000 --precision float32 float64
     python tools/bench_engine.py --device cpu --worlds 1 --lammps        # CPU, with LAMMPS side by side
@@ -72,15 +72,17 @@ def copy_bandwidth(device, nbytes=1 << 30, repeats=10):
 def traffic_model(sim, contacts):
     """Bytes one step moves per grain between DRAM and the chip, if every neighbour read hits the cache.
 
-    Per grain: read x, v, omega (5 reals), x_ref (2), radius and mass (2), and the material, world, active
-    flag and slot count (4 int32); write x, v, omega, f, torque (8 reals); read each listed partner id (int32);
-    read and write the 2-real tangential history of every touching pair and flat wall; read the plane-contact
-    bits (int32). Neighbours' x, v, omega are assumed cached (they are the same grains' own data).
+    Per grain: read x and x_ref (4 position reals), v, omega, radius and mass (5 reals), and the material,
+    world, active flag and slot count (4 int32); write x (2 position reals), v, omega, f, torque (6 reals);
+    read each listed partner id (int32); read and write the 2-real tangential history of every touching pair
+    and flat wall; read the plane-contact bits (int32). Neighbours' x, v, omega are assumed cached (they are
+    the same grains' own data). Position reals are 8 bytes in float64 and mixed, other reals 8 only in float64.
     """
     m, nl = sim.model, sim.neighbors
-    s = 4 if m.precision is wg.Precision.FLOAT32 else 8
+    s = np.dtype(m.precision.numpy).itemsize
+    sp = np.dtype(m.precision.position_numpy).itemsize
     slots = float(nl.count.numpy().mean())
-    per = (5 + 2 + 2) * s + 4 * 4 + 8 * s + 4 * slots
+    per = 6 * sp + 11 * s + 4 * 4 + 4 * slots
     if m.features.friction:
         per += 2 * 2 * s * contacts + 4
     return per, slots
@@ -321,8 +323,8 @@ def main():
     for prec in args.precision:
         launch = (args.block_dim, args.max_registers)
         if args.tune and dev.is_cuda:
-            variants = ([(256, 0), (128, 0), (128, 72), (128, 64)] if prec == "float32"
-                        else [(128, 0), (128, 96)])
+            variants = ([(128, 0), (128, 96)] if prec == "float64"
+                        else [(256, 0), (128, 0), (128, 72), (128, 64)])
             tuned = [(measure(prec, args.tune_worlds, bd, cap)["grain_steps_per_s"], bd, cap) for bd, cap in variants]
             launch = max(tuned)[1:]
             print(f"{prec}: fastest launch block_dim={launch[0]} max_registers={launch[1] or None}", flush=True)

@@ -2,9 +2,9 @@
 # One GPU session's measurements on a lent device machine (docs/performance.md, docs/accuracy.md, issue of the
 # paper-scale run), run from the checkout there with warp staged under /tmp/site. Everything it measures goes
 # to $OUT as it comes:
-#   1. the engine benchmark (BENCH=full: float64 with the launch variants tuned at R = 1000 and float32 with
-#      block 128, 64 registers, R = 1 ... 4000; BENCH=quick: R = 1, 100, 1000; BENCH=0: none), after its check
-#      against the stored CPU result                           -> $OUT/engine.json
+#   1. the engine benchmark (BENCH=full: float64 and mixed with the launch variants tuned at R = 1000 and
+#      float32 with block 128, 64 registers, R = 1 ... 4000; BENCH=quick: R = 1 and 1000 of each, float64 also
+#      R = 100; BENCH=0: none), after its check against the stored CPU result  -> $OUT/engine.json
 #   2. the work-precision diagrams on the GPU (unless WP=0)    -> $OUT/work_precision_cuda.{json,png}
 #   3. (unless PAPER=0) the paper-scale run, started detached (tools/paper_run.py): FILL_SEEDS hoppers from fill seed SEED at
 #      Gamma = 14, censored at T_MAX periods, stopping itself after TIME_LIMIT s; this script then waits WAIT s
@@ -19,10 +19,11 @@ if [ "$BENCH" = full ]; then
     python tools/bench_engine.py --device cuda --precision float64 --tune --grain-steps 2e9 --out "$OUT/engine.json"
     python tools/bench_engine.py --device cuda --precision float32 --block-dim 128 --max-registers 64 \
         --grain-steps 2e9 --out "$OUT/engine.json"
+    python tools/bench_engine.py --device cuda --precision mixed --tune --grain-steps 2e9 --out "$OUT/engine.json"
 elif [ "$BENCH" = quick ]; then  # a short lease: the two precisions at 1, 100 and 1000 worlds, no tuning
     python tools/bench_engine.py --device cuda --precision float64 --block-dim 128 --worlds 1 100 1000 \
         --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
-    python tools/bench_engine.py --device cuda --precision float32 --block-dim 128 --max-registers 64 \
+    python tools/bench_engine.py --device cuda --precision float32 mixed --block-dim 128 --max-registers 64 \
         --worlds 1 1000 --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
 fi
 echo "bench: $(( $(date +%s) - t0 )) s"

@@ -1,10 +1,10 @@
-"""Kinetic energy of a settling paper hopper against time, float32 against float64 (same fill, seed 1).
+"""Kinetic energy of a settling paper hopper against time, float32, float64 and mixed (same fill, seed 1).
 
 The settle and clog thresholds of a scene must be reachable: this records how far the total kinetic energy
 falls in each precision. Writes docs/benchmarks/settle_floor.json (one record per precision: times and total
 kinetic energy every time unit, the device, the date) and prints a short table.
 
-    python tools/settle_floor.py [--scene scenes/hopper_paper.toml] [--t-end 100] [--seed 1]
+    python tools/settle_floor.py [--scene scenes/hopper_paper.toml] [--t-end 100] [--seed 1] [--precisions ...]
 """
 
 import argparse
@@ -50,13 +50,14 @@ def main():
     ap.add_argument("--t-end", type=float, default=100.0)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--precisions", nargs="+", default=["float32", "float64", "mixed"])
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "settle_floor.json"))
     args = ap.parse_args()
     wp.config.quiet = True
     scene = load_scene(args.scene)
     dev = wp.get_device(args.device)
     records = []
-    for prec in ("float32", "float64"):
+    for prec in args.precisions:
         rec = trace(scene, prec, args.t_end, args.seed, args.device)
         rec.update(scene=Path(args.scene).name, seed=args.seed, dt=scene.numerics.dt, device=dev.name if dev.is_cuda
                    else "CPU (1 thread)", date=datetime.date.today().isoformat(),

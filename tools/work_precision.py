@@ -39,6 +39,8 @@ KN, GN = 2.0e5, 500.0  # the paper's grain-grain kn and gamma_n
 DTS = [1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3]
 HOPPER_DTS = [1e-5, 2.5e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4]
 T_END = 0.5  # 5 periods at f = 10
+PRECISIONS = ("float32", "float64", "mixed")  # mixed: float64 positions, float32 the rest (warpgran.Precision)
+LINE = {"float32": "--", "float64": "-", "mixed": ":"}
 
 
 def collision_batch(v, dt, precision, copies, device):
@@ -196,7 +198,7 @@ def main():
     for v in (0.1, 1.0, 10.0):
         cor_ref, tc_ref = contact_ode(0.5, 0.25, v)
         dt_crit = contact_step(KN, GN, 0.5, 0.25, v)[0]
-        for prec in ("float32", "float64"):
+        for prec in PRECISIONS:
             for dt in DTS:
                 if dt > 0.8 * dt_crit or 1.5 * tc_ref / dt > 2e5:
                     continue
@@ -211,7 +213,7 @@ def main():
     if not args.skip_hopper:
         ref, ref_s = hopper_run(T_END / 40000, "float64", args.device)
         out["hopper_reference"] = {"dt": T_END / 40000, "precision": "float64", "seconds": ref_s}
-        for prec in ("float32", "float64"):
+        for prec in PRECISIONS:
             for dt in HOPPER_DTS:
                 x, sec = hopper_run(dt, prec, args.device)
                 err = np.linalg.norm(x - ref, axis=1)
@@ -223,7 +225,7 @@ def main():
                       f"{rec['rms_position_error']:.2e}, {sec:.2f} s", flush=True)
                 path.write_text(json.dumps(out, indent=1))
         out["energy"] = []
-        for prec in ("float32", "float64"):
+        for prec in PRECISIONS:
             for dt in HOPPER_DTS:
                 err, ke, sec = energy_run(dt, prec, args.device)
                 rec = {"precision": prec, "dt": dt, "max_energy_error": float(err), "kinetic_energy_end": float(ke),
@@ -247,7 +249,7 @@ def plot(out, png):
     for ax, key, label in ((axes[0], "cor_rel_error", "COR relative error"),
                            (axes[1], "contact_time_rel_error", "contact-time relative error")):
         for v, marker in ((0.1, "o"), (1.0, "s"), (10.0, "^")):
-            for prec, ls in (("float32", "--"), ("float64", "-")):
+            for prec, ls in LINE.items():
                 rows = [r for r in out["two_body"] if r["v"] == v and r["precision"] == prec]
                 if rows:
                     ax.loglog([r["seconds_per_collision"] for r in rows], [max(r[key], 1e-16) for r in rows],
@@ -258,7 +260,7 @@ def plot(out, png):
     axes[0].legend(fontsize=7)
     if out["hopper"]:
         ax = axes[2]
-        for prec, ls in (("float32", "--"), ("float64", "-")):
+        for prec, ls in LINE.items():
             rows = [r for r in out["hopper"] if r["precision"] == prec]
             ax.loglog([r["seconds"] for r in rows], [max(r["max_position_error"], 1e-16) for r in rows], ls,
                       marker="o", label=f"{prec}, max")
@@ -270,7 +272,7 @@ def plot(out, png):
         ax.legend(fontsize=7)
     if out.get("energy"):
         ax = axes[-1]
-        for prec, ls in (("float32", "--"), ("float64", "-")):
+        for prec, ls in LINE.items():
             rows = [r for r in out["energy"] if r["precision"] == prec]
             ax.loglog([r["seconds"] for r in rows], [max(r["relative_to_kinetic"], 1e-16) for r in rows], ls,
                       marker="o", label=prec)

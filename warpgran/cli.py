@@ -43,7 +43,8 @@ def _parser():
     s.add_argument("--outlet", type=_positive_float, default=4.2, help="outlet width L in d1 (default 4.2)")
     s.add_argument("--seed", type=int, default=0, help="seed of world 0; world k uses seed + k")
     s.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
-    s.add_argument("--precision", choices=["float32", "float64"], default="float32")
+    s.add_argument("--precision", choices=["float32", "float64", "mixed"], default="float32",
+                   help="real type: float32, float64, or mixed (float64 positions, float32 the rest; default float32)")
     s.add_argument("--dt", type=_positive_float, default=1e-4, help="time step in sqrt(d1/g) (default 1e-4)")
     s.add_argument("--ke-per-grain", type=_positive_float, default=1e-4,
                    help="stop when every world's kinetic energy per grain is below this (default 1e-4)")

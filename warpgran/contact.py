@@ -122,6 +122,8 @@ def make_grain_force(features: Features):
     """
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
+    p_t = features.precision.position_scalar
+    pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
     NeighborArrays = neighbor_arrays_type(features)
     law = make_contact_law(features)
@@ -137,9 +139,9 @@ def make_grain_force(features: Features):
         i: int,
         m: ModelArrays,
         nb: NeighborArrays,
-        wall_motion: wp.array(dtype=vec2),
+        wall_motion: wp.array(dtype=pvec2),
         motion_offset: int,
-        x: wp.array(dtype=vec2),
+        x: wp.array(dtype=pvec2),
         v: wp.array(dtype=vec2),
         omega: wp.array(dtype=s_t),
         f_acc: wp.array(dtype=vec2),
@@ -159,12 +161,12 @@ def make_grain_force(features: Features):
         tau = s_t(0.0)
         zero2 = vec2(s_t(0.0), s_t(0.0))
         # the world's wall offset and velocity at this step (tabulated by warpgran.walls)
-        wy = s_t(0.0)
+        wy = p_t(0.0)
         vy = s_t(0.0)
         if wp.static(moving):
             motion = wall_motion[motion_offset + m.grain_world[i]]
             wy = motion[0]
-            vy = motion[1]
+            vy = s_t(motion[1])
         for k in range(nb.count[i]):
             slot = k * n_grains + i
             if wp.static(not slot_major):
@@ -173,7 +175,7 @@ def make_grain_force(features: Features):
             j = entry & PARTNER_MASK
             was_touching = entry != j
             # position and radius first: a third of the listed pairs do not touch and need nothing else
-            xj = zero2
+            xj = pvec2(p_t(0.0), p_t(0.0))
             rj = s_t(0.0)
             if j < n_grains:
                 xj = x[j]
@@ -185,8 +187,8 @@ def make_grain_force(features: Features):
                     rj = m.wall_radius[b]
                     if wp.static(moving):
                         if m.wall_moving[b] != 0:
-                            xj = vec2(xj[0], xj[1] + wy)
-            d = xi - xj
+                            xj = pvec2(xj[0], xj[1] + wy)
+            d = vec2(xi - xj)  # formed in the position precision (Precision)
             radsum = ri + rj
             dd = wp.dot(d, d)
             if dd >= radsum * radsum:
@@ -236,7 +238,7 @@ def make_grain_force(features: Features):
             touch = touch_in
             for p in range(m.plane_point.shape[0]):
                 nrm = m.plane_normal[p]
-                dist = wp.dot(xi - m.plane_point[p], nrm)
+                dist = wp.dot(vec2(xi - m.plane_point[p]), nrm)
                 bit = 1 << p
                 if dist * dist > ri * ri or dist <= s_t(0.0):
                     touch = touch & ~bit
@@ -270,14 +272,15 @@ def make_contact_force_kernel(features: Features):
     half = features.half_list
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
+    pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
     NeighborArrays = neighbor_arrays_type(features)
     grain_force = make_grain_force(features)
 
     @wp.kernel(module="unique", enable_backward=False)
     def contact_force_kernel(
-        m: ModelArrays, grain_active: wp.array(dtype=wp.int32), wall_motion: wp.array(dtype=vec2), motion_row: int,
-        x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t), dt: s_t, update: int,
+        m: ModelArrays, grain_active: wp.array(dtype=wp.int32), wall_motion: wp.array(dtype=pvec2), motion_row: int,
+        x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t), dt: s_t, update: int,
         nb: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
     ):
         i = wp.tid()

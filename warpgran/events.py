@@ -37,6 +37,7 @@ class WorldIndex:
 @functools.lru_cache(maxsize=None)
 def _kernels(features: Features):
     s_t, vec2 = features.precision.scalar, features.precision.vec2
+    p_t, pvec2 = features.precision.position_scalar, features.precision.position_vec2
     half_inertia = 0.5 * SOLID_SPHERE_INERTIA  # a closure constant keeps float64 (an inline 0.5 * 0.4 would not)
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -62,7 +63,7 @@ def _kernels(features: Features):
         active_count[w] = n
 
     @wp.kernel(module="unique", enable_backward=False)
-    def below(grain_world: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2), y_exit: s_t,
+    def below(grain_world: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2), y_exit: p_t,
               grain_active: wp.array(dtype=wp.int32), exits: wp.array(dtype=wp.int32),
               world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
         i = wp.tid()
@@ -76,7 +77,7 @@ def _kernels(features: Features):
             wp.atomic_max(rebuild_any, 0, 1)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def count_below_kernel(grain_world: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2), y_line: s_t,
+    def count_below_kernel(grain_world: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2), y_line: p_t,
                            grain_active: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32)):
         i = wp.tid()
         if grain_active[i] != 0:
@@ -104,7 +105,7 @@ def remove_below(model: Model, state: State, control: Control, neighbors, *, y_e
     next force evaluation no longer sees them."""
     kernel = _kernels(model.features)[1]
     wp.launch(kernel, dim=model.grain_count, device=model.device,
-              inputs=[model.grain_world, state.x, model.precision.scalar(y_exit)],
+              inputs=[model.grain_world, state.x, model.precision.position_scalar(y_exit)],
               outputs=[control.grain_active, exits, neighbors.world_rebuild, neighbors.rebuild_any])
     wp.capture_if(neighbors.rebuild_any, on_true=functools.partial(neighbors.rebuild, state.x, control))
 
@@ -114,5 +115,5 @@ def count_below(model: Model, state: State, control: Control, *, y_line: float, 
     first; device only). The unclogging event: the first grain centre below the outlet."""
     count.zero_()
     wp.launch(_kernels(model.features)[2], dim=model.grain_count, device=model.device,
-              inputs=[model.grain_world, state.x, model.precision.scalar(y_line), control.grain_active],
+              inputs=[model.grain_world, state.x, model.precision.position_scalar(y_line), control.grain_active],
               outputs=[count])

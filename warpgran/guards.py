@@ -153,6 +153,7 @@ class Failure:
 @functools.lru_cache(maxsize=None)
 def _kernels(features: Features):
     s_t, vec2 = features.precision.scalar, features.precision.vec2
+    pvec2 = features.precision.position_vec2
     slot_major = features.slot_major
     moving = features.moving_walls
     has_walls = features.wall_particles
@@ -160,7 +161,7 @@ def _kernels(features: Features):
     arrays = model_arrays_type(features)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def grain_health(m: arrays, x: wp.array(dtype=vec2), v: wp.array(dtype=vec2), omega: wp.array(dtype=s_t),
+    def grain_health(m: arrays, x: wp.array(dtype=pvec2), v: wp.array(dtype=vec2), omega: wp.array(dtype=s_t),
                      f: wp.array(dtype=vec2), grain_active: wp.array(dtype=wp.int32),
                      wall_active: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
                      index: wp.array(dtype=wp.int32), wall_offset: wp.array(dtype=wp.float64),
@@ -209,7 +210,7 @@ def _kernels(features: Features):
             worst = wp.max(worst, depth / wp.min(ri, rj))
         if wp.static(has_planes):
             for p in range(m.plane_point.shape[0]):
-                dist = wp.float64(wp.dot(xi - m.plane_point[p], m.plane_normal[p]))
+                dist = wp.float64(wp.dot(vec2(xi - m.plane_point[p]), m.plane_normal[p]))
                 worst = wp.max(worst, (ri - dist) / ri)
         overlap[i] = worst
 

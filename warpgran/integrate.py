@@ -39,15 +39,16 @@ def make_kick_drift(features: Features):
     outputs, and the neighbour-list validity check that raises its world's rebuild flag."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
+    pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
     moving = features.moving_walls
     inertia = SOLID_SPHERE_INERTIA
 
     @wp.func
     def kick_drift(i: int, f: vec2, tau: s_t, model: ModelArrays, vibration_amplitude: wp.array(dtype=wp.float64),
-                   x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-                   x_ref: wp.array(dtype=vec2), dt: s_t, kicks: int, skin: s_t,
-                   x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
+                   x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
+                   x_ref: wp.array(dtype=pvec2), dt: s_t, kicks: int, skin: s_t,
+                   x_out: wp.array(dtype=pvec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
                    world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
         m = model.grain_mass[i]
         r = model.grain_radius[i]
@@ -59,7 +60,7 @@ def make_kick_drift(features: Features):
         if kicks == 2:
             v = v + f * dtfm
             w = w + dtirotate * tau
-        x = x_in[i] + v * dt
+        x = x_in[i] + pvec2(v * dt)
         x_out[i] = x
         v_out[i] = v
         omega_out[i] = w
@@ -69,7 +70,7 @@ def make_kick_drift(features: Features):
         limit = s_t(0.5) * skin
         if wp.static(moving):
             limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]])))
-        moved = x - x_ref[i]
+        moved = vec2(x - x_ref[i])
         if wp.dot(moved, moved) > limit * limit:
             wp.atomic_max(world_rebuild, world, 1)
             wp.atomic_max(rebuild_any, 0, 1)
@@ -86,6 +87,7 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     it zeroes ``f_in``, ``torque_in`` (stale from here on) so that the next step can accumulate into them."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
+    pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
     NeighborArrays = neighbor_arrays_type(features)
     grain_force = make_grain_force(features)
@@ -95,11 +97,11 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
     def step_kernel(
         m: ModelArrays, grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
-        wall_motion: wp.array(dtype=vec2), motion_row: int,
-        x_in: wp.array(dtype=vec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
+        wall_motion: wp.array(dtype=pvec2), motion_row: int,
+        x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
         dt: s_t, kicks: int, update: int, skin: s_t,
         nb: NeighborArrays, f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t),
-        x_out: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
+        x_out: wp.array(dtype=pvec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
         f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
         world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
     ):

@@ -37,14 +37,27 @@ SOLID_SPHERE_INERTIA = 0.4
 
 
 class Precision(enum.Enum):
-    """Floating-point type of every real-valued device array and of all kernel arithmetic."""
+    """Floating-point types of the device arrays and of the kernel arithmetic.
+
+    ``float32`` and ``float64`` use one type for everything. ``mixed`` keeps positions in float64 (grain
+    positions, the neighbour reference positions, wall-particle and plane positions and the wall-motion offsets,
+    :attr:`position_scalar`) and everything else in float32 (velocities, spins, forces, torques, tangential
+    histories, radii, masses, materials, :attr:`scalar`). Positions are the one quantity whose increments are
+    far below their magnitude: at dt = 1e-4 a grain at x ~ 10^2 moving at 10^-2 advances 10^-6 per step, under a
+    float32 ulp of x (7.6e-6), so float32 positions cannot resolve slow motion (docs/accuracy.md), while the
+    differences x_i - x_j that enter the forces are of order one and lose nothing in float32 once formed in
+    float64. Each kernel forms those differences in float64 and casts them; with one type the casts are
+    copies and the arithmetic is the same as without them.
+    """
 
     FLOAT32 = "float32"
     FLOAT64 = "float64"
+    MIXED = "mixed"
 
     @property
     def scalar(self):
-        return wp.float32 if self is Precision.FLOAT32 else wp.float64
+        """Warp type of velocities, forces, histories and every other real that is not a position."""
+        return wp.float64 if self is Precision.FLOAT64 else wp.float32
 
     @property
     def vec2(self):
@@ -52,6 +65,19 @@ class Precision(enum.Enum):
 
     @property
     def numpy(self):
+        return np.float64 if self is Precision.FLOAT64 else np.float32
+
+    @property
+    def position_scalar(self):
+        """Warp type of positions (float32 only in ``float32``)."""
+        return wp.float32 if self is Precision.FLOAT32 else wp.float64
+
+    @property
+    def position_vec2(self):
+        return wp.types.vector(2, self.position_scalar)
+
+    @property
+    def position_numpy(self):
         return np.float32 if self is Precision.FLOAT32 else np.float64
 
     @classmethod
@@ -61,7 +87,7 @@ class Precision(enum.Enum):
         try:
             return cls(str(value))
         except ValueError:
-            raise ConfigError(f"precision = {value!r}: allowed values are 'float32' and 'float64'") from None
+            raise ConfigError(f"precision = {value!r}: allowed values are 'float32', 'float64' and 'mixed'") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +121,7 @@ def model_arrays_type(features: "Features"):
     """The ``wp.struct`` that carries a model's device arrays into kernels (one argument instead of 14);
     field meanings as in :class:`Model`."""
     s_t, vec2 = features.precision.scalar, features.precision.vec2
+    pvec2 = features.precision.position_vec2
     vec5 = wp.types.vector(5, s_t)
 
     @wp.struct
@@ -103,11 +130,11 @@ def model_arrays_type(features: "Features"):
         grain_mass: wp.array(dtype=s_t)
         grain_material: wp.array(dtype=wp.int32)
         grain_world: wp.array(dtype=wp.int32)
-        wall_position: wp.array(dtype=vec2)
+        wall_position: wp.array(dtype=pvec2)
         wall_radius: wp.array(dtype=s_t)
         wall_material: wp.array(dtype=wp.int32)
         wall_moving: wp.array(dtype=wp.int32)
-        plane_point: wp.array(dtype=vec2)
+        plane_point: wp.array(dtype=pvec2)
         plane_normal: wp.array(dtype=vec2)
         plane_material: wp.array(dtype=wp.int32)
         pair_params: wp.array(dtype=vec5)
@@ -122,7 +149,7 @@ class Model:
     """Immutable description of a batch of worlds; made only by :meth:`ModelBuilder.finalize`.
 
     Device arrays (N = ``grain_count`` grains over all worlds, B = ``wall_particle_count``, P = ``plane_count``,
-    M = ``material_count``; real arrays in the model's precision):
+    M = ``material_count``; real arrays in the model's precision, positions in its position precision):
 
     * ``grain_radius`` (N,) length; ``grain_mass`` (N,) mass (the inertia is 0.4 m R^2);
       ``grain_material`` (N,) int32; ``grain_world`` (N,) int32.
@@ -162,7 +189,7 @@ class Model:
 class State:
     """Time-varying grain data of all worlds (leapfrog storage, see :mod:`warpgran.integrate`).
 
-    * ``x`` (N,) vec2, position at time t;
+    * ``x`` (N,) vec2 (position precision, :class:`Precision`), position at time t;
     * ``v`` (N,) vec2, velocity at t - dt/2; ``omega`` (N,) angular velocity about z at t - dt/2;
     * ``f`` (N,) vec2, total force at t - dt (contacts, walls and gravity); ``torque`` (N,) about z at t - dt.
 
@@ -176,11 +203,11 @@ class State:
         n = model.grain_count
         dev = model.device
         if initial is None:
-            self.x = wp.zeros(n, dtype=p.vec2, device=dev)
+            self.x = wp.zeros(n, dtype=p.position_vec2, device=dev)
             self.v = wp.zeros(n, dtype=p.vec2, device=dev)
             self.omega = wp.zeros(n, dtype=p.scalar, device=dev)
         else:
-            self.x = wp.array(initial["x"].astype(p.numpy), dtype=p.vec2, device=dev)
+            self.x = wp.array(initial["x"].astype(p.position_numpy), dtype=p.position_vec2, device=dev)
             self.v = wp.array(initial["v"].astype(p.numpy), dtype=p.vec2, device=dev)
             self.omega = wp.array(initial["omega"].astype(p.numpy), dtype=p.scalar, device=dev)
         self.f = wp.zeros(n, dtype=p.vec2, device=dev)
@@ -422,8 +449,8 @@ class ModelBuilder:
         if len(domain) != 4 or not (domain[2] > domain[0] and domain[3] > domain[1]):
             raise ConfigError(f"domain = {domain!r}: must be (xmin, ymin, xmax, ymax) with xmax > xmin, ymax > ymin")
 
-        s, v2 = prec.scalar, prec.vec2
-        npf = prec.numpy
+        s, v2, pv2 = prec.scalar, prec.vec2, prec.position_vec2
+        npf, npp = prec.numpy, prec.position_numpy
         planes = self._planes
         plane_point = np.array([p[0] for p in planes], dtype=np.float64).reshape(-1, 2)
         plane_normal = np.array([p[1] for p in planes], dtype=np.float64).reshape(-1, 2)
@@ -447,12 +474,12 @@ class ModelBuilder:
             grain_mass=arr(g["mass"].astype(npf), s),
             grain_material=arr(g["material"], wp.int32),
             grain_world=arr(g["world"], wp.int32),
-            wall_position=arr(w["x"].astype(npf), v2),
+            wall_position=arr(w["x"].astype(npp), pv2),
             wall_radius=arr(w["radius"].astype(npf), s),
             wall_material=arr(w["material"], wp.int32),
             wall_world=arr(w["world"], wp.int32),
             wall_moving=arr(w["moving"], wp.int32) if moving else None,
-            plane_point=arr(plane_point.astype(npf), v2),
+            plane_point=arr(plane_point.astype(npp), pv2),
             plane_normal=arr(plane_normal.astype(npf), v2),
             plane_material=arr(plane_material, wp.int32),
             pair_params=arr(table.astype(npf), vec5),

@@ -50,6 +50,7 @@ PARTNER_MASK = wp.constant((1 << 30) - 1)
 def neighbor_arrays_type(features: Features):
     """The ``wp.struct`` that carries a :class:`NeighborList`'s arrays into the force kernels."""
     vec2 = features.precision.vec2
+    pvec2 = features.precision.position_vec2
 
     @wp.struct
     class NeighborArrays:
@@ -58,7 +59,7 @@ def neighbor_arrays_type(features: Features):
         history: wp.array(dtype=vec2)
         plane_history: wp.array(dtype=vec2)
         plane_touch: wp.array(dtype=wp.int32)
-        x_ref: wp.array(dtype=vec2)
+        x_ref: wp.array(dtype=pvec2)
         # the watch (warpgran.guards): set to 1 for world w when a contact of w overlapped by more than
         # overlap_limit times the smaller radius at any force evaluation
         deep_overlap: wp.array(dtype=wp.int32)
@@ -71,6 +72,8 @@ def neighbor_arrays_type(features: Features):
 def _kernels(features: Features):
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
+    p_t = features.precision.position_scalar
+    pvec2 = features.precision.position_vec2
     friction = features.friction
     slot_major = features.slot_major
     half = features.half_list
@@ -83,15 +86,15 @@ def _kernels(features: Features):
 
     @wp.kernel(module="unique", enable_backward=False)
     def cell_keys(
-        x: wp.array(dtype=vec2), grain_world: wp.array(dtype=wp.int32), grain_active: wp.array(dtype=wp.int32),
-        wall_position: wp.array(dtype=vec2), wall_world: wp.array(dtype=wp.int32),
+        x: wp.array(dtype=pvec2), grain_world: wp.array(dtype=wp.int32), grain_active: wp.array(dtype=wp.int32),
+        wall_position: wp.array(dtype=pvec2), wall_world: wp.array(dtype=wp.int32),
         wall_active: wp.array(dtype=wp.int32),
-        origin: vec2, inv_cell: vec2, nx: int, ny: int, sentinel: int,
+        origin: pvec2, inv_cell: pvec2, nx: int, ny: int, sentinel: int,
         keys: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
         n = x.shape[0]
-        pos = vec2(s_t(0.0), s_t(0.0))
+        pos = pvec2(p_t(0.0), p_t(0.0))
         w = int(0)
         if p < n:
             if grain_active[p] == 0:
@@ -107,8 +110,8 @@ def _kernels(features: Features):
                 return
             pos = wall_position[p - n]
             w = wall_world[p - n]
-        fx = wp.clamp((pos[0] - origin[0]) * inv_cell[0], s_t(0.0), s_t(nx - 1))
-        fy = wp.clamp((pos[1] - origin[1]) * inv_cell[1], s_t(0.0), s_t(ny - 1))
+        fx = wp.clamp((pos[0] - origin[0]) * inv_cell[0], p_t(0.0), p_t(nx - 1))
+        fy = wp.clamp((pos[1] - origin[1]) * inv_cell[1], p_t(0.0), p_t(ny - 1))
         keys[p] = (w * ny + int(fy)) * nx + int(fx)
         values[p] = p
 
@@ -131,9 +134,9 @@ def _kernels(features: Features):
     @wp.kernel(module="unique", enable_backward=False)
     def build_lists(
         grain_radius: wp.array(dtype=s_t), grain_world: wp.array(dtype=wp.int32),
-        wall_position: wp.array(dtype=vec2), wall_radius: wp.array(dtype=s_t),
-        grain_active: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2),
-        origin: vec2, inv_cell: vec2, nx: int, ny: int, skin: s_t,
+        wall_position: wp.array(dtype=pvec2), wall_radius: wp.array(dtype=s_t),
+        grain_active: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2),
+        origin: pvec2, inv_cell: pvec2, nx: int, ny: int, skin: s_t,
         sorted_values: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
         cell_end: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32),
         old_count: wp.array(dtype=wp.int32), old_index: wp.array(dtype=wp.int32), old_history: wp.array(dtype=vec2),
@@ -151,8 +154,8 @@ def _kernels(features: Features):
             return
         xi = x[i]
         ri = grain_radius[i]
-        cx = int(wp.clamp((xi[0] - origin[0]) * inv_cell[0], s_t(0.0), s_t(nx - 1)))
-        cy = int(wp.clamp((xi[1] - origin[1]) * inv_cell[1], s_t(0.0), s_t(ny - 1)))
+        cx = int(wp.clamp((xi[0] - origin[0]) * inv_cell[0], p_t(0.0), p_t(nx - 1)))
+        cy = int(wp.clamp((xi[1] - origin[1]) * inv_cell[1], p_t(0.0), p_t(ny - 1)))
         found = int(0)
         n_old = old_count[i]
         for gy in range(wp.max(cy - 1, 0), wp.min(cy + 2, ny)):
@@ -165,7 +168,7 @@ def _kernels(features: Features):
                     if wp.static(half):
                         if p < i:  # the pair belongs to the lower index (wall particles, p >= N, always to i)
                             continue
-                    xp = vec2(s_t(0.0), s_t(0.0))
+                    xp = pvec2(p_t(0.0), p_t(0.0))
                     rp = s_t(0.0)
                     if p < n:
                         xp = x[p]
@@ -173,7 +176,7 @@ def _kernels(features: Features):
                     else:
                         xp = wall_position[p - n]
                         rp = wall_radius[p - n]
-                    d = xi - xp
+                    d = vec2(xi - xp)
                     cut = ri + rp + skin
                     if wp.dot(d, d) < cut * cut:
                         if found < capacity:
@@ -197,10 +200,10 @@ def _kernels(features: Features):
 
     @wp.kernel(module="unique", enable_backward=False)
     def commit_lists(
-        grain_world: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32), x: wp.array(dtype=vec2),
+        grain_world: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2),
         new_count: wp.array(dtype=wp.int32), new_index: wp.array(dtype=wp.int32), new_history: wp.array(dtype=vec2),
         count: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
-        x_ref: wp.array(dtype=vec2),
+        x_ref: wp.array(dtype=pvec2),
     ):
         i = wp.tid()
         if world_rebuild[grain_world[i]] == 0:
@@ -231,7 +234,8 @@ def _kernels(features: Features):
 class NeighborList:
     """Per-grain neighbour lists (grains and wall particles within R_i + R_j + skin) with tangential history.
 
-    Arrays (N grains, K = ``capacity``, P planes; real arrays in the model's precision):
+    Arrays (N grains, K = ``capacity``, P planes; real arrays in the model's precision, ``x_ref`` in its position
+    precision):
 
     * ``count`` (N,) int32, number of listed partners; ``index`` (K*N,) int32, partner of slot k of grain i
       (layout: :class:`~warpgran.model.Features` ``slot_major``): a grain index j < N, or N + b for wall
@@ -263,8 +267,8 @@ class NeighborList:
         if r * self.nx * self.ny >= 2**31 - 1:
             raise ConfigError(f"neighbour grid of {r} worlds x {self.nx} x {self.ny} cells exceeds int32 keys; "
                               "use a smaller domain or fewer worlds per batch")
-        self.origin = p.vec2(xmin, ymin)
-        self.inv_cell = p.vec2(self.nx / (xmax - xmin), self.ny / (ymax - ymin))
+        self.origin = p.position_vec2(xmin, ymin)
+        self.inv_cell = p.position_vec2(self.nx / (xmax - xmin), self.ny / (ymax - ymin))
         self.particle_count = n + model.wall_particle_count
         self.sentinel = r * self.nx * self.ny
         friction = model.features.friction
@@ -287,7 +291,7 @@ class NeighborList:
         self._values = wp.zeros(2 * self.particle_count, dtype=wp.int32, device=dev)
         self._cell_start = wp.zeros(self.sentinel, dtype=wp.int32, device=dev)
         self._cell_end = wp.zeros(self.sentinel, dtype=wp.int32, device=dev)
-        self.x_ref = wp.zeros(n, dtype=p.vec2, device=dev)
+        self.x_ref = wp.zeros(n, dtype=p.position_vec2, device=dev)
         self.world_rebuild = wp.ones(r, dtype=wp.int32, device=dev)
         self.rebuild_any = wp.ones(1, dtype=wp.int32, device=dev)
         self.overflow = wp.zeros(r, dtype=wp.int32, device=dev)

@@ -204,7 +204,7 @@ def load_state(sim, w: int, state: ClogState) -> None:
     m.grain_material[g0:g0 + n].assign(state.material.astype(np.int32))
     m.grain_material_np[g0:g0 + n] = state.material
     st = sim.state
-    st.x[g0:g0 + n].assign(state.x.astype(npf))
+    st.x[g0:g0 + n].assign(state.x.astype(m.precision.position_numpy))
     st.v[g0:g0 + n].assign(state.v.astype(npf))
     st.omega[g0:g0 + n].assign(state.omega.astype(npf))
     st.f[g0:g0 + n].assign(state.f.astype(npf))

@@ -116,7 +116,7 @@ class ProtocolSpec(_Strict):
 
 class NumericsSpec(_Strict):
     dt: float = Field(1e-4, gt=0)
-    precision: Literal["float32", "float64"] = "float32"
+    precision: Literal["float32", "float64", "mixed"] = "float32"
     skin: float = Field(0.2, gt=0)
     neighbor_capacity: int = Field(32, ge=1)
 

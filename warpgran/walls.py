@@ -27,15 +27,15 @@ __all__ = ["WallMotion"]
 
 @functools.lru_cache(maxsize=None)
 def _tabulate_kernel(features: Features):
-    vec2 = features.precision.vec2
-    s_t = features.precision.scalar
+    pvec2 = features.precision.position_vec2
+    p_t = features.precision.position_scalar
     two_pi = 2.0 * math.pi  # a closure constant keeps float64; an inline 2.0 * math.pi would be float32
 
     @wp.kernel(module="unique", enable_backward=False)
     def tabulate_wall_motion(
         vibration_amplitude: wp.array(dtype=wp.float64), vibration_frequency: wp.array(dtype=wp.float64),
         vibration_start: wp.array(dtype=wp.float64), clock: wp.array(dtype=wp.int64), step0: wp.float64,
-        dt: wp.float64, world_count: int, table: wp.array(dtype=vec2),
+        dt: wp.float64, world_count: int, table: wp.array(dtype=pvec2),
     ):
         k, w = wp.tid()
         amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
@@ -44,13 +44,13 @@ def _tabulate_kernel(features: Features):
         # the global clock, so a replica started at any step of any batch sees the same wall motion bit for bit
         since = wp.float64(clock[0]) + step0 + wp.float64(k) - wp.round(vibration_start[w % vibration_start.shape[0]] / dt)
         phase = omega * (since * dt)
-        table[k * world_count + w] = vec2(s_t(amp * wp.sin(phase)), s_t(amp * omega * wp.cos(phase)))
+        table[k * world_count + w] = pvec2(p_t(amp * wp.sin(phase)), p_t(amp * omega * wp.cos(phase)))
 
     return tabulate_wall_motion
 
 
 class WallMotion:
-    """``table`` ((steps * R,) vec2): (y offset, v_y) of world w's moving wall particles at row k. None-free:
+    """``table`` ((steps * R,) vec2 in the model's position precision): (y offset, v_y) of world w's moving wall particles at row k. None-free:
     a model without moving walls gets a one-entry dummy table that no kernel reads."""
 
     def __init__(self, model: Model, *, steps: int):
@@ -58,7 +58,7 @@ class WallMotion:
         self.steps = int(steps)
         moving = model.features.moving_walls
         size = self.steps * model.world_count if moving else 1
-        self.table = wp.zeros(size, dtype=model.precision.vec2, device=model.device)
+        self.table = wp.zeros(size, dtype=model.precision.position_vec2, device=model.device)
 
     def tabulate(self, control: Control, *, dt: float, steps: int | None = None, clock=None, t0: float = 0.0):
         """Fill rows 0 .. steps-1 for times t = (clock + k) dt (``clock`` a (1,) int64 device array, read on the
