@@ -195,3 +195,18 @@ def test_time_limit_then_resume(small_run, tmp_path, capsys):
     assert sorted(resumed["seed"]) == sorted(whole["seed"])
     a, b = np.argsort(whole["seed"]), np.argsort(resumed["seed"])
     assert np.array_equal(whole["unclog_time"][a], resumed["unclog_time"][b], equal_nan=True)
+
+
+@pytest.mark.slow
+def test_precision_override_is_recorded_and_kept_on_resume(small_run, tmp_path, capsys):
+    """--precision mixed runs the scene's pool states in mixed precision and says so in the file; resuming that
+    file in the scene's own precision (float64) is refused, naming the precision to pass."""
+    out = tmp_path / "mixed.h5"
+    args = ["run", str(SMALL), "--pool", str(small_run), "--replicas", "2", "--gamma", "14", "--slots", "2",
+            "--t-max", "2", "--out", str(out)]
+    assert main(args + ["--precision", "mixed"]) == 0
+    res = read_results(out)
+    assert res["attrs"]["precision"] == "mixed"
+    assert len(res["replicas"]["gamma"]) == 2
+    assert main(args + ["--replicas", "3", "--resume"]) == 2
+    assert "written in precision mixed" in capsys.readouterr().err

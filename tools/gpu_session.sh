@@ -7,12 +7,12 @@
 #      R = 100; BENCH=0: none), after its check against the stored CPU result  -> $OUT/engine.json
 #   2. the work-precision diagrams on the GPU (unless WP=0)    -> $OUT/work_precision_cuda.{json,png}
 #   3. (unless PAPER=0) the paper-scale run, started detached (tools/paper_run.py): FILL_SEEDS hoppers from fill seed SEED at
-#      Gamma = 14, censored at T_MAX periods, stopping itself after TIME_LIMIT s; this script then waits WAIT s
-#      and exports what it has written                         -> $OUT/paper/
+#      Gamma = 14, censored at T_MAX periods, stopping itself after TIME_LIMIT s, in the scene's precision or
+#      PREC (float64 / mixed); this script then waits WAIT s and exports what it has written  -> $OUT/paper/
 # Later commands continue with: python tools/paper_run.py wait --dir .dev/paper --seconds S --export $OUT/paper
 set -u
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-: "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
+: "${PREC:=}" "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 t0=$(date +%s)
 if [ "$BENCH" = full ]; then
@@ -36,5 +36,5 @@ fi
 mkdir -p .dev/paper
 python tools/paper_run.py start --dir .dev/paper -- scenes/hopper_paper.toml --device cuda \
     --fill-seeds "$FILL_SEEDS" --slots "$FILL_SEEDS" --seed "$SEED" --gamma 14 --t-max "$T_MAX" \
-    --time-limit "$TIME_LIMIT" --out .dev/paper/paper.h5
+    --time-limit "$TIME_LIMIT" ${PREC:+--precision "$PREC"} --out .dev/paper/paper.h5
 python tools/paper_run.py wait --dir .dev/paper --seconds "$WAIT" --export "$OUT/paper"

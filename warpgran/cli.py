@@ -90,6 +90,9 @@ def _parser():
                        help="steps between the host's looks at the worlds while making the pool (default 1000); "
                             "the vibration is looked at once per period")
         r.add_argument("--t-max", type=_positive_float, help="censoring time in periods (default: the scene's)")
+        r.add_argument("--precision", choices=["float32", "float64", "mixed"],
+                       help="real type of the run (default: the scene's numerics.precision; the one used is stored "
+                            "in the results file's precision attribute)")
         r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")
         r.add_argument("--time-limit", type=float, default=None,
                        help="stop cleanly after this many seconds (between pool batches, or at a vibration check, "
@@ -237,6 +240,9 @@ def run(args) -> int:
         if args.t_max is not None:
             scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(
                 update={"t_max_periods": args.t_max})})
+        if args.precision is not None:
+            scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(
+                update={"precision": args.precision})})
         outlets = getattr(args, "outlet", None) or [scene.hopper.outlet]
         scenes = [with_outlet(scene, L) for L in outlets]
         pool_from = read_pool(args.pool, outlet_width=scene.hopper.outlet) if getattr(args, "pool", None) else None
@@ -273,6 +279,10 @@ def run(args) -> int:
         if resume and writer.file.attrs.get("scene") != scene.text:
             print(f"{name}: {args.out} was written for another scene text; cannot resume it with {args.scene}",
                   file=sys.stderr)
+            return 2
+        if resume and writer.file.attrs.get("precision", scene.numerics.precision) != scene.numerics.precision:
+            print(f"{name}: {args.out} was written in precision {writer.file.attrs['precision']}; cannot resume it "
+                  f"in {scene.numerics.precision} (pass --precision {writer.file.attrs['precision']})", file=sys.stderr)
             return 2
         for sc in scenes:
             L = sc.hopper.outlet
