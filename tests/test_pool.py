@@ -109,10 +109,13 @@ def test_pool_states_are_clogged_and_batch_independent(small_pool):
         assert s.grain_count >= scene.protocol.min_grains
         assert len(s.arch_grains) >= 2 and len(s.arch_angles) == len(s.arch_grains) - 2
         assert (s.x[:, 1] > -1.0).all()
-    # the first seed's clog made alone is the same state, bit for bit
-    alone, _ = make_pool(scene, count=1, first_seed=states[0].seed, slots=1, progress=None)
+    # the clog that came last, made alone, is the same state bit for bit: the batch had deactivated the world
+    # that clogged before it (its grains left every kernel), which must not touch the others
+    last, first = max(states, key=lambda s: s.time), min(states, key=lambda s: s.time)
+    assert first.time < last.time
+    alone, _ = make_pool(scene, count=1, first_seed=last.seed, slots=1, progress=None)
     for name in ("x", "v", "omega", "f", "torque", "contact_history", "plane_history"):
-        assert np.array_equal(getattr(alone[0], name), getattr(states[0], name)), name
+        assert np.array_equal(getattr(alone[0], name), getattr(last, name)), name
 
 
 @pytest.mark.slow
