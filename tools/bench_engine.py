@@ -324,7 +324,7 @@ def main():
         launch = (args.block_dim, args.max_registers)
         if args.tune and dev.is_cuda:
             variants = ([(128, 0), (128, 96)] if prec == "float64"
-                        else [(256, 0), (128, 0), (128, 72), (128, 64)])
+                        else [(256, 0), (128, 0), (128, 80), (128, 72), (128, 64)])
             tuned = [(measure(prec, args.tune_worlds, bd, cap)["grain_steps_per_s"], bd, cap) for bd, cap in variants]
             launch = max(tuned)[1:]
             print(f"{prec}: fastest launch block_dim={launch[0]} max_registers={launch[1] or None}", flush=True)

@@ -23,7 +23,10 @@ if [ "$BENCH" = full ]; then
 elif [ "$BENCH" = quick ]; then  # a short lease: the two precisions at 1, 100 and 1000 worlds, no tuning
     python tools/bench_engine.py --device cuda --precision float64 --block-dim 128 --worlds 1 100 1000 \
         --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
-    python tools/bench_engine.py --device cuda --precision float32 mixed --block-dim 128 --max-registers 64 \
+    python tools/bench_engine.py --device cuda --precision float32 --block-dim 128 --max-registers 64 \
+        --worlds 1 1000 --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
+    # mixed: 84 registers uncapped, 80 without spills (tools/kernel_registers.py): 6 blocks of 128 per SM
+    python tools/bench_engine.py --device cuda --precision mixed --block-dim 128 --max-registers 80 \
         --worlds 1 1000 --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
 fi
 echo "bench: $(( $(date +%s) - t0 )) s"

@@ -88,7 +88,7 @@ def main():
     gammas = [0.0, 500.0, 5e4]  # none, the paper's, strongly overdamped
     ratios = [1.0, 5.0]
     mus = [0.0, 10.0]
-    precisions = ["float64", "float32"]
+    precisions = ["float64", "float32", "mixed"]
     factors = [0.5, 0.8, 1.0, 1.25, 1.6, 2.0]
     if args.quick:
         kns, speeds, gammas, ratios, mus, precisions = [2e5], [1.0, 100.0], [0.0, 500.0], [1.0], [0.0], ["float64"]
