@@ -116,7 +116,8 @@ class ProtocolSpec(_Strict):
 
 class NumericsSpec(_Strict):
     dt: float = Field(1e-4, gt=0)
-    precision: Literal["float32", "float64", "mixed"] = "float32"
+    precision: Literal["float32", "float64", "mixed"] = Field(
+        "float32", description="float32, float64, or mixed: float64 positions and float32 the rest (Precision)")
     skin: float = Field(0.2, gt=0)
     neighbor_capacity: int = Field(32, ge=1)
 
