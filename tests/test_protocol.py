@@ -9,7 +9,7 @@ import pytest
 from warpgran.cli import main
 from warpgran.io import read_results
 from warpgran.pool import read_pool
-from warpgran.protocol import Replica, run_vibration
+from warpgran.protocol import Replica, flow_arrested, make_pool, run_vibration
 from warpgran.scene import load_scene
 
 SMALL = Path(__file__).parents[1] / "scenes" / "hopper_small.toml"
@@ -210,3 +210,32 @@ def test_precision_override_is_recorded_and_kept_on_resume(small_run, tmp_path, 
     assert len(res["replicas"]["gamma"]) == 2
     assert main(args + ["--replicas", "3", "--resume"]) == 2
     assert "written in precision mixed" in capsys.readouterr().err
+
+
+def test_flow_arrest_rule():
+    """Clogged: no exit for longer than clog_time with a low kinetic energy, or for longer than clog_time_max
+    whatever the energy (a ringing arch); otherwise the world still flows."""
+    prot = load_scene(SMALL).protocol  # clog_time 5, clog_time_max 50, clog_kinetic_energy 1e-3
+    low, high = 0.5 * prot.clog_kinetic_energy, 5.0 * prot.clog_kinetic_energy
+    assert not flow_arrested(prot, 0.9 * prot.clog_time, low)
+    assert flow_arrested(prot, 1.1 * prot.clog_time, low)
+    assert not flow_arrested(prot, 1.1 * prot.clog_time, high)
+    assert not flow_arrested(prot, 0.9 * prot.clog_time_max, high)
+    assert flow_arrested(prot, 1.1 * prot.clog_time_max, high)
+
+
+@pytest.mark.slow
+def test_a_ringing_clog_is_accepted_after_clog_time_max():
+    """With a kinetic-energy threshold no pile can reach, a world that stopped flowing is still taken as clogged
+    once no grain has left for clog_time_max (without that bound the pool would never finish): the same arrested
+    pile as the quiet clog of that seed, with the same grains and arch."""
+    scene = load_scene(SMALL)
+    quiet, _ = make_pool(scene, count=1, first_seed=1, slots=1, progress=None)
+    prot = scene.protocol.model_copy(update={"clog_kinetic_energy": 1e-30, "clog_time_max": 8.0})
+    ringing, _ = make_pool(scene.model_copy(update={"protocol": prot}), count=1, first_seed=1, slots=1,
+                           progress=None)
+    assert len(ringing) == 1 and ringing[0].seed == 1
+    ke = 0.5 * float((ringing[0].mass[:, None] * ringing[0].v**2).sum())
+    assert ke > prot.clog_kinetic_energy
+    assert ringing[0].grain_count == quiet[0].grain_count
+    assert np.array_equal(ringing[0].arch_grains, quiet[0].arch_grains)

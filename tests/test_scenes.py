@@ -54,6 +54,7 @@ def test_paper_scene_has_the_paper_values():
     (('precision = "float64"', 'precision = "float16"'), r"numerics.precision = 'float16'"),
     (("skin = 0.2", "skin = 0.001"), r"numerics.skin = 0.001 must exceed the largest vibration amplitude"),
     (("diameters = [1.0, 1.2]", "diameters = [1.0, 0.0]"), r"grains.diameters .*must be finite and > 0"),
+    (("clog_time_max = 200.0", "clog_time_max = 10.0"), r"clog_time_max = 10.0 must be >= clog_time = 20.0"),
 ])
 def test_invalid_scenes_name_the_key(tmp_path, edit, match):
     text = (Path(__file__).parents[1] / "scenes" / "hopper_paper.toml").read_text()

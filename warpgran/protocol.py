@@ -7,8 +7,10 @@ the device, :mod:`warpgran.events`):
 1. SETTLE -- filled (the scene's random drop) with the outlet closed by a lid, until the world's kinetic
    energy is below ``protocol.settle_kinetic_energy`` or the time passes ``protocol.settle_time``;
 2. FLOW -- the lid is removed; grains below the outlet (y < -exit_depth) leave the world; clogged when no
-   grain has left for ``protocol.clog_time`` and the kinetic energy is below ``protocol.clog_kinetic_energy``;
-   a clog with fewer than ``protocol.min_grains`` grains left is rejected; an accepted one is captured
+   grain has left for ``protocol.clog_time`` and the kinetic energy is below ``protocol.clog_kinetic_energy``,
+   or when no grain has left for ``protocol.clog_time_max`` whatever the kinetic energy (with gamma_t = 0 the
+   tangential springs of an arrested pile can ring above the threshold for good: without this bound one such
+   world would hold up its whole batch); a clog with fewer than ``protocol.min_grains`` grains left is rejected; an accepted one is captured
    (:class:`~warpgran.pool.ClogState`) with its clogging arch (:mod:`warpgran.arches`).
 
 Batches are repeated with the next seeds until the pool has the requested number of states. Every fill
@@ -100,6 +102,14 @@ def _eta(done: int, total: int, wall: float) -> str:
         return "ETA -"
     s = wall / done * (total - done)
     return "ETA " + (f"{s / 3600:.1f} h" if s > 5400 else f"{s / 60:.1f} min" if s > 90 else f"{s:.0f} s")
+
+
+def flow_arrested(prot, quiet: float, kinetic_energy: float) -> bool:
+    """Whether a flowing world has clogged: no exit for ``quiet`` (sqrt(d1/g)) longer than ``prot.clog_time``
+    with its total kinetic energy below ``prot.clog_kinetic_energy``, or longer than ``prot.clog_time_max``
+    whatever the energy (with gamma_t = 0 an arch's tangential springs can ring on above the threshold for good,
+    and such a world would hold up its whole batch)."""
+    return quiet > prot.clog_time and (kinetic_energy < prot.clog_kinetic_energy or quiet > prot.clog_time_max)
 
 
 def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, slots: int = 64, device="cpu",
@@ -201,7 +211,7 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
             elif stage[w] == Stage.FLOW:
                 if ex[w] > last_exits[w]:
                     last_exit[w], last_exits[w] = now, ex[w]
-                elif now - last_exit[w] > prot.clog_time and ke[w] < prot.clog_kinetic_energy:
+                elif flow_arrested(prot, now - last_exit[w], ke[w]):
                     if left[w] < prot.min_grains:
                         stage[w] = Stage.REJECTED
                         rejected.append((seeds[w], int(left[w])))

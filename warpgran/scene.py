@@ -110,8 +110,15 @@ class ProtocolSpec(_Strict):
     settle_time: float = Field(200.0, gt=0, description="or when this time (sqrt(d1/g)) has passed")
     clog_time: float = Field(20.0, gt=0, description="no exit for this long (sqrt(d1/g)) means clogged")
     clog_kinetic_energy: float = Field(1e-6, gt=0, description="and total KE below this")
+    clog_time_max: float = Field(200.0, gt=0, description="or no exit for this long (sqrt(d1/g)), whatever the KE")
     min_grains: int = Field(600, ge=0, description="clogs with fewer grains left are rejected")
     t_max_periods: float = Field(2e6, gt=0, description="censoring time of the unclogging, vibration periods")
+
+    @model_validator(mode="after")
+    def _clog_times_ordered(self):
+        if self.clog_time_max < self.clog_time:
+            raise ValueError(f"clog_time_max = {self.clog_time_max} must be >= clog_time = {self.clog_time}")
+        return self
 
 
 class NumericsSpec(_Strict):
