@@ -101,6 +101,12 @@ def test_bad_vibration_lengths():
         b.set_vibration(amplitude=1e-3, frequency=-1.0)
 
 
+def test_cli_precision_choices_are_the_engine_precisions():
+    from warpgran.cli import PRECISIONS
+
+    assert PRECISIONS == tuple(p.value for p in wg.Precision)
+
+
 def test_bad_precision_and_empty_model():
     with pytest.raises(wg.ConfigError, match="precision = 'float16'"):
         builder().finalize("cpu", precision="float16")

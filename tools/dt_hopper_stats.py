@@ -10,7 +10,8 @@ between two random halves of the reference sample, scaled to the full sample siz
 Writes docs/benchmarks/dt_hopper_<scene>.json (or --out) and prints a table.
 
     python tools/dt_hopper_stats.py [--scene scenes/hopper_small.toml] [--dts 5e-5 1e-4 2e-4] [--count 24]
-    python tools/dt_hopper_stats.py --dts 1e-4 --precisions float64 mixed --out docs/benchmarks/precision_hopper_hopper_small.json
+    python tools/dt_hopper_stats.py --dts 1e-4 --precisions float64 mixed --count 48 \
+        --out docs/benchmarks/precision_hopper_hopper_small.json
 """
 
 import argparse
@@ -62,7 +63,8 @@ def main():
     runs = []
     precisions = args.precisions or [base.numerics.precision]
     for dt, precision in [(dt, p) for dt in sorted(args.dts) for p in precisions]:
-        scene = base.model_copy(update={"numerics": base.numerics.model_copy(update={"dt": dt, "precision": precision})})
+        numerics = base.numerics.model_copy(update={"dt": dt, "precision": precision})
+        scene = base.model_copy(update={"numerics": numerics})
         t0 = time.perf_counter()
         states, rejected = make_pool(scene, count=args.count, first_seed=1, slots=args.count + 4, device=args.device,
                                      check_steps=int(round(0.1 / dt)) // 2 * 2, progress=None)
@@ -75,7 +77,8 @@ def main():
                      "grains_left": [s.grain_count for s in states], "arch_size": [len(s.arch_grains) for s in states],
                      "unclog_time": [r["unclog_time"] for r in res], "censored": [bool(r["censored"]) for r in res],
                      "pool_seconds": t_pool, "vibration_seconds": t_vib})
-        print(f"dt = {dt:.1e} {precision}: pool {t_pool:.0f} s ({len(rejected)} rejected), vibration {t_vib:.0f} s", flush=True)
+        print(f"dt = {dt:.1e} {precision}: pool {t_pool:.0f} s ({len(rejected)} rejected), "
+              f"vibration {t_vib:.0f} s", flush=True)
     ref = runs[0]
     rows = []
     for run in runs:

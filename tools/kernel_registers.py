@@ -4,11 +4,11 @@ The fused step kernel of the benchmark scene (tools/bench_engine.py: every featu
 CUDA layout: full neighbour list, slot-major) is compiled ahead of time by Warp (NVRTC) to PTX for sm_90, and
 ptxas reports its registers per thread and spill bytes; on an H100 the registers decide how many blocks fit on
 an SM (65536 registers each), which is what limits this latency-bound kernel (docs/performance.md). The PTX's
-version line is lowered to what the local ptxas accepts when NVRTC is newer.
+version line is lowered to the one the local ptxas names when NVRTC is newer.
 
 Writes docs/benchmarks/kernel_registers.json (one record per precision and cap) and prints a table.
 
-    python tools/kernel_registers.py [--caps 0 80 72 64] [--ptxas ptxas]
+    python tools/kernel_registers.py [--caps 0 96 80 72 64] [--ptxas ptxas]
 """
 
 import argparse
@@ -41,18 +41,25 @@ def ptxas_version(ptxas):
     return (int(m.group(1)), int(m.group(2))) if m else None
 
 
-def resource_usage(ptx_text, ptxas, arch):
-    """(registers, spill store bytes, spill load bytes) that ptxas reports for the kernel in ``ptx_text``."""
-    version = ptxas_version(ptxas)
-    if version is not None:  # PTX ISA 9.x pairs with CUDA 13.x: x = minor
-        ptx_text = re.sub(r"^\.version \d+\.\d+", f".version {version[0] - 4}.{version[1]}", ptx_text, flags=re.M)
+def _ptxas(ptx_text, ptxas, arch):
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp, "k.ptx")
-        src.write_text(ptx_text.replace("\0", ""))
+        src.write_text(ptx_text.replace("\0", ""))  # NVRTC's PTX ends in a NUL
         out = subprocess.run([ptxas, "--gpu-name", f"sm_{arch}", "-v", str(src), "-o", str(Path(tmp, "k.cubin"))],
                              capture_output=True, text=True)
-    text = out.stdout + out.stderr
-    if out.returncode != 0:
+    return out.returncode, out.stdout + out.stderr
+
+
+def resource_usage(ptx_text, ptxas, arch):
+    """(registers, spill store bytes, spill load bytes) that ptxas reports for the kernel in ``ptx_text``. A
+    ptxas older than NVRTC refuses the PTX's ``.version`` and names the one it supports: the PTX is given that
+    version and assembled again."""
+    code, text = _ptxas(ptx_text, ptxas, arch)
+    older = re.search(r"Unsupported \.version \S+; current version is '([\d.]+)'", text)
+    if code != 0 and older:
+        ptx_text = re.sub(r"^\.version \S+", f".version {older.group(1)}", ptx_text, count=1, flags=re.M)
+        code, text = _ptxas(ptx_text, ptxas, arch)
+    if code != 0:
         raise RuntimeError(text)
     regs = int(re.search(r"Used (\d+) registers", text).group(1))
     stores = int(re.search(r"(\d+) bytes spill stores", text).group(1))

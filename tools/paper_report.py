@@ -99,7 +99,8 @@ def main() -> int:
                         "rejected": int(len(r["rejected"])), "failed_in_pool": r["failed_pool"],
                         "replicas_finished": int(sel.sum()) - running, "replicas_running_at_stop": running,
                         "failed_in_vibration": int((g & failed).sum()),
-                        "dt": float(sc.numerics.dt), "precision": str(r["attrs"].get("precision", sc.numerics.precision)),
+                        "dt": float(sc.numerics.dt),
+                        "precision": str(r["attrs"].get("precision", sc.numerics.precision)),
                         "command": str(r["attrs"].get("command", "")), **r["wall"]})
     times, cens, kinds = np.asarray(times, float), np.asarray(cens, bool), np.asarray(kinds)
     km = kaplan_meier(times, cens)

@@ -14,6 +14,9 @@ import numpy as np
 
 __all__ = ["main"]
 
+PRECISIONS = ("float32", "float64", "mixed")
+"""The values of :class:`warpgran.model.Precision`, spelled out so that ``--help`` does not import warp."""
+
 
 def _positive_int(text):
     value = int(text)
@@ -43,7 +46,7 @@ def _parser():
     s.add_argument("--outlet", type=_positive_float, default=4.2, help="outlet width L in d1 (default 4.2)")
     s.add_argument("--seed", type=int, default=0, help="seed of world 0; world k uses seed + k")
     s.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
-    s.add_argument("--precision", choices=["float32", "float64", "mixed"], default="float32",
+    s.add_argument("--precision", choices=PRECISIONS, default="float32",
                    help="real type: float32, float64, or mixed (float64 positions, float32 the rest; default float32)")
     s.add_argument("--dt", type=_positive_float, default=1e-4, help="time step in sqrt(d1/g) (default 1e-4)")
     s.add_argument("--ke-per-grain", type=_positive_float, default=1e-4,
@@ -90,7 +93,7 @@ def _parser():
                        help="steps between the host's looks at the worlds while making the pool (default 1000); "
                             "the vibration is looked at once per period")
         r.add_argument("--t-max", type=_positive_float, help="censoring time in periods (default: the scene's)")
-        r.add_argument("--precision", choices=["float32", "float64", "mixed"],
+        r.add_argument("--precision", choices=PRECISIONS,
                        help="real type of the run (default: the scene's numerics.precision; the one used is stored "
                             "in the results file's precision attribute)")
         r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")

@@ -65,7 +65,7 @@ class Precision(enum.Enum):
 
     @property
     def numpy(self):
-        return np.float64 if self is Precision.FLOAT64 else np.float32
+        return wp.dtype_to_numpy(self.scalar)
 
     @property
     def position_scalar(self):
@@ -78,7 +78,7 @@ class Precision(enum.Enum):
 
     @property
     def position_numpy(self):
-        return np.float32 if self is Precision.FLOAT32 else np.float64
+        return wp.dtype_to_numpy(self.position_scalar)
 
     @classmethod
     def parse(cls, value) -> "Precision":

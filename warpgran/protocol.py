@@ -10,7 +10,8 @@ the device, :mod:`warpgran.events`):
    grain has left for ``protocol.clog_time`` and the kinetic energy is below ``protocol.clog_kinetic_energy``,
    or when no grain has left for ``protocol.clog_time_max`` whatever the kinetic energy (with gamma_t = 0 the
    tangential springs of an arrested pile can ring above the threshold for good: without this bound one such
-   world would hold up its whole batch); a clog with fewer than ``protocol.min_grains`` grains left is rejected; an accepted one is captured
+   world would hold up its whole batch); a clog with fewer than ``protocol.min_grains`` grains left is
+   rejected; an accepted one is captured
    (:class:`~warpgran.pool.ClogState`) with its clogging arch (:mod:`warpgran.arches`).
 
 Batches are repeated with the next seeds until the pool has the requested number of states. Every fill

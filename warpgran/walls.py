@@ -50,7 +50,8 @@ def _tabulate_kernel(features: Features):
 
 
 class WallMotion:
-    """``table`` ((steps * R,) vec2 in the model's position precision): (y offset, v_y) of world w's moving wall particles at row k. None-free:
+    """``table`` ((steps * R,) vec2 in the model's position precision): (y offset, v_y) of world w's moving
+    wall particles at row k. None-free:
     a model without moving walls gets a one-entry dummy table that no kernel reads."""
 
     def __init__(self, model: Model, *, steps: int):
