@@ -101,10 +101,13 @@ def test_bad_vibration_lengths():
         b.set_vibration(amplitude=1e-3, frequency=-1.0)
 
 
-def test_cli_precision_choices_are_the_engine_precisions():
-    from warpgran.cli import PRECISIONS
+def test_precision_choices_are_the_engine_precisions():
+    # warpgran.precision is the one list (and default) that the scene, the builder and the CLI all take
+    import warpgran.precision
 
-    assert PRECISIONS == tuple(p.value for p in wg.Precision)
+    assert warpgran.precision.PRECISIONS == tuple(p.value for p in wg.Precision)
+    assert builder().finalize("cpu").precision is wg.Precision(warpgran.precision.DEFAULT_PRECISION)
+    assert warpgran.precision.DEFAULT_PRECISION == "float64"
 
 
 def test_bad_precision_and_empty_model():

@@ -28,6 +28,7 @@ import warp as wp
 
 from .errors import ConfigError
 from .materials import MaterialTable
+from .precision import DEFAULT_PRECISION, PRECISIONS
 
 __all__ = ["Precision", "Features", "Model", "State", "Control", "ModelBuilder", "SOLID_SPHERE_INERTIA",
            "model_arrays_type"]
@@ -87,7 +88,8 @@ class Precision(enum.Enum):
         try:
             return cls(str(value))
         except ValueError:
-            raise ConfigError(f"precision = {value!r}: allowed values are 'float32', 'float64' and 'mixed'") from None
+            allowed = ", ".join(map(repr, PRECISIONS[:-1])) + f" and {PRECISIONS[-1]!r}"
+            raise ConfigError(f"precision = {value!r}: allowed values are {allowed}") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -398,14 +400,16 @@ class ModelBuilder:
             return np.zeros(shape, dtype=dtype)
         return np.concatenate([p[key] for p in parts]).astype(dtype)
 
-    def finalize(self, device=None, *, precision="float64", domain=None, pair_list=None,
+    def finalize(self, device=None, *, precision=DEFAULT_PRECISION, domain=None, pair_list=None,
                  slot_major: bool | None = None) -> Model:
         """Check everything and make the :class:`Model` on ``device`` (``"cpu"``, ``"cuda"``, or None for
         Warp's default). ``domain`` = (xmin, ymin, xmax, ymax) of the neighbour grid of each world; by default
         the bounding box of all grains and wall particles (grains that later leave it are still found, but
         are binned into the border cells). ``pair_list`` "half" (CPU only) or "full"; by default half on the
         CPU and full on CUDA (see :class:`Features`). ``slot_major``: the per-slot storage layout, by default
-        slot-major on CUDA and grain-major on the CPU; the CUDA layout can be chosen on the CPU to test it."""
+        slot-major on CUDA and grain-major on the CPU; the CUDA layout can be chosen on the CPU to test it.
+        ``precision``: a :class:`Precision` or its value, by default the package's one default
+        (:data:`warpgran.precision.DEFAULT_PRECISION`, float64, which says why)."""
         prec = Precision.parse(precision)
         dev = wp.get_device(device)
         if pair_list is None:

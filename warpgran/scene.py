@@ -2,17 +2,36 @@
 
 A scene is data (``scenes/*.toml``): the hopper geometry, the grains and how they are filled in, the contact
 parameters, the vibration, the protocol thresholds and the numerics. :func:`load_scene` validates it with
-pydantic (well-kept, and its errors name the key, the value and the allowed range; unknown keys are
-refused) and keeps the file's full text (``Scene.text``) so that every result can store it.
+pydantic and keeps the file's full text (``Scene.text``) so that every result can store it.
 :func:`build_fill` makes the model of the fill-and-settle stage for a batch of worlds.
 
-Lengths in small-grain diameters d1, masses in small-grain masses, times in sqrt(d1/g) unless a key says
-``periods`` (vibration periods 1/f).
+Required keys: ``name``, ``hopper.width``, ``hopper.outlet`` and ``materials`` (both contact tables,
+``grain_grain`` and ``grain_wall``, each with all of kn, kt, gamma_n, gamma_t, mu). The width and the outlet
+define the study (a clogging study is a function of L and W), and a contact law has no neutral value, so a
+scene that forgets one of them must not silently run another experiment (a missing outlet used to become the
+paper's 4.2). Every other key may be left out and then takes the paper's value (SPEC §1, §3: the field
+defaults below), or warpgran's stated choice where the paper gives none (the precision,
+:data:`warpgran.precision.DEFAULT_PRECISION`).
+
+Refused at load, before anything runs: unknown keys; values of another TOML type than the key's (a string or
+a boolean for a number, a float for an integer, a scalar for a table: validation is strict, since lax
+conversion would turn ``width = "20"`` or ``width = true`` into a number); NaN and infinities anywhere;
+values out of range; and combinations that cannot run: the outlet and its two wall particles wider than the
+hopper, a vibration amplitude not inside the neighbour skin, a time step that does not make one vibration
+period a whole even number of steps. Every refusal, including an unreadable file and text that is not TOML,
+is one :class:`~warpgran.errors.ConfigError` whose message is one line: where the scene came from, then each
+problem (``key = value: what is allowed``) joined by ``; ``.
+
+Lengths in small-grain diameters d1, masses in small-grain masses, times in sqrt(d1/g), frequencies in
+sqrt(g/d1), unless a key says ``periods`` (vibration periods 1/f).
 """
 
 import concurrent.futures
+import json
 import math
+import numbers
 import os
+import re
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -22,27 +41,37 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .errors import ConfigError
 from .materials import ContactParameters, MaterialTable
+from .precision import DEFAULT_PRECISION, PRECISIONS
 
 __all__ = ["Scene", "load_scene", "scene_from_text", "build_fill", "geometry_of", "with_outlet"]
 
+# Grains and neighbour slots are indexed by int32 on the device, and every fill candidate may become a grain:
+# a count beyond int32 cannot run, so it is refused at load rather than deep in a build.
+_INT32_MAX = 2**31 - 1
+
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: a TOML value of the wrong type is refused, not converted (an integer for a real is the one
+    # conversion allowed, ``width = 20``); allow_inf_nan=False: TOML's nan and inf are no scene values
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class HopperSpec(_Strict):
-    """Geometry (SPEC §1): side planes at x = 0 and x = width, inclined walls of wall particles."""
+    """Geometry (SPEC §1): side planes at x = 0 and x = width, inclined walls of wall particles. ``width``
+    and ``outlet`` are required (they define the study); the rest default to the paper's values."""
 
-    width: float = Field(20.0, gt=0, description="W, distance between the side planes")
-    outlet: float = Field(4.2, gt=0, description="L, free width between the wall-particle surfaces")
+    width: float = Field(gt=0, description="W, distance between the side planes (d1)")
+    outlet: float = Field(gt=0, description="L, free width between the wall-particle surfaces (d1)")
     angle: float = Field(45.0, gt=0, lt=89, description="inclined walls to the horizontal, degrees")
-    wall_diameter: float = Field(1.0, gt=0)
-    wall_spacing: float = Field(0.25, gt=0, description="centre-to-centre spacing of the wall particles")
+    wall_diameter: float = Field(1.0, gt=0, description="d1")
+    wall_spacing: float = Field(0.25, gt=0, description="centre-to-centre spacing of the wall particles (d1)")
 
     @model_validator(mode="after")
     def _outlet_fits(self):
-        if self.outlet + 2 * self.wall_diameter >= self.width:
-            raise ValueError(f"outlet {self.outlet} plus two wall particles does not fit in width {self.width}")
+        # written as "not <" so that an overflow to inf is refused too
+        if not (self.outlet + 2 * self.wall_diameter < self.width):
+            raise ValueError(f"outlet = {self.outlet!r} plus two wall particles of wall_diameter = "
+                             f"{self.wall_diameter!r} does not fit in width = {self.width!r}")
         return self
 
 
@@ -51,26 +80,34 @@ class GrainsSpec(_Strict):
     (the paper: 50000 candidates between heights 25 and 400 leave 1550-1650 grains). Mass m = d^3 (the small
     grain, d = 1, has mass 1; same density for all)."""
 
-    diameters: list[float] = Field([1.0, 1.2], min_length=1, max_length=4)
-    candidates: int = Field(50000, ge=1)
-    fill_height: tuple[float, float] = (25.0, 400.0)
+    diameters: list[float] = Field([1.0, 1.2], min_length=1, max_length=4, description="d1")
+    candidates: int = Field(50000, ge=1, le=_INT32_MAX)
+    fill_height: tuple[float, float] = Field((25.0, 400.0), description="(low, high), d1")
 
     @field_validator("diameters")
     @classmethod
     def _positive(cls, v):
         if any(not (math.isfinite(d) and d > 0) for d in v):
-            raise ValueError(f"every diameter must be finite and > 0, got {v}")
+            raise ValueError("every diameter must be finite and > 0")
         return v
+
+    @field_validator("fill_height", mode="before")
+    @classmethod
+    def _array_is_a_pair(cls, v):
+        # TOML has arrays, not tuples; strict validation takes a tuple only, so the array becomes one here
+        return tuple(v) if isinstance(v, list) else v
 
     @field_validator("fill_height")
     @classmethod
     def _ordered(cls, v):
         if not (0 <= v[0] < v[1]):
-            raise ValueError(f"fill_height must be (low, high) with 0 <= low < high, got {v}")
+            raise ValueError("fill_height must be [low, high] with 0 <= low < high")
         return v
 
 
 class ContactSpec(_Strict):
+    """One contact law (SPEC §2, LAMMPS gran/hertz/history); every key is required: none has a neutral value."""
+
     kn: float = Field(gt=0)
     kt: float = Field(gt=0)
     gamma_n: float = Field(ge=0)
@@ -96,11 +133,15 @@ class VibrationSpec(_Strict):
     @classmethod
     def _positive(cls, v):
         if any(not (math.isfinite(g) and g > 0) for g in v):
-            raise ValueError(f"every gamma must be finite and > 0, got {v}")
+            raise ValueError("every gamma must be finite and > 0")
         return v
 
     def amplitude(self, gamma: float) -> float:
-        return gamma * math.sqrt(2.0) / (2.0 * math.pi * self.frequency) ** 2
+        """A = Gamma sqrt(2) / (2 pi f)^2 in d1. Divided by w twice, not by w**2: ``**`` raises OverflowError
+        for a huge f and w*w underflows to 0 for a tiny one; this way the result is 0 or inf there, never an
+        exception and never NaN."""
+        w = 2.0 * math.pi * self.frequency
+        return (gamma / w) * (math.sqrt(2.0) / w)
 
 
 class ProtocolSpec(_Strict):
@@ -111,29 +152,35 @@ class ProtocolSpec(_Strict):
     clog_time: float = Field(20.0, gt=0, description="no exit for this long (sqrt(d1/g)) means clogged")
     clog_kinetic_energy: float = Field(1e-6, gt=0, description="and total KE below this")
     clog_time_max: float = Field(200.0, gt=0, description="or no exit for this long (sqrt(d1/g)), whatever the KE")
-    min_grains: int = Field(600, ge=0, description="clogs with fewer grains left are rejected")
+    min_grains: int = Field(600, ge=0, le=_INT32_MAX, description="clogs with fewer grains left are rejected")
     t_max_periods: float = Field(2e6, gt=0, description="censoring time of the unclogging, vibration periods")
 
     @model_validator(mode="after")
     def _clog_times_ordered(self):
         if self.clog_time_max < self.clog_time:
-            raise ValueError(f"clog_time_max = {self.clog_time_max} must be >= clog_time = {self.clog_time}")
+            raise ValueError(f"clog_time_max = {self.clog_time_max!r} must be >= clog_time = {self.clog_time!r}")
         return self
 
 
 class NumericsSpec(_Strict):
-    dt: float = Field(1e-4, gt=0)
-    precision: Literal["float32", "float64", "mixed"] = Field(
-        "float32", description="float32, float64, or mixed: float64 positions and float32 the rest (Precision)")
-    skin: float = Field(0.2, gt=0)
-    neighbor_capacity: int = Field(32, ge=1)
+    dt: float = Field(1e-4, gt=0, description="time step, sqrt(d1/g); see Scene for the rule it obeys")
+    precision: Literal[PRECISIONS] = Field(
+        DEFAULT_PRECISION, description="float32, float64, or mixed: float64 positions and float32 the rest "
+                                       "(Precision); the default float64 says why in warpgran.precision")
+    skin: float = Field(0.2, gt=0, description="neighbour-list skin, d1")
+    neighbor_capacity: int = Field(32, ge=1, le=_INT32_MAX)
 
 
 class Scene(_Strict):
-    """A validated scene; ``text`` is the file's full text and ``path`` where it came from."""
+    """A validated scene; ``text`` is the file's full text and ``path`` where it came from.
 
-    name: str
-    hopper: HopperSpec = HopperSpec()
+    Across tables: the largest vibration amplitude must be inside ``numerics.skin`` (the wall particles move
+    that far between list rebuilds), and one vibration period 1/(f dt) must be a whole even number of steps
+    (within 1e-9 relative): the unclogging stage checks once per period, and its step alternates two state
+    buffers, so a check can only fall on an even step."""
+
+    name: str = Field(min_length=1)
+    hopper: HopperSpec
     grains: GrainsSpec = GrainsSpec()
     materials: MaterialsSpec
     vibration: VibrationSpec = VibrationSpec()
@@ -143,48 +190,216 @@ class Scene(_Strict):
     path: str = ""
 
     @model_validator(mode="after")
-    def _skin_covers_vibration(self):
-        a = max(self.vibration.amplitude(g) for g in self.vibration.gamma)
-        if a >= self.numerics.skin:
-            raise ValueError(f"numerics.skin = {self.numerics.skin} must exceed the largest vibration amplitude {a:.3g}")
+    def _tables_agree(self):
+        # both checks are made and reported together, so one load names every cross-table problem
+        problems = [p for p in (self._skin_problem(), self._period_problem()) if p]
+        if problems:
+            raise ValueError("; ".join(problems))
         return self
 
+    def _skin_problem(self) -> str | None:
+        a = max(self.vibration.amplitude(g) for g in self.vibration.gamma)
+        if not (a < self.numerics.skin):
+            return (f"numerics.skin = {self.numerics.skin!r} must exceed the largest vibration amplitude {a:.3g} "
+                    f"(vibration.gamma up to {max(self.vibration.gamma)!r})")
+        return None
+
+    def _period_problem(self) -> str | None:
+        f, dt = self.vibration.frequency, self.numerics.dt
+        fdt = f * dt
+        steps = 1.0 / fdt if fdt > 0 else math.inf  # f dt underflows to 0 only for absurd values
+        if not math.isfinite(steps):
+            return (f"numerics.dt = {dt!r}: one vibration period (vibration.frequency = {f!r}) is more steps than "
+                    "a float can count")
+        half = round(steps / 2)
+        if half >= 1 and abs(steps - 2 * half) <= 1e-9 * steps:
+            return None
+        k = max(1, math.floor(steps / 2))
+        near = " or ".join(f"{1.0 / (f * 2 * j):.6g} ({2 * j:.6g} steps)" for j in ((k, k + 1) if steps > 2 else (k,)))
+        return (f"numerics.dt = {dt!r}: one vibration period 1/(f dt) is {steps:.6g} steps (vibration.frequency = "
+                f"{f!r}); it must be a whole even number >= 2, since the unclogging stage checks once per period "
+                f"and its step alternates two state buffers: nearest allowed dt = {near}")
+
+
+# -- one-line messages ---------------------------------------------------------------------------------------
+
+_NOT_IN_FILE = ("text", "path")  # Scene fields that load_scene sets itself
+_SHOWN_CHARS = 60  # a value's repr is cut to this many characters
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_TOML_TYPE = {bool: "boolean", int: "integer", float: "float", str: "string", list: "array", dict: "table"}
+_EXPECTED = {"float_type": "a number", "int_type": "an integer", "string_type": "a string", "list_type": "an array",
+             "tuple_type": "an array", "model_type": "a table", "dict_type": "a table",
+             "model_attributes_type": "a table"}
+_BOUND = {"greater_than": ("gt", ">"), "greater_than_equal": ("ge", ">="), "less_than": ("lt", "<"),
+          "less_than_equal": ("le", "<=")}
+
+
+def _key(loc) -> str:
+    """``hopper.outlet``, ``vibration.gamma[2]``; a key that is not a bare TOML key is quoted (so that a key
+    with a newline or a dot cannot break the message or pass for a path)."""
+    out = ""
+    for k in loc:
+        if isinstance(k, int):
+            out += f"[{k}]"
+        else:
+            k = str(k)
+            out += ("." if out else "") + (k if _BARE_KEY.fullmatch(k) else json.dumps(k))
+    return out
+
+
+def _bound(x) -> str:
+    """A range bound as written in the scene (0, not 0.0; pydantic hands bounds over as floats)."""
+    return repr(int(x)) if isinstance(x, float) and x.is_integer() and abs(x) < 2**53 else repr(x)
+
+
+def _shown(value) -> str:
+    try:
+        text = repr(value)
+    except ValueError:  # an int of more digits than Python converts to text (sys.get_int_max_str_digits)
+        text = f"<integer of {value.bit_length()} bits>"
+    except RecursionError:
+        text = "<nested too deeply>"
+    return text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS - 3] + "..."
+
+
+def _spec_at(loc):
+    """The spec class (a pydantic model) at ``loc`` under :class:`Scene`, or None where loc is no table."""
+    cls = Scene
+    for k in loc:
+        field = cls.model_fields.get(k) if isinstance(k, str) else None
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return None
+        cls = field.annotation
+    return cls
+
+
+def _file_keys(cls) -> list[str]:
+    return [k for k in cls.model_fields if not (cls is Scene and k in _NOT_IN_FILE)]
+
+
+def _problem(err) -> str:
+    """One pydantic error as ``key = value: what is allowed`` (no value where it would be the parent table)."""
+    loc, kind, value, ctx = tuple(err["loc"]), err["type"], err.get("input"), err.get("ctx") or {}
+    key = _key(loc)
+    if kind == "missing":
+        spec = _spec_at(loc)
+        if spec is None:
+            return f"{key}: required key missing"
+        need = [f"{key}.{k}" for k, f in spec.model_fields.items() if f.is_required()]
+        return f"{key}: required table missing" + (f" (required keys: {', '.join(need)})" if need else "")
+    if kind == "extra_forbidden":
+        spec = _spec_at(loc[:-1])
+        allowed = f" (allowed: {', '.join(_file_keys(spec))})" if spec is not None else ""
+        return f"{key}: unknown key{allowed}"
+    if kind == "value_error":
+        msg = str(ctx.get("error", err["msg"]))
+        if isinstance(value, (dict, BaseModel)):  # a table's own check: its message names the keys
+            return f"{key}: {msg}" if key else msg
+        return f"{key} = {_shown(value)}: {msg}"
+    shown = f"{key} = {_shown(value)}"
+    if kind in _EXPECTED:
+        if kind == "float_type" and type(value) is int:
+            return f"{shown}: must be a number within the float range (magnitude below 1.8e308)"
+        got = _TOML_TYPE.get(type(value), type(value).__name__)
+        return f"{shown}: must be {_EXPECTED[kind]}, not {'an' if got[0] in 'aeiou' else 'a'} {got}"
+    if kind in _BOUND:
+        name, op = _BOUND[kind]
+        return f"{shown}: must be {op} {_bound(ctx.get(name))}"
+    if kind == "finite_number":
+        return f"{shown}: must be finite (nan and inf are not scene values)"
+    if kind == "literal_error":
+        return f"{shown}: must be one of {ctx.get('expected')}"
+    if kind in ("too_short", "too_long"):
+        bound = ("at least", ctx.get("min_length")) if kind == "too_short" else ("at most", ctx.get("max_length"))
+        return f"{shown}: must have {bound[0]} {bound[1]} items, has {ctx.get('actual_length')}"
+    if kind == "string_too_short":
+        return f"{shown}: must not be empty"
+    return f"{shown}: {err['msg'].replace('Input should be', 'must be')}"
+
+
+def _describe(error: ValidationError) -> list[str]:
+    """Every problem of a failed validation, one short phrase each (see :func:`_problem`)."""
+    return [_problem(err) for err in error.errors()]
+
+
+def _invalid(where: str, problems: list[str]) -> ConfigError:
+    """The ConfigError of a refused scene: ``<where>: invalid scene: p1; p2``, on one line whatever the
+    parts hold (a path or a message with a line break included)."""
+    return ConfigError(" ".join(f"{where}: invalid scene: {'; '.join(problems)}".splitlines()))
+
+
+def _error(text: str) -> ConfigError:
+    """A ConfigError of one line (a path may hold a line break)."""
+    return ConfigError(" ".join(str(text).splitlines()))
+
+
+# -- loading -------------------------------------------------------------------------------------------------
 
 def load_scene(path) -> Scene:
-    """Read and validate a scene file; errors name the key, the value and what is allowed."""
+    """Read and validate a scene file (UTF-8 TOML, as the TOML standard says); every problem, an unreadable
+    file included, is one :class:`~warpgran.errors.ConfigError` of one line naming the key, the value and
+    what is allowed."""
     p = Path(path)
-    return scene_from_text(p.read_text(), path=str(p))
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise _error(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise _error(f"{p}: is a directory, not a scene file") from None
+    except PermissionError:
+        raise _error(f"{p}: permission denied") from None
+    except (OSError, ValueError) as e:  # ValueError: a path with a NUL byte
+        raise _error(f"{p}: cannot be read ({getattr(e, 'strerror', None) or e})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise _error(f"{p}: not a text file (not UTF-8 at byte {e.start})") from None
+    return scene_from_text(text, path=str(p))
 
 
 def scene_from_text(text: str, path: str = "<text>") -> Scene:
     """Validate a scene's TOML text (as stored with every result), like :func:`load_scene`."""
-    p = path
+    p = str(path)
+    if not isinstance(text, str):
+        raise _error(f"{p}: a scene is text, not {type(text).__name__}")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        raise _error(f"{p}: not valid TOML: {e}") from None
+    except ValueError as e:  # an integer literal of more digits than Python converts
+        raise _error(f"{p}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise _error(f"{p}: not valid TOML: arrays or tables nested too deeply") from None
+    # text and path are Scene fields that this function sets; in the file they are unknown keys
+    problems = [f"{k}: unknown key (allowed: {', '.join(_file_keys(Scene))})" for k in _NOT_IN_FILE if k in data]
+    content = {k: v for k, v in data.items() if k not in _NOT_IN_FILE}
     try:
-        return Scene(**data, text=text, path=str(p))
+        scene = Scene.model_validate({**content, "text": text, "path": p})
     except ValidationError as e:
-        lines = []
-        for err in e.errors():
-            key = ".".join(str(k) for k in err["loc"])
-            value = err.get("input")
-            lines.append(f"  {key} = {value!r}: {err['msg']}")
-        raise ConfigError(f"{p}: invalid scene\n" + "\n".join(lines)) from None
+        problems += _describe(e)
+    if problems:
+        raise _invalid(p, problems)
+    return scene
 
 
 def with_outlet(scene: Scene, outlet: float) -> Scene:
-    """The scene with outlet width L = ``outlet``, validated like a file (a ConfigError names the key)."""
-    if outlet == scene.hopper.outlet:
-        return scene
+    """The scene with outlet width L = ``outlet`` (d1), validated like a file (a ConfigError names the key)."""
+    # a number of any kind (numpy's included) becomes a float; anything else (or an int beyond the float
+    # range) goes to validation as it is, to be refused there with the key and the type
+    value = outlet
+    if isinstance(outlet, numbers.Real) and not isinstance(outlet, bool):
+        try:
+            value = float(outlet)
+        except OverflowError:
+            pass
+        if value == scene.hopper.outlet:
+            return scene
     data = scene.model_dump()
-    data["hopper"]["outlet"] = float(outlet)
+    data["hopper"]["outlet"] = value
     try:
-        return Scene(**data)
+        return Scene.model_validate(data)
     except ValidationError as e:
-        raise ConfigError("; ".join(f"{'.'.join(map(str, err['loc']))} = {err.get('input')!r}: {err['msg']}"
-                                    for err in e.errors())) from None
+        raise _invalid(scene.path or scene.name, _describe(e)) from None
 
 
 def _materials(scene: Scene):
