@@ -35,7 +35,8 @@ def test_a_killed_run_leaves_a_readable_file(tmp_path):
     b.add_grains(world=[0, 1], positions=[[1, 1], [1, 1]], radii=0.5)
     model = b.finalize("cpu")
     path = tmp_path / "killed.h5"
-    writer = SettleWriter(path, model=model, dt=1e-4)
+    writer = SettleWriter(path, model=model, dt=1e-4, interval=0.0)
+    assert read_settle(path)["time"].shape == (0,)  # the skeleton is there from the start
     writer.append(0.5, np.array([1.0, 2.0]))
     writer.append(1.0, np.array([0.5, 0.25]))
     # no finish() and no close(): read it while the writer is still open, as after a crash
@@ -44,6 +45,10 @@ def test_a_killed_run_leaves_a_readable_file(tmp_path):
     np.testing.assert_array_equal(res["time"], [0.5, 1.0])
     np.testing.assert_array_equal(res["kinetic_energy"], [[1.0, 2.0], [0.5, 0.25]])
     writer.close()
+    # an existing file is refused unless the caller says overwrite
+    with pytest.raises(wg.ConfigError, match="the file exists; pass --overwrite"):
+        SettleWriter(path, model=model, dt=1e-4)
+    np.testing.assert_array_equal(read_settle(path)["time"], [0.5, 1.0])
 
 
 @pytest.mark.parametrize("argv,match", [(["settle", "--worlds", "0"], "must be an integer >= 1"),
@@ -53,6 +58,6 @@ def test_a_killed_run_leaves_a_readable_file(tmp_path):
                                          (["run", "scenes/hopper_small.toml", "--fill-seeds", "0"],
                                           "must be an integer >= 1")])
 def test_bad_arguments_are_refused(argv, match, capsys):
-    with pytest.raises(SystemExit):
-        main(argv)
-    assert match in capsys.readouterr().err
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert match in err and len(err.strip().splitlines()) == 1

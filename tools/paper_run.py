@@ -12,9 +12,9 @@ started it) and each later command waits on it and brings back what it has writt
 ``status.json`` (running or exit code, wall times) and ``results_light.h5``, the results file without its
 large arrays (the replicas table, failures, rejected seeds and every other dataset under 4 MB; of the pool and
 the checkpoint only the rows per state: seed, time, offsets, arches, the checkpoint's replica, Gamma and steps;
-their grain and contact arrays, about 330 kB per paper-scene state, stay behind). The copy is made from a snapshot
-of the file taken while the writer is between flushes (h5py opens it read-only; the writer flushes after
-every replica), so it may lack the last replica, never a half-written one.
+their grain and contact arrays, about 330 kB per paper-scene state, stay behind). The results file is always a
+whole snapshot (the writer only renames complete copies onto it, docs/results.md), so the export may lack the
+replicas finished since the last commit, never hold a half-written one.
 """
 
 import argparse
@@ -61,9 +61,7 @@ def _running(pid: int) -> bool:
 
 
 def light_copy(src: Path, dst: Path) -> None:
-    tmp = dst.with_suffix(".snap.h5")
-    shutil.copyfile(src, tmp)
-    with h5py.File(tmp, "r") as fi, h5py.File(dst, "w") as fo:
+    with h5py.File(src, "r") as fi, h5py.File(dst, "w") as fo:
         fo.attrs.update(dict(fi.attrs))
 
         def visit(name, obj):
@@ -78,7 +76,6 @@ def light_copy(src: Path, dst: Path) -> None:
                     f"{obj.shape} {obj.dtype}"
 
         fi.visititems(visit)
-    tmp.unlink()
 
 
 def wait(args) -> int:
@@ -102,15 +99,8 @@ def wait(args) -> int:
     cmd = st["command"]
     results = Path(cmd[cmd.index("--out") + 1]) if "--out" in cmd else ROOT / "results.h5"
     results = results if results.is_absolute() else ROOT / results
-    for attempt in range(5):  # a copy taken during a flush may not open: take another
-        if not results.exists():
-            break
-        try:
-            light_copy(results, out / "results_light.h5")
-            break
-        except OSError as e:
-            print(f"snapshot {attempt}: {e}", flush=True)
-            time.sleep(3)
+    if results.exists():
+        light_copy(results, out / "results_light.h5")
     status = {"running": running, "wall_s_since_start": time.time() - st["started"], "pid": st["pid"],
               "command": cmd, "results_bytes": results.stat().st_size if results.exists() else 0}
     (out / "status.json").write_text(json.dumps(status, indent=1))

@@ -3,40 +3,97 @@ sweep`` (the same over Gamma x L), ``warpgran analyze`` (the paper's figures and
 and ``warpgran settle`` (a batched fill and settle of small hoppers).
 
 Run ``warpgran --help`` or ``warpgran run --help``.
+
+**Errors.** Every error a user can cause (a bad argument, scene, device or file) is one line on stderr naming
+the argument or key, the value and what is allowed, with exit status 2; a run that cannot go on for a reason
+of its input (:class:`~warpgran.errors.RunError`) is one line with status 1. Tracebacks are shown only with
+``--debug`` (or ``WARPGRAN_DEBUG=1``), except for an internal error, which is a bug: its traceback is shown,
+followed by a line that says so (status 1).
+
+**Output is never destroyed.** Every check that can fail runs before any output is touched; an existing
+output is replaced only with ``--overwrite`` (``run`` and ``sweep`` also continue one with ``--resume``);
+results files are written as whole snapshots (:class:`warpgran.io.SnapshotFile`), so a kill at any moment
+leaves no file or a readable one. SIGINT (Ctrl-C) and SIGTERM stop ``run`` and ``sweep`` at the next check,
+save the running replicas as a checkpoint, print one line and exit with 130 and 143; a second signal stops
+at once (the last snapshot stands). Exit statuses: 0 done, 1 a run error or a bug, 2 a usage error, 130 / 143
+interrupted.
 """
 
 import argparse
 import math
+import os
+import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+from .errors import ConfigError, RunError
+from .precision import DEFAULT_PRECISION, PRECISIONS
+
 __all__ = ["main"]
 
-PRECISIONS = ("float32", "float64", "mixed")
-"""The values of :class:`warpgran.model.Precision`, spelled out so that ``--help`` does not import warp."""
+
+def _number(text, kind, test, allowed):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a number; must be {allowed}") from None
+    if not test(value):
+        raise argparse.ArgumentTypeError(f"{text}: must be {allowed}")
+    return value
 
 
 def _positive_int(text):
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: must be an integer >= 1")
-    return value
+    return _number(text, int, lambda v: v >= 1, "an integer >= 1")
+
+
+def _int(text):
+    return _number(text, int, lambda v: True, "an integer")
 
 
 def _positive_float(text):
-    value = float(text)
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"{value}: must be a finite number > 0")
-    return value
+    return _number(text, float, lambda v: math.isfinite(v) and v > 0.0, "a finite number > 0")
+
+
+def _nonnegative_float(text):
+    return _number(text, float, lambda v: math.isfinite(v) and v >= 0.0, "a finite number >= 0")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose errors are a :class:`ConfigError` (one line, exit 2 from :func:`main`) instead of a usage
+    block and SystemExit."""
+
+    def error(self, message):
+        raise ConfigError(f"{message} (see {self.prog} --help)")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from . import __version__
+
+    try:
+        warp = version("warp-lang")
+    except PackageNotFoundError:
+        warp = "not installed"
+    return f"warpgran {__version__} (warp-lang {warp})"
 
 
 def _parser():
-    ap = argparse.ArgumentParser(prog="warpgran", description="Batched quasi-2D granular dynamics on NVIDIA Warp.")
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = _Parser(prog="warpgran", description="Batched quasi-2D granular dynamics on NVIDIA Warp.")
+    ap.add_argument("--version", action="version", version=_version())
+    debug = argparse.ArgumentParser(add_help=False)
+    debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show the traceback of every error (also WARPGRAN_DEBUG=1)")
+    ap.add_argument("--debug", action="store_true", help="show the traceback of every error (also WARPGRAN_DEBUG=1)")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    overwrite = argparse.ArgumentParser(add_help=False)
+    overwrite.add_argument("--overwrite", action="store_true",
+                           help="replace an existing output (without it, an existing output is refused)")
     s = sub.add_parser(
-        "settle", help="fill hoppers with random grains and let them settle (outlet closed)",
+        "settle", parents=[debug, overwrite], help="fill hoppers with random grains and let them settle (outlet closed)",
         description="Fill WORLDS hoppers (one seed each) with bidisperse grains on a loose lattice, let them "
                     "settle under gravity with the outlet closed until the kinetic energy per grain is below "
                     "--ke-per-grain (or --max-time), and write the result to an HDF5 file.")
@@ -44,10 +101,11 @@ def _parser():
     s.add_argument("--grains", type=_positive_int, default=200, help="grains per hopper (default 200)")
     s.add_argument("--width", type=_positive_float, default=12.0, help="hopper width W in d1 (default 12)")
     s.add_argument("--outlet", type=_positive_float, default=4.2, help="outlet width L in d1 (default 4.2)")
-    s.add_argument("--seed", type=int, default=0, help="seed of world 0; world k uses seed + k")
+    s.add_argument("--seed", type=_int, default=0, help="seed of world 0; world k uses seed + k")
     s.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
-    s.add_argument("--precision", choices=PRECISIONS, default="float32",
-                   help="real type: float32, float64, or mixed (float64 positions, float32 the rest; default float32)")
+    s.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
+                   help=f"real type: float32, float64, or mixed (float64 positions, float32 the rest; default "
+                        f"{DEFAULT_PRECISION})")
     s.add_argument("--dt", type=_positive_float, default=1e-4, help="time step in sqrt(d1/g) (default 1e-4)")
     s.add_argument("--ke-per-grain", type=_positive_float, default=1e-4,
                    help="stop when every world's kinetic energy per grain is below this (default 1e-4)")
@@ -56,7 +114,7 @@ def _parser():
     for name in ("run", "sweep"):
         sweep = name == "sweep"
         r = sub.add_parser(
-            name,
+            name, parents=[debug, overwrite],
             help=("the protocol over Gamma x outlet width L, one clogged-state pool per L" if sweep else
                   "the clog-unclog protocol for a batch of replicas of a scene"),
             description=(
@@ -84,7 +142,7 @@ def _parser():
                            help="outlet widths L in d1 (default: the scene's)")
         else:
             r.add_argument("--pool", help="take the clogged states from this results file (its pool group)")
-        r.add_argument("--seed", type=int, default=1, help="fill seed of the first pool state (default 1)")
+        r.add_argument("--seed", type=_int, default=1, help="fill seed of the first pool state (default 1)")
         r.add_argument("--slots", type=_positive_int, default=64,
                        help="worlds per batch, for the pool and for the vibration (default 64)")
         r.add_argument("--record-angles", action="store_true",
@@ -97,14 +155,19 @@ def _parser():
                        help="real type of the run (default: the scene's numerics.precision; the one used is stored "
                             "in the results file's precision attribute)")
         r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")
-        r.add_argument("--time-limit", type=float, default=None,
+        r.add_argument("--time-limit", type=_positive_float, default=None,
                        help="stop cleanly after this many seconds (between pool batches, or at a vibration check, "
                             "saving the running replicas); --resume continues")
+        r.add_argument("--commit-every", type=_nonnegative_float, default=5.0, metavar="SECONDS",
+                       help="write the finished replicas into --out at most this often (default 5; 0: after each): "
+                            "a kill loses at most the replicas finished since (--resume redoes them, bitwise); "
+                            "clogged states and checkpoints are written at once")
         r.add_argument("--resume", action="store_true",
-                       help="continue --out if it exists (same scene): keep its pool and finished replicas, make "
+                       help="continue --out if it exists (same scene and precision; a run killed at any moment, even "
+                            "by SIGKILL, is continued so): keep its pool and finished replicas, make "
                             "the missing states and run the missing replicas")
     c = sub.add_parser(
-        "check", help="validate a scene and estimate its critical time step",
+        "check", parents=[debug], help="validate a scene and estimate its critical time step",
         description="Load and validate SCENE, estimate the critical time step of its contacts (warpgran.guards: "
                     "the stiffest linearised Hertz contact at the largest impact speed the scene can produce), and "
                     "print it beside the scene's dt with the margin and the steps per contact. Exit status 1 "
@@ -113,7 +176,7 @@ def _parser():
     c.add_argument("--margin", type=_positive_float, default=2.0,
                    help="required factor between the critical step and dt (default 2)")
     v = sub.add_parser(
-        "render", help="offscreen snapshots, a time-lapse GIF and ParaView files of a replica",
+        "render", parents=[debug, overwrite], help="offscreen snapshots, a time-lapse GIF and ParaView files of a replica",
         description="Draw replica --replica of RESULTS.h5 (its row in the replicas group): its clogged state at "
                     "the start of vibration, or at the --frame times (periods; several frames go side by side), "
                     "into --out (PNG), and with --gif a time-lapse of --frames frames from the start of "
@@ -122,8 +185,8 @@ def _parser():
                     "device and precision). --vtp DIR also writes the frames as .vtp files and a .pvd index for "
                     "ParaView. Rendering is offscreen (EGL, else OSMesa): no display needed.")
     v.add_argument("results", help="HDF5 results file with a pool (warpgran run / sweep)")
-    v.add_argument("--replica", type=int, default=0, help="row of the replica in replicas/ (default 0)")
-    v.add_argument("--frame", type=float, nargs="+", default=[0.0],
+    v.add_argument("--replica", type=_int, default=0, help="row of the replica in replicas/ (default 0)")
+    v.add_argument("--frame", type=_nonnegative_float, nargs="+", default=[0.0],
                    help="times in periods since the start of vibration (default 0: the clogged state)")
     v.add_argument("--out", default="snapshot.png", help="PNG file (default snapshot.png)")
     v.add_argument("--gif", help="also write a time-lapse GIF here")
@@ -136,7 +199,7 @@ def _parser():
     v.add_argument("--angles", action="store_true", help="label the arch's opening angles")
     v.add_argument("--device", default="cpu", help="Warp device for recomputed frames (default cpu)")
     a = sub.add_parser(
-        "analyze", help="the paper's figures and numbers from a results file",
+        "analyze", parents=[debug, overwrite], help="the paper's figures and numbers from a results file",
         description="Read RESULTS.h5 (schema: docs/results.md) and write into --out the unclogging-time CCDF "
                     "and PDF per (Gamma, L), and for arches with angle series the TAMSD, <delta^2> against T, "
                     "phi(xi) and EB against Delta/T beside a CTRW of the same alpha and T, and the ensemble MSD "
@@ -152,17 +215,156 @@ def _parser():
     return ap
 
 
-def settle(args) -> int:
+# -- checks made before any output is touched ------------------------------------------------------------------
+def _warp():
+    """warp, initialised quietly: on a machine without a CUDA driver Warp's native code prints a warning that the
+    GPU is unavailable, which says nothing to a CPU run; it is silenced (file descriptor 2 pointed at /dev/null
+    during ``wp.init()``) only there."""
     import warp as wp
 
-    wp.config.quiet = True
     wp.config.log_level = wp.LOG_WARNING
+    if not _cuda_driver_loads():
+        saved = os.dup(2)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 2)
+                wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+    return wp
+
+
+def _check_device(device: str) -> str:
+    """``device`` if Warp can run on it here (cpu, cuda, cuda:N), else a ConfigError saying what is."""
+    name = str(device).strip()
+    if name == "cpu":
+        return name
+    if name == "cuda" or (name.startswith("cuda:") and name[5:].isdigit()):
+        if not _cuda_driver_loads():
+            raise ConfigError(f"--device {device}: no CUDA driver on this machine (use --device cpu)")
+        wp = _warp()
+        if not wp.is_cuda_available():
+            raise ConfigError(f"--device {device}: no CUDA device on this machine (use --device cpu)")
+        n = wp.get_cuda_device_count()
+        if name != "cuda" and int(name[5:]) >= n:
+            raise ConfigError(f"--device {device}: this machine has CUDA devices cuda:0 .. cuda:{n - 1}")
+        return name
+    raise ConfigError(f"--device {device!r}: must be cpu, cuda or cuda:N")
+
+
+def _cuda_driver_loads() -> bool:
+    """Whether the CUDA driver library loads (asked before Warp is, which prints warnings of its own when it
+    does not)."""
+    import ctypes
+
+    if sys.platform != "linux":
+        return True  # let Warp tell
+    try:
+        ctypes.CDLL("libcuda.so.1")
+    except OSError:
+        return False
+    return True
+
+
+def _check_output(path, *, overwrite: bool, resume: bool | None = None, what: str = "--out") -> Path:
+    """A file ``path`` that may be written: its folder exists and is writable, it is not a folder, and an existing
+    file is only replaced with ``overwrite`` (or continued with ``resume``; None where the command cannot)."""
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise ConfigError(f"{what} {path}: is a folder; name a file")
+    if not folder.is_dir():
+        raise ConfigError(f"{what} {path}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} {path}: the folder {folder} is not writable")
+    if p.exists() and not (overwrite or resume):
+        raise ConfigError(f"{what} {path}: the file exists; pass --overwrite to replace it"
+                          + (" or --resume to continue it" if resume is not None else ""))
+    return p
+
+
+def _check_folder(path, *, overwrite: bool, what: str = "--out") -> Path:
+    """An output folder: created if absent; an existing one that holds files is only written into with
+    ``overwrite``."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{what} {path}: is a file; name a folder")
+    if p.is_dir() and any(p.iterdir()) and not overwrite:
+        raise ConfigError(f"{what} {path}: the folder holds files; pass --overwrite to write over them")
+    if not p.exists() and not (p.parent if str(p.parent) else Path(".")).is_dir():
+        raise ConfigError(f"{what} {path}: the folder {p.parent} does not exist")
+    return p
+
+
+def _check_dt(scene) -> None:
+    """Refuse a time step above the scene's critical step (unstable for sure); one within a factor 2 of it
+    runs with a warning (:func:`warpgran.guards.check_time_step`)."""
+    from .guards import critical_time_step
+
+    crit = critical_time_step(scene)
+    dt = scene.numerics.dt
+    if dt > crit.dt_crit:
+        raise ConfigError(f"numerics.dt = {dt:g}: above the critical time step {crit.dt_crit:.3g} of the scene "
+                          f"({crit.pair} hit at {crit.v_max:.3g}), so the run would be unstable; use numerics.dt "
+                          f"<= {crit.dt_crit / 2:.3g} (warpgran check {scene.path})")
+
+
+# -- signals ---------------------------------------------------------------------------------------------------
+class _Interrupted(BaseException):
+    """A signal that stops the command at once (exit status 128 + signum)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame):
+    raise _Interrupted(signum)
+
+
+class _GracefulStop:
+    """SIGINT and SIGTERM, while active, ask the run to stop at its next check (``signum`` set); a second signal
+    stops it at once (:class:`_Interrupted`). Outside the main thread signals cannot be caught: nothing changes."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum = None
+        self._old = {}
+
+    def _handle(self, signum, frame):
+        if self.signum is not None:
+            raise _Interrupted(signum)
+        self.signum = signum
+
+    def __enter__(self):
+        try:
+            self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        except ValueError:  # not the main thread
+            self._old = {}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+# -- commands --------------------------------------------------------------------------------------------------
+def settle(args) -> int:
+    """``warpgran settle``."""
+    _check_device(args.device)
+    _check_output(args.out, overwrite=args.overwrite)
+    _warp()
     from . import hopper as hp
     from .io import SettleWriter
     from .model import ModelBuilder
     from .simulate import Simulator
 
-    geom = hp.HopperGeometry(width=args.width, outlet=args.outlet)
+    try:
+        geom = hp.HopperGeometry(width=args.width, outlet=args.outlet)
+    except ValueError as e:
+        raise ConfigError(f"--width {args.width:g} --outlet {args.outlet:g}: {e}") from None
     b = ModelBuilder(materials=hp.paper_materials(), world_count=args.worlds)
     top = 0.0
     for w in range(args.worlds):
@@ -170,6 +372,15 @@ def settle(args) -> int:
         b.add_grains(world=w, positions=pos, radii=rad, material=hp.GRAIN)
         hp.add_hopper(b, geom, world=w, lid=True, moving=False)
         top = max(top, float(pos[:, 1].max()))
+    # the stiffest contact of a settle: a small grain landing on the floor after falling from the top of the fill
+    from .guards import contact_step
+    from .materials import paper_wall_contact
+
+    wall = paper_wall_contact()
+    dt_crit = contact_step(wall.kn, wall.gamma_n, 1.0, 0.5, math.sqrt(2.0 * max(top, 1.0)))[0]
+    if args.dt > dt_crit:
+        raise ConfigError(f"--dt {args.dt:g}: above the critical time step {dt_crit:.3g} of a grain landing from the "
+                          f"top of the fill (height {top:.3g}); use --dt <= {dt_crit / 2:.3g}")
     hp.add_side_planes(b, geom)
     model = b.finalize(args.device, precision=args.precision, domain=(0.0, -2.0, geom.width, top + 2.0))
     sim = Simulator(model, dt=args.dt, skin=0.2, neighbor_capacity=40)
@@ -179,7 +390,7 @@ def settle(args) -> int:
     print(f"settling {args.worlds} hoppers x {args.grains} grains (W = {geom.width}, L = {geom.outlet}) on "
           f"{model.device} in {args.precision}, dt = {args.dt}", flush=True)
     t0 = time.perf_counter()
-    with SettleWriter(args.out, model=model, dt=args.dt) as out:
+    with SettleWriter(args.out, model=model, dt=args.dt, overwrite=args.overwrite) as out:
         while True:
             sim.run(chunk)
             v = sim.state.v.numpy().astype(np.float64)
@@ -202,15 +413,16 @@ def settle(args) -> int:
 
 
 def analyze(args) -> int:
-    from pathlib import Path
-
+    """``warpgran analyze``."""
     from .analyze import analyze as run
+    from .errors import ResultsFileError
+    from .io import read_ensemble
 
-    for path in args.results:
-        if not Path(path).is_file():
-            print(f"warpgran analyze: {path}: no such file", file=sys.stderr)
-            return 2
-    res = run(args.results, args.out, margin=args.margin, walkers=args.walkers)
+    out = _check_folder(args.out, overwrite=args.overwrite)
+    results = read_ensemble(args.results)  # every file readable and of the results layout, or one line
+    if len(results["replicas"]["gamma"]) == 0:
+        raise ResultsFileError(f"{', '.join(args.results)}: no replicas yet (nothing to analyse)")
+    res = run(args.results, out, margin=args.margin, walkers=args.walkers)
     print(res["table"], end="")
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
     return 0
@@ -223,150 +435,176 @@ def _rejected_seeds(file, outlet_width: float) -> list[int]:
     return [int(s) for s, L in zip(g["seed"][()], g["outlet_width"][()]) if np.isclose(L, outlet_width)]
 
 
+def _plan_run(args):
+    """Every check of ``run`` / ``sweep`` that can fail, made before any output is touched: the scene and its
+    overrides, the device, the time step, the arguments together, the output, the ``--pool`` file and, for
+    ``--resume``, the existing file's layout, scene and precision. Returns (scene, scenes per L, pool states or
+    None, resume)."""
+    from .io import open_results
+    from .pool import read_pool
+    from .scene import load_scene, with_outlet
+
+    if args.resume and args.overwrite:
+        raise ConfigError("--resume continues --out and --overwrite replaces it: give one of them")
+    if args.fill_seeds is not None and getattr(args, "pool", None):
+        raise ConfigError("--fill-seeds makes a pool; it cannot be combined with --pool")
+    scene = load_scene(args.scene)
+    if args.t_max is not None:
+        scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(
+            update={"t_max_periods": args.t_max})})
+    if args.precision is not None:
+        scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(
+            update={"precision": args.precision})})
+    outlets = getattr(args, "outlet", None) or [scene.hopper.outlet]
+    scenes = [with_outlet(scene, L) for L in outlets]
+    for sc in scenes:
+        _check_dt(sc)
+    _check_device(args.device)
+    out = Path(args.out)
+    resume = bool(args.resume) and out.exists()
+    _check_output(out, overwrite=args.overwrite, resume=args.resume)
+    pool_from = None
+    if getattr(args, "pool", None):
+        if out.exists() and Path(args.pool).exists() and os.path.samefile(args.pool, out):
+            raise ConfigError(f"--pool {args.pool} and --out {args.out} are the same file: write the new replicas "
+                              "to another file")
+        pool_from = read_pool(args.pool, outlet_width=scene.hopper.outlet)
+        if args.replicas is not None and len(pool_from) < args.replicas:
+            raise ConfigError(f"--replicas {args.replicas}: {args.pool} holds only {len(pool_from)} clogged states "
+                              f"of L = {scene.hopper.outlet:g}")
+    if resume:
+        with open_results(out) as f:
+            if "replicas/arch_angles" not in f:
+                raise ConfigError(f"--resume: {args.out} is not a warpgran results file (no replicas group)")
+            if f.attrs.get("scene") != scene.text:
+                raise ConfigError(f"--resume: {args.out} was written for another scene text than {args.scene}")
+            prec = f.attrs.get("precision", scene.numerics.precision)
+            if prec != scene.numerics.precision:
+                raise ConfigError(f"--resume: {args.out} was written in precision {prec}, not "
+                                  f"{scene.numerics.precision} (pass --precision {prec})")
+    return scene, scenes, pool_from, resume
+
+
+def _file_summary(file) -> list[str]:
+    """One line per (L, Gamma) over every replica in the results file (all invocations of a resumed run)."""
+    g = file["replicas"]
+    L, gam = g["outlet_width"][()], g["gamma"][()]
+    t, cens, failed = g["unclog_time"][()], g["censored"][()], g["failed"][()]
+    lines = []
+    for key in sorted(set(zip(L.tolist(), gam.tolist()))):
+        sel = (L == key[0]) & (gam == key[1])
+        ok = sel & ~cens & ~failed
+        mean = f"{np.mean(t[ok]):.4g}" if ok.any() else "-"
+        lines.append(f"L = {key[0]:g}  Gamma = {key[1]:g}: {int(sel.sum())} replicas, {int(cens[sel].sum())} censored"
+                     + (f", {int(failed[sel].sum())} FAILED (numerically unstable, see the failures group)"
+                        if failed[sel].any() else "")
+                     + f", mean unclogging time of the unclogged {mean} periods")
+    return lines
+
+
 def run(args) -> int:
     """``warpgran run`` and ``warpgran sweep``."""
-    from pathlib import Path
-
-    import warp as wp
-
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING
-    from .errors import ConfigError
+    if args.fill_seeds is None and args.replicas is None:
+        args.replicas = 4
+    scene, scenes, pool_from, resume = _plan_run(args)
+    _warp()
     from .io import ResultsWriter
     from .pool import read_pool
     from .protocol import make_pool, replicas_for, run_vibration
-    from .scene import load_scene, with_outlet
 
-    name = f"warpgran {args.command}"
-    try:
-        scene = load_scene(args.scene)
-        if args.t_max is not None:
-            scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(
-                update={"t_max_periods": args.t_max})})
-        if args.precision is not None:
-            scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(
-                update={"precision": args.precision})})
-        outlets = getattr(args, "outlet", None) or [scene.hopper.outlet]
-        scenes = [with_outlet(scene, L) for L in outlets]
-        pool_from = read_pool(args.pool, outlet_width=scene.hopper.outlet) if getattr(args, "pool", None) else None
-    except (ConfigError, OSError) as e:
-        print(f"{name}: {e}", file=sys.stderr)
-        return 2
-    if args.fill_seeds is not None and pool_from is not None:
-        print(f"{name}: --fill-seeds makes a pool; it cannot be combined with --pool", file=sys.stderr)
-        return 2
-    if args.fill_seeds is None and args.replicas is None:
-        args.replicas = 4
-    if pool_from is not None and len(pool_from) < args.replicas:
-        print(f"{name}: {args.pool} holds {len(pool_from)} clogged states of L = {scene.hopper.outlet:g}, "
-              f"fewer than --replicas {args.replicas}", file=sys.stderr)
-        return 2
     gammas = args.gamma or scene.vibration.gamma
     t0 = time.perf_counter()
     attrs = {"scene": scene.text, "scene_path": scene.path, "device": args.device, "dt": scene.numerics.dt,
              "precision": scene.numerics.precision, "first_seed": args.seed, "command": " ".join(sys.argv)}
-    resume = bool(getattr(args, "resume", False)) and Path(args.out).exists()
-    rows = []
     limit = args.time_limit
+    pending = []
+    with _GracefulStop() as sig:
+        def stop():
+            return sig.signum is not None or (limit is not None and time.perf_counter() - t0 > limit)
 
-    def stop():
-        return limit is not None and time.perf_counter() - t0 > limit
+        writer = ResultsWriter(args.out, attrs=attrs, resume=resume, overwrite=args.overwrite,
+                               interval=args.commit_every, pool_dtype="f4" if scene.numerics.precision == "float32" else "f8")
+        with writer:
+            for sc in scenes:
+                L = sc.hopper.outlet
+                have = read_pool(writer.file, outlet_width=L, with_rows=True) if writer.pool_size else []
+                if args.fill_seeds is None:
+                    have = have[: args.replicas]
+                if pool_from is not None and not have:
+                    states = pool_from[: args.replicas]
+                    first = writer.add_pool(states)
+                    have = list(zip(range(first, first + len(states)), states))
+                    print(f"L = {L:g}: {len(states)} clogged states from {args.pool}", file=sys.stderr)
+                tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
+                seed = max(tried) + 1 if tried else args.seed
+                if args.fill_seeds is not None:  # the seeds --seed .. --seed + K - 1 not tried yet
+                    size = {"seed_count": args.seed + args.fill_seeds - seed}
+                    what = f"filling {size['seed_count']} hoppers (seeds {seed} .. {args.seed + args.fill_seeds - 1})"
+                else:
+                    size = {"count": args.replicas - len(have)}
+                    what = f"making {size['count']} clogged states (fill seeds from {seed})"
+                if next(iter(size.values())) > 0:
+                    print(f"L = {L:g}: {what} of {sc.name} on {args.device}"
+                          + (f"; {len(have)} states already in {args.out}" if have else ""), file=sys.stderr)
 
-    try:
-        writer = ResultsWriter(args.out, attrs=attrs, resume=resume,
-                               pool_dtype="f4" if scene.numerics.precision == "float32" else "f8")
-    except (ValueError, OSError) as e:
-        print(f"{name}: {e}", file=sys.stderr)
-        return 2
-    with writer:
-        if resume and writer.file.attrs.get("scene") != scene.text:
-            print(f"{name}: {args.out} was written for another scene text; cannot resume it with {args.scene}",
-                  file=sys.stderr)
-            return 2
-        if resume and writer.file.attrs.get("precision", scene.numerics.precision) != scene.numerics.precision:
-            print(f"{name}: {args.out} was written in precision {writer.file.attrs['precision']}; cannot resume it "
-                  f"in {scene.numerics.precision} (pass --precision {writer.file.attrs['precision']})", file=sys.stderr)
-            return 2
-        for sc in scenes:
-            L = sc.hopper.outlet
-            have = read_pool(writer.file, outlet_width=L, with_rows=True) if writer.pool_size else []
-            if args.fill_seeds is None:
-                have = have[: args.replicas]
-            if pool_from is not None and not have:
-                states = pool_from[: args.replicas]
-                first = writer.add_pool(states)
-                have = list(zip(range(first, first + len(states)), states))
-                print(f"L = {L:g}: {len(states)} clogged states from {args.pool}", file=sys.stderr)
-            tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
-            seed = max(tried) + 1 if tried else args.seed
-            if args.fill_seeds is not None:  # the seeds --seed .. --seed + K - 1 not tried yet
-                size = {"seed_count": args.seed + args.fill_seeds - seed}
-                what = f"filling {size['seed_count']} hoppers (seeds {seed} .. {args.seed + args.fill_seeds - 1})"
-            else:
-                size = {"count": args.replicas - len(have)}
-                what = f"making {size['count']} clogged states (fill seeds from {seed})"
-            if next(iter(size.values())) > 0:
-                print(f"L = {L:g}: {what} of {sc.name} on {args.device}"
-                      + (f"; {len(have)} states already in {args.out}" if have else ""), file=sys.stderr)
+                    def save(got, rej, L=L):
+                        first = writer.add_pool(got, rej, outlet_width=L)
+                        have.extend(zip(range(first, first + len(got)), got))
 
-                def save(got, rej, L=L):
-                    first = writer.add_pool(got, rej, outlet_width=L)
-                    have.extend(zip(range(first, first + len(got)), got))
-
-                make_pool(sc, first_seed=seed, slots=args.slots, device=args.device, check_steps=args.check_steps,
-                          on_batch=save, on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
-                          should_stop=stop, **size)
-                print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
-                      f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
-            pool_rows = [r for r, _ in have]
-            states = [s for _, s in have]
-            done = writer.done()
-            reps = [r for r in replicas_for(sc, len(states), gammas) if (pool_rows[r.state], r.gamma) not in done]
-            saved = writer.checkpoints()
-            resume_from = {k: saved[(pool_rows[r.state], r.gamma)] for k, r in enumerate(reps)
-                           if (pool_rows[r.state], r.gamma) in saved}
-            if resume_from:
-                print(f"L = {L:g}: {len(resume_from)} replicas continue from the checkpoint", file=sys.stderr)
-            if len(reps) < len(states) * len(gammas):
-                print(f"L = {L:g}: {len(states) * len(gammas) - len(reps)} replicas already in {args.out}",
-                      file=sys.stderr)
-            print(f"L = {L:g}: vibrating {len(reps)} replicas (Gamma = {', '.join(f'{g:g}' for g in gammas)}) "
-                  f"in {min(args.slots, max(1, len(reps)))} slots", file=sys.stderr)
-            pending = []
-            rows += [r for r in run_vibration(
-                sc, states, reps, slots=args.slots, device=args.device, writer=writer,
-                record_angles=args.record_angles, pool_rows=pool_rows, resume_from=resume_from, should_stop=stop,
-                on_checkpoint=lambda k, st, n, ser, reps=reps, rows_=pool_rows: pending.append(
-                    (rows_[reps[k].state], reps[k].gamma, st, n, ser))) if r is not None]
-            writer.save_checkpoints(pending)
-            if pending:
-                print(f"stopped after --time-limit {args.time_limit:g} s: {len(pending)} running replicas saved "
-                      f"in {args.out}; continue with --resume", file=sys.stderr)
-                break
-    for L in sorted({r["outlet_width"] for r in rows}):
-        for g in gammas:
-            sel = [r for r in rows if r["outlet_width"] == L and r["gamma"] == g]
-            times = [r["unclog_time"] for r in sel if not (r["censored"] or r["failed"])]
-            failed = sum(r["failed"] for r in sel)
-            mean = f"{np.mean(times):.4g}" if times else "-"
-            print(f"L = {L:g}  Gamma = {g:g}: {len(sel)} replicas, {sum(r['censored'] for r in sel)} censored"
-                  + (f", {failed} FAILED (numerically unstable, see the failures group)" if failed else "")
-                  + f", mean unclogging time of the unclogged {mean} periods")
+                    make_pool(sc, first_seed=seed, slots=args.slots, device=args.device,
+                              check_steps=args.check_steps, on_batch=save,
+                              on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
+                              should_stop=stop, interrupted=lambda: sig.signum is not None, **size)
+                    if sig.signum is not None:
+                        break
+                    print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
+                          f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
+                pool_rows = [r for r, _ in have]
+                states = [s for _, s in have]
+                done = writer.done()
+                reps = [r for r in replicas_for(sc, len(states), gammas) if (pool_rows[r.state], r.gamma) not in done]
+                saved = writer.checkpoints()
+                resume_from = {k: saved[(pool_rows[r.state], r.gamma)] for k, r in enumerate(reps)
+                               if (pool_rows[r.state], r.gamma) in saved}
+                if resume_from:
+                    print(f"L = {L:g}: {len(resume_from)} replicas continue from the checkpoint", file=sys.stderr)
+                if len(reps) < len(states) * len(gammas):
+                    print(f"L = {L:g}: {len(states) * len(gammas) - len(reps)} replicas already in {args.out}",
+                          file=sys.stderr)
+                print(f"L = {L:g}: vibrating {len(reps)} replicas (Gamma = {', '.join(f'{g:g}' for g in gammas)}) "
+                      f"in {min(args.slots, max(1, len(reps)))} slots", file=sys.stderr)
+                run_vibration(
+                    sc, states, reps, slots=args.slots, device=args.device, writer=writer,
+                    record_angles=args.record_angles, pool_rows=pool_rows, resume_from=resume_from, should_stop=stop,
+                    on_checkpoint=lambda k, st, n, ser, reps=reps, rows_=pool_rows: pending.append(
+                        (rows_[reps[k].state], reps[k].gamma, st, n, ser)))
+                # the checkpoint is replaced by the replicas running now: those of the last checkpoint have
+                # either finished or are among them
+                writer.save_checkpoints(pending)
+                if pending or sig.signum is not None:
+                    break
+            summary = _file_summary(writer.file)
+    for line in summary:
+        print(line)
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
+    if sig.signum is not None:
+        what = (f"{len(pending)} running replicas saved in {args.out}" if pending else
+                f"{args.out} holds what had finished")
+        print(f"warpgran {args.command}: stopped by {signal.Signals(sig.signum).name}: {what}; continue with --resume",
+              file=sys.stderr)
+        return 128 + sig.signum
+    if pending:
+        print(f"stopped after --time-limit {args.time_limit:g} s: {len(pending)} running replicas saved in "
+              f"{args.out}; continue with --resume", file=sys.stderr)
     return 0
 
 
 def check(args) -> int:
     """``warpgran check``."""
-    from .errors import ConfigError
     from .guards import contact_duration, critical_time_step
     from .scene import load_scene
 
-    try:
-        scene = load_scene(args.scene)
-    except (ConfigError, OSError) as e:
-        print(f"warpgran check: {e}", file=sys.stderr)
-        return 2
+    scene = load_scene(args.scene)
     crit = critical_time_step(scene)
     dt = scene.numerics.dt
     gg = scene.materials.grain_grain
@@ -391,48 +629,42 @@ def _size(text: str, key: str):
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"{key} = {text!r}: must be WIDTHxHEIGHT in pixels, e.g. 1920x1080") from None
-    if w < 16 or h < 16:
-        raise ValueError(f"{key} = {text!r}: each side must be >= 16 pixels")
+        raise ConfigError(f"{key} = {text!r}: must be WIDTHxHEIGHT in pixels, e.g. 1920x1080") from None
+    if not (16 <= w <= 16384 and 16 <= h <= 16384):
+        raise ConfigError(f"{key} = {text!r}: each side must be 16 .. 16384 pixels")
     return w, h
 
 
 def render(args) -> int:
     """``warpgran render``."""
-    from pathlib import Path
-
-    import warp as wp
-
-    wp.config.quiet = True
-    from .errors import ConfigError
     from .io import read_results
     from .pool import read_pool
+    from .scene import geometry_of, scene_from_text, with_outlet
 
-    name = "warpgran render"
-    try:
-        size, gif_size = _size(args.size, "--size"), _size(args.gif_size, "--gif-size")
-        if not Path(args.results).is_file():
-            raise ConfigError(f"{args.results}: no such file")
-        res = read_results(args.results)
-        rep = res["replicas"]
-        n = len(rep["gamma"])
-        if not (0 <= args.replica < n):
-            raise ConfigError(f"--replica = {args.replica}: the file has replicas 0 .. {n - 1}")
-        if "pool_state" not in rep:
-            raise ConfigError(f"{args.results}: no pool_state column (written before the pool existed)")
-        pool = read_pool(args.results)
-        from .scene import geometry_of, scene_from_text, with_outlet
-
-        scene = with_outlet(scene_from_text(str(res["attrs"]["scene"])), float(rep["outlet_width"][args.replica]))
-        if any(t < 0 for t in args.frame):
-            raise ConfigError(f"--frame = {args.frame}: times must be >= 0 periods")
-    except (ConfigError, ValueError, OSError) as e:
-        print(f"{name}: {e}", file=sys.stderr)
-        return 2
+    size, gif_size = _size(args.size, "--size"), _size(args.gif_size, "--gif-size")
+    _check_output(args.out, overwrite=args.overwrite)
+    if args.gif:
+        _check_output(args.gif, overwrite=args.overwrite, what="--gif")
+    if args.vtp:
+        _check_folder(args.vtp, overwrite=args.overwrite, what="--vtp")
+    res = read_results(args.results)
+    rep = res["replicas"]
+    n = len(rep["gamma"])
+    if not (0 <= args.replica < n):
+        raise ConfigError(f"--replica {args.replica}: {args.results} has replicas 0 .. {n - 1}" if n else
+                          f"--replica {args.replica}: {args.results} holds no replicas yet")
+    pool = read_pool(args.results)
+    k = args.replica
+    if not (0 <= int(rep["pool_state"][k]) < len(pool)):
+        raise ConfigError(f"{args.results}: replica {k} names pool state {int(rep['pool_state'][k])}, but the pool "
+                          f"holds {len(pool)}")
+    scene = with_outlet(scene_from_text(str(res["attrs"].get("scene", "")), path=f"{args.results}:/scene"),
+                        float(rep["outlet_width"][k]))
+    _check_device(args.device)
+    _warp()
     from .protocol import replay
     from .render import Frame, export_vtp, snapshot, timelapse
 
-    k = args.replica
     state = pool[int(rep["pool_state"][k])]
     gamma = float(rep["gamma"][k])
     end = float(rep["t_max"][k]) if rep["censored"][k] else float(rep["unclog_time"][k])
@@ -468,19 +700,56 @@ def render(args) -> int:
     return 0
 
 
+_COMMANDS = {"settle": settle, "run": run, "sweep": run, "analyze": analyze, "render": render, "check": check}
+
+
+def _one_line(e: BaseException) -> str:
+    return "; ".join(part.strip() for part in str(e).splitlines() if part.strip()) or type(e).__name__
+
+
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    if args.command == "settle":
-        return settle(args)
-    if args.command in ("run", "sweep"):
-        return run(args)
-    if args.command == "analyze":
-        return analyze(args)
-    if args.command == "render":
-        return render(args)
-    if args.command == "check":
-        return check(args)
-    return 2
+    """The ``warpgran`` command; returns its exit status (see the module docstring)."""
+    import traceback
+    import warnings
+
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    debug = os.environ.get("WARPGRAN_DEBUG", "") not in ("", "0") or "--debug" in argv
+    name = f"warpgran {argv[0]}" if argv and argv[0] in _COMMANDS else "warpgran"
+    old_format = warnings.formatwarning
+    warnings.formatwarning = lambda message, category, *a, **k: f"warpgran: warning: {message}\n"
+    try:
+        old_term = signal.signal(signal.SIGTERM, _raise_interrupted)
+    except ValueError:  # not the main thread
+        old_term = None
+    try:
+        args = _parser().parse_args(argv)
+        name = f"warpgran {args.command}"
+        return _COMMANDS[args.command](args)
+    except ConfigError as e:
+        if debug:
+            traceback.print_exc()
+        print(f"{name}: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except (RunError, OSError) as e:
+        if debug:
+            traceback.print_exc()
+        print(f"{name}: {_one_line(e)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted (SIGINT)", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except _Interrupted as e:
+        print(f"{name}: interrupted ({signal.Signals(e.signum).name})", file=sys.stderr)
+        return 128 + e.signum
+    except Exception:
+        traceback.print_exc()
+        print(f"{name}: internal error: this is a bug in warpgran; please report it with the traceback above",
+              file=sys.stderr)
+        return 1
+    finally:
+        warnings.formatwarning = old_format
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 if __name__ == "__main__":

@@ -10,25 +10,214 @@ Schema of a settle file (every length in d1, time in sqrt(d1/g), energy in M g d
   the run goes (resizable, flushed after each append, so a killed run leaves a readable file).
 """
 
+import contextlib
 import datetime
+import math
 import os
+import shutil
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import warp as wp
 
-__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ResultsWriter", "read_results", "read_ensemble"]
+from .errors import ResultsFileError
+
+__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
+           "SnapshotFile", "CHECKSUM", "open_results"]
+
+CHECKSUM = {"fletcher32": True}
+"""Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
+corrupted file fails to read (h5py raises, :func:`read_results` turns it into a ResultsFileError) instead of
+returning wrong numbers."""
+
+# -- files that are always whole: a snapshot per commit ------------------------------------------------------
+class SnapshotFile:
+    """An HDF5 file that is only ever replaced whole: what a reader, or a run after a crash, finds at ``path``
+    is the last complete snapshot, never a half-written file.
+
+    The writer works on a private copy beside ``path`` (``.NAME.warpgran-work``, same folder so that the final
+    rename is atomic). :meth:`commit` closes that copy, copies it to ``.NAME.warpgran-tmp``, fsyncs it and
+    renames it over ``path`` (POSIX rename: a reader, or a process killed at any instant, sees the old file or
+    the new one), then reopens the copy. So:
+
+    * a kill at any moment (SIGKILL included) leaves no file (before the first commit) or the last snapshot,
+      which plain h5py opens; it loses at most the work since that commit;
+    * the file can be read while a run writes it: readers open ``path``, the writer never holds it open (HDF5
+      file locking, which refuses a reader of a file open for writing, never meets the two);
+    * an existing file is untouched until the first commit replaces it (``mode="new"``, which the caller only
+      asks for when the user said ``--overwrite`` or the file did not exist), or is continued from a copy
+      (``mode="resume"``).
+
+    A lock (``fcntl.flock`` on ``.NAME.warpgran-lock``, released by the kernel when the process dies, even by
+    SIGKILL) refuses a second writer of the same path with a :class:`~warpgran.errors.ConfigError`. The work and
+    temporary copies a killed run left behind are removed under that lock.
+
+    :meth:`commit` with ``force=False`` is throttled: it copies at most every ``interval`` seconds, and at
+    least ``COST_FACTOR`` copy durations apart, so the copies take at most 1/COST_FACTOR of a long run's wall
+    time (a paper-scale pool is ~300 MB); ``interval = 0`` commits every change, whatever it costs. Files are written in the HDF5 1.10 format (``libver="v110"``), whose
+    metadata carry checksums, and chunked data with Fletcher-32 checksums (:data:`CHECKSUM`), so a corrupted
+    copy fails to read instead of returning wrong numbers.
+    """
+
+    COST_FACTOR = 20.0
+
+    def __init__(self, path, *, mode: str, interval: float = 5.0):
+        import h5py
+
+        if mode not in ("new", "resume"):
+            raise ValueError(f"SnapshotFile mode = {mode!r}: must be 'new' or 'resume'")
+        self.path = Path(path)
+        folder, name = self.path.parent, self.path.name
+        self.work = folder / f".{name}.warpgran-work"
+        self.tmp = folder / f".{name}.warpgran-tmp"
+        self.interval = float(interval)
+        self._lock = _lock_beside(folder / f".{name}.warpgran-lock", self.path)
+        try:
+            for stale in (self.work, self.tmp):
+                stale.unlink(missing_ok=True)
+            if mode == "resume":
+                shutil.copyfile(self.path, self.work)
+                self.file = h5py.File(self.work, "r+")
+            else:
+                self.file = h5py.File(self.work, "w", libver=("v110", "latest"))
+        except BaseException:
+            self._release()
+            raise
+        self._last = -math.inf
+        self._cost = 0.0
+        self.dirty = mode == "new"
+
+    def commit(self, *, force: bool = True) -> bool:
+        """Make ``path`` the current content (see the class); returns whether it did. Without ``force``, only
+        if ``interval`` and COST_FACTOR copy durations have passed since the last commit."""
+        import h5py
+
+        now = time.monotonic()
+        wait = max(self.interval, self.COST_FACTOR * self._cost) if self.interval > 0 else 0.0
+        if not self.dirty or (not force and now - self._last < wait):
+            return False
+        self.file.close()
+        shutil.copyfile(self.work, self.tmp)
+        with open(self.tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(self.tmp, self.path)
+        _fsync_dir(self.path.parent)
+        self.file = h5py.File(self.work, "r+")
+        self._last = time.monotonic()
+        self._cost = self._last - now
+        self.dirty = False
+        return True
+
+    def changed(self) -> None:
+        """Mark the work copy as changed since the last commit."""
+        self.dirty = True
+
+    def close(self, *, commit: bool = True) -> None:
+        """Commit (unless ``commit`` is False: after an error the last snapshot stands) and remove the copy."""
+        try:
+            if commit and self.file.id.valid:
+                self.commit()
+        finally:
+            if self.file.id.valid:
+                self.file.close()
+            self.work.unlink(missing_ok=True)
+            self._release()
+
+    def _release(self):
+        if self._lock is not None:
+            _unlock(self._lock)
+            self._lock = None
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems cannot sync a directory; the rename is still atomic
+        pass
+    finally:
+        os.close(fd)
+
+
+def _lock_beside(lock_path: Path, target: Path):
+    """An exclusive ``flock`` on ``lock_path`` (created), or a ConfigError naming ``target`` when another process
+    holds it. Re-checks that the locked file is still the one at ``lock_path`` (a finishing writer unlinks it)."""
+    import fcntl
+
+    from .errors import ConfigError
+
+    while True:
+        try:
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise ConfigError(f"{target}: cannot write in {lock_path.parent} ({e.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ConfigError(f"{target}: another warpgran process is writing this file") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock_path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return (fd, lock_path)
+        os.close(fd)  # the holder removed it between our open and our lock: lock the new one
+
+
+def _unlock(lock) -> None:
+    fd, lock_path = lock
+    try:
+        lock_path.unlink(missing_ok=True)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def _reading(path, what: str = "warpgran results file"):
+    """Turn whatever h5py or a malformed layout raises while reading ``path`` into one ResultsFileError line."""
+    try:
+        yield
+    except ResultsFileError:
+        raise
+    except FileNotFoundError:
+        raise ResultsFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ResultsFileError(f"{path}: is a folder, not a {what}") from None
+    except OSError as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        if "signature" in msg:
+            raise ResultsFileError(f"{path}: not an HDF5 file") from None
+        raise ResultsFileError(f"{path}: cannot be read as a {what} (truncated or corrupted: {msg})") from None
+    except (KeyError, ValueError, TypeError, IndexError, AttributeError, RuntimeError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ResultsFileError(f"{path}: not a readable {what} ({msg})") from None
+
+
+def open_results(path):
+    """``path`` opened read-only with h5py, as a ResultsFileError where it is missing or not HDF5."""
+    import h5py
+
+    with _reading(path):
+        return h5py.File(path, "r")
+
 
 
 class SettleWriter:
-    """Writes a settle run incrementally; use as a context manager."""
+    """Writes a settle run incrementally into a :class:`SnapshotFile` (a kill leaves the last committed
+    snapshot); use as a context manager. ``overwrite``: replace an existing ``path`` (else refused)."""
 
-    def __init__(self, path, *, model, dt: float, command: str = ""):
-        import h5py
-
+    def __init__(self, path, *, model, dt: float, command: str = "", overwrite: bool = False,
+                 interval: float = 5.0):
         from . import __version__
 
-        self.file = h5py.File(path, "w")
+        _refuse_existing(path, overwrite)
+        self._snap = SnapshotFile(path, mode="new", interval=interval)
         a = self.file.attrs
         a["warpgran_version"] = __version__
         a["warp_version"] = wp.config.version
@@ -40,28 +229,35 @@ class SettleWriter:
         g = self.file.create_group("settle")
         g.create_dataset("grain_world", data=model.grain_world_np)
         g.create_dataset("radius", data=model.grain_radius_np)
-        g.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(256,))
+        g.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(256,), **CHECKSUM)
         g.create_dataset("kinetic_energy", shape=(0, model.world_count), maxshape=(None, model.world_count),
-                         dtype="f8", chunks=(256, model.world_count))
+                         dtype="f8", chunks=(256, model.world_count), **CHECKSUM)
         g["time"].attrs["units"] = "sqrt(d1/g)"
         g["kinetic_energy"].attrs["units"] = "M g d1"
-        self.group = g
+        self._snap.commit()
+
+    @property
+    def file(self):
+        return self._snap.file
 
     def append(self, time: float, kinetic_energy: np.ndarray) -> None:
-        t, ke = self.group["time"], self.group["kinetic_energy"]
+        g = self.file["settle"]
+        t, ke = g["time"], g["kinetic_energy"]
         n = t.shape[0]
         t.resize((n + 1,))
         ke.resize((n + 1, ke.shape[1]))
         t[n] = time
         ke[n] = kinetic_energy
-        self.file.flush()
+        self._snap.changed()
+        self._snap.commit(force=False)
 
     def finish(self, x: np.ndarray) -> None:
-        self.group.create_dataset("x", data=x)
-        self.file.flush()
+        self.file["settle"].create_dataset("x", data=x)
+        self._snap.changed()
+        self._snap.commit()
 
-    def close(self) -> None:
-        self.file.close()
+    def close(self, *, commit: bool = True) -> None:
+        self._snap.close(commit=commit)
 
     def __enter__(self):
         return self
@@ -70,11 +266,18 @@ class SettleWriter:
         self.close()
 
 
+def _refuse_existing(path, overwrite: bool) -> None:
+    from .errors import ConfigError
+
+    if Path(path).exists() and not overwrite:
+        raise ConfigError(f"--out {path}: the file exists; pass --overwrite to replace it")
+
+
 def read_settle(path) -> dict:
     """Everything in a settle file as numpy arrays (``x`` is absent if the run was killed before the end)."""
-    import h5py
-
-    with h5py.File(path, "r") as f:
+    with _reading(path, "warpgran settle file"), open_results(path) as f:
+        if "settle" not in f:
+            raise ResultsFileError(f"{path}: not a warpgran settle file (no settle group)")
         out = {k: f["settle"][k][()] for k in f["settle"]}
         out["attrs"] = dict(f.attrs)
     return out
@@ -89,48 +292,69 @@ RESULTS_FIELDS = {
 
 
 class ResultsWriter:
-    """Appends replicas (and optional stroboscopic arch-angle series) to a results file as they finish; each
-    append is flushed, so a killed run leaves a readable file with every finished replica.
+    """Appends replicas (and optional stroboscopic arch-angle series), clogged states, failures and
+    checkpoints to a results file as they come, through a :class:`SnapshotFile`: ``path`` is always a whole
+    file; a clogged-state batch and a checkpoint are committed at once, replicas and failures at most every
+    ``interval`` seconds (and at :meth:`close`), so a kill loses at most that much finished work, which
+    ``warpgran run --resume`` redoes bitwise.
 
-    ``attrs``: run metadata stored as root attributes (scene text, versions, device, dt, ...).
+    ``attrs``: run metadata stored as root attributes (scene text, versions, device, dt, ...). ``resume``:
+    continue the existing file at ``path`` (its datasets kept as they are); else a new file, which replaces
+    an existing ``path`` at its first commit only with ``overwrite`` (else refused).
     """
 
     def __init__(self, path, *, attrs: dict | None = None, max_angles: int = 16, resume: bool = False,
-                 pool_dtype: str = "f8"):
-        import h5py
-
+                 pool_dtype: str = "f8", overwrite: bool = False, interval: float = 5.0):
         from . import __version__
 
         self.pool_dtype = pool_dtype
+        self._busy = False
         if resume:
-            # append to an earlier run's file (``warpgran run --resume``): its datasets are kept as they are
-            self.file = h5py.File(path, "r+")
-            if "replicas" not in self.file:
-                self.file.close()
-                raise ValueError(f"{path}: not a warpgran results file (no replicas group); cannot resume")
+            with _reading(path):
+                self._snap = SnapshotFile(path, mode="resume", interval=interval)
+            if "replicas/arch_angles" not in self.file:
+                self._snap.close(commit=False)
+                raise ResultsFileError(f"{path}: not a warpgran results file (no replicas group); cannot resume")
             self.max_angles = int(self.file["replicas/arch_angles"].shape[1])
-            self.file.attrs["resumed"] = datetime.datetime.now().isoformat(timespec="seconds")
+            with self._edit(force=False) as f:
+                f.attrs["resumed"] = datetime.datetime.now().isoformat(timespec="seconds")
             return
-        self.file = h5py.File(path, "w")
-        self.file.attrs["warpgran_version"] = __version__
-        self.file.attrs["warp_version"] = wp.config.version
-        self.file.attrs["created"] = datetime.datetime.now().isoformat(timespec="seconds")
-        for k, v in (attrs or {}).items():
-            self.file.attrs[k] = v
-        g = self.file.create_group("replicas")
-        for name, dt in RESULTS_FIELDS.items():
-            g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,))
-        g["unclog_time"].attrs["units"] = "vibration periods (NaN: censored at t_max)"
-        g.create_dataset("arch_angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
-                         chunks=(1024, max_angles), fillvalue=np.nan)
-        g["arch_angles"].attrs["units"] = "degrees, measured on the outlet side, NaN-padded"
-        s = self.file.create_group("arch_series")
-        s.create_dataset("angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
-                         chunks=(4096, max_angles), fillvalue=np.nan)
-        s.create_dataset("replica", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
-        s.create_dataset("start", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
-        s.create_dataset("length", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
+        _refuse_existing(path, overwrite)
+        self._snap = SnapshotFile(path, mode="new", interval=interval)
+        with self._edit(force=True) as f:
+            f.attrs["warpgran_version"] = __version__
+            f.attrs["warp_version"] = wp.config.version
+            f.attrs["created"] = datetime.datetime.now().isoformat(timespec="seconds")
+            for k, v in (attrs or {}).items():
+                f.attrs[k] = v
+            g = f.create_group("replicas")
+            for name, dt in RESULTS_FIELDS.items():
+                g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
+            g["unclog_time"].attrs["units"] = "vibration periods (NaN: censored at t_max)"
+            g.create_dataset("arch_angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
+                             chunks=(1024, max_angles), fillvalue=np.nan, **CHECKSUM)
+            g["arch_angles"].attrs["units"] = "degrees, measured on the outlet side, NaN-padded"
+            s = f.create_group("arch_series")
+            s.create_dataset("angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
+                             chunks=(4096, max_angles), fillvalue=np.nan, **CHECKSUM)
+            for name in ("replica", "start", "length"):
+                s.create_dataset(name, shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,), **CHECKSUM)
         self.max_angles = max_angles
+
+    @property
+    def file(self):
+        """The open h5py file of the work copy (replaced at every commit: do not keep it)."""
+        return self._snap.file
+
+    @contextlib.contextmanager
+    def _edit(self, *, force: bool):
+        """One complete change of the file: committed (``force``) or marked for the next throttled commit once
+        it has ended; an exception inside leaves it out of every later commit (the last snapshot stands)."""
+        self._busy = True
+        yield self.file
+        self._busy = False
+        self._snap.changed()
+        self._snap.commit(force=force)
 
     @staticmethod
     def _append(ds, values):
@@ -147,6 +371,10 @@ class ResultsWriter:
         unknown = set(fields) - set(RESULTS_FIELDS)
         if missing or unknown:
             raise ValueError(f"replica fields: missing {sorted(missing)}, unknown {sorted(unknown)}")
+        with self._edit(force=False):
+            return self._add_replica(angles, series, fields)
+
+    def _add_replica(self, angles, series, fields) -> int:
         g = self.file["replicas"]
         row = None
         for name in RESULTS_FIELDS:
@@ -166,7 +394,6 @@ class ResultsWriter:
             self._append(s["replica"], [row])
             self._append(s["start"], [start])
             self._append(s["length"], [len(x)])
-        self.file.flush()
         return row
 
     def add_pool(self, states, rejected=(), *, outlet_width: float = float("nan")) -> int:
@@ -176,48 +403,47 @@ class ResultsWriter:
         from .pool import write_pool
 
         first = self.pool_size
-        write_pool(self.file, list(states), dtype=self.pool_dtype)
-        g = self.file.require_group("pool_rejected")
-        if "seed" not in g:
-            g.create_dataset("seed", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
-            g.create_dataset("grains_left", shape=(0,), maxshape=(None,), dtype="i4", chunks=(1024,))
-            g.create_dataset("outlet_width", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,))
-        rejected = list(rejected)
-        if rejected:
-            L = states[0].outlet_width if states else outlet_width
-            self._append(g["seed"], [s for s, _ in rejected])
-            self._append(g["grains_left"], [n for _, n in rejected])
-            self._append(g["outlet_width"], [L] * len(rejected))
-        self.file.flush()
+        with self._edit(force=True) as f:
+            write_pool(f, list(states), dtype=self.pool_dtype)
+            g = f.require_group("pool_rejected")
+            if "seed" not in g:
+                for name, dt in (("seed", "i8"), ("grains_left", "i4"), ("outlet_width", "f8")):
+                    g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
+            rejected = list(rejected)
+            if rejected:
+                L = states[0].outlet_width if states else outlet_width
+                self._append(g["seed"], [s for s, _ in rejected])
+                self._append(g["grains_left"], [n for _, n in rejected])
+                self._append(g["outlet_width"], [L] * len(rejected))
         return first
 
     def add_failure(self, failure, *, seed: int, stage: str, replica: int = -1) -> None:
         """Record a world stopped by the watch (:class:`~warpgran.guards.Failure`) in ``failures``: the replica
         row (-1 while making the pool), the fill seed, the stage, the step, the quantity, its value and the
         suggested dt."""
-        g = self.file.require_group("failures")
-        if "replica" not in g:
-            for name, dt in (("replica", "i8"), ("seed", "i8"), ("step", "i8"), ("value", "f8"),
-                             ("suggested_dt", "f8")):
-                g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(256,))
-            for name in ("stage", "quantity"):
-                g.create_dataset(name, shape=(0,), maxshape=(None,), dtype="S32", chunks=(256,))
-        for name, value in (("replica", replica), ("seed", seed), ("step", failure.step), ("value", failure.value),
-                            ("suggested_dt", failure.suggested_dt), ("stage", stage.encode()),
-                            ("quantity", failure.quantity.encode())):
-            self._append(g[name], [value])
-        self.file.flush()
+        with self._edit(force=False) as f:
+            g = f.require_group("failures")
+            if "replica" not in g:
+                for name, dt in (("replica", "i8"), ("seed", "i8"), ("step", "i8"), ("value", "f8"),
+                                 ("suggested_dt", "f8"), ("stage", "S32"), ("quantity", "S32")):
+                    g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(256,), **CHECKSUM)
+            for name, value in (("replica", replica), ("seed", seed), ("step", failure.step),
+                                ("value", failure.value), ("suggested_dt", failure.suggested_dt),
+                                ("stage", stage.encode()), ("quantity", failure.quantity.encode())):
+                self._append(g[name], [value])
 
     def save_checkpoints(self, items) -> None:
         """Replace the file's ``checkpoint`` group by the replicas still running when a run stopped early:
         ``items`` of (pool_state row, gamma, current ClogState, elapsed steps, angle series or None)."""
+        with self._edit(force=True):
+            self._save_checkpoints(list(items))
+
+    def _save_checkpoints(self, items) -> None:
         from .pool import write_pool
 
         if "checkpoint" in self.file:
             del self.file["checkpoint"]
-        items = list(items)
         if not items:
-            self.file.flush()
             return
         write_pool(self.file, [it[2] for it in items], dtype="f8", group="checkpoint")
         g = self.file["checkpoint"]
@@ -236,7 +462,6 @@ class ResultsWriter:
         g.create_dataset("series", data=block)
         g.attrs["what"] = ("replicas running when the run stopped early: their state at that check (pool layout), "
                            "elapsed steps and angle series; warpgran run --resume continues them")
-        self.file.flush()
 
     def checkpoints(self) -> dict:
         """{(pool_state row, gamma): (ClogState, elapsed steps, list of angle frames)} from ``checkpoint``."""
@@ -261,7 +486,8 @@ class ResultsWriter:
         return int(self.file["pool/seed"].shape[0]) if "pool/seed" in self.file else 0
 
     def close(self):
-        self.file.close()
+        """Commit what has come since the last commit (unless a change was cut off by an exception) and end."""
+        self._snap.close(commit=not self._busy)
 
     def __enter__(self):
         return self
@@ -272,16 +498,35 @@ class ResultsWriter:
 
 def read_results(path) -> dict:
     """A results file as numpy arrays: ``replicas`` (dict of columns), ``arch_angles`` (n, max_angles),
-    ``series`` (dict replica row -> (frames, N_phi) angle array), ``attrs``."""
-    import h5py
-
-    with h5py.File(path, "r") as f:
+    ``series`` (dict replica row -> (frames, N_phi) angle array), ``attrs``. A file that is missing, not HDF5,
+    damaged, or not of the layout of docs/results.md (a missing column, columns of unequal length, a series
+    outside its table) is a :class:`~warpgran.errors.ResultsFileError` naming the file and the fault."""
+    with _reading(path), open_results(path) as f:
+        if "replicas" not in f:
+            what = " (a warpgran settle file)" if "settle" in f else ""
+            raise ResultsFileError(f"{path}: not a warpgran results file{what}: no replicas group")
         g = f["replicas"]
-        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS if k in g}, "arch_angles": g["arch_angles"][()],
+        missing = [k for k in list(RESULTS_FIELDS) + ["arch_angles"] if k not in g]
+        if missing:
+            raise ResultsFileError(f"{path}: replicas lacks the column(s) {', '.join(missing)}")
+        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS}, "arch_angles": g["arch_angles"][()],
                "attrs": dict(f.attrs), "series": {}}
+        n = len(out["replicas"]["gamma"])
+        for k, v in out["replicas"].items():
+            if v.shape != (n,) or v.dtype.kind != np.dtype(RESULTS_FIELDS[k]).kind:
+                raise ResultsFileError(f"{path}: replicas/{k} is {v.shape} {v.dtype}, expected ({n},) "
+                                       f"{np.dtype(RESULTS_FIELDS[k])}")
+        if out["arch_angles"].ndim != 2 or len(out["arch_angles"]) != n:
+            raise ResultsFileError(f"{path}: replicas/arch_angles is {out['arch_angles'].shape}, expected ({n}, k)")
         s = f["arch_series"]
         angles = s["angles"][()]
-        for r, start, length in zip(s["replica"][()], s["start"][()], s["length"][()]):
+        reps, starts, lengths = s["replica"][()], s["start"][()], s["length"][()]
+        if not (len(reps) == len(starts) == len(lengths)):
+            raise ResultsFileError(f"{path}: arch_series/replica, start and length differ in length")
+        for r, start, length in zip(reps, starts, lengths):
+            if not (0 <= r < n and 0 <= start and 0 <= length and start + length <= len(angles)):
+                raise ResultsFileError(f"{path}: arch_series entry (replica {r}, start {start}, length {length}) "
+                                       f"lies outside its tables ({n} replicas, {len(angles)} frames)")
             block = angles[start:start + length]
             keep = ~np.all(np.isnan(block), axis=0)
             out["series"][int(r)] = block[:, keep]
@@ -305,8 +550,6 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     the periods it had run (``t_max`` = elapsed steps / steps per period, ``unclog_time`` NaN), marked in the
     extra column ``running``; its angle series so far is kept. ``attrs`` are the first file's, with
     ``sources`` listing every file."""
-    import h5py
-
     from .scene import scene_from_text
 
     cols = {k: [] for k in RESULTS_FIELDS}
@@ -320,14 +563,14 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
         rep = res["replicas"]
         n = len(rep["gamma"])
         for k in RESULTS_FIELDS:
-            cols[k].append(rep[k] if k in rep else np.zeros(n, dtype=RESULTS_FIELDS[k]))
+            cols[k].append(rep[k])
         cols["running"].append(np.zeros(n, dtype=bool))
         angles.append(res["arch_angles"])
         series.update({row + r: s for r, s in res["series"].items()})
         row += n
         if not running_as_censored:
             continue
-        with h5py.File(path, "r") as f:
+        with _reading(path), open_results(path) as f:
             if "checkpoint/pool_state" not in f:
                 continue
             g, pool = f["checkpoint"], f["pool"]

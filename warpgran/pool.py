@@ -23,7 +23,8 @@ import dataclasses
 
 import numpy as np
 
-from .errors import CapacityError, ConfigError
+from .errors import CapacityError, ConfigError, ResultsFileError
+from .io import CHECKSUM, _reading, open_results
 from .neighbors import PARTNER_MASK, TOUCHING
 
 __all__ = ["ClogState", "slot_starts", "capture_state", "load_state", "clear_slot", "build_slots", "slot_domain",
@@ -297,16 +298,14 @@ def write_pool(file, states, *, dtype: str = "f8", group: str = "pool") -> None:
         return
     g = file.require_group(group)
     if "grain_offset" not in g:
-        g.create_dataset("grain_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
-        g.create_dataset("contact_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
-        g.create_dataset("arch_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
-        g.create_dataset("angle_offset", data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,))
+        for name in ("grain_offset", "contact_offset", "arch_offset", "angle_offset"):
+            g.create_dataset(name, data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,), **CHECKSUM)
         for name, dt in (("seed", "i8"), ("outlet_width", "f8"), ("time", "f8"), ("half_list", "?")):
-            g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,))
+            g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
         P = states[0].plane_history.shape[1] if states else 0
         shapes = {"x": (2,), "v": (2,), "omega": (), "f": (2,), "torque": (), "radius": (), "mass": (),
                   "material": (), "plane_touch": (), "plane_history": (P, 2)}
-        packed = dict(compression="gzip", compression_opts=4, shuffle=True)
+        packed = dict(compression="gzip", compression_opts=4, shuffle=True, **CHECKSUM)
         for name, shp in shapes.items():
             dt = "i4" if name in ("material", "plane_touch") else dtype
             g.create_dataset(name, shape=(0, *shp), maxshape=(None, *shp), dtype=dt, chunks=(4096, *shp), **packed)
@@ -314,8 +313,8 @@ def write_pool(file, states, *, dtype: str = "f8", group: str = "pool") -> None:
         g.create_dataset("contact_partner", shape=(0,), maxshape=(None,), dtype="i4", chunks=(8192,), **packed)
         g.create_dataset("contact_history", shape=(0, 2), maxshape=(None, 2), dtype=dtype, chunks=(8192, 2),
                          **packed)
-        g.create_dataset("arch_grains", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,))
-        g.create_dataset("arch_angles", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,))
+        g.create_dataset("arch_grains", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,), **CHECKSUM)
+        g.create_dataset("arch_angles", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,), **CHECKSUM)
         g.attrs["units"] = "lengths d1, times sqrt(d1/g), masses m1; v, omega at t - dt/2, f, torque at t - dt"
 
     def append(name, values):
@@ -346,21 +345,60 @@ def write_pool(file, states, *, dtype: str = "f8", group: str = "pool") -> None:
 
 def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: bool = False, group: str = "pool") -> list:
     """Every clogged state of a file's ``pool`` group (optionally only those of outlet width L), as float64
-    arrays; with ``with_rows``, (pool row, state) pairs."""
+    arrays; with ``with_rows``, (pool row, state) pairs. A file that is not a results file with such a group,
+    or whose offsets do not fit its datasets, is a :class:`~warpgran.errors.ResultsFileError`."""
     import h5py
 
     own = not isinstance(path_or_file, h5py.File)
-    f = h5py.File(path_or_file, "r") if own else path_or_file
-    try:
-        if group not in f:
-            raise ConfigError(f"{f.filename}: no {group} group (clogged states) in this file")
-        g = f[group]
-        data = {k: g[k][()] for k in g}
-        for k in ("x", "v", "omega", "f", "torque", "radius", "mass", "plane_history", "contact_history"):
-            data[k] = data[k].astype(np.float64)
-    finally:
-        if own:
-            f.close()
+    name = path_or_file if own else path_or_file.filename
+    with _reading(name):
+        f = open_results(path_or_file) if own else path_or_file
+        try:
+            if group not in f:
+                raise ResultsFileError(f"{name}: no {group} group (clogged states) in this file")
+            g = f[group]
+            missing = sorted(set(POOL_GRAIN_FIELDS + _POOL_ROWS + _POOL_CONTACTS) - set(g))
+            if missing:
+                raise ResultsFileError(f"{name}: {group} lacks {', '.join(missing)}")
+            data = {k: g[k][()] for k in g}
+            for k in ("x", "v", "omega", "f", "torque", "radius", "mass", "plane_history", "contact_history"):
+                data[k] = data[k].astype(np.float64)
+        finally:
+            if own:
+                f.close()
+        _check_pool_layout(name, group, data)
+        return _pool_states(data, outlet_width, with_rows)
+
+
+_POOL_ROWS = ("seed", "outlet_width", "time", "half_list", "grain_offset", "contact_offset", "arch_offset",
+              "angle_offset", "plane_history", "arch_grains", "arch_angles")
+_POOL_CONTACTS = ("contact_grain", "contact_partner", "contact_history")
+
+
+def _check_pool_layout(name, group, data) -> None:
+    """Offsets that start at 0, never decrease and end at their datasets' lengths; rows of equal count."""
+    S = len(data["seed"])
+    for key in ("outlet_width", "time", "half_list"):
+        if len(data[key]) != S:
+            raise ResultsFileError(f"{name}: {group}/{key} has {len(data[key])} rows, {group}/seed {S}")
+    for off, targets in (("grain_offset", POOL_GRAIN_FIELDS + ("plane_history",)),
+                         ("contact_offset", _POOL_CONTACTS), ("arch_offset", ("arch_grains",)),
+                         ("angle_offset", ("arch_angles",))):
+        o = np.asarray(data[off])
+        if o.ndim != 1 or len(o) != S + 1 or o[0] != 0 or (np.diff(o) < 0).any():
+            raise ResultsFileError(f"{name}: {group}/{off} is not an offset table of {S} states")
+        for t in targets:
+            if len(data[t]) != o[-1]:
+                raise ResultsFileError(f"{name}: {group}/{t} has {len(data[t])} rows, {group}/{off} ends at {o[-1]}")
+    n = np.diff(data["grain_offset"])
+    ag, ao = data["arch_grains"], data["arch_offset"]
+    for k in range(S):
+        a = ag[ao[k]:ao[k + 1]]
+        if a.size and (a.min() < 0 or a.max() >= n[k]):
+            raise ResultsFileError(f"{name}: {group}/arch_grains of state {k} index outside its {n[k]} grains")
+
+
+def _pool_states(data, outlet_width, with_rows) -> list:
     go, co, ao, po = data["grain_offset"], data["contact_offset"], data["arch_offset"], data["angle_offset"]
     out = []
     for k in range(len(data["seed"])):

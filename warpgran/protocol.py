@@ -38,7 +38,7 @@ import numpy as np
 import warp as wp
 
 from .arches import find_arch, opening_angles
-from .errors import ConfigError
+from .errors import ConfigError, RunError
 from .events import count_below, remove_below
 from .guards import WorldWatch, check_time_step, overlap_limit
 from .pool import ClogState, build_slots, capture_state, clear_slot, load_state, slot_starts
@@ -115,7 +115,7 @@ def flow_arrested(prot, quiet: float, kinetic_energy: float) -> bool:
 
 def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, slots: int = 64, device="cpu",
               check_steps=1000, exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None,
-              max_seeds=None, on_failure=None, should_stop=None, seed_count: int | None = None):
+              max_seeds=None, on_failure=None, should_stop=None, seed_count: int | None = None, interrupted=None):
     """Clogged states of ``count`` accepted clogs (fill seeds ``first_seed``, ``first_seed`` + 1, ... in order,
     rejected ones skipped), in batches of at most ``slots`` worlds. Or, with ``seed_count`` instead of
     ``count``, the accepted clogs of exactly the seeds ``first_seed`` .. ``first_seed + seed_count - 1`` (the
@@ -125,7 +125,9 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
     rejected)`` is called after each batch with that batch's results (to save them as they come),
     ``on_failure(seed, failure)`` for each fill world the watch stopped (:mod:`warpgran.guards`; it counts as
     neither accepted nor rejected). ``max_seeds`` (default 10 count + 10) bounds the seeds tried;
-    ``should_stop()``, asked before each batch, ends the pool early (the states so far are returned)."""
+    ``should_stop()``, asked before each batch, ends the pool early (the states so far are returned);
+    ``interrupted()``, asked at every check, abandons the batch in hand at once (none of its seeds counts as
+    tried, so a resumed run fills them again: a signal need not wait for a batch that may take an hour)."""
     if (count is None) == (seed_count is None):
         raise ConfigError("make_pool: give exactly one of count (accepted clogs) and seed_count (fill seeds)")
     size, name = (count, "count") if count is not None else (seed_count, "seed_count")
@@ -142,9 +144,9 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
             batch, need = min(slots, first_seed + seed_count - seed), None
         else:
             if seed - first_seed >= max_seeds:
-                raise RuntimeError(f"only {len(states)} of {count} clogs accepted from {max_seeds} fill seeds "
-                                   f"({len(rejected)} rejected with fewer than {scene.protocol.min_grains} grains "
-                                   "left)")
+                raise RunError(f"only {len(states)} of {count} clogs accepted from {max_seeds} fill seeds "
+                               f"({len(rejected)} rejected with fewer than protocol.min_grains = "
+                               f"{scene.protocol.min_grains} grains left, the others stopped by the numerical watch)")
             need = count - len(states)
             # expect the rejection fraction seen so far (at least one world more than needed)
             tried = len(states) + len(rejected)
@@ -152,8 +154,11 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
             batch = int(min(slots, max(need + 1, math.ceil(need / max(frac, 0.1)))))
         seeds = list(range(seed, seed + batch))
         seed += batch
-        got, rej = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), count, pair_list,
-                               need=need, on_failure=on_failure)
+        made = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), count, pair_list,
+                           need=need, on_failure=on_failure, interrupted=interrupted)
+        if made is None:
+            break
+        got, rej = made
         states.extend(got)
         rejected.extend(rej)
         if on_batch is not None:
@@ -163,10 +168,11 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
 
 
 def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before, target, pair_list, need=None,
-                on_failure=None):
-    """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected.
-    With ``need``, stop as soon as the first seeds, in order up to the first unfinished one, hold ``need``
-    accepted clogs (the rest of the batch is dropped: the pool is the first ``need`` accepted seeds)."""
+                on_failure=None, interrupted=None):
+    """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected
+    (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
+    order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the batch is dropped: the
+    pool is the first ``need`` accepted seeds)."""
     model, lid_walls = build_fill(scene, seeds=seeds, device=device, pair_list=pair_list)
     R = model.world_count
     num, prot = scene.numerics, scene.protocol
@@ -192,6 +198,8 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
 
     while (stage < Stage.CLOGGED).any() and not enough():
         sim.run(check_steps)
+        if interrupted is not None and interrupted():
+            return None
         now = sim.time
         for f in watch.check():
             stage[f.world] = Stage.FAILED

@@ -1,0 +1,159 @@
+"""Every user error of the command line is one line on stderr naming the argument or key, the value and what is
+allowed, with exit status 2 and no traceback, and leaves every existing file as it was. Each case runs
+``warpgran`` as a subprocess, as a user would."""
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ROOT / "scenes" / "hopper_small.toml"
+
+
+def _scene_with(folder: Path, name: str, old: str, new: str) -> Path:
+    text = SMALL.read_text()
+    assert old in text
+    path = folder / name
+    path.write_text(text.replace(old, new))
+    return path
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """A folder of inputs: a results file of the small scene, one of another scene, a settle file, damaged copies,
+    odd scenes."""
+    import warpgran as wg
+    from warpgran.io import ResultsWriter, SettleWriter
+    from warpgran.scene import load_scene
+
+    d = tmp_path_factory.mktemp("inputs")
+    row = dict(gamma=14.0, outlet_width=2.6, unclog_time=12.0, censored=False, grains_left=100, arch_size=4,
+               t_max=500.0, seed=1, pool_state=0, failed=False)
+    for name, scene in (("small.h5", load_scene(SMALL)), ("other.h5", None)):
+        with ResultsWriter(d / name, attrs={"scene": scene.text if scene else "name = 'other'",
+                                            "precision": "float64"}) as w:
+            w.add_replica(angles=[150.0, 160.0], **row)
+    with ResultsWriter(d / "empty.h5", attrs={"scene": load_scene(SMALL).text}):
+        pass
+    mats = wg.MaterialTable(1)
+    mats.set(0, 0, wg.paper_grain_contact())
+    b = wg.ModelBuilder(materials=mats)
+    b.add_grain(x=1.0, y=1.0, radius=0.5)
+    with SettleWriter(d / "settle.h5", model=b.finalize("cpu"), dt=1e-4) as s:
+        s.append(0.5, np.array([1.0]))
+    data = (d / "small.h5").read_bytes()
+    (d / "truncated.h5").write_bytes(data[: len(data) // 2])
+    (d / "stub96.h5").write_bytes(data[:96])  # what a kill during the pool once left
+    import h5py
+
+    (d / "nocolumn.h5").write_bytes(data)
+    with h5py.File(d / "nocolumn.h5", "r+") as f:
+        del f["replicas/arch_size"]
+    (d / "badtype.h5").write_bytes(data)
+    with h5py.File(d / "badtype.h5", "r+") as f:
+        del f["replicas/gamma"]
+        f["replicas"].create_dataset("gamma", data=np.array([b"14"]))
+    (d / "picture.png").write_bytes(b"not really a picture")
+    (d / "a_file").write_text("not a folder")
+    _scene_with(d, "dt3e-4.toml", "dt = 1.0e-4", "dt = 3.0e-4")
+    _scene_with(d, "dt0.004.toml", "dt = 1.0e-4", "dt = 0.004")
+    _scene_with(d, "dt0.05.toml", "dt = 1.0e-4", "dt = 0.05")
+    _scene_with(d, "nooutlet.toml", "outlet = 2.6\n", "")
+    _scene_with(d, "nokn.toml", "kn = 2.0e5\n", "")
+    return d
+
+
+R = ["run", str(SMALL), "--replicas", "1"]
+# (arguments, exit status, a fragment of the one line, files that must stay unchanged)
+CASES = {
+    "cuda-without-gpu": (R + ["--device", "cuda", "--out", "small.h5", "--overwrite"], 2, "--device cuda",
+                         ["small.h5"]),
+    "gpu-is-no-device": (R + ["--device", "gpu", "--out", "new.h5"], 2, "must be cpu, cuda or cuda:N", []),
+    "existing-out": (R + ["--out", "other.h5"], 2, "the file exists; pass --overwrite", ["other.h5"]),
+    "pool-is-out": (["run", str(SMALL), "--pool", "small.h5", "--out", "small.h5", "--resume"], 2, "same file",
+                    ["small.h5"]),
+    "resume-other-scene": (R + ["--resume", "--out", "other.h5"], 2, "another scene text", ["other.h5"]),
+    "resume-stub": (R + ["--resume", "--out", "stub96.h5"], 2, "stub96.h5", ["stub96.h5"]),
+    "resume-and-overwrite": (R + ["--resume", "--overwrite", "--out", "small.h5"], 2, "give one of them",
+                             ["small.h5"]),
+    "check-dt-not-whole": (["check", "dt3e-4.toml"], 2, "numerics.dt = 0.0003", []),
+    "run-dt-not-whole": (["run", "dt3e-4.toml", "--out", "new.h5"], 2, "numerics.dt = 0.0003", []),
+    "run-dt-odd": (["run", "dt0.004.toml", "--out", "new.h5"], 2, "numerics.dt = 0.004", []),
+    "run-dt-unstable": (["run", "dt0.05.toml", "--out", "new.h5"], 2, "numerics.dt = 0.05", []),
+    "no-outlet": (["run", "nooutlet.toml", "--out", "new.h5"], 2, "hopper.outlet: required key missing", []),
+    "no-kn": (["check", "nokn.toml"], 2, "materials.grain_grain.kn: required key missing", []),
+    "no-scene-file": (["check", "missing.toml"], 2, "missing.toml", []),
+    "replicas-zero": (R[:2] + ["--replicas", "0"], 2, "argument --replicas: 0: must be an integer >= 1", []),
+    "slots-not-a-number": (R + ["--slots", "x"], 2, "argument --slots: 'x': not a number", []),
+    "time-limit-negative": (R + ["--time-limit", "-1"], 2, "argument --time-limit", []),
+    "unknown-option": (R + ["--replicaz", "2"], 2, "unrecognized arguments: --replicaz", []),
+    "no-command": ([], 2, "the following arguments are required", []),
+    "settle-existing-out": (["settle", "--out", "settle.h5"], 2, "the file exists", ["settle.h5"]),
+    "analyze-truncated": (["analyze", "truncated.h5", "--out", "an"], 2, "truncated.h5", ["truncated.h5"]),
+    "analyze-toml": (["analyze", str(SMALL), "--out", "an"], 2, "not an HDF5 file", []),
+    "analyze-settle-file": (["analyze", "settle.h5", "--out", "an"], 2, "a warpgran settle file", ["settle.h5"]),
+    "analyze-out-is-file": (["analyze", "small.h5", "--out", "a_file"], 2, "is a file; name a folder", ["a_file"]),
+    "analyze-no-replicas": (["analyze", "empty.h5", "--out", "an"], 2, "no replicas yet", ["empty.h5"]),
+    "analyze-missing-column": (["analyze", "nocolumn.h5", "--out", "an"], 2, "arch_size", ["nocolumn.h5"]),
+    "analyze-wrong-type": (["analyze", "badtype.h5", "--out", "an"], 2, "replicas/gamma", ["badtype.h5"]),
+    "analyze-missing-file": (["analyze", "nothere.h5", "--out", "an"], 2, "nothere.h5: no such file", []),
+    "render-missing-folder": (["render", "small.h5", "--out", "nofolder/snap.png"], 2, "does not exist", []),
+    "render-existing-png": (["render", "small.h5", "--out", "picture.png"], 2, "the file exists", ["picture.png"]),
+    "render-replica-out-of-range": (["render", "small.h5", "--replica", "7", "--out", "new.png"], 2,
+                                    "--replica 7", []),
+    "render-settle-file": (["render", "settle.h5", "--out", "new.png"], 2, "settle file", ["settle.h5"]),
+    "render-bad-size": (["render", "small.h5", "--size", "big", "--out", "new.png"], 2, "--size = 'big'", []),
+}
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_a_user_error_is_one_line_and_touches_nothing(files, case):
+    argv, status, fragment, keep = CASES[case]
+    before = {name: _digest(files / name) for name in keep}
+    listing = sorted(p.name for p in files.iterdir())
+    done = subprocess.run([sys.executable, "-m", "warpgran.cli", *argv], cwd=files, capture_output=True, text=True,
+                          timeout=120, env={k: v for k, v in os.environ.items() if k != "WARPGRAN_DEBUG"})
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == status, done.stderr
+    assert "Traceback" not in done.stderr
+    assert len(lines) == 1, done.stderr
+    assert fragment in lines[0], lines[0]
+    assert lines[0].startswith("warpgran")
+    assert {name: _digest(files / name) for name in keep} == before
+    assert sorted(p.name for p in files.iterdir()) == listing  # nothing written, nothing left behind
+
+
+def test_debug_shows_the_traceback(files):
+    done = subprocess.run([sys.executable, "-m", "warpgran.cli", "check", "nokn.toml", "--debug"], cwd=files,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" in done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith("warpgran check: ")
+
+
+def test_an_internal_error_shows_its_traceback_and_says_it_is_a_bug(monkeypatch, capsys):
+    from warpgran import cli
+
+    def broken(args):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setitem(cli._COMMANDS, "check", broken)
+    assert cli.main(["check", str(SMALL)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ZeroDivisionError: a bug" in err
+    assert err.strip().splitlines()[-1] == ("warpgran check: internal error: this is a bug in warpgran; please "
+                                            "report it with the traceback above")
+
+
+def test_version():
+    done = subprocess.run([sys.executable, "-m", "warpgran.cli", "--version"], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0 and done.stdout.startswith("warpgran 0.1.0 (warp-lang 1.19.0)")
