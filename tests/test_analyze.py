@@ -1,6 +1,8 @@
-"""``warpgran analyze`` on a small synthetic results file: every figure and the summary."""
+"""``warpgran analyze`` on small synthetic results files: every figure and the summary, and the small or odd
+ensembles (short series, one arch, all censored or failed, NaN angles, ...) that must give notes, not crashes."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -71,15 +73,23 @@ def test_analyze_refuses_a_missing_file(tmp_path, capsys):
 
 def test_results_file_left_open_by_a_killed_run_is_readable(tmp_path):
     path = tmp_path / "killed.h5"
-    w = ResultsWriter(path, attrs={"scene": "s"})
+    w = ResultsWriter(path, attrs={"scene": "s"}, interval=0.0)  # commit after every replica (--commit-every 0)
     for k in range(3):
         w.add_replica(gamma=14.0, outlet_width=4.2, unclog_time=10.0 * (k + 1), censored=False, grains_left=700,
-                      arch_size=5, t_max=100.0, seed=k, pool_state=k, failed=False, angles=[150, 160, 170], series=np.ones((4, 3)) * k)
+                      arch_size=5, t_max=100.0, seed=k, pool_state=k, failed=False, angles=[150, 160, 170],
+                      series=np.ones((4, 3)) * k)
     # no close(): read it as another process would after a crash
     r = read_results(path)
     np.testing.assert_array_equal(r["replicas"]["unclog_time"], [10.0, 20.0, 30.0])
     assert sorted(r["series"]) == [0, 1, 2] and r["series"][2][0, 0] == 2.0
     w.close()
+    # with the default interval, replicas come in at the next commit at the latest (here: close)
+    w = ResultsWriter(tmp_path / "throttled.h5", attrs={"scene": "s"})
+    w.add_replica(gamma=14.0, outlet_width=4.2, unclog_time=10.0, censored=False, grains_left=700, arch_size=5,
+                  t_max=100.0, seed=0, pool_state=0, failed=False)
+    assert len(read_results(tmp_path / "throttled.h5")["replicas"]["gamma"]) == 0
+    w.close()
+    assert len(read_results(tmp_path / "throttled.h5")["replicas"]["gamma"]) == 1
 
 
 def _tiny_state(seed):
@@ -135,3 +145,263 @@ def test_analyze_a_file_with_no_unclogged_replica(tmp_path):
     assert main(["analyze", str(path), "--out", str(tmp_path / "a")]) == 0
     doc = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert doc["groups"][0]["n_censored"] == 3 and doc["groups"][0]["mean_unclog_time"] is None
+
+
+# -- small and odd ensembles: analyze must never crash, and must say why a number or a figure is missing -------
+def _walk(rng, frames, n_phi, step=1.5):
+    """Arch angles (degrees) as a Gaussian random walk from 150: (frames, n_phi)."""
+    return 150.0 + np.cumsum(rng.normal(0.0, step, (frames, n_phi)), axis=0)
+
+
+def _results(path, replicas):
+    """A results file of ``replicas`` (dicts of the fields that differ from a plain unclogged replica of the
+    small scene: Gamma = 14, L = 2.6, t_max = 500 periods)."""
+    with ResultsWriter(path, attrs={"scene": "synthetic"}) as w:
+        for k, r in enumerate(replicas):
+            fields = dict(gamma=14.0, outlet_width=2.6, unclog_time=np.nan, censored=False, grains_left=200,
+                          arch_size=4, t_max=500.0, seed=k, pool_state=k, failed=False, series=None)
+            fields.update(r)
+            w.add_replica(angles=None, **fields)
+    return path
+
+
+def _analyze(tmp_path, replicas, **kwargs):
+    """analyze() on a file of ``replicas``; checks what holds for every ensemble and returns (summary.json as
+    read back, summary.txt, output folder)."""
+    from warpgran.analyze import analyze
+
+    out = tmp_path / "analysis"
+    res = analyze(_results(tmp_path / "results.h5", replicas), out, walkers=kwargs.pop("walkers", 100), **kwargs)
+    doc = _check_outputs(out)
+    assert doc == json.loads(json.dumps(res["summary"]))
+    return doc, (out / "summary.txt").read_text(), out
+
+
+def _strict_json(text):
+    def refuse(name):
+        raise AssertionError(f"summary.json holds {name}: not JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _check_outputs(out):
+    """summary.json is strict JSON; every null has its reason in ``<key>_note``; no error bar is 0; every figure
+    named exists as a PNG, two for the unclogging times and four per (group, N_phi); summary.txt has a row per
+    (group, N_phi) and no 'nan'."""
+    doc = _strict_json((out / "summary.json").read_text())
+    assert "figures_note" not in doc  # the second, final write
+
+    def walk(d, where):
+        for key, v in d.items():
+            if key == "arches":  # one dict of numbers per N_phi
+                for n_phi, a in v.items():
+                    walk(a, f"{where}/N_phi={n_phi}")
+                continue
+            # a null, or a map of numbers (quantiles, EB of the model) with a null in it
+            if v is None or (isinstance(v, dict) and None in v.values()):
+                note = d.get(f"{key}_note")
+                assert isinstance(note, str) and note, f"{where}/{key} is null with no {key}_note"
+            if key.endswith("_err"):
+                assert v is None or (math.isfinite(v) and v > 0), f"{where}/{key} = {v}: an error bar must be > 0"
+
+    expected = {"ccdf.png", "pdf.png"}
+    rows = 0
+    for g in doc["groups"]:
+        walk(g, f"Gamma={g['gamma']:g}")
+        rows += max(1, len(g["arches"]))
+        for n_phi in g["arches"]:
+            tag = f"gamma{g['gamma']:g}_L{g['outlet_width']:g}_nphi{n_phi}"
+            expected |= {f"{p}_{tag}.png" for p in ("tamsd", "tamsd_vs_T", "eb", "msd")}
+    assert set(doc["figures"]) == expected
+    for name in expected:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert set(doc["figure_notes"]) <= expected
+    table = (out / "summary.txt").read_text()
+    assert table.count("\n") == 1 + rows and "nan" not in table.lower()
+    return doc
+
+
+def _notes(doc, figure):
+    return " | ".join(doc["figure_notes"].get(figure, []))
+
+
+SMALL_SCENE_TIMES = (23, 38, 52, 67, 79, 118)
+"""Unclogging times (periods) like a short ``--record-angles`` run of scenes/hopper_small.toml at Gamma = 14
+(mean 43-52 periods over 24-48 fill seeds, docs/accuracy.md): most within 20-80 periods, and, as an
+exponential-like tail of that mean gives about one replica in eight, one beyond the 100-period margin."""
+
+SMALL_SCENE_N_PHI = (2, 3, 4, 3, 4, 3)
+"""Their arch sizes N_phi (the small scene's arches have 4-5 grains on average, docs/accuracy.md)."""
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+@pytest.mark.parametrize("margin", [100, 10])
+def test_a_short_record_angles_run_of_the_small_scene(tmp_path, margin):
+    """Problem 1: the T grid of such a run started at T = 2 (no lag < T/2) and the TAMSD figure failed on a log
+    axis of NaNs, before summary.json was written: with the default margin for N_phi = 3 (only its 118-period
+    arch has a T grid, T = 2 .. 18), with --margin 10 (what a short run asks for) for N_phi = 2 (one
+    24-frame series, T = 2 .. 13). Both crashed before the fix."""
+    rng = np.random.default_rng(7)
+    replicas = [dict(unclog_time=float(t), arch_size=n_phi + 2, series=_walk(rng, t + 1, n_phi))
+                for t, n_phi in zip(SMALL_SCENE_TIMES, SMALL_SCENE_N_PHI)]
+    doc, table, out = _analyze(tmp_path, replicas, margin=margin)
+    (g,) = doc["groups"]
+    assert g["n"] == 6 and g["n_censored"] == 0 and g["median_unclog_time"] == 52.0
+    assert {k: a["n_arches"] for k, a in g["arches"].items()} == {"2": 1, "3": 3, "4": 2}
+    if margin == 100:
+        # T = 10 .. 18 (from T_MIN now), one arch alive for T + 100
+        a = g["arches"]["3"]
+        assert "too few T for a fit" in a["alpha_tamsd_note"] and a["alpha_tamsd_err"] is None
+        assert "too few arches for a TAMSD (n = 1, need >= 2)" in _notes(doc, "tamsd_gamma14_L2.6_nphi3.png")
+        for n_phi in ("2", "4"):
+            assert "series too short for a TAMSD" in g["arches"][n_phi]["note"]
+            assert "need >= 112" in _notes(doc, f"tamsd_gamma14_L2.6_nphi{n_phi}.png")
+    else:
+        a = g["arches"]["2"]
+        assert a["alpha_msd"] is not None and "a bootstrap over 1 arch" in a["alpha_msd_err_note"]
+        assert "too few arches for a TAMSD (n = 1, need >= 2)" in _notes(doc, "tamsd_gamma14_L2.6_nphi2.png")
+        assert all(g["arches"][n_phi]["alpha_msd_err"] is not None for n_phi in ("3", "4"))
+
+
+def test_summary_is_written_before_the_figures(tmp_path, monkeypatch):
+    from warpgran import analyze as module
+
+    def broken(*args):
+        raise RuntimeError("a figure failed")
+
+    monkeypatch.setattr(module, "_figures", broken)
+    rng = np.random.default_rng(1)
+    path = _results(tmp_path / "r.h5", [dict(unclog_time=40.0, series=_walk(rng, 41, 2))])
+    with pytest.raises(RuntimeError, match="a figure failed"):
+        module.analyze(path, tmp_path / "a")
+    doc = _strict_json((tmp_path / "a" / "summary.json").read_text())
+    assert doc["groups"][0]["n"] == 1 and doc["figures"] == [] and "not written yet" in doc["figures_note"]
+    assert (tmp_path / "a" / "summary.txt").read_text().count("\n") == 2
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_groups_where_every_replica_failed_or_is_censored(tmp_path):
+    rng = np.random.default_rng(2)
+    replicas = (
+        # Gamma = 2.8: the numerical watch stopped every replica
+        [dict(gamma=2.8, failed=True) for _ in range(2)]
+        # Gamma = 5: every replica censored at t_max = 200, angle series all the way
+        + [dict(gamma=5.0, censored=True, t_max=200.0, series=_walk(rng, 201, 2)) for _ in range(3)]
+        # Gamma = 8: one of four unclogged, so the survival never falls to 0.5
+        + [dict(gamma=8.0, unclog_time=30.0)] + [dict(gamma=8.0, censored=True, t_max=100.0) for _ in range(3)]
+    )
+    doc, table, out = _analyze(tmp_path, replicas, margin=10)
+    failed, censored, most = doc["groups"]
+    assert failed["n"] == 0 and failed["n_failed"] == 2 and failed["median_unclog_time"] is None
+    assert "every replica failed" in failed["median_unclog_time_note"] and failed["arches"] == {}
+    assert censored["n"] == censored["n_censored"] == 3
+    assert censored["mean_unclog_time"] is None and censored["median_unclog_time"] is None
+    assert "not reached: no replica unclogged (all 3 censored)" in censored["median_unclog_time_note"]
+    assert set(censored["quantiles_unclog_time"].values()) == {None}
+    # censored arches are observed up to t_max: their angle series are analysed with that lifetime
+    assert censored["arches"]["2"]["alpha_msd"] is not None
+    assert most["median_unclog_time"] is None and most["quantiles_unclog_time"]["0.1"] == 30.0
+    assert "median not reached: the Kaplan-Meier survival stays above 0.5, too many replicas censored (3 of 4)" \
+        in most["median_unclog_time_note"]
+    assert most["quantiles_unclog_time"]["0.5"] is None and "0.5" in most["quantiles_unclog_time_note"]
+    rows = [line.split() for line in table.splitlines()[1:]]
+    assert [r[5] for r in rows] == ["-", "-", "-"] and [r[4] for r in rows] == ["-", "-", "30"]
+    assert "no unclogged replica" not in _notes(doc, "ccdf.png")  # Gamma = 8 has one
+    assert "Γ=5, L=2.6: too few distinct unclogging times for a PDF (n = 0" in _notes(doc, "pdf.png")
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_only_censored_replicas_draw_notes_on_the_unclogging_figures(tmp_path):
+    doc, _, _ = _analyze(tmp_path, [dict(censored=True, t_max=50.0) for _ in range(2)])
+    assert "no unclogged replica yet" in _notes(doc, "ccdf.png")
+    assert "too few distinct unclogging times for a PDF (n = 0, need >= 2)" in _notes(doc, "pdf.png")
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_a_single_replica(tmp_path):
+    rng = np.random.default_rng(3)
+    doc, table, out = _analyze(tmp_path, [dict(unclog_time=300.0, series=_walk(rng, 301, 3), arch_size=5)],
+                               margin=10)
+    (g,) = doc["groups"]
+    a = g["arches"]["3"]
+    assert g["median_unclog_time"] == 300.0 and a["n_arches"] == 1
+    # one arch: no ensemble TAMSD, and a bootstrap over it would give a spread of 0
+    assert a["alpha_tamsd"] is None and "too few T for a fit" in a["alpha_tamsd_note"]
+    assert a["alpha_msd"] is not None and a["alpha_msd_err"] is None
+    assert "a bootstrap over 1 arch resamples nothing" in a["alpha_msd_err_note"]
+    assert a["eb_0.1_0.4"] is None
+    assert "too few arches for a TAMSD (n = 1, need >= 2)" in _notes(doc, "tamsd_gamma14_L2.6_nphi3.png")
+    assert "too few arches for a TAMSD at any T" in _notes(doc, "tamsd_vs_T_gamma14_L2.6_nphi3.png")
+    assert "no EB" in _notes(doc, "eb_gamma14_L2.6_nphi3.png")
+    assert "too few distinct unclogging times for a PDF (n = 1, need >= 2)" in _notes(doc, "pdf.png")
+    assert "msd_gamma14_L2.6_nphi3.png" not in doc["figure_notes"]
+    assert f"{a['alpha_msd']:.3f}±-" in table
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_odd_arches_and_angle_series(tmp_path):
+    rng = np.random.default_rng(4)
+    part_nan = _walk(rng, 151, 3)
+    part_nan[40:, 1] = np.nan
+    replicas = [
+        dict(arch_size=1, unclog_time=40.0, series=np.zeros((41, 0))),  # N_phi = -1
+        dict(arch_size=2, unclog_time=50.0, series=np.zeros((51, 0))),  # N_phi = 0: no angle
+        # N_phi = 3: one frame, all NaN, NaN from frame 40 on, and two whole series
+        dict(arch_size=5, unclog_time=60.0, series=_walk(rng, 1, 3)),
+        dict(arch_size=5, unclog_time=70.0, series=np.full((71, 3), np.nan)),
+        dict(arch_size=5, unclog_time=150.0, series=part_nan),
+        dict(arch_size=5, unclog_time=200.0, series=_walk(rng, 201, 3)),
+        dict(arch_size=5, unclog_time=250.0, series=_walk(rng, 251, 3)),
+        # N_phi = 4: a single one-frame series
+        dict(arch_size=6, unclog_time=80.0, series=_walk(rng, 1, 4)),
+    ]
+    doc, table, out = _analyze(tmp_path, replicas, margin=10)
+    (g,) = doc["groups"]
+    assert set(g["arches"]) == {"-1", "0", "3", "4"}
+    for n_phi in ("-1", "0"):
+        assert "has no angle to follow" in g["arches"][n_phi]["note"]
+        assert "has no angle" in _notes(doc, f"msd_gamma14_L2.6_nphi{n_phi}.png")
+    a = g["arches"]["3"]
+    assert a["n_arches"] == 4  # the all-NaN series is left out, the partly NaN one cut at frame 40
+    assert "1 series left out: not 3 finite angle columns" in a["series_note"]
+    assert "1 series cut before their first frame with a non-finite angle" in a["series_note"]
+    assert a["alpha_msd"] is not None and a["alpha_msd_err"] is not None
+    one = g["arches"]["4"]
+    assert one["n_arches"] == 1 and "series too short for a TAMSD: the longest has 1 frames" in one["note"]
+    assert "no positive MSD at t >= 1: the longest series has 1 frames" in _notes(doc, "msd_gamma14_L2.6_nphi4.png")
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_identical_replicas(tmp_path):
+    """Equal unclogging times and equal angle series: every bootstrap resample is the same ensemble, so its
+    spread (0) is no error bar; equal times have no PDF."""
+    series = _walk(np.random.default_rng(5), 301, 2)
+    doc, table, out = _analyze(tmp_path, [dict(unclog_time=300.0, series=series) for _ in range(3)], margin=10)
+    (g,) = doc["groups"]
+    a = g["arches"]["2"]
+    assert g["median_unclog_time"] == 300.0 and g["quantiles_unclog_time"]["0.1"] == 300.0
+    assert a["alpha_tamsd"] is not None and a["alpha_msd"] is not None
+    assert a["alpha_tamsd_err"] is None and "or all gave the same one" in a["alpha_tamsd_err_note"]
+    assert a["alpha_msd_err"] is None
+    assert a["eb_0.1_0.4"] == pytest.approx(0.0, abs=1e-12)  # identical arches: no ergodicity breaking
+    assert "too few distinct unclogging times for a PDF (n = 1, need >= 2)" in _notes(doc, "pdf.png")
+
+
+def test_no_error_bar_from_a_bootstrap_that_measures_nothing():
+    rng = np.random.default_rng(6)
+    walks = [_walk(rng, 200, 2) for _ in range(6)]
+    for trajs in ([walks[0]], [walks[0]] * 4):  # one arch; identical arches
+        alpha, err = stats.fit_alpha_msd(trajs, (1, 100), resamples=20, rng=rng)
+        assert np.isfinite(alpha) and np.isnan(err)
+    alpha, err = stats.fit_alpha_msd(walks, (1, 100), resamples=20, rng=rng)
+    assert np.isfinite(alpha) and err > 0
+    # too short for the range: NaN, not a crash in the least-squares fit
+    assert np.isnan(stats.fit_alpha_msd([w[:2] for w in walks], (5, 100), resamples=5, rng=rng)[0])
+
+
+def test_bootstrap_error_needs_enough_finite_resamples():
+    rng = np.random.default_rng(8)
+    # the statistic exists only for resamples that draw item 0 three times or more (about 8 % of them)
+    rare = lambda sel: float(sel.mean()) if (sel == 0).sum() >= 3 else np.nan  # noqa: E731
+    assert np.isnan(stats._bootstrap(rare, 10, rng, 50))
+    assert stats._bootstrap(lambda sel: float(sel.mean()), 10, rng, 50) > 0

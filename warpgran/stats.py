@@ -44,6 +44,9 @@ __all__ = [
     "eb_by_ratio",
     "fit_alpha_tamsd",
     "fit_alpha_msd",
+    "BOOTSTRAP_MIN_ITEMS",
+    "BOOTSTRAP_MIN_FINITE_FRACTION",
+    "BOOTSTRAP_ROUNDOFF",
     "eb_limit",
     "ctrw_eb",
     "xi_distribution",
@@ -436,7 +439,8 @@ def eb_by_ratio(ens: TamsdEnsemble, ratio_edges) -> tuple[np.ndarray, np.ndarray
             continue
         for j, lag in enumerate(ens.lags):
             col = rows[:, j]
-            if np.isnan(col).any():
+            # xi = delta^2 / <delta^2> is undefined where no arch moved at this (Delta, T) (<delta^2> = 0)
+            if np.isnan(col).any() or not col.mean() > 0.0:
                 continue
             b = np.searchsorted(edges, lag / T, side="right") - 1
             if 0 <= b < len(pooled):
@@ -446,19 +450,42 @@ def eb_by_ratio(ens: TamsdEnsemble, ratio_edges) -> tuple[np.ndarray, np.ndarray
     return np.sqrt(edges[:-1] * edges[1:]), eb, xi
 
 
-def _bootstrap(stat, n_items: int, rng, resamples: int):
-    draws = []
-    for _ in range(resamples):
-        draws.append(stat(rng.integers(0, n_items, n_items)))
-    draws = np.array(draws)
-    return float(np.nanstd(draws, ddof=1))
+BOOTSTRAP_MIN_ITEMS = 2
+"""Fewest items (arches) a bootstrap error is given for: a resample of one item is that item again, so the
+spread over resamples would be 0 by construction, not an uncertainty."""
+
+BOOTSTRAP_MIN_FINITE_FRACTION = 0.5
+"""Fewest resamples, as a fraction of those drawn, whose statistic must be finite (at least 2 in any case, for
+a standard deviation with ddof = 1). A resample's statistic is undefined when it lacks what the fit needs (e.g.
+no arch alive long enough for two T); those that succeed are then not a random subset, and when most fail the
+spread of the rest understates the uncertainty."""
+
+BOOTSTRAP_ROUNDOFF = 1e-9
+"""Spread of the resamples, relative to their largest value, below which it is round-off of equal resamples
+(identical items give ~1e-16), not an uncertainty: such a spread is treated as 0."""
+
+
+def _bootstrap(stat, n_items: int, rng, resamples: int) -> float:
+    """Bootstrap standard error of ``stat`` (a function of item indices) over ``resamples`` resamplings with
+    replacement; NaN, never 0, where it measures nothing: fewer than BOOTSTRAP_MIN_ITEMS items, too few finite
+    resamples (BOOTSTRAP_MIN_FINITE_FRACTION), or a spread of 0 up to round-off (BOOTSTRAP_ROUNDOFF: every
+    resample gave the same value, from identical items, or one item carries the statistic)."""
+    if n_items < BOOTSTRAP_MIN_ITEMS:
+        return math.nan
+    draws = np.array([stat(rng.integers(0, n_items, n_items)) for _ in range(resamples)], dtype=np.float64)
+    finite = draws[np.isfinite(draws)]
+    if finite.size < max(2, math.ceil(BOOTSTRAP_MIN_FINITE_FRACTION * resamples)):
+        return math.nan
+    spread = float(np.std(finite, ddof=1))
+    return spread if spread > BOOTSTRAP_ROUNDOFF * np.abs(finite).max() else math.nan
 
 
 def fit_alpha_tamsd(trajectories, lifetimes, T_values, lag: int, *, margin: int = 100, resamples: int = 200,
                     rng=None) -> tuple[float, float]:
     """alpha from <delta^2(Delta, T)> ~ Delta / T^(1 - alpha) at a fixed lag Delta << T: the least-squares
     slope s of log <delta^2> against log T gives alpha = 1 + s (Lubelski et al. 2008; He et al. 2008). The
-    uncertainty is the standard deviation over ``resamples`` bootstrap resamplings of the arches."""
+    uncertainty is the standard deviation over ``resamples`` bootstrap resamplings of the arches (NaN where
+    that measures nothing, see :func:`_bootstrap`); alpha is NaN with fewer than two T of a positive mean."""
     trajs = list(trajectories)
     life = np.asarray(lifetimes, dtype=np.float64)
     rng = np.random.default_rng(0) if rng is None else rng
@@ -476,14 +503,17 @@ def fit_alpha_tamsd(trajectories, lifetimes, T_values, lag: int, *, margin: int 
 
 def fit_alpha_msd(trajectories, t_range, *, resamples: int = 200, rng=None) -> tuple[float, float]:
     """alpha from the ensemble MSD ~ t^alpha: least-squares slope of log <phi^2(t)> on log t over frames
-    t_range[0] <= t <= t_range[1]; uncertainty by bootstrap over the arches."""
+    t_range[0] <= t <= t_range[1]; uncertainty by bootstrap over the arches (NaN where that measures nothing,
+    see :func:`_bootstrap`); alpha is NaN with fewer than two frames of a positive MSD in the range."""
     trajs = [_traj(x) for x in trajectories]
     rng = np.random.default_rng(0) if rng is None else rng
     lo, hi = int(t_range[0]), int(t_range[1])
 
     def stat(sel):
         t, msd, n = ensemble_msd([trajs[i] for i in sel])
-        ok = (t >= max(lo, 1)) & (t <= hi) & (msd > 0)
+        ok = (t >= max(lo, 1)) & (t <= hi) & np.isfinite(msd) & (msd > 0)
+        if ok.sum() < 2:  # a slope needs two points (short or still arches): undefined, not an error
+            return np.nan
         return np.polyfit(np.log(t[ok]), np.log(msd[ok]), 1)[0]
 
     return stat(np.arange(len(trajs))), _bootstrap(stat, len(trajs), rng, resamples)
