@@ -106,6 +106,7 @@ CASES = {
     "render-existing-png": (["render", "small.h5", "--out", "picture.png"], 2, "the file exists", ["picture.png"]),
     "render-replica-out-of-range": (["render", "small.h5", "--replica", "7", "--out", "new.png"], 2,
                                     "--replica 7", []),
+    "render-wrong-type": (["render", "badtype.h5", "--out", "new.png"], 2, "replicas/gamma", ["badtype.h5"]),
     "render-settle-file": (["render", "settle.h5", "--out", "new.png"], 2, "settle file", ["settle.h5"]),
     "render-bad-size": (["render", "small.h5", "--size", "big", "--out", "new.png"], 2, "--size = 'big'", []),
 }

@@ -20,6 +20,8 @@ import h5py
 import numpy as np
 import pytest
 
+from warpgran.io import read_results
+
 ROOT = Path(__file__).resolve().parents[1]
 ARGS = ["--replicas", "3", "--gamma", "5.6", "--t-max", "150", "--commit-every", "0", "--record-angles"]
 KEYS = ("seed", "gamma", "unclog_time", "censored", "grains_left", "arch_size", "t_max", "failed")
@@ -174,6 +176,7 @@ def test_the_file_is_readable_while_a_run_writes_it(baseline, tmp_path):
             if out.exists():
                 with h5py.File(out, "r") as f:
                     seen.add(("pool" in f, len(f["replicas/seed"])))
+                assert len(read_results(out)["replicas"]["seed"]) >= 0  # and warpgran's own reader
             time.sleep(0.05)
     finally:
         proc.communicate(timeout=300)

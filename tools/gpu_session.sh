@@ -9,7 +9,11 @@
 #   3. (unless PAPER=0) the paper-scale run, started detached (tools/paper_run.py): FILL_SEEDS hoppers from fill seed SEED at
 #      Gamma = 14, censored at T_MAX periods, stopping itself after TIME_LIMIT s, in the scene's precision or
 #      PREC (float64 / mixed); this script then waits WAIT s and exports what it has written  -> $OUT/paper/
+#      With PREC="float64 mixed" one run per precision starts, side by side on the same GPU and the same fill
+#      seeds (the hopper-level comparison of the precisions; a few hundred worlds leave an H100 half idle, so
+#      two runs cost little more than one)  -> $OUT/paper-float64/, $OUT/paper-mixed/
 # Later commands continue with: python tools/paper_run.py wait --dir .dev/paper --seconds S --export $OUT/paper
+# (or --dir .dev/paper-PREC --export $OUT/paper-PREC for each PREC of a side-by-side pair)
 set -u
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 : "${PREC:=}" "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
@@ -36,8 +40,22 @@ if [ "$WP" = 1 ]; then
     echo "work-precision: $(( $(date +%s) - t0 )) s"
 fi
 [ "$PAPER" = 1 ] || exit 0
-mkdir -p .dev/paper
-python tools/paper_run.py start --dir .dev/paper -- scenes/hopper_paper.toml --device cuda \
-    --fill-seeds "$FILL_SEEDS" --slots "$FILL_SEEDS" --seed "$SEED" --gamma 14 --t-max "$T_MAX" \
-    --time-limit "$TIME_LIMIT" ${PREC:+--precision "$PREC"} --out .dev/paper/paper.h5
-python tools/paper_run.py wait --dir .dev/paper --seconds "$WAIT" --export "$OUT/paper"
+set -- $PREC
+if [ $# -le 1 ]; then
+    runs=paper
+else
+    runs=$(printf 'paper-%s ' "$@")
+fi
+for run in $runs; do
+    prec=${run#paper}; prec=${prec#-}; prec=${prec:-$PREC}
+    mkdir -p ".dev/$run"
+    python tools/paper_run.py start --dir ".dev/$run" -- scenes/hopper_paper.toml --device cuda \
+        --fill-seeds "$FILL_SEEDS" --slots "$FILL_SEEDS" --seed "$SEED" --gamma 14 --t-max "$T_MAX" \
+        --time-limit "$TIME_LIMIT" ${prec:+--precision "$prec"} --out ".dev/$run/paper.h5"
+done
+first=1
+for run in $runs; do  # the first waits WAIT s, the others only export what they have then
+    python tools/paper_run.py wait --dir ".dev/$run" --seconds "$([ $first = 1 ] && echo "$WAIT" || echo 1)" \
+        --export "$OUT/$run"
+    first=0
+done

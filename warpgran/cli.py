@@ -422,7 +422,7 @@ def analyze(args) -> int:
     results = read_ensemble(args.results)  # every file readable and of the results layout, or one line
     if len(results["replicas"]["gamma"]) == 0:
         raise ResultsFileError(f"{', '.join(args.results)}: no replicas yet (nothing to analyse)")
-    res = run(args.results, out, margin=args.margin, walkers=args.walkers)
+    res = run(args.results, out, margin=args.margin, walkers=args.walkers, results=results)
     print(res["table"], end="")
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
     return 0
@@ -469,6 +469,9 @@ def _plan_run(args):
             raise ConfigError(f"--pool {args.pool} and --out {args.out} are the same file: write the new replicas "
                               "to another file")
         pool_from = read_pool(args.pool, outlet_width=scene.hopper.outlet)
+        if not pool_from:
+            raise ConfigError(f"--pool {args.pool}: holds no clogged states of the scene's L = "
+                              f"{scene.hopper.outlet:g}")
         if args.replicas is not None and len(pool_from) < args.replicas:
             raise ConfigError(f"--replicas {args.replicas}: {args.pool} holds only {len(pool_from)} clogged states "
                               f"of L = {scene.hopper.outlet:g}")
