@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import warp as wp
 
 from .errors import ResultsFileError
 
@@ -178,6 +177,16 @@ def _unlock(lock) -> None:
         os.close(fd)
 
 
+def _warp_version() -> str:
+    """The installed warp-lang's version, without importing warp (the analysis runs without it)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("warp-lang")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 @contextlib.contextmanager
 def _reading(path, what: str = "warpgran results file"):
     """Turn whatever h5py or a malformed layout raises while reading ``path`` into one ResultsFileError line."""
@@ -220,7 +229,7 @@ class SettleWriter:
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         a = self.file.attrs
         a["warpgran_version"] = __version__
-        a["warp_version"] = wp.config.version
+        a["warp_version"] = _warp_version()
         a["device"] = str(model.device)
         a["precision"] = model.precision.value
         a["dt"] = dt
@@ -323,7 +332,7 @@ class ResultsWriter:
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         with self._edit(force=True) as f:
             f.attrs["warpgran_version"] = __version__
-            f.attrs["warp_version"] = wp.config.version
+            f.attrs["warp_version"] = _warp_version()
             f.attrs["created"] = datetime.datetime.now().isoformat(timespec="seconds")
             for k, v in (attrs or {}).items():
                 f.attrs[k] = v

@@ -1,0 +1,24 @@
+"""What needs no simulation imports without Warp: the statistics, the analysis of results files, the scene loader
+and the command line's help."""
+
+import subprocess
+import sys
+
+
+def test_the_analysis_and_the_help_load_no_warp():
+    code = ("import sys, warpgran, warpgran.stats, warpgran.analyze, warpgran.io, warpgran.scene, warpgran.cli\n"
+            "from warpgran import ConfigError\n"
+            "assert 'warp' not in sys.modules, sorted(m for m in sys.modules if m.startswith('warp'))\n"
+            "try:\n    warpgran.cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "assert 'warp' not in sys.modules\n"
+            "import warpgran as wg\nwg.ModelBuilder\nassert 'warp' in sys.modules\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
+def test_public_names():
+    import warpgran as wg
+
+    assert set(wg.__all__) <= set(dir(wg))
+    for name in wg.__all__:
+        assert getattr(wg, name).__name__ == name
