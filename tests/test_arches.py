@@ -99,3 +99,37 @@ def test_arch_invariants_on_simulated_clogs(seed):
     assert (np.linalg.norm(wall[~left] - x[g[-1]], axis=1) < 0.5 + r[g[-1]] + tol).any()
     assert (x[g, 1] > 0.0).all() and len(arch.angles) == len(g) - 2
     assert ((arch.angles > 0) & (arch.angles < 360)).all()
+
+
+def _dome(n=5, r=0.5, overlap=1e-3):
+    """n touching grains of radius r on a circular arc (centres 2r - overlap apart), left to right."""
+    step = 2 * r - overlap
+    R = 3.0
+    half = np.arcsin(step / (2 * R))
+    th = np.pi / 2 + (np.arange(n)[::-1] - (n - 1) / 2) * 2 * half
+    return np.c_[R * np.cos(th), R * np.sin(th)], np.full(n, r)
+
+
+def test_an_arch_that_left_whole_slid_and_one_that_broke_collapsed():
+    from warpgran.arches import CHAIN_GAP, UnclogMode, chain_gap, unclog_mode
+
+    x, r = _dome()
+    assert np.isclose(chain_gap(x, r), -1e-3)
+    # the whole arch translated and turned a little: every bond holds -> slide
+    c, s = np.cos(0.2), np.sin(0.2)
+    moved = x @ np.array([[c, -s], [s, c]]) + [0.3, -2.0]
+    assert unclog_mode(chain_gap(moved, r)) is UnclogMode.SLIDE
+    # the top grain lifted 0.6 d1 off its neighbours -> collapse; a bond opened just past the threshold too
+    broken = x.copy()
+    broken[2, 1] += 0.6
+    assert chain_gap(broken, r) > CHAIN_GAP and unclog_mode(chain_gap(broken, r)) is UnclogMode.COLLAPSE
+    edge = x.copy()
+    edge[4] += (edge[4] - edge[3]) / np.linalg.norm(edge[4] - edge[3]) * (CHAIN_GAP + 1e-3 + 1e-3)
+    assert unclog_mode(chain_gap(edge, r)) is UnclogMode.COLLAPSE
+    edge[4] -= (edge[4] - edge[3]) / np.linalg.norm(edge[4] - edge[3]) * 2e-3
+    assert unclog_mode(chain_gap(edge, r)) is UnclogMode.SLIDE
+    # arrays, with NaN for replicas that did not unclog
+    np.testing.assert_array_equal(unclog_mode(np.array([np.nan, 0.0, 0.5])),
+                                  [UnclogMode.NOT_RECORDED, UnclogMode.SLIDE, UnclogMode.COLLAPSE])
+    with pytest.raises(ValueError, match="chain_gap"):
+        chain_gap(x[:1], r[:1])

@@ -177,7 +177,7 @@ def test_render_cli(small_run, tmp_path, capsys):
     assert Image.open(gif).n_frames == 3
     assert (tmp_path / "vtk" / "frame.pvd").is_file()
     assert main(["render", str(small_run), "--replica", "99"]) == 2
-    assert "--replica = 99" in capsys.readouterr().err
+    assert "--replica 99: " in capsys.readouterr().err.strip().splitlines()[-1]
 
 
 @pytest.mark.slow

@@ -16,11 +16,12 @@ the right one (To, Lai & Pak, PRL 86, 71, 2001; Arevalo, Maza & Pugnaloni, PRE 7
 """
 
 import dataclasses
+import enum
 import heapq
 
 import numpy as np
 
-__all__ = ["Arch", "find_arch", "opening_angles"]
+__all__ = ["Arch", "find_arch", "opening_angles", "UnclogMode", "chain_gap", "unclog_mode", "CHAIN_GAP"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,3 +118,42 @@ def find_arch(x: np.ndarray, radius: np.ndarray, wall_x: np.ndarray, wall_radius
         u = prev[u]
     chain = np.array(chain[::-1], dtype=np.int64)
     return Arch(near[chain], opening_angles(xn[chain]), float(xn[chain, 1].max()), True)
+
+
+
+class UnclogMode(enum.IntEnum):
+    """How a clog ended, read from ``replicas/unclog_gap`` of a results file (docs/results.md)."""
+
+    NOT_RECORDED = -1  # censored, failed, or a file written before the gap was recorded
+    COLLAPSE = 0  # the arch broke: some chain neighbours no longer touch
+    SLIDE = 1  # the arch left the outlet whole: every chain neighbour still touches
+
+
+CHAIN_GAP = 0.1
+"""Largest surface gap (d1) at which two chain neighbours of an arch still count as touching when the mode of
+an unclogging is read (:func:`unclog_mode`). A resting arch's grains overlap (~1e-3 d1); the gaps measured at
+unclogging are in docs/statistics.md."""
+
+
+def chain_gap(x: np.ndarray, radius: np.ndarray) -> float:
+    """The largest surface gap (d1; negative: all overlap) between chain neighbours of an arch: ``x`` (N_g, 2)
+    and ``radius`` (N_g,) of its grains, left to right as stored with the clog. Read at the first look at which
+    a grain centre is below the outlet, it tells how the clog ended (:func:`unclog_mode`)."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 2)
+    r = np.asarray(radius, dtype=np.float64).ravel()
+    if len(x) != len(r) or len(x) < 2:
+        raise ValueError(f"chain_gap: need the positions and radii of the same >= 2 arch grains, got {len(x)} and "
+                         f"{len(r)}")
+    return float((np.linalg.norm(np.diff(x, axis=0), axis=1) - (r[:-1] + r[1:])).max())
+
+
+def unclog_mode(gap, *, threshold: float = CHAIN_GAP):
+    """The mode of unclogging for the chain gap(s) :func:`chain_gap` read at the unclogging (NaN: not
+    recorded): SLIDE when every pair of chain neighbours still touches (gap <= ``threshold``), the arch having
+    gone through the outlet in one piece, slid off its walls; COLLAPSE when some pair is apart, the arch having
+    broken (Lozano et al., PRE 91, 062203, 2015, tell arches that break from arches pushed out whole). Returns
+    a :class:`UnclogMode` for a scalar, an int8 array of them for an array."""
+    g = np.asarray(gap, dtype=np.float64)
+    mode = np.where(np.isnan(g), UnclogMode.NOT_RECORDED,
+                    np.where(g <= threshold, UnclogMode.SLIDE, UnclogMode.COLLAPSE)).astype(np.int8)
+    return UnclogMode(int(mode)) if mode.ndim == 0 else mode

@@ -155,7 +155,7 @@ def _parser():
                        help="real type of the run (default: the scene's numerics.precision; the one used is stored "
                             "in the results file's precision attribute)")
         r.add_argument("--out", default="results.h5", help="HDF5 results file (default results.h5)")
-        r.add_argument("--time-limit", type=_positive_float, default=None,
+        r.add_argument("--time-limit", type=_nonnegative_float, default=None,
                        help="stop cleanly after this many seconds (between pool batches, or at a vibration check, "
                             "saving the running replicas); --resume continues")
         r.add_argument("--commit-every", type=_nonnegative_float, default=5.0, metavar="SECONDS",

@@ -23,7 +23,7 @@ import numpy as np
 
 from .errors import ResultsFileError
 
-__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
+__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
            "SnapshotFile", "CHECKSUM", "open_results"]
 
 CHECKSUM = {"fletcher32": True}
@@ -295,9 +295,16 @@ def read_settle(path) -> dict:
 # -- results of hopper runs -------------------------------------------------------------------------------------
 RESULTS_FIELDS = {
     "gamma": "f8", "outlet_width": "f8", "unclog_time": "f8", "censored": "?", "grains_left": "i4",
-    "arch_size": "i4", "t_max": "f8", "seed": "i8", "pool_state": "i8", "failed": "?",
+    "arch_size": "i4", "t_max": "f8", "seed": "i8", "pool_state": "i8", "failed": "?", "unclog_gap": "f8",
 }
-"""Per-replica columns of ``replicas`` (see docs/results.md): unclog_time in vibration periods, NaN if censored."""
+"""Per-replica columns of ``replicas`` (see docs/results.md): unclog_time in vibration periods, NaN if censored;
+unclog_gap the arch's largest chain gap at the unclogging (d1, :func:`warpgran.arches.chain_gap`), NaN if not
+unclogged."""
+
+ADDED_FIELDS = {"unclog_gap": np.nan}
+"""Columns added to ``replicas`` after files were first written, with the value that says "not recorded" in a
+file without them (NaN, never a value that could be a measurement): such a file reads with that value, and a
+run resuming it adds the column with that value for its earlier rows."""
 
 
 class ResultsWriter:
@@ -327,6 +334,12 @@ class ResultsWriter:
             self.max_angles = int(self.file["replicas/arch_angles"].shape[1])
             with self._edit(force=False) as f:
                 f.attrs["resumed"] = datetime.datetime.now().isoformat(timespec="seconds")
+                g = f["replicas"]
+                for name, missing in ADDED_FIELDS.items():
+                    if name not in g:
+                        n = g["gamma"].shape[0]
+                        g.create_dataset(name, data=np.full(n, missing, dtype=RESULTS_FIELDS[name]), maxshape=(None,),
+                                         chunks=(1024,), **CHECKSUM)
             return
         _refuse_existing(path, overwrite)
         self._snap = SnapshotFile(path, mode="new", interval=interval)
@@ -376,6 +389,7 @@ class ResultsWriter:
     def add_replica(self, *, angles=None, series=None, **fields) -> int:
         """Append one replica: every field of RESULTS_FIELDS, its initial arch angles (degrees) and, optionally,
         its stroboscopic angle series (frames, N_phi), one frame per vibration period. Returns its row."""
+        fields = {**ADDED_FIELDS, **fields}  # a caller that does not know a later column writes "not recorded"
         missing = set(RESULTS_FIELDS) - set(fields)
         unknown = set(fields) - set(RESULTS_FIELDS)
         if missing or unknown:
@@ -515,12 +529,14 @@ def read_results(path) -> dict:
             what = " (a warpgran settle file)" if "settle" in f else ""
             raise ResultsFileError(f"{path}: not a warpgran results file{what}: no replicas group")
         g = f["replicas"]
-        missing = [k for k in list(RESULTS_FIELDS) + ["arch_angles"] if k not in g]
+        missing = [k for k in list(RESULTS_FIELDS) + ["arch_angles"] if k not in g and k not in ADDED_FIELDS]
         if missing:
             raise ResultsFileError(f"{path}: replicas lacks the column(s) {', '.join(missing)}")
-        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS}, "arch_angles": g["arch_angles"][()],
+        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS if k in g}, "arch_angles": g["arch_angles"][()],
                "attrs": dict(f.attrs), "series": {}}
         n = len(out["replicas"]["gamma"])
+        for k, missing_value in ADDED_FIELDS.items():
+            out["replicas"].setdefault(k, np.full(n, missing_value, dtype=RESULTS_FIELDS[k]))
         for k, v in out["replicas"].items():
             if v.shape != (n,) or v.dtype.kind != np.dtype(RESULTS_FIELDS[k]).kind:
                 raise ResultsFileError(f"{path}: replicas/{k} is {v.shape} {v.dtype}, expected ({n},) "
@@ -597,7 +613,8 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
             values = {"gamma": gam, "outlet_width": pool["outlet_width"][()][ps], "unclog_time": np.full(m, np.nan),
                       "censored": np.ones(m, bool), "grains_left": n_grains.astype(np.int32),
                       "arch_size": np.diff(arch_off)[ps].astype(np.int32), "t_max": steps / per_period,
-                      "seed": pool["seed"][()][ps], "pool_state": ps, "failed": np.zeros(m, bool)}
+                      "seed": pool["seed"][()][ps], "pool_state": ps, "failed": np.zeros(m, bool),
+                      "unclog_gap": np.full(m, np.nan)}
             for k in RESULTS_FIELDS:
                 cols[k].append(np.asarray(values[k]).astype(RESULTS_FIELDS[k]))
             cols["running"].append(np.ones(m, dtype=bool))

@@ -37,7 +37,7 @@ from collections import deque
 import numpy as np
 import warp as wp
 
-from .arches import find_arch, opening_angles
+from .arches import chain_gap, find_arch, opening_angles
 from .errors import ConfigError, RunError
 from .events import count_below, remove_below
 from .guards import WorldWatch, check_time_step, overlap_limit
@@ -348,7 +348,8 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
         failures = {f.world: f for f in watch.check()}
         count_below(model, sim.state, sim.control, y_line=0.0, count=unclog)
         below = unclog.numpy() > 0
-        x = sim.state.x.numpy().astype(np.float64) if record_angles else None
+        # positions come to the host for the angle series, or when a replica unclogged (to read its arch's gap)
+        x = sim.state.x.numpy().astype(np.float64) if record_angles or below.any() else None
         changed = False
         for w in range(S):
             k = job[w]
@@ -362,11 +363,13 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
                 series[w].append(opening_angles(x[g0[w] + st.arch_grains]))
             if fail is not None or below[w] or elapsed >= r.t_max_periods - 1e-9:
                 unclogged = bool(below[w]) and fail is None
+                gap = (chain_gap(x[g0[w] + st.arch_grains], st.radius[st.arch_grains])
+                       if unclogged and len(st.arch_grains) >= 2 else math.nan)
                 row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if unclogged else math.nan,
                            censored=not unclogged and fail is None, failed=fail is not None,
                            grains_left=st.grain_count, arch_size=len(st.arch_grains),
                            t_max=r.t_max_periods, seed=st.seed,
-                           pool_state=int(pool_rows[r.state]) if pool_rows is not None else r.state)
+                           pool_state=int(pool_rows[r.state]) if pool_rows is not None else r.state, unclog_gap=gap)
                 angles = np.asarray(series[w]) if record_angles else None
                 if writer is not None:
                     written = writer.add_replica(angles=st.arch_angles, series=angles, **row)
