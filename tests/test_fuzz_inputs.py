@@ -199,3 +199,18 @@ def test_random_command_lines_end_in_one_line_or_reach_their_work(workdir, argv,
 def test_random_command_lines_end_in_one_line_or_reach_their_work_long(workdir, argv, capsys, results_bytes):
     (workdir / "small.h5").write_bytes(results_bytes)
     _check_argv(workdir, argv, capsys)
+
+
+def test_a_dataset_of_impossible_size_is_refused_before_it_is_read(results_bytes, tmp_path):
+    """A flipped bit in a dataspace once declared replicas of 8.6e9 rows in a 1 MB file (found by the fuzz test
+    above): reading it would allocate 32 GB. A small file that declares a huge dataset is refused unread."""
+    import h5py
+
+    path = tmp_path / "huge.h5"
+    path.write_bytes(results_bytes)
+    with h5py.File(path, "r+") as f:
+        del f["replicas/seed"]
+        f["replicas"].create_dataset("seed", shape=(8_589_934_616,), dtype="i8", chunks=(1024,))
+    for read in READERS[:2]:
+        with pytest.raises(wg.ConfigError, match="claims .*more than a file of"):
+            read(path)

@@ -206,14 +206,35 @@ def _reading(path, what: str = "warpgran results file"):
     except (KeyError, ValueError, TypeError, IndexError, AttributeError, RuntimeError) as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise ResultsFileError(f"{path}: not a readable {what} ({msg})") from None
+    except MemoryError:
+        raise ResultsFileError(f"{path}: a dataset too large for memory (damaged?)") from None
+
+
+COMPRESSION_BOUND = 1000
+"""No dataset of a warpgran file holds more bytes than this many times the file's size (gzip reaches ~1000x on
+runs of zeros only; warpgran never leaves chunks unwritten): a dataset that claims more is damaged (a flipped bit
+in its dataspace), and reading it would allocate that much memory."""
 
 
 def open_results(path):
-    """``path`` opened read-only with h5py, as a ResultsFileError where it is missing or not HDF5."""
+    """``path`` opened read-only with h5py, as a ResultsFileError where it is missing, not HDF5, or declares a
+    dataset of impossible size (:data:`COMPRESSION_BOUND`)."""
     import h5py
 
     with _reading(path):
-        return h5py.File(path, "r")
+        f = h5py.File(path, "r")
+        limit = COMPRESSION_BOUND * os.path.getsize(path) + (1 << 20)
+        try:
+            def check(name, obj):
+                if isinstance(obj, h5py.Dataset) and obj.size * obj.dtype.itemsize > limit:
+                    raise ResultsFileError(f"{path}: dataset {name} claims {obj.shape} {obj.dtype}, more than a file "
+                                           f"of {os.path.getsize(path)} bytes can hold (damaged?)")
+
+            f.visititems(check)
+        except BaseException:
+            f.close()
+            raise
+        return f
 
 
 
