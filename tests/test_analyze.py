@@ -57,7 +57,7 @@ def test_analyze_writes_every_figure_and_the_summary(results_file, tmp_path, cap
         for a in g["arches"].values():
             assert 0.0 < a["alpha_msd"] < 1.0 and a["eb_0.1_0.4"] > 0
     names = set(doc["figures"])
-    assert {"ccdf.png", "pdf.png"} <= names
+    assert {"ccdf.png", "pdf.png", "arch_sizes.png"} <= names
     for prefix in ("tamsd_gamma", "tamsd_vs_T_", "eb_", "msd_"):
         assert sum(n.startswith(prefix) for n in names) == 4
     for n in names:
@@ -186,8 +186,8 @@ def _strict_json(text):
 
 def _check_outputs(out):
     """summary.json is strict JSON; every null has its reason in ``<key>_note``; no error bar is 0; every figure
-    named exists as a PNG, two for the unclogging times and four per (group, N_phi); summary.txt has a row per
-    (group, N_phi) and no 'nan'."""
+    named exists as a PNG, three for the unclogging times and arch sizes and four per (group, N_phi);
+    summary.txt has a row per (group, N_phi) and no 'nan'."""
     doc = _strict_json((out / "summary.json").read_text())
     assert "figures_note" not in doc  # the second, final write
 
@@ -197,14 +197,15 @@ def _check_outputs(out):
                 for n_phi, a in v.items():
                     walk(a, f"{where}/N_phi={n_phi}")
                 continue
-            # a null, or a map of numbers (quantiles, EB of the model) with a null in it
-            if v is None or (isinstance(v, dict) and None in v.values()):
+            # a null, or a map or list of numbers (quantiles, EB of the model, median interval) with a null in it
+            if v is None or (isinstance(v, (dict, list)) and None in (v.values() if isinstance(v, dict) else v)):
                 note = d.get(f"{key}_note")
                 assert isinstance(note, str) and note, f"{where}/{key} is null with no {key}_note"
-            if key.endswith("_err"):
+            if key.endswith("_err") or key.endswith("_se"):
                 assert v is None or (math.isfinite(v) and v > 0), f"{where}/{key} = {v}: an error bar must be > 0"
 
-    expected = {"ccdf.png", "pdf.png"}
+    walk({k: v for k, v in doc.items() if k != "groups"}, "top")
+    expected = {"ccdf.png", "pdf.png", "arch_sizes.png"}
     rows = 0
     for g in doc["groups"]:
         walk(g, f"Gamma={g['gamma']:g}")
@@ -304,8 +305,18 @@ def test_groups_where_every_replica_failed_or_is_censored(tmp_path):
     assert "median not reached: the Kaplan-Meier survival stays above 0.5, too many replicas censored (3 of 4)" \
         in most["median_unclog_time_note"]
     assert most["quantiles_unclog_time"]["0.5"] is None and "0.5" in most["quantiles_unclog_time_note"]
+    # RMST up to the smallest t_max (100): 30 at S = 1, then 70 at S = 3/4; one event gives no error
+    assert most["restricted_mean_tmax"] == 100.0 and most["restricted_mean_unclog_time"] == pytest.approx(82.5)
+    assert most["restricted_mean_se"] is None and "1 unclogging event(s) up to tau = 100, need >= 2" \
+        in most["restricted_mean_se_note"]
+    assert most["median_ci"][1] is None and "upper limit not reached" in most["median_ci_note"]
+    assert censored["restricted_mean_unclog_time"] == 200.0 and censored["restricted_mean_se"] is None
+    assert failed["restricted_mean_unclog_time"] is None and "every replica failed" in failed[
+        "restricted_mean_unclog_time_note"]
     rows = [line.split() for line in table.splitlines()[1:]]
-    assert [r[5] for r in rows] == ["-", "-", "-"] and [r[4] for r in rows] == ["-", "-", "30"]
+    header = table.splitlines()[0].split()
+    median, mean = header.index("median_t"), header.index("mean_uncl")
+    assert [r[median] for r in rows] == ["-", "-", "-"] and [r[mean] for r in rows] == ["-", "-", "30"]
     assert "no unclogged replica" not in _notes(doc, "ccdf.png")  # Gamma = 8 has one
     assert "Γ=5, L=2.6: too few distinct unclogging times for a PDF (n = 0" in _notes(doc, "pdf.png")
 
@@ -313,7 +324,12 @@ def test_groups_where_every_replica_failed_or_is_censored(tmp_path):
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
 def test_only_censored_replicas_draw_notes_on_the_unclogging_figures(tmp_path):
     doc, _, _ = _analyze(tmp_path, [dict(censored=True, t_max=50.0) for _ in range(2)])
-    assert "no unclogged replica yet" in _notes(doc, "ccdf.png")
+    # drawn all the same: S = 1 up to t_max is information (nothing unclogged before it)
+    assert "Γ=14, L=2.6: no replica unclogged (all 2 censored): S = 1 up to t = 50" in _notes(doc, "ccdf.png")
+    g = doc["groups"][0]
+    assert g["restricted_mean_unclog_time"] == 50.0 and g["restricted_mean_tmax"] == 50.0
+    assert g["restricted_mean_se"] is None and "0 unclogging event(s)" in g["restricted_mean_se_note"]
+    assert g["median_ci"] == [None, None] and "limits not reached" in g["median_ci_note"]
     assert "too few distinct unclogging times for a PDF (n = 0, need >= 2)" in _notes(doc, "pdf.png")
 
 
@@ -346,14 +362,16 @@ def test_odd_arches_and_angle_series(tmp_path):
     replicas = [
         dict(arch_size=1, unclog_time=40.0, series=np.zeros((41, 0))),  # N_phi = -1
         dict(arch_size=2, unclog_time=50.0, series=np.zeros((51, 0))),  # N_phi = 0: no angle
-        # N_phi = 3: one frame, all NaN, NaN from frame 40 on, and two whole series
-        dict(arch_size=5, unclog_time=60.0, series=_walk(rng, 1, 3)),
+        # N_phi = 3: one frame before the collapse frame, only the collapse frame, all NaN, NaN from frame 40
+        # on, and two whole series (every series ends with the collapse frame, which the analysis drops)
+        dict(arch_size=5, unclog_time=1.0, series=_walk(rng, 2, 3)),
+        dict(arch_size=5, unclog_time=0.0, series=_walk(rng, 1, 3)),
         dict(arch_size=5, unclog_time=70.0, series=np.full((71, 3), np.nan)),
         dict(arch_size=5, unclog_time=150.0, series=part_nan),
         dict(arch_size=5, unclog_time=200.0, series=_walk(rng, 201, 3)),
         dict(arch_size=5, unclog_time=250.0, series=_walk(rng, 251, 3)),
-        # N_phi = 4: a single one-frame series
-        dict(arch_size=6, unclog_time=80.0, series=_walk(rng, 1, 4)),
+        # N_phi = 4: a single series of one frame before the collapse
+        dict(arch_size=6, unclog_time=1.0, series=_walk(rng, 2, 4)),
     ]
     doc, table, out = _analyze(tmp_path, replicas, margin=10)
     (g,) = doc["groups"]
@@ -364,6 +382,7 @@ def test_odd_arches_and_angle_series(tmp_path):
     a = g["arches"]["3"]
     assert a["n_arches"] == 4  # the all-NaN series is left out, the partly NaN one cut at frame 40
     assert "1 series left out: not 3 finite angle columns" in a["series_note"]
+    assert "1 series left out: no frame before the collapse frame" in a["series_note"]
     assert "1 series cut before their first frame with a non-finite angle" in a["series_note"]
     assert a["alpha_msd"] is not None and a["alpha_msd_err"] is not None
     one = g["arches"]["4"]
@@ -385,6 +404,9 @@ def test_identical_replicas(tmp_path):
     assert a["alpha_msd_err"] is None
     assert a["eb_0.1_0.4"] == pytest.approx(0.0, abs=1e-12)  # identical arches: no ergodicity breaking
     assert "too few distinct unclogging times for a PDF (n = 1, need >= 2)" in _notes(doc, "pdf.png")
+    assert g["restricted_mean_unclog_time"] == 300.0 and g["restricted_mean_se"] is None
+    assert "its Greenwood-type variance is 0" in g["restricted_mean_se_note"]
+    assert g["median_ci"] == [300.0, 300.0]
 
 
 def test_no_error_bar_from_a_bootstrap_that_measures_nothing():
@@ -405,3 +427,195 @@ def test_bootstrap_error_needs_enough_finite_resamples():
     rare = lambda sel: float(sel.mean()) if (sel == 0).sum() >= 3 else np.nan  # noqa: E731
     assert np.isnan(stats._bootstrap(rare, 10, rng, 50))
     assert stats._bootstrap(lambda sel: float(sel.mean()), 10, rng, 50) > 0
+
+
+# -- what the unclogging figures and numbers show under censoring ---------------------------------------------
+def _lifelines_km(times, censored):
+    lifelines = pytest.importorskip("lifelines")
+    return lifelines.KaplanMeierFitter(alpha=0.05).fit(times, event_observed=~np.asarray(censored, bool))
+
+
+def test_ccdf_curve_is_the_kaplan_meier_step_function():
+    """The arrays the CCDF figure draws (steps-post) are S(t) of lifelines' KaplanMeierFitter at every time,
+    events, censoring times and between, from S = 1 at the start to the last observed time."""
+    from warpgran.analyze import ccdf_curve
+
+    rng = np.random.default_rng(40)
+    times = np.round(rng.exponential(300.0, 250))  # ties
+    censored = rng.random(250) < 0.12
+    km = stats.kaplan_meier(times, censored)
+    ref = _lifelines_km(times, censored)
+    t, s, lo, hi = ccdf_curve(km)
+    assert t[0] == 0.0 and s[0] == 1.0 and t[-1] == times.max()
+    sf = ref.survival_function_.iloc[:, 0]
+    grid = np.unique(np.concatenate([sf.index.values, sf.index.values + 0.5, [0.0, 1e-3]]))
+    grid = grid[grid <= times.max()]
+    drawn = s[np.searchsorted(t, grid, side="right") - 1]  # what steps-post draws at each time
+    np.testing.assert_allclose(drawn, ref.survival_function_at_times(grid).values, rtol=1e-12)
+    ci = ref.confidence_interval_
+    at = np.searchsorted(t, ci.index.values, side="right") - 1
+    np.testing.assert_allclose(lo[at], ci.iloc[:, 0].values, rtol=1e-6)
+    np.testing.assert_allclose(hi[at], ci.iloc[:, 1].values, rtol=1e-6)
+    # the issue's example: 4 replicas, nothing censored, S = 0.75 after the first (the old curve drew 1.0)
+    t, s, _, _ = ccdf_curve(stats.kaplan_meier([10.0, 20.0, 30.0, 40.0]), 5.0)
+    np.testing.assert_array_equal(t, [5, 10, 20, 30, 40, 40])
+    np.testing.assert_array_equal(s, [1.0, 0.75, 0.5, 0.25, 0.0, 0.0])
+    # nothing unclogged: the flat S = 1 up to the censoring time; events at or before the start are in S(start)
+    t, s, _, _ = ccdf_curve(stats.kaplan_meier([50.0, 50.0], [True, True]), 1.0)
+    np.testing.assert_array_equal(t, [1.0, 50.0])
+    np.testing.assert_array_equal(s, [1.0, 1.0])
+    t, s, _, _ = ccdf_curve(stats.kaplan_meier([0.0, 4.0, 8.0, 8.0], [False, False, False, True]), 1.0)
+    np.testing.assert_array_equal(t, [1.0, 4.0, 8.0, 8.0])
+    np.testing.assert_array_equal(s, [0.75, 0.5, 0.25, 0.25])
+
+
+def _geometric_rmst(tau: int, m: float) -> float:
+    """RMST(tau) of T = ceil(X), X exponential of mean m (S(t) = exp(-floor(t)/m)), integer tau:
+    sum_{k=0}^{tau-1} exp(-k/m)."""
+    return float(np.exp(-np.arange(tau) / m).sum())
+
+
+UNCLOG_GROUPS = ((14.0, 40.0, 200.0), (2.8, 300.0, 300.0))
+"""(Gamma, mean m of the exponential, t_max) of the known-answer groups: about 1 % and 37 % censored."""
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_unclogging_numbers_and_arch_sizes_have_their_known_answers(tmp_path, monkeypatch):
+    """150 clogged states per L = 3.5 and 4.2, each vibrated at Gamma = 14 and 2.8 (unclogging times
+    T = ceil(X), X exponential, censored at t_max) and 20 states of L = 4.2 at Gamma = 1 that all stay clogged.
+    Per group: the median and its interval are lifelines', and the exact median ceil(m ln 2) lies within 3
+    standard errors (from the interval's width); the RMST is lifelines' and within 3 se of the exact
+    sum_{k<tau} exp(-k/m) at tau = t_max; the plain mean of the unclogged, biased low, falls 3 se below it at
+    37 % censored. Arch sizes: one count per state (not per replica), N_phi = 1 .. 5 in turn. The CCDF figure
+    draws every group, the fully censored one too, with the arrays of ccdf_curve."""
+    from warpgran import analyze as module
+
+    drawn = []
+    original = module.ccdf_curve
+    monkeypatch.setattr(module, "ccdf_curve", lambda km, start=0.0: drawn.append((km, original(km, start)))
+                        or drawn[-1][1])
+    rng = np.random.default_rng(41)
+    replicas, per_group = [], {}
+    for L in (3.5, 4.2):
+        for k in range(150):
+            for gamma, m, t_max in UNCLOG_GROUPS:
+                t = float(np.ceil(rng.exponential(m)))
+                replicas.append(dict(gamma=gamma, outlet_width=L, seed=k, arch_size=3 + k % 5, t_max=t_max,
+                                     censored=t > t_max, unclog_time=np.nan if t > t_max else t))
+                per_group.setdefault((gamma, L), []).append((min(t, t_max), t > t_max))
+    replicas += [dict(gamma=1.0, outlet_width=4.2, seed=1000 + k, arch_size=7, t_max=300.0, censored=True)
+                 for k in range(20)]
+    doc, table, out = _analyze(tmp_path, replicas)
+    groups = {(g["gamma"], g["outlet_width"]): g for g in doc["groups"]}
+    assert len(groups) == 5
+    from lifelines.utils import median_survival_times, restricted_mean_survival_time
+
+    for gamma, m, t_max in UNCLOG_GROUPS:
+        for L in (3.5, 4.2):
+            g = groups[(gamma, L)]
+            times, cens = map(np.array, zip(*per_group[(gamma, L)]))
+            ref = _lifelines_km(times, cens)
+            assert g["n"] == 150 and g["n_censored"] == cens.sum()
+            lo, hi = median_survival_times(ref.confidence_interval_).values[0]
+            assert g["median_unclog_time"] == ref.median_survival_time_ and g["median_ci"] == [lo, hi]
+            half = (hi - lo) / (2 * 1.96)
+            assert abs(g["median_unclog_time"] - math.ceil(m * math.log(2))) < 3 * half
+            assert g["restricted_mean_tmax"] == t_max
+            rmst, se = g["restricted_mean_unclog_time"], g["restricted_mean_se"]
+            assert rmst == pytest.approx(restricted_mean_survival_time(ref, t=t_max), rel=1e-12)
+            assert abs(rmst - _geometric_rmst(int(t_max), m)) < 3 * se
+            assert g["mean_unclogged"] == g["mean_unclog_time"] == pytest.approx(times[~cens].mean())
+            if gamma == 2.8:
+                assert g["mean_unclogged"] < rmst - 3 * se  # the plain mean is biased low
+    none = groups[(1.0, 4.2)]
+    assert none["restricted_mean_unclog_time"] == 300.0 and none["restricted_mean_se"] is None
+    assert none["median_ci"] == [None, None] and none["mean_unclogged"] is None
+
+    assert doc["arch_sizes"] == {"3.5": {str(k): 30 for k in range(1, 6)},
+                                 "4.2": {**{str(k): 30 for k in range(1, 5)}, "5": 30 + 20}}
+    assert doc["arch_sizes_share_nphi_3_5"] == {"3.5": pytest.approx(0.6), "4.2": pytest.approx(110 / 170)}
+    # the CCDF figure draws every group with ccdf_curve, the fully censored one as S = 1 up to t_max
+    assert sorted((km.n, km.n_censored) for km, _ in drawn) == sorted(
+        (g["n"], g["n_censored"]) for g in doc["groups"])
+    for km, (t, s, _, _) in drawn:
+        if km.n_censored == km.n:
+            assert t[-1] == 300.0 and set(s) == {1.0}
+    assert "Γ=1, L=4.2: no replica unclogged (all 20 censored): S = 1 up to t = 300" in _notes(doc, "ccdf.png")
+    assert "Γ=1, L=4.2: too few distinct unclogging times for a PDF (n = 0" in _notes(doc, "pdf.png")
+    header = table.splitlines()[0].split()
+    row = next(r.split() for r in table.splitlines()[1:] if r.split()[:2] == ["14", "3.5"])
+    g = groups[(14.0, 3.5)]
+    assert row[header.index("median_95%CI")] == f"[{g['median_ci'][0]:.4g},{g['median_ci'][1]:.4g}]"
+    assert row[header.index("RMST±se")].startswith(f"{g['restricted_mean_unclog_time']:.4g}±")
+
+
+# -- the angle analyses: the paper's ranges, the collapse frame, N(T) ----------------------------------------
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_angle_analysis_ranges_collapse_frame_and_ensemble_sizes(tmp_path):
+    """12 unclogged arches (N_phi = 2, unclogging at 120 .. 300 periods, the collapse frame a 90-degree jump)
+    and 2 censored at t_max = 300 (kept whole). alpha_msd is the fit over the requested range, up to the end
+    of the longest series (the censored ones: frame 300; an unclogged series ends at t - 1) on the series
+    without their collapse frames; the default range, 1500-50000, is longer than the series and says so;
+    EB is the mean over the bins tiling Delta/T = [0.1, 0.4) exactly; N(T) counts the arches alive for
+    T + margin."""
+    from warpgran.analyze import EB_RATIO_EDGES, _grid
+
+    rng = np.random.default_rng(42)
+    ends = np.linspace(120, 300, 12).round().astype(int)
+    replicas, analysed, life = [], [], []
+    for t in ends:
+        x = _walk(rng, t + 1, 2)
+        x[-1] += 90.0  # the collapse, detected at frame t
+        replicas.append(dict(unclog_time=float(t), arch_size=4, series=x))
+        analysed.append(x[:-1])
+        life.append(float(t))
+    for _ in range(2):
+        x = _walk(rng, 301, 2)
+        replicas.append(dict(censored=True, t_max=300.0, arch_size=4, series=x))
+        analysed.append(x)
+        life.append(300.0)
+    margin = 10
+    doc, _, _ = _analyze(tmp_path, replicas, margin=margin, msd_range=(20, 5000))
+    assert doc["msd_range"] == [20, 5000]
+    a = doc["groups"][0]["arches"]["2"]
+    assert a["msd_fit_range"] == [20, 300] and "fitted over t = 20-300" in a["msd_fit_range_note"]
+    assert a["alpha_msd"] == stats.fit_alpha_msd(analysed, (20, 300), resamples=2)[0]
+    with_collapse = [r["series"] for r in replicas]
+    assert a["alpha_msd"] != pytest.approx(stats.fit_alpha_msd(with_collapse, (20, 300), resamples=2)[0], rel=1e-3)
+
+    Ts, lags = _grid(301, margin)
+    ens = stats.ensemble_tamsd(analysed, life, Ts, lags, margin=margin)
+    assert a["tamsd_ensemble_sizes"] == {"T": Ts.tolist(), "N": ens.count.tolist()}
+    brute = [sum(1 for x, t in zip(analysed, life) if t >= T + margin and len(x) > T) for T in Ts]
+    assert ens.count.tolist() == brute and brute[0] == 14 and brute[-1] == 3
+    plateau = np.geomspace(0.1, 0.4, 4)
+    assert np.isin(plateau, EB_RATIO_EDGES).all() and EB_RATIO_EDGES[-1] == 0.5
+    eb = stats.eb_by_ratio(ens, plateau)[1]
+    assert a["eb_0.1_0.4"] == pytest.approx(np.nanmean(eb), rel=1e-12) and doc["eb_ratio_range"] == [0.1, 0.4]
+
+    (tmp_path / "default").mkdir()
+    doc, _, _ = _analyze(tmp_path / "default", replicas, margin=margin)
+    a = doc["groups"][0]["arches"]["2"]
+    assert doc["msd_range"] == [1500, 50000] and a["msd_fit_range"] == [min(100, int(Ts[0]) // 10), 300]
+    assert "series too short for the fit range t = 1500-50000" in a["msd_fit_range_note"]
+
+
+def test_msd_fit_range_within_the_series_needs_no_note():
+    from warpgran.analyze import _msd_fit_range
+
+    t = np.arange(400)
+    msd = t**0.3
+    assert _msd_fit_range(t, msd, 400, [30, 300], (20, 150)) == ((20, 150), None)
+    (lo, hi), note = _msd_fit_range(t, msd, 400, [30, 300], (20, 5000))
+    assert (lo, hi) == (20, 399) and "fitted over t = 20-399" in note
+
+
+def test_the_collapse_frame_and_only_it_is_dropped():
+    from warpgran.analyze import _before_collapse
+
+    x = np.arange(31.0)[:, None]
+    assert len(_before_collapse(x, 30.0)) == 30  # the protocol's series: frames 0 .. t, t the collapse
+    assert len(_before_collapse(x, 30.0 + 1e-12)) == 30  # round-off of elapsed steps / steps per period
+    assert len(_before_collapse(x, 12.3)) == 13  # frames at 0 .. 12 periods came before t = 12.3
+    assert len(_before_collapse(x, 500.0)) == 31  # a series that stops before its collapse keeps every frame
+    assert len(_before_collapse(x[:1], 0.0)) == 0

@@ -51,6 +51,14 @@ def test_inputs_are_not_mutated():
     stats.kaplan_meier(times, cens)
     stats.ccdf(times)
     stats.log_binned_pdf(times)
+    km = stats.kaplan_meier(times, cens)
+    stats.restricted_mean(km, float(np.median(times)))
+    stats.kaplan_meier_density(km, period=0.1)
+    km.median_ci()
+    events, pos = stats.ctrw_events(1, 500.0, 0.5, rng)[0]
+    jump_copies = events.copy(), pos.copy()
+    stats.tamsd_piecewise(events, pos, [3.5, 20.25], 500, continuous=True)
+    assert np.array_equal(events, jump_copies[0]) and np.array_equal(pos, jump_copies[1])
     for a, b in zip((x, times, cens), copies):
         assert np.array_equal(a, b)
 
@@ -328,3 +336,260 @@ def test_ctrw_bounds_and_cutoff():
     t, msd, _ = stats.ensemble_msd(list(x))
     slope = np.polyfit(np.log(t[500:]), np.log(msd[500:]), 1)[0]
     assert slope == pytest.approx(1.0, abs=0.05)
+
+
+# -- censoring-aware summaries: median interval, restricted mean, Kaplan-Meier density ---------------------
+def _censored_exponential(rng, n, mean, censor_hi):
+    """Exponential times of ``mean`` censored by independent uniform(0, censor_hi) times: (times, censored)."""
+    t_true = rng.exponential(mean, n)
+    c_time = rng.uniform(0.0, censor_hi, n)
+    return np.minimum(t_true, c_time), c_time < t_true
+
+
+@pytest.mark.parametrize("censored_share", [0.0, 0.25, 0.6])
+def test_median_interval_matches_lifelines(censored_share):
+    """The median's interval read from the band equals lifelines' median_survival_times(confidence_interval_)
+    (inf there, NaN here, where a band never falls to 0.5), with ties, at three censoring levels."""
+    lifelines = pytest.importorskip("lifelines")
+    from lifelines.utils import median_survival_times
+
+    rng = np.random.default_rng(30)
+    for n in (12, 60, 400):
+        times = np.round(rng.exponential(50.0, n))  # whole periods: ties
+        censored = rng.random(n) < censored_share
+        km = stats.kaplan_meier(times, censored)
+        ref = lifelines.KaplanMeierFitter(alpha=0.05).fit(times, event_observed=~censored)
+        lo, hi = median_survival_times(ref.confidence_interval_).values[0]
+        got = km.median_ci()
+        for g, r in zip(got, (lo, hi)):
+            assert (math.isnan(g) and math.isinf(r)) or g == r, (n, got, (lo, hi))
+        median = ref.median_survival_time_
+        assert (math.isnan(km.median()) and math.isinf(median)) or km.median() == median
+        assert not got[0] > km.median() and not km.median() > got[1]
+
+
+def test_median_interval_not_reached():
+    # 2 of 10 unclogged: S stays at 0.8 and its upper band above 0.5; the lower band falls to 0.47 at once
+    # (lifelines: 1.0 and inf)
+    km = stats.kaplan_meier(np.arange(1.0, 11.0), np.arange(10) >= 2)
+    assert math.isnan(km.median())
+    lo, hi = km.median_ci()
+    assert lo == 1.0 and math.isnan(hi)
+    km = stats.kaplan_meier(np.full(3, 7.0), np.ones(3, bool))  # nothing unclogged
+    assert all(math.isnan(v) for v in km.median_ci()) and km.last_time == 7.0
+
+
+def test_restricted_mean_by_hand():
+    """S = 0.8 on [1, 2), 0.6 on [2, 4), 0.3 on [4, 5]: RMST(5) = 1 + 0.8 + 1.2 + 0.3 = 3.3, and with
+    A_j = int_{t_j}^5 S = 2.3, 1.5, 0.3 the variance 2.3^2/20 + 1.5^2/12 + 0.3^2/2 = 0.497."""
+    km = stats.kaplan_meier([1.0, 2.0, 3.0, 4.0, 5.0], [False, False, True, False, True])
+    rmst, se = stats.restricted_mean(km, 5.0)
+    assert rmst == pytest.approx(3.3, rel=1e-14) and se == pytest.approx(math.sqrt(0.497), rel=1e-14)
+    assert stats.restricted_mean(km, 2.5)[0] == pytest.approx(1.0 + 0.8 + 0.6 * 0.5, rel=1e-14)
+    with pytest.raises(ValueError, match="beyond the last observed time"):
+        stats.restricted_mean(km, 5.5)  # S = 0.3 > 0 at t = 5: not estimated beyond
+    done = stats.kaplan_meier([1.0, 2.0, 3.0])
+    assert stats.restricted_mean(done, 10.0)[0] == pytest.approx(2.0)  # S = 0 from t = 3: the mean itself
+    # too few events for an error: none (S = 1: RMST = tau), or one
+    rmst, se = stats.restricted_mean(stats.kaplan_meier([4.0, 4.0], [True, True]), 4.0)
+    assert rmst == 4.0 and math.isnan(se)
+    assert math.isnan(stats.restricted_mean(stats.kaplan_meier([1.0, 4.0, 4.0], [False, True, True]), 4.0)[1])
+
+
+@pytest.mark.filterwarnings("ignore::Warning")  # lifelines' quadrature warns on the step function
+def test_restricted_mean_matches_lifelines_and_the_uncensored_closed_form():
+    """RMST equals lifelines' restricted_mean_survival_time(kmf, t=tau) (1e-12). lifelines' return_variance is
+    Var(min(T, tau)), the spread of one replica's restricted time, not the estimator's: without censoring the
+    Greenwood-type variance is exactly that over n (the variance of a sample mean of min(t_i, tau)), which is
+    checked exactly against numpy and to lifelines' quadrature accuracy (1e-3)."""
+    lifelines = pytest.importorskip("lifelines")
+    from lifelines.utils import restricted_mean_survival_time
+
+    rng = np.random.default_rng(31)
+    for censored_share in (0.0, 0.3):
+        times = np.round(rng.exponential(100.0, 300))
+        censored = rng.random(300) < censored_share
+        km = stats.kaplan_meier(times, censored)
+        ref = lifelines.KaplanMeierFitter().fit(times, event_observed=~censored)
+        for tau in (40.0, 150.0, float(times.max())):
+            rmst, se = stats.restricted_mean(km, tau)
+            assert rmst == pytest.approx(restricted_mean_survival_time(ref, t=tau), rel=1e-12)
+            if censored_share == 0.0:
+                clipped = np.minimum(times, tau)
+                assert se == pytest.approx(clipped.std() / math.sqrt(clipped.size), rel=1e-12)
+        if censored_share == 0.0:  # lifelines integrates t S(t) by quadrature: slow, and only to ~1e-4
+            var = restricted_mean_survival_time(ref, t=40.0, return_variance=True)[1]
+            assert stats.restricted_mean(km, 40.0)[1] == pytest.approx(math.sqrt(var / times.size), rel=1e-3)
+
+
+@pytest.mark.filterwarnings("ignore::Warning")
+def test_restricted_mean_of_censored_exponentials():
+    """Exponential of mean m = 1 censored by uniform(0, 3) times (about 32 % censored): RMST(tau) = m (1 -
+    exp(-tau/m)) within 3 standard errors for tau = 0.5, 1, 2; the Greenwood-type standard error equals the
+    spread of the RMST over 400 independent samples within 3 standard errors of a standard deviation from
+    400 draws (1/sqrt(2 x 399) = 3.5 %)."""
+    rng = np.random.default_rng(32)
+    times, censored = _censored_exponential(rng, 4000, 1.0, 3.0)
+    km = stats.kaplan_meier(times, censored)
+    assert 0.25 < censored.mean() < 0.4
+    for tau in (0.5, 1.0, 2.0):
+        rmst, se = stats.restricted_mean(km, tau)
+        assert abs(rmst - (1 - math.exp(-tau))) < 3 * se, (tau, rmst, se)
+    draws, errors = [], []
+    for _ in range(400):
+        t, c = _censored_exponential(rng, 300, 1.0, 3.0)
+        r, e = stats.restricted_mean(stats.kaplan_meier(t, c), 2.0)
+        draws.append(r)
+        errors.append(e)
+    spread = np.std(draws, ddof=1)
+    assert np.mean(errors) == pytest.approx(spread, rel=3 / math.sqrt(2 * 399))
+    assert abs(np.mean(draws) - (1 - math.exp(-2.0))) < 3 * spread / math.sqrt(400)
+
+
+def test_whole_period_log_edges():
+    """Every edge at a whole period + 1/2, every bin at least one period wide, the range covered, and log
+    spacing (10^(1/5) per bin up to the half-period rounding) once a period is narrower than a log bin."""
+    for first, last, period in ((1.0, 1e5, 1.0), (0.0, 37.0, 1.0), (23.0, 118.0, 1.0), (0.3, 4e3, 2.0)):
+        e = stats.whole_period_log_edges(first, last, period=period)
+        frac = e / period - 0.5
+        inner = e > 0
+        np.testing.assert_allclose(frac[inner], np.round(frac[inner]), atol=1e-9)
+        assert (np.diff(e) >= period * (1 - 1e-12)).all()
+        assert e[0] <= first and e[-1] > last and e[-2] <= last
+    e = stats.whole_period_log_edges(1.0, 1e5)
+    ratio = e[1:] / e[:-1]
+    wide = e[:-1] > 100
+    np.testing.assert_allclose(ratio[wide], 10 ** 0.2, rtol=0.01)
+
+
+def test_kaplan_meier_density_without_censoring_is_the_histogram():
+    """Uncensored: the Kaplan-Meier density is counts / (n width) on the same bins, its total is 1, and its
+    Greenwood error the multinomial sqrt(p (1 - p) / n) / width."""
+    rng = np.random.default_rng(33)
+    t = np.ceil(rng.lognormal(4.0, 1.5, 3000))  # whole periods, five decades
+    dens = stats.kaplan_meier_density(stats.kaplan_meier(t))
+    counts, _ = np.histogram(t, bins=dens.edges)
+    width = np.diff(dens.edges)
+    np.testing.assert_allclose(dens.density, counts / (t.size * width), rtol=1e-12, atol=1e-15)
+    assert dens.mass == pytest.approx(1.0, abs=1e-12)
+    assert (dens.density * width).sum() == pytest.approx(1.0, abs=1e-12)
+    p = counts / t.size
+    np.testing.assert_allclose(dens.standard_error, np.sqrt(p * (1 - p) / t.size) / width, rtol=1e-9, atol=1e-15)
+    assert (width >= 1.0).all()
+
+
+def test_kaplan_meier_density_of_censored_exponentials():
+    """Exponential of mean m = 200 periods censored by uniform(0, 600) times (about 30 % censored, n = 20 000):
+    each bin's density is the bin average of exp(-t/m)/m, (exp(-a/m) - exp(-b/m)) / (b - a), within 4
+    standard errors; the total is 1 - S(t_last) < 1; the Greenwood error of a bin equals the spread over 300
+    independent samples (n = 2000) within 3 standard errors of a standard deviation from 300 draws."""
+    rng = np.random.default_rng(34)
+    m = 200.0
+    times, censored = _censored_exponential(rng, 20000, m, 600.0)
+    km = stats.kaplan_meier(times, censored)
+    dens = stats.kaplan_meier_density(km)
+    a, b = dens.edges[:-1], dens.edges[1:]
+    exact = (np.exp(-a / m) - np.exp(-b / m)) / (b - a)
+    ok = dens.standard_error > 0
+    assert ok.sum() >= 10
+    assert np.all(np.abs(dens.density[ok] - exact[ok]) < 4 * dens.standard_error[ok])
+    assert dens.mass == pytest.approx(1.0 - km(dens.edges[-1]), abs=1e-12) and dens.mass < 0.99
+    assert km.last_time < dens.edges[-1] <= km.last_time + 1.0  # the last bin ends where the estimate does
+    # the error formula against the spread of independent samples, on fixed bins with >= 50 expected events
+    edges = dens.edges[(dens.edges > 5) & (dens.edges < 550)]
+    draws, errors = [], []
+    for _ in range(300):
+        t, c = _censored_exponential(rng, 2000, m, 600.0)
+        d = stats.kaplan_meier_density(stats.kaplan_meier(t, c), edges=edges)
+        draws.append(d.density)
+        errors.append(d.standard_error)
+    spread = np.std(draws, axis=0, ddof=1)
+    np.testing.assert_allclose(np.mean(errors, axis=0), spread, rtol=3 / math.sqrt(2 * 299))
+
+
+def test_kaplan_meier_density_of_whole_period_times_has_no_sawtooth():
+    """Times in whole periods, T = ceil(X) with X exponential of mean 30 (P(T = k) = exp(-(k-1)/30) -
+    exp(-k/30)), 24 % censored at whole periods, n = 20 000. The reference is the smooth density that a
+    measurement to the period can resolve: each P(T = k) spread evenly over [k - 1/2, k + 1/2). On bins at
+    whole periods + 1/2, at least one period wide, the density matches it within 4 standard errors in every
+    bin (measured: |z| <= 1.8 over 11 bins); on the log bins of log_binned_pdf (edges at 1, 1.54, 2.38, ...:
+    the first two narrower than a period, every edge of the first on a whole period) the same estimator is a
+    sawtooth around it, outside its errors: the bin (1, 1.54] holds no whole period, so density 0 and error 0
+    where the smooth density is 0.5 P(T = 1) / 0.54, and the next is 6.7 standard errors off."""
+    rng = np.random.default_rng(35)
+    m, n = 30.0, 20000
+    t_true = np.ceil(rng.exponential(m, n))
+    c_time = np.ceil(rng.uniform(0.0, 120.0, n))
+    times, censored = np.minimum(t_true, c_time), c_time < t_true
+    km = stats.kaplan_meier(times, censored)
+    k = np.arange(1, 2000)
+    p_k = np.exp(-(k - 1) / m) - np.exp(-k / m)
+
+    def z(dens):
+        a, b = dens.edges[:-1, None], dens.edges[1:, None]
+        overlap = np.clip(np.minimum(b, k + 0.5) - np.maximum(a, k - 0.5), 0.0, None)
+        smooth = (overlap * p_k).sum(axis=1) / (b - a)[:, 0]
+        off = np.abs(dens.density - smooth)
+        with np.errstate(divide="ignore", invalid="ignore"):  # an empty bin has error 0: infinitely off
+            return np.where(dens.standard_error > 0, off / dens.standard_error, np.where(off > 0, np.inf, 0.0))
+
+    dens = stats.kaplan_meier_density(km)
+    assert (np.diff(dens.edges) >= 1.0).all() and dens.edges[0] == 0.5 and (dens.density > 0).all()
+    assert z(dens).max() < 4
+    narrow = stats.log_binned_pdf(times[~censored], bins_per_decade=5)[3]
+    assert (np.diff(narrow) < 1.0).any()
+    assert z(stats.kaplan_meier_density(km, edges=narrow)).max() > 4
+
+
+def test_kaplan_meier_density_needs_an_event():
+    with pytest.raises(ValueError, match="no event"):
+        stats.kaplan_meier_density(stats.kaplan_meier([5.0, 6.0], [True, True]))
+
+
+# -- latent bugs of the TAMSD helpers -----------------------------------------------------------------------
+def test_fft_tamsd_keeps_its_accuracy_with_a_large_offset():
+    """An angle near 180 degrees moving by +-1e-5 degrees a frame: the FFT TAMSD equals the direct twin to 1e-9
+    (measured 1.5e-11; before the mean was taken out 4.9 in 1D and 0.20 in 3D: S_k - 2 A_k cancelled 180^2
+    against itself)."""
+    rng = np.random.default_rng(36)
+    for dims in (1, 3):
+        x = 180.0 + np.cumsum(rng.choice([-1e-5, 1e-5], (2000, dims)), axis=0)
+        lags = [1, 2, 10, 100, 999, 1999]
+        np.testing.assert_allclose(stats.tamsd(x, lags), stats.tamsd_direct(x, lags), rtol=1e-9)
+
+
+def _piecewise_tamsd_exact(jump_times, positions, lag, T):
+    """Brute-force twin of tamsd_piecewise(continuous=True) in exact rational arithmetic: the jump times and
+    the lag are binary floats, so every breakpoint {0, T - D, tau_k, tau_k - D} is exact, and the path is read
+    at the middle of each piece."""
+    from bisect import bisect_right
+    from fractions import Fraction
+
+    T, D = Fraction(T), Fraction(lag)
+    jumps = [Fraction(t) for t in jump_times]
+    vals = [Fraction(0)] + [Fraction(p) for p in positions]
+    points = {Fraction(0), T - D} | {t for t in jumps if t < T - D} | {t - D for t in jumps if 0 < t - D < T - D}
+    points = sorted(points)
+    total = Fraction(0)
+    for p, q in zip(points[:-1], points[1:]):
+        mid = (p + q) / 2
+        inc = vals[bisect_right(jumps, mid + D)] - vals[bisect_right(jumps, mid)]
+        total += (q - p) * inc * inc
+    return float(total / (T - D))
+
+
+def test_piecewise_tamsd_with_non_integer_lags_equals_an_exact_twin():
+    """900 cases (30 paths of 1-20 jumps at random times in [0, 1000], 30 random non-integer lags each): equal
+    to the exact rational twin to 1e-12 (measured: 7e-15). Before the fix 53 of these 900 read the value before
+    a jump on a whole piece ((tau - D) + D rounding below tau), up to 50 % off."""
+    rng = np.random.default_rng(37)
+    T = 1000
+    for _ in range(30):
+        times = np.sort(rng.uniform(0.0, T, rng.integers(1, 21)))
+        pos = np.cumsum(rng.choice([-1.0, 1.0], times.size))
+        lags = rng.uniform(1.0, T - 1.0, 30)
+        got = stats.tamsd_piecewise(times, pos, lags, T, continuous=True)
+        want = [_piecewise_tamsd_exact(times, pos, lag, T) for lag in lags]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="whole frames"):
+        stats.tamsd_piecewise(times, pos, [2.5], T)

@@ -1,10 +1,20 @@
 """The paper's figures and numbers from a results file (``warpgran analyze RESULTS.h5 --out DIR``).
 
-Per (Gamma, L) group of replicas: unclogging-time CCDF (Fig. 1b) and PDF (Fig. 5); per group and arch size
-N_phi with angle series: TAMSDs of single arches with their ensemble mean (Fig. 3a-d), <delta^2> against T at
-fixed Delta (Fig. 3e-f), phi(xi) and EB against Delta/T beside the finite-T CTRW and the Delta/T -> 0 limit
-(Fig. 4), the ensemble MSD (SI Fig. 2). ``summary.json`` and ``summary.txt`` hold the numbers SPEC §6 lists.
-matplotlib is imported lazily (Agg backend: no display needed).
+Per (Gamma, L) group of replicas: the Kaplan-Meier survival of the unclogging time with its band and the
+censoring times marked (the paper's CCDF, Fig. 1b, with right-censoring handled), its median with a confidence
+interval and its restricted mean up to tau with a standard error (the plain mean of the unclogged replicas,
+biased low under censoring, is kept under the name ``mean_unclogged``), and the Kaplan-Meier density on log
+bins at least one period wide (Fig. 5); per L the arch sizes N_phi of the clogged states (SI Fig. 4c); per
+group and arch size N_phi with angle series: TAMSDs of single arches with their ensemble mean (Fig. 3a-d),
+<delta^2> against T at fixed Delta (Fig. 3e-f) with the ensemble sizes N(T), phi(xi) and EB against Delta/T
+beside the finite-T CTRW and the Delta/T -> 0 limit (Fig. 4), the ensemble MSD with alpha fitted over the
+paper's T = 1500-50000 periods (SI Fig. 2). ``summary.json`` and ``summary.txt`` hold the numbers SPEC §6
+lists. matplotlib is imported lazily (Agg backend: no display needed).
+
+The last frame of an unclogged replica's angle series is the frame in which the collapse was detected: a
+grain is already below the outlet, so it is no shape of the arch, and it is left out of every angle analysis
+(frames at or after the unclogging time are dropped; a censored replica's series ends with the arch still
+standing and is kept whole).
 
 The numbers are written before the figures, so that a figure can never cost them. A small or odd ensemble
 (few arches, short series, everything censored, ...) never stops the analysis: a number that cannot be
@@ -25,13 +35,24 @@ import numpy as np
 from . import stats
 from .io import read_ensemble
 
-__all__ = ["analyze", "summarize"]
+__all__ = ["analyze", "summarize", "ccdf_curve", "arch_size_histogram"]
 
 EB_RATIOS = (0.1, 0.4)
-"""Delta/T range of the reported EB (the paper's plateau)."""
+"""Delta/T range of the reported EB, ``eb_0.1_0.4``: the paper's plateau (main text and SI: "EB is roughly
+constant in the range Delta/T = 0.1-0.4"). The reported value is the mean of the EB of the bins of
+:data:`EB_RATIO_EDGES` that tile exactly [0.1, 0.4) (bins are half-open, as :func:`warpgran.stats.eb_by_ratio`
+pools them)."""
 
-EB_RATIO_EDGES = np.geomspace(1e-3, 0.5, 13)
-"""Bins of Delta/T in which xi is pooled for EB and phi(xi); lags stop below T/2, hence the last edge."""
+EB_RATIO_EDGES = np.concatenate([np.geomspace(1e-3, EB_RATIOS[0], 11)[:-1], np.geomspace(*EB_RATIOS, 4), [0.5]])
+"""Bins of Delta/T in which xi is pooled for EB and phi(xi): log-spaced by 10^0.2 below 0.1 and by 4^(1/3)
+(nearly the same) from 0.1 to 0.4, so that both ends of :data:`EB_RATIOS` are edges (the bins of
+geomspace(1e-3, 0.5, 13) used before ran from 0.106 to 0.5 for the "0.1-0.4" EB); lags stop below T/2, hence
+the last edge."""
+
+MSD_RANGE = (1500, 50000)
+"""Frames t (periods) over which alpha_msd is fitted to <phi^2(t)> ~ t^alpha: the paper's T = 1500-50000 (SI,
+Fig. 2). Series that end earlier are fitted up to their end, or, where that leaves too few frames, over what
+there is (from a tenth of the first T of the grid), and the summary says so (``msd_fit_range_note``)."""
 
 XI_RATIO = 0.1
 """Delta/T of the phi(xi) panel (the paper's Fig. 4a); the nearest bin that holds any xi is drawn."""
@@ -54,14 +75,42 @@ FIT_RESAMPLES = 50
 10 %, enough for an error bar, and the TAMSD fit costs one ensemble pass per resample."""
 
 MSD_FIT_START_MAX = 100
-"""Latest first frame (periods) of the ensemble-MSD fit, which starts at a tenth of the first T."""
+"""Latest first frame (periods) of the ensemble-MSD fit where the series are too short for :data:`MSD_RANGE`:
+it then starts at a tenth of the first T."""
 
 MIN_DISTINCT_TIMES_PDF = 2
-"""Fewest distinct positive unclogging times for a log-binned PDF: equal times have no spread to bin (their
-one bin would be 1e-12 t wide, a spike of density 1e12 / t)."""
+"""Fewest distinct unclogging times for a density: equal times have no spread to bin, and a density of one
+bin says nothing about its shape."""
+
+PDF_BAR_MAX_RELATIVE_ERROR = 0.8
+"""Largest relative standard error of a density bin drawn as an error bar (down to a fifth of the value on
+the log axis); bins less certain are drawn as open markers."""
+
+PDF_BINS_PER_DECADE = 5
+"""Log bins per decade of the Kaplan-Meier density (widened where narrower than one period,
+:func:`warpgran.stats.whole_period_log_edges`)."""
+
+PERIOD = 1.0
+"""One vibration period, the unit of every time here: unclogging times are measured in whole periods, so the
+density's bins are at least this wide and their edges at whole periods + 1/2."""
+
+ARCH_SIZE_MAIN = (3, 5)
+"""N_phi range whose share of the clogged states is reported: "at L = 4.2, arches with N_phi = 3, 4 and 5
+dominated the ensemble" (the paper, SPEC §4)."""
+
+LEGEND_INSIDE_MAX = 4
+"""Most legend entries drawn inside the axes (``loc="best"``); a longer legend goes beside the axes, off the
+curves."""
 
 SINGLE_ARCH_CURVES = 40
 """Single-arch TAMSDs drawn in grey behind the mean (more only hide each other)."""
+
+COLLAPSE_TOLERANCE = 1e-9
+"""Periods by which an unclogging time may exceed a whole number from round-off (elapsed steps / steps per
+period) and still be that whole number: the collapse frame is then frame k, not k + 1."""
+
+CONFIDENCE = 0.95
+"""Level of the Kaplan-Meier band and of the median's interval read from it."""
 
 FIGURE_DPI = 110
 NOTE_WIDTH = 60
@@ -140,15 +189,43 @@ def _usable_series(series, n_phi: int):
     return kept, where, notes
 
 
-_FIT_KEYS = ("eb_0.1_0.4", "alpha_tamsd", "alpha_tamsd_err", "alpha_msd", "alpha_msd_err")
+_FIT_KEYS = ("eb_0.1_0.4", "alpha_tamsd", "alpha_tamsd_err", "alpha_msd", "alpha_msd_err", "tamsd_ensemble_sizes")
+"""Keys of an arch ensemble's numbers that are all null when there is no TAMSD at all."""
 
 
-def _arch_analysis(series, lifetimes, margin, rng, walkers):
+def _eb_plateau(eb) -> np.ndarray:
+    """Which bins of :data:`EB_RATIO_EDGES` lie in :data:`EB_RATIOS` and have an EB."""
+    lo, hi = EB_RATIO_EDGES[:-1], EB_RATIO_EDGES[1:]
+    return (lo >= EB_RATIOS[0] * (1 - 1e-12)) & (hi <= EB_RATIOS[1] * (1 + 1e-12)) & np.isfinite(eb)
+
+
+def _msd_fit_range(t, msd, longest: int, Ts, msd_range):
+    """Frames (first, last) of the alpha_msd fit and a note where they are not ``msd_range``: the range cut at
+    the last frame of the longest series, or, with fewer than MIN_FIT_POINTS frames of a positive MSD left,
+    what there is (from a tenth of the first T, at most MSD_FIT_START_MAX, to the end)."""
+    lo, hi = int(msd_range[0]), int(msd_range[1])
+    end = min(hi, longest - 1)
+
+    def points(a, b):
+        return int(((t >= a) & (t <= b) & np.isfinite(msd) & (msd > 0)).sum())
+
+    if points(lo, end) >= MIN_FIT_POINTS:
+        if end < hi:
+            return (lo, end), (f"series shorter than the fit range t = {lo}-{hi}: fitted over t = {lo}-{end}, the "
+                               f"longest series ending at frame {end}")
+        return (lo, hi), None
+    start = min(MSD_FIT_START_MAX, max(1, int(Ts[0]) // 10))
+    return (start, end), (f"series too short for the fit range t = {lo}-{hi} (the longest has {longest} frames, "
+                          f"< {MIN_FIT_POINTS} frames of a positive MSD in it): fitted over what there is, "
+                          f"t = {start}-{end}")
+
+
+def _arch_analysis(series, lifetimes, margin, rng, walkers, msd_range=MSD_RANGE):
     """The numbers of one ensemble of arches (one N_phi of one group): EB on the plateau, alpha from both fits
-    with bootstrap errors, the CTRW beside the data; and the data for its figures (``note``: why there is no
-    TAMSD at all, None where there is one)."""
+    with bootstrap errors (alpha_msd over ``msd_range``, frames), the CTRW beside the data, the ensemble sizes
+    N(T); and the data for its figures (``note``: why there is no TAMSD at all, None where there is one)."""
     out = {"n_arches": len(series)}
-    data = {"series": series, "ens": None, "note": None, "model": None, "model_note": None}
+    data = {"series": series, "ens": None, "note": None, "model": None, "model_note": None, "msd_fit_range": None}
     if not series:
         data["note"] = "no usable angle series"
         for key in _FIT_KEYS:
@@ -166,8 +243,10 @@ def _arch_analysis(series, lifetimes, margin, rng, walkers):
     ens = stats.ensemble_tamsd(series, lifetimes, Ts, lags, margin=margin)
     centres, eb, xi = stats.eb_by_ratio(ens, EB_RATIO_EDGES)
     data.update(ens=ens, centres=centres, eb=eb, xi=xi, lags=lags, Ts=Ts)
+    # the paper's N(T) (SI: 704 arches at T = 1500 -> 303 at T = 5e4, N_phi = 5, Gamma = 2.8)
+    out["tamsd_ensemble_sizes"] = {"T": ens.T.tolist(), "N": ens.count.tolist()}
 
-    sel = (centres >= EB_RATIOS[0]) & (centres <= EB_RATIOS[1]) & np.isfinite(eb)
+    sel = _eb_plateau(eb)
     if sel.any():
         out["eb_0.1_0.4"] = float(np.mean(eb[sel]))
     else:
@@ -194,8 +273,12 @@ def _arch_analysis(series, lifetimes, margin, rng, walkers):
             a_t, e_t, failed = math.nan, math.nan, f"the fit failed: {e}"
         _set_fit(out, "alpha_tamsd", a_t, e_t, failed, len(series))
 
-    t_range = (min(MSD_FIT_START_MAX, max(1, int(Ts[0]) // 10)), int(Ts[-1]))
     t, msd, _ = stats.ensemble_msd(series)
+    t_range, range_note = _msd_fit_range(t, msd, longest, Ts, msd_range)
+    out["msd_fit_range"] = list(t_range)
+    data["msd_fit_range"] = t_range
+    if range_note:
+        out["msd_fit_range_note"] = range_note
     n_pts = int(((t >= t_range[0]) & (t <= t_range[1]) & np.isfinite(msd) & (msd > 0)).sum())
     if n_pts < MIN_FIT_POINTS:
         why = (f"too few frames for a fit of the MSD: {n_pts} in t = {t_range[0]}-{t_range[1]} with a positive "
@@ -246,11 +329,134 @@ def _not_reached(q: float, n: int, n_censored: int) -> str:
             f"({n_censored} of {n}) for it to fall that low")
 
 
-def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None):
-    """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures.
+def _before_collapse(series, unclog_time: float):
+    """The frames of an unclogged replica's angle series before its unclogging time: frame k is at k periods,
+    and the collapse is detected in the first frame at or after the unclogging time (the protocol's last
+    frame, ``unclog_time`` + 1 frames in all), where a grain is already below the outlet: no shape of the arch.
+    Frames k < unclog_time are kept."""
+    return series[: max(0, math.ceil(unclog_time - COLLAPSE_TOLERANCE))]
+
+
+_UNCLOG_KEYS = ("mean_unclogged", "mean_unclog_time", "median_unclog_time", "median_ci", "restricted_mean_unclog_time",
+                "restricted_mean_se", "restricted_mean_tmax")
+"""The unclogging-time numbers of a group, all null where it has no observation."""
+
+
+def _rmst_horizon(km, t_max, running) -> tuple[float, str]:
+    """tau of the restricted mean, periods, and how it was chosen.
+
+    tau is the smallest t_max among the replicas that ran to their protocol's end (not left running by a
+    ``--time-limit``): every such replica was followed up to tau (or unclogged before it), so S(t) on [0, tau]
+    rests on the whole ensemble and needs no extrapolation, and groups run with the same T_max share the same
+    tau and can be compared. The largest observed time would be the other choice, but there the Kaplan-Meier
+    curve rests on the last few replicas at risk and its area on their luck. tau is cut at the largest
+    observed time where the curve ends above 0 before it (only possible when replicas left running carry the
+    tail); where every replica was left running it is the largest observed time."""
+    planned = t_max[~running]
+    if planned.size:
+        tau, how = float(planned.min()), "the smallest t_max of the replicas run to their end"
+    else:
+        tau, how = km.last_time, "the largest observed time (every replica was left running)"
+    if tau > km.last_time and float(km(km.last_time)) > 0.0:
+        tau, how = km.last_time, how + f", cut at the largest observed time {km.last_time:g} (the curve ends there)"
+    return tau, how
+
+
+def _unclogging_numbers(row: dict, times, cens, t_max, running) -> "stats.KaplanMeier":
+    """The unclogging-time numbers of one group into ``row`` (times: observed, periods, censored ones at their
+    t_max): the Kaplan-Meier median with its interval, quantiles, the restricted mean with its standard error,
+    and the plain mean of the unclogged replicas under a name that says what it is. Returns the estimate."""
+    km = stats.kaplan_meier(times, cens, confidence=CONFIDENCE)
+    n, n_cens = km.n, km.n_censored
+    unclogged = times[~cens]
+    mean = float(np.mean(unclogged)) if unclogged.size else None
+    row.update(mean_unclogged=mean, mean_unclog_time=mean,
+               mean_censoring="mean over unclogged replicas only (censored ones left out: a lower bound, biased "
+                              "low whenever any is censored; restricted_mean_unclog_time is the censoring-aware "
+                              "mean); mean_unclog_time is the same number under its old name")
+    if mean is None:
+        for key in ("mean_unclogged", "mean_unclog_time"):
+            row[f"{key}_note"] = f"no replica unclogged (all {n} censored)"
+
+    median = km.median()
+    row["median_unclog_time"] = median if np.isfinite(median) else None
+    row["median_method"] = "Kaplan-Meier (censoring handled)"
+    if row["median_unclog_time"] is None:
+        row["median_unclog_time_note"] = "median " + _not_reached(0.5, n, n_cens)
+    lo, hi = km.median_ci()
+    row["median_ci"] = [v if np.isfinite(v) else None for v in (lo, hi)]
+    row["median_ci_level"] = CONFIDENCE
+    row["median_ci_method"] = ("first times where the lower / upper pointwise Kaplan-Meier band (Greenwood, "
+                               "log(-log)) falls to 0.5 (Brookmeyer-Crowley reading)")
+    missing = [name for name, v in zip(("lower", "upper"), row["median_ci"]) if v is None]
+    if missing:
+        both = len(missing) == 2
+        row["median_ci_note"] = (f"{' and '.join(missing)} limit{'s' if both else ''} not reached: the "
+                                 f"{' and '.join(missing)} band{'s stay' if both else ' stays'} above 0.5 up to "
+                                 f"the last observed time {km.last_time:g} (too few unclogged replicas, "
+                                 f"{n - n_cens} of {n}, or too many censored before)")
+
+    quantiles = {f"{q:g}": km.quantile(q) for q in (0.1, 0.25, 0.5, 0.75, 0.9)}
+    row["quantiles_unclog_time"] = {k: (v if np.isfinite(v) else None) for k, v in quantiles.items()}
+    missing = [k for k, v in row["quantiles_unclog_time"].items() if v is None]
+    if missing:
+        row["quantiles_unclog_time_note"] = f"quantiles {', '.join(missing)} " + _not_reached(
+            float(missing[0]), n, n_cens)
+
+    tau, how = _rmst_horizon(km, t_max, running)
+    row["restricted_mean_tmax"] = tau
+    row["restricted_mean_method"] = (f"area under the Kaplan-Meier curve up to tau = restricted_mean_tmax "
+                                     f"({how}), E[min(T, tau)]; Greenwood-type standard error (Klein & "
+                                     "Moeschberger 2003, §4.5)")
+    if not tau > 0.0:
+        why = f"no restricted mean: tau = {tau:g}, every observation at t = 0"
+        for key in ("restricted_mean_unclog_time", "restricted_mean_se"):
+            _null(row, key, why)
+        return km
+    rmst, se = stats.restricted_mean(km, tau)
+    row["restricted_mean_unclog_time"] = rmst
+    row["restricted_mean_se"] = se if np.isfinite(se) and se > 0 else None
+    if row["restricted_mean_se"] is None:
+        events = int(km.events[km.time <= tau].sum())
+        if events >= stats.RMST_MIN_EVENTS:  # a variance of 0: every replica unclogged at one time
+            row["restricted_mean_se_note"] = ("no standard error: its Greenwood-type variance is 0, every event "
+                                              "at the one time where S falls to 0 (identical replicas?)")
+        else:
+            row["restricted_mean_se_note"] = (f"no standard error: {events} unclogging event(s) up to tau = "
+                                              f"{tau:g}, need >= {stats.RMST_MIN_EVENTS}"
+                                              + (" (S = 1 on [0, tau]: the restricted mean is tau, a bound from "
+                                                 "the censoring)" if events == 0 else ""))
+    return km
+
+
+def arch_size_histogram(rep) -> tuple[dict, list]:
+    """Arch sizes N_phi = arch_size - 2 of the clogged states per outlet width L (the paper's SI Fig. 4c): one
+    count per clogged state, not per replica (a state is vibrated at every Gamma), the states told apart by
+    (fill seed, L) across the parts of an ensemble. Every state counts, whatever became of its replicas (the
+    arch is the clogged state's). Returns ({L: {N_phi: count}} sorted, notes)."""
+    first = {}
+    conflicts = 0
+    for seed, L, size in zip(rep["seed"].tolist(), rep["outlet_width"].tolist(), rep["arch_size"].tolist()):
+        key = (int(seed), float(L))
+        if key in first and first[key] != int(size):
+            conflicts += 1
+        first.setdefault(key, int(size))
+    hist = {}
+    for (_, L), size in first.items():
+        per_L = hist.setdefault(L, {})
+        per_L[size - 2] = per_L.get(size - 2, 0) + 1
+    notes = [f"{conflicts} replica rows give another arch size than the first row of their clogged state (seed, "
+             "L): the first is counted"] if conflicts else []
+    return {L: dict(sorted(hist[L].items())) for L in sorted(hist)}, notes
+
+
+def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None, msd_range=MSD_RANGE):
+    """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
+    ``msd_range``: frames of the alpha_msd fit.
 
     A group of failed replicas only is a row with n = 0 and a note (and no figure data); replicas with no
-    finite time are left out (``n_invalid``)."""
+    finite time are left out (``n_invalid``). The collapse frame (the last of an unclogged replica's series)
+    is dropped from the angle series."""
     rng = np.random.default_rng(0) if rng is None else rng
     rep = results["replicas"]
     summary, figdata = [], []
@@ -274,40 +480,24 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
             why = ("every replica failed (stopped by the numerical watch): no observation" if n_failed
                    else "no replica with a finite time")
             row["note"] = why
-            for key in ("mean_unclog_time", "median_unclog_time"):
+            for key in _UNCLOG_KEYS:
                 _null(row, key, why)
             row["quantiles_unclog_time"] = {f"{q:g}": None for q in (0.1, 0.25, 0.5, 0.75, 0.9)}
             row["quantiles_unclog_time_note"] = why
             row["arches"] = {}
             summary.append(row)
             continue
-        t = rep["unclog_time"][idx]
         cens = censored[idx]
-        times = np.where(cens, rep["t_max"][idx], t)
-        km = stats.kaplan_meier(times, cens)
-        n, n_cens = int(idx.size), int(cens.sum())
-        row.update(mean_unclog_time=float(np.mean(t[~cens])) if (~cens).any() else None,
-                   mean_censoring="mean over unclogged replicas only (censored ones left out: a lower bound)")
-        if row["mean_unclog_time"] is None:
-            row["mean_unclog_time_note"] = f"no replica unclogged (all {n} censored)"
-        median = km.median()
-        row["median_unclog_time"] = median if np.isfinite(median) else None
-        row["median_method"] = "Kaplan-Meier (censoring handled)"
-        if row["median_unclog_time"] is None:
-            row["median_unclog_time_note"] = "median " + _not_reached(0.5, n, n_cens)
-        quantiles = {f"{q:g}": km.quantile(q) for q in (0.1, 0.25, 0.5, 0.75, 0.9)}
-        row["quantiles_unclog_time"] = {k: (v if np.isfinite(v) else None) for k, v in quantiles.items()}
-        missing = [k for k, v in row["quantiles_unclog_time"].items() if v is None]
-        if missing:
-            row["quantiles_unclog_time_note"] = f"quantiles {', '.join(missing)} " + _not_reached(
-                float(missing[0]), n, n_cens)
+        times = np.where(cens, rep["t_max"][idx], rep["unclog_time"][idx])
+        km = _unclogging_numbers(row, times, cens, rep["t_max"][idx], running_all[idx])
         row["arches"] = {}
         fd = {"gamma": gamma, "L": L, "times": times, "censored": cens, "km": km, "arches": {}}
         with_series = [i for i in idx if int(i) in results["series"]]
         sizes = sorted({int(rep["arch_size"][i]) - 2 for i in with_series})
         for n_phi in sizes:
             rows = np.array([i for i in with_series if int(rep["arch_size"][i]) - 2 == n_phi], dtype=np.int64)
-            raw = [results["series"][int(i)] for i in rows]
+            raw = [results["series"][int(i)] if censored[i]
+                   else _before_collapse(results["series"][int(i)], float(rep["unclog_time"][i])) for i in rows]
             if n_phi < 1:
                 # an arch of fewer than 3 grains has no inner angle: nothing to analyse
                 grains = f"{n_phi + 2} grain" + ("s" if n_phi + 2 != 1 else "")
@@ -315,12 +505,18 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
                 numbers = {"n_arches": len(raw), "note": why}
                 for key in _FIT_KEYS:
                     _null(numbers, key, why)
-                data = {"series": [], "ens": None, "note": why, "model": None, "model_note": None}
+                data = {"series": [], "ens": None, "note": why, "model": None, "model_note": None,
+                        "msd_fit_range": None}
             else:
+                before = [len(x) > 0 for x in raw]
+                collapse_only = len(raw) - sum(before)
+                rows, raw = rows[np.array(before, dtype=bool)], [x for x, b in zip(raw, before) if b]
                 series, kept, notes = _usable_series(raw, n_phi)
+                if collapse_only:
+                    notes.insert(0, f"{collapse_only} series left out: no frame before the collapse frame")
                 rows = rows[kept]
                 life = np.where(censored[rows], rep["t_max"][rows], rep["unclog_time"][rows])
-                numbers, data = _arch_analysis(series, life, margin, rng, walkers)
+                numbers, data = _arch_analysis(series, life, margin, rng, walkers, msd_range)
                 if notes:
                     numbers["series_note"] = "; ".join(notes)
                 if data["note"] is not None:
@@ -330,6 +526,45 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
         summary.append(row)
         figdata.append(fd)
     return summary, figdata
+
+
+def ccdf_curve(km, start: float = 0.0):
+    """The Kaplan-Meier survival S(t) = P(T > t) (periods) as a right-continuous step function, the arrays the
+    CCDF figure draws with ``drawstyle="steps-post"``: vertices
+
+        t = [start, t_1, ..., t_k, t_end],   s = [S(start), S(t_1), ..., S(t_k), S(t_k)]
+
+    (t_j the event times after ``start``, t_end the largest observed time, event or censoring: the curve
+    stops where the estimate does) and the pointwise band ``lower``, ``upper`` at the same vertices, so that
+    s[i] holds on [t[i], t[i+1]). S(start) = 1 unless events came at or before ``start`` (a log axis starts
+    above 0). A group with no event is the flat line S = 1 up to its last censoring time. Returns
+    (t, s, lower, upper), arrays of shape (k + 2,)."""
+    after = km.time > start
+    end = max(km.last_time, float(km.time[-1]) if km.time.size else start, start)
+    t = np.concatenate([[start], km.time[after], [end]])
+    k = int(np.searchsorted(km.time, start, side="right"))  # events at or before start
+
+    def steps(values, before):
+        v = np.concatenate([[before], values[after]])
+        return np.concatenate([v, v[-1:]])
+
+    s0 = 1.0 if k == 0 else float(km.survival[k - 1])
+    lo0 = 1.0 if k == 0 else float(km.lower[k - 1])
+    hi0 = 1.0 if k == 0 else float(km.upper[k - 1])
+    return t, steps(km.survival, s0), steps(km.lower, lo0), steps(km.upper, hi0)
+
+
+def _positive_steps(t, *ys):
+    """A step curve cut for a log axis: at its first vertex with y <= 0 (the survival has fallen to 0) the
+    last positive step is drawn on up to that time and the curve ends there."""
+    s = ys[0]
+    zero = np.flatnonzero(~(s > 0))
+    if not zero.size:
+        return (t, *ys)
+    k = int(zero[0])
+    if k == 0:
+        return tuple(np.array([]) for _ in (t, *ys))
+    return (t[: k + 1], *(np.concatenate([y[:k], y[k - 1:k]]) for y in ys))
 
 
 def _positive(x, y):
@@ -347,6 +582,31 @@ def _line(ax, x, y, *args, **kwargs) -> bool:
     return bool(x.size)
 
 
+LOG_MINOR_LABEL_DECADES = 1.5
+"""Widest span (decades) of a log axis whose minor ticks get labels, at 2 and 5 only: matplotlib labels every
+minor tick of an axis spanning about a decade, and 2x10^2 .. 9x10^2 then run into each other; wider axes have
+enough powers of ten."""
+
+
+def _readable_log_labels(axis) -> None:
+    """Minor tick labels of a log axis at 2 and 5 x 10^k only, or none where it spans more than
+    LOG_MINOR_LABEL_DECADES."""
+    from matplotlib.ticker import FuncFormatter, LogFormatterSciNotation, NullFormatter
+
+    lo, hi = axis.get_view_interval()
+    if not (lo > 0 and hi > lo) or math.log10(hi / lo) > LOG_MINOR_LABEL_DECADES:
+        axis.set_minor_formatter(NullFormatter())
+        return
+    full = LogFormatterSciNotation(labelOnlyBase=False, minor_thresholds=(math.inf, math.inf))
+    full.set_axis(axis)
+
+    def label(v, pos):
+        mantissa = v / 10.0 ** math.floor(math.log10(v) + 1e-9)
+        return full(v, pos) if round(mantissa) in (2, 5) and abs(mantissa - round(mantissa)) < 1e-6 else ""
+
+    axis.set_minor_formatter(FuncFormatter(label))
+
+
 def _finish(ax, drawn: bool, said: list, notes=(), *, xlog=True, ylog=True, legend_size=7, **labels):
     """Labels; log scales only where something was drawn (matplotlib fails, or warns, on a log axis without
     positive data); the legend where lines are labelled; the notes written into the axes (and kept in
@@ -354,8 +614,14 @@ def _finish(ax, drawn: bool, said: list, notes=(), *, xlog=True, ylog=True, lege
     ax.set(**labels)
     if drawn:
         ax.set(xscale="log" if xlog else "linear", yscale="log" if ylog else "linear")
-        if ax.get_legend_handles_labels()[1]:
-            ax.legend(fontsize=legend_size)
+        for axis, log in ((ax.xaxis, xlog), (ax.yaxis, ylog)):
+            if log:
+                _readable_log_labels(axis)
+        entries = len(ax.get_legend_handles_labels()[1])
+        if 0 < entries <= LEGEND_INSIDE_MAX:
+            ax.legend(fontsize=legend_size, loc="best")
+        elif entries:
+            ax.legend(fontsize=legend_size, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     text = [n for n in notes if n]
     if text:
         said.extend(text)
@@ -374,8 +640,9 @@ def _panel_T(ens) -> tuple:
     return ()
 
 
-def _figures(figdata, out: Path):
-    """Every figure into ``out``; returns (names written, {name: notes drawn in its axes})."""
+def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
+    """Every figure into ``out`` (``arch_sizes``: :func:`arch_size_histogram`'s counts); returns (names
+    written, {name: notes drawn in its axes})."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -397,35 +664,84 @@ def _figures(figdata, out: Path):
         if said:
             figure_notes[name] = list(dict.fromkeys(said))  # once each, though several panels may draw it
 
-    with figure("ccdf.png") as (ax, said):
-        drawn = False
+    with figure("ccdf.png", size=(7, 4.5)) as (ax, said):
+        # a log axis starts above 0: at half the smallest positive observed time, S = 1 before any event
+        positive = [fd["times"][fd["times"] > 0] for fd in figdata]
+        start = 0.5 * min((float(p.min()) for p in positive if p.size), default=1.0)
+        drawn, why, lowest = False, [], 1.0
         for fd in figdata:
-            t = fd["times"][~fd["censored"]]
-            if not (t > 0).any():
+            km, name = fd["km"], f"Γ={fd['gamma']:g}, L={fd['L']:g}"
+            t, s, lo, hi = _positive_steps(*ccdf_curve(km, start))
+            if not t.size:
+                why.append(f"{name}: every replica unclogged at t <= {start:g}: nothing on a log axis")
                 continue
-            tau, p = stats.ccdf(t)
-            drawn |= _line(ax, tau, p, drawstyle="steps-post", label=f"Γ={fd['gamma']:g}, L={fd['L']:g} (measured)")
-            km = fd["km"]
-            keep = km.time > 0
-            ax.fill_between(km.time[keep], km.lower[keep], km.upper[keep], step="post", alpha=0.25)
-        _finish(ax, drawn, said, [] if drawn else ["no unclogged replica yet (all censored, running or failed)"],
-                xlabel="t (periods)", ylabel="P(t ≥ τ)", title="CCDF (band: Kaplan-Meier 95 %)")
-
-    with figure("pdf.png") as (ax, said):
-        drawn, why = False, []
-        for fd in figdata:
-            label = f"Γ={fd['gamma']:g}, L={fd['L']:g}"
-            t = fd["times"][~fd["censored"]]
-            distinct = np.unique(t[t > 0]).size
-            if distinct < MIN_DISTINCT_TIMES_PDF:
-                why.append(f"{label}: too few distinct unclogging times for a PDF (n = {distinct}, "
-                           f"need >= {MIN_DISTINCT_TIMES_PDF})")
-                continue
-            c, d, n, _ = stats.log_binned_pdf(t)
-            drawn |= _line(ax, c[n > 0], d[n > 0], "o-", ms=3, label=label)
+            (line,) = ax.plot(t, s, drawstyle="steps-post", lw=1.2,
+                              label=f"{name}: N = {km.n}, {km.n_censored} censored")
+            drawn = True
+            lowest = min(lowest, float(s.min()))
+            band = (lo > 0) & (hi > lo)
+            if band.any():
+                ax.fill_between(t, np.where(band, lo, s), np.where(band, hi, s), where=band, step="post",
+                                color=line.get_color(), alpha=0.2, lw=0)
+            elif km.time.size:
+                why.append(f"{name}: no confidence band (no unclogging with replicas left at risk after it)")
+            tc = fd["times"][fd["censored"]]
+            tc = tc[tc > start]
+            if tc.size:  # censoring times on the curve, as lifelines marks them
+                ax.plot(tc, km(tc), "+", color=line.get_color(), ms=7, mew=1.0)
+            if km.n_censored == km.n:
+                why.append(f"{name}: no replica unclogged (all {km.n} censored): S = 1 up to t = {km.last_time:g}")
+        if drawn:
+            ax.set_ylim(bottom=0.5 * lowest, top=1.3)
         if not figdata:
             why.append("no replica with an observation (all failed)")
-        _finish(ax, drawn, said, why, xlabel="t (periods)", ylabel="p(t)", title="PDF, log bins")
+        _finish(ax, drawn, said, why, xlabel="t (periods)", ylabel="S(t) = P(T > t)",
+                title=f"Kaplan-Meier survival, {CONFIDENCE:.0%} band, + censored")
+
+    with figure("pdf.png", size=(7, 4.5)) as (ax, said):
+        drawn, why = False, []
+        for fd in figdata:
+            name = f"Γ={fd['gamma']:g}, L={fd['L']:g}"
+            distinct = np.unique(fd["times"][~fd["censored"]]).size
+            if distinct < MIN_DISTINCT_TIMES_PDF:
+                why.append(f"{name}: too few distinct unclogging times for a PDF (n = {distinct}, "
+                           f"need >= {MIN_DISTINCT_TIMES_PDF})")
+                continue
+            dens = stats.kaplan_meier_density(fd["km"], bins_per_decade=PDF_BINS_PER_DECADE, period=PERIOD)
+            ok = (dens.density > 0) & (dens.centres > 0)
+            if not ok.any():
+                continue
+            (line,) = ax.plot(dens.centres[ok], dens.density[ok], "-", lw=1.0, label=f"{name}: total {dens.mass:.3g}")
+            drawn = True
+            # a bar down to ~0 has no place on a log axis: the points too uncertain for one are drawn open
+            bars = ok & (dens.standard_error <= PDF_BAR_MAX_RELATIVE_ERROR * dens.density)
+            vague = ok & ~bars
+            c = line.get_color()
+            if bars.any():
+                ax.errorbar(dens.centres[bars], dens.density[bars], yerr=dens.standard_error[bars], fmt="o", ms=3,
+                            color=c, ecolor=c, elinewidth=0.8)
+            if vague.any():
+                ax.plot(dens.centres[vague], dens.density[vague], "o", ms=4, mfc="none", color=c)
+                why.append(f"open markers: relative error > {PDF_BAR_MAX_RELATIVE_ERROR:.0%} (no error bar)")
+        if not figdata:
+            why.append("no replica with an observation (all failed)")
+        _finish(ax, drawn, said, list(dict.fromkeys(why)), xlabel="t (periods)", ylabel="p(t) = -ΔS/Δt (1/period)",
+                title="Kaplan-Meier density (total 1 - S(t_last): < 1 when censored)\n"
+                      "log bins >= 1 period, edges at whole periods + 1/2")
+
+    with figure("arch_sizes.png") as (ax, said):
+        hist = arch_sizes or {}
+        n_L = max(1, len(hist))
+        for j, (L, counts) in enumerate(hist.items()):
+            total = sum(counts.values())
+            x = np.array(list(counts), dtype=np.float64) + (j - 0.5 * (n_L - 1)) * 0.8 / n_L
+            ax.bar(x, np.array(list(counts.values())) / total, width=0.8 / n_L,
+                   label=f"L = {L:g} ({total} states)")
+        if hist:
+            ax.set_xticks(sorted({k for c in hist.values() for k in c}))
+        _finish(ax, bool(hist), said, list(arch_notes or []) + ([] if hist else ["no clogged state"]),
+                xlog=False, ylog=False, xlabel="N_φ = arch size - 2", ylabel="fraction of clogged states",
+                title="arch sizes (one per clogged state)")
 
     for fd in figdata:
         for n_phi, d in fd["arches"].items():
@@ -507,6 +823,9 @@ def _figures(figdata, out: Path):
                 if d["series"]:
                     t, msd, _ = stats.ensemble_msd(d["series"])
                     drawn = _line(ax, t[1:], msd[1:], "b-")
+                    if drawn and d.get("msd_fit_range"):
+                        ax.axvspan(*d["msd_fit_range"], color="0.85", zorder=0,
+                                   label="α fit, t = {}-{}".format(*d["msd_fit_range"]))
                     if not drawn:
                         why.append(f"no positive MSD at t >= 1: the longest series has {len(t)} frames (a MSD needs "
                                    ">= 2), or the arches did not move")
@@ -523,9 +842,16 @@ def _fmt(v, spec: str) -> str:
 
 
 def _table(summary) -> str:
-    lines = [f"{'Gamma':>6} {'L':>5} {'n':>6} {'cens':>5} {'mean t':>10} {'median t':>10} {'N_phi':>5} "
-             f"{'alpha_TAMSD':>14} {'alpha_MSD':>14} {'EB(0.1-0.4)':>11}"]
+    """summary.txt: a row per (group, N_phi); whitespace-separated columns with no blank inside one (median
+    and its interval, RMST +- se up to tau, the plain mean of the unclogged), "-" where there is no number."""
+    lines = [f"{'Gamma':>6} {'L':>5} {'n':>6} {'cens':>5} {'median_t':>9} {'median_95%CI':>17} {'RMST±se':>17} "
+             f"{'tau':>8} {'mean_uncl':>10} {'N_phi':>5} {'alpha_TAMSD':>14} {'alpha_MSD':>14} {'EB(0.1-0.4)':>11}"]
     for row in summary:
+        ci = row.get("median_ci") or [None, None]
+        ci_text = f"[{_fmt(ci[0], '.4g')},{_fmt(ci[1], '.4g')}]"
+        rmst = row.get("restricted_mean_unclog_time")
+        rmst_text = (f"{_fmt(rmst, '.4g')}±{_fmt(row.get('restricted_mean_se'), '.2g')}"
+                     if _fmt(rmst, ".4g") != "-" else "-")
         arches = row["arches"] or {"-": {}}
         for n_phi, a in arches.items():
             def pm(key):
@@ -533,7 +859,9 @@ def _table(summary) -> str:
                 return f"{v:.3f}±{_fmt(a.get(key + '_err'), '.3f')}" if _fmt(v, ".3f") != "-" else "-"
 
             lines.append(f"{row['gamma']:6g} {row['outlet_width']:5g} {row['n']:6d} {row['n_censored']:5d} "
-                         f"{_fmt(row['mean_unclog_time'], '.4g'):>10} {_fmt(row['median_unclog_time'], '.4g'):>10} "
+                         f"{_fmt(row['median_unclog_time'], '.4g'):>9} {ci_text:>17} {rmst_text:>17} "
+                         f"{_fmt(row.get('restricted_mean_tmax'), '.4g'):>8} "
+                         f"{_fmt(row.get('mean_unclogged'), '.4g'):>10} "
                          f"{n_phi:>5} {pm('alpha_tamsd'):>14} {pm('alpha_msd'):>14} "
                          f"{_fmt(a.get('eb_0.1_0.4'), '.3g'):>11}")
     return "\n".join(lines) + "\n"
@@ -559,11 +887,13 @@ def _write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int = 0, results=None) -> dict:
+def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int = 0, results=None,
+            msd_range=MSD_RANGE) -> dict:
     """Write summary.json and summary.txt, then the figures, for a results file, or for several (one ensemble
     made in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at
     its ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``; ``results``:
-    the ensemble already read from ``path``.
+    the ensemble already read from ``path``; ``msd_range``: frames (periods) of the alpha_msd fit, the
+    paper's T = 1500-50000 by default (each ensemble states the range it used in ``msd_fit_range``).
 
     summary.json is written twice: first with the numbers (``figures`` empty, ``figures_note`` saying they
     are to come), so that no figure can cost them, then with the figures written and the notes drawn in them
@@ -571,10 +901,26 @@ def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = read_ensemble(path) if results is None else results
-    summary, figdata = summarize(results, margin=margin, walkers=walkers, rng=np.random.default_rng(seed))
+    summary, figdata = summarize(results, margin=margin, walkers=walkers, rng=np.random.default_rng(seed),
+                                 msd_range=msd_range)
+    sizes, size_notes = arch_size_histogram(results["replicas"])
     doc = {"source": ", ".join(results["attrs"]["sources"]), "margin_periods": margin,
-           "eb_ratio_range": list(EB_RATIOS), "groups": [_json(r) for r in summary], "figures": [],
-           "figures_note": "not written yet: the numbers come first, the figures after them"}
+           "eb_ratio_range": list(EB_RATIOS), "eb_ratio_edges": EB_RATIO_EDGES,
+           "msd_range": [int(msd_range[0]), int(msd_range[1])],
+           "collapse_frame": "dropped: the frames of an unclogged replica's angle series at or after its "
+                             "unclogging time (the last one, in which the collapse was detected) are no part of "
+                             "the arch's series",
+           "groups": [_json(r) for r in summary],
+           "arch_sizes": {f"{L:g}": {str(k): v for k, v in c.items()} for L, c in sizes.items()},
+           "arch_sizes_share_nphi_3_5": {f"{L:g}": sum(v for k, v in c.items()
+                                                       if ARCH_SIZE_MAIN[0] <= k <= ARCH_SIZE_MAIN[1])
+                                         / sum(c.values()) for L, c in sizes.items()},
+           "arch_sizes_method": "N_phi = arch_size - 2, one count per clogged state (fill seed, L), not per "
+                                "(state, Gamma) replica",
+           "figures": [], "figures_note": "not written yet: the numbers come first, the figures after them"}
+    if size_notes or not sizes:
+        doc["arch_sizes_note"] = "; ".join(size_notes) or "no clogged state"
+    doc = _json(doc)
 
     def write_summary():
         # allow_nan=False: strict JSON; _json has made every non-finite number null
@@ -583,7 +929,7 @@ def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int 
     write_summary()
     table = _table(summary)
     _write_text(out / "summary.txt", table)
-    figures, figure_notes = _figures(figdata, out)
+    figures, figure_notes = _figures(figdata, out, sizes, size_notes)
     del doc["figures_note"]
     doc.update(figures=figures, figure_notes=figure_notes)
     write_summary()

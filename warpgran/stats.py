@@ -3,8 +3,14 @@
 Unclogging times (one per replica, in vibration periods; censored replicas had not unclogged at T_max):
 
 * :func:`ccdf` -- the paper's estimator P(t >= tau) of the uncensored times;
-* :func:`kaplan_meier` -- the survival function with right-censoring and a Greenwood confidence band;
-* :func:`log_binned_pdf` -- p(t) on logarithmic bins.
+* :func:`kaplan_meier` -- the survival function with right-censoring and a Greenwood confidence band, its
+  median with a confidence interval (:meth:`KaplanMeier.median_ci`);
+* :func:`restricted_mean` -- the restricted mean survival time (area under the Kaplan-Meier curve up to tau)
+  with its Greenwood-type standard error: the mean that censoring allows (the plain mean of the unclogged
+  replicas is biased low);
+* :func:`log_binned_pdf` -- p(t) on logarithmic bins of the uncensored times (the paper's estimator);
+* :func:`kaplan_meier_density` -- the censoring-aware density -dS/dt from the Kaplan-Meier increments on
+  logarithmic bins at least one vibration period wide (:func:`whole_period_log_edges`).
 
 Arch-angle trajectories (arrays of shape (frames, N_phi), one per arch, of different lengths; one frame per
 vibration period):
@@ -29,7 +35,12 @@ __all__ = [
     "ccdf",
     "KaplanMeier",
     "kaplan_meier",
+    "RMST_MIN_EVENTS",
+    "restricted_mean",
     "log_binned_pdf",
+    "whole_period_log_edges",
+    "KaplanMeierDensity",
+    "kaplan_meier_density",
     "ensemble_msd",
     "tamsd",
     "tamsd_direct",
@@ -82,7 +93,9 @@ class KaplanMeier:
     times ``time``: ``survival`` S(t) = P(T > t) = prod_{t_j <= t} (1 - d_j / n_j) with d_j events among n_j
     at risk; ``standard_error`` Greenwood's S sqrt(sum d_j / (n_j (n_j - d_j))); ``lower``/``upper`` the
     pointwise band from Greenwood's variance on the log(-log S) scale (Kalbfleisch & Prentice, 2002, §1.4);
-    ``at_risk`` n_j and ``events`` d_j."""
+    ``at_risk`` n_j and ``events`` d_j; ``last_time`` the largest observed time, event or censoring (S is
+    estimated up to there and not beyond, unless it has fallen to 0). Times in vibration periods; the arrays
+    are all of shape (distinct event times,), empty when nothing is observed to happen."""
 
     time: np.ndarray
     survival: np.ndarray
@@ -93,6 +106,7 @@ class KaplanMeier:
     events: np.ndarray
     n: int
     n_censored: int
+    last_time: float = math.nan
 
     def __call__(self, t) -> np.ndarray:
         """S(t) = P(T > t) at any times (right-continuous step function, 1 before the first event)."""
@@ -113,6 +127,27 @@ class KaplanMeier:
     def median(self) -> float:
         """:meth:`quantile` (0.5)."""
         return self.quantile(0.5)
+
+    def quantile_ci(self, q: float) -> tuple[float, float]:
+        """Confidence interval of the q-quantile read from the pointwise band, the reading of Brookmeyer &
+        Crowley (Biometrics 38, 29, 1982) that R's ``survfit`` and lifelines'
+        ``median_survival_times(kmf.confidence_interval_)`` make: the lower limit is the first event time
+        where the lower band falls to 1 - q, the upper limit the first where the upper band does,
+
+            t_lo = min{t_j : lower(t_j) <= 1 - q},   t_hi = min{t_j : upper(t_j) <= 1 - q}
+
+        (periods; the confidence level is the band's). Either is NaN where its band never falls that low:
+        t_hi is then "not reached" (too few events, or too many censored, after the quantile), a bound the
+        data cannot give, not a number to report."""
+        def first(band):
+            k = np.flatnonzero(band <= 1.0 - q + 1e-12)
+            return float(self.time[k[0]]) if k.size else math.nan
+
+        return first(self.lower), first(self.upper)
+
+    def median_ci(self) -> tuple[float, float]:
+        """:meth:`quantile_ci` (0.5): the interval of the median."""
+        return self.quantile_ci(0.5)
 
 
 def kaplan_meier(times, censored=None, *, confidence: float = 0.95) -> KaplanMeier:
@@ -143,7 +178,51 @@ def kaplan_meier(times, censored=None, *, confidence: float = 0.95) -> KaplanMei
     hi = np.where(np.isfinite(hi), hi, surv)
     with np.errstate(invalid="ignore"):
         se_s = np.where(surv > 0, surv * np.sqrt(green), 0.0)
-    return KaplanMeier(uniq, surv, se_s, lo, hi, at_risk, events, int(t.size), int(c.sum()))
+    return KaplanMeier(uniq, surv, se_s, lo, hi, at_risk, events, int(t.size), int(c.sum()), float(t[-1]))
+
+
+RMST_MIN_EVENTS = 2
+"""Fewest events (unclogged replicas) up to tau for a standard error of the restricted mean: the Greenwood-type
+variance is a sum over the events; with none it is 0 by construction (S = 1 on [0, tau] is then a bound from
+the censoring, not a measured spread), and with one it rests on a single term, d / (n (n - d)), whatever the
+spread of the times."""
+
+
+def restricted_mean(km: KaplanMeier, tau: float) -> tuple[float, float]:
+    """Restricted mean survival time up to ``tau`` (periods) and its standard error (Klein & Moeschberger,
+    Survival Analysis, 2nd ed., Springer 2003, §4.5):
+
+        RMST(tau) = int_0^tau S(t) dt = sum_{j=0}^{m} S(t_j) (min(t_{j+1}, tau) - t_j),
+        Var = sum_{t_j <= tau} A_j^2 d_j / (n_j (n_j - d_j)),   A_j = int_{t_j}^tau S(t) dt,
+
+    with t_0 = 0, S(t_0) = 1 and t_1 < ... < t_m the event times <= tau (a Greenwood-type variance; a term with
+    n_j = d_j has A_j = 0, as S = 0 after it). RMST(tau) is E[min(T, tau)]: the mean unclogging time that
+    censoring allows, unbiased up to tau, where the plain mean of the unclogged replicas is biased low. For an
+    exponential law of mean m it is m (1 - exp(-tau / m)).
+
+    The standard error is NaN with fewer than :data:`RMST_MIN_EVENTS` events up to tau. ``tau`` beyond
+    ``km.last_time`` while S > 0 there is an error: the curve is not estimated there, and an RMST would rest
+    on extending it flat."""
+    tau = float(tau)
+    if not (math.isfinite(tau) and tau > 0.0):
+        raise ValueError(f"tau = {tau}: must be finite and > 0")
+    inside = km.time <= tau
+    t, s = km.time[inside], km.survival[inside]
+    s_end = float(s[-1]) if s.size else 1.0
+    if math.isfinite(km.last_time) and tau > km.last_time and s_end > 0.0:
+        raise ValueError(f"tau = {tau:g} beyond the last observed time {km.last_time:g} with S = {s_end:.3g} > 0 "
+                         "there: the Kaplan-Meier curve is not estimated beyond it")
+    starts = np.concatenate([[0.0], t])
+    values = np.concatenate([[1.0], s])
+    pieces = values * np.diff(np.concatenate([starts, [tau]]))  # S(t_j) over [t_j, min(t_{j+1}, tau))
+    rmst = float(pieces.sum())
+    d, n = km.events[inside].astype(np.float64), km.at_risk[inside].astype(np.float64)
+    if d.sum() < RMST_MIN_EVENTS:
+        return rmst, math.nan
+    area_after = np.cumsum(pieces[::-1])[::-1][1:]  # A_j = int_{t_j}^tau S, j = 1 .. m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(n > d, area_after**2 * d / (n * (n - d)), 0.0)
+    return rmst, float(math.sqrt(terms.sum()))
 
 
 def _normal_quantile(p: float) -> float:
@@ -173,6 +252,90 @@ def log_binned_pdf(times, *, bins_per_decade: int = 5, lo: float | None = None, 
     counts, _ = np.histogram(t, bins=edges)
     dens = counts / (t.size * np.diff(edges))
     return np.sqrt(edges[:-1] * edges[1:]), dens, counts, edges
+
+
+def whole_period_log_edges(first: float, last: float, *, bins_per_decade: int = 5, period: float = 1.0):
+    """Logarithmic bin edges (periods) for times measured in whole vibration periods: every edge at a whole
+    number of periods plus one half, so that no whole-period time ever sits on an edge; every bin at least one
+    period wide, so that none can fall between two whole-period times (log bins narrower than a period hold a
+    whole-period time or none, a sawtooth of full and empty bins); otherwise the edges grow by
+    10^(1/bins_per_decade), rounded to the half-period points h(x) = period (floor(x / period) + 1/2):
+
+        e_0 = h(first - period) (0 if that is < 0),   e_{k+1} = max(h(r e_k), h(e_k + period)),
+
+    until an edge exceeds ``last``. Returns the edges, shape (bins + 1,)."""
+    if not (math.isfinite(first) and math.isfinite(last) and 0.0 <= first <= last):
+        raise ValueError(f"first = {first}, last = {last}: need 0 <= first <= last, finite")
+    if bins_per_decade < 1 or not period > 0.0:
+        raise ValueError("bins_per_decade must be >= 1 and period > 0")
+
+    def half(x):
+        return period * (math.floor(x / period) + 0.5)
+
+    r = 10.0 ** (1.0 / bins_per_decade)
+    edges = [max(0.0, half(first - period))]
+    while edges[-1] <= last:
+        edges.append(max(half(r * edges[-1]), half(edges[-1] + period)))
+    return np.array(edges)
+
+
+@dataclasses.dataclass(frozen=True)
+class KaplanMeierDensity:
+    """The density of the unclogging time from the Kaplan-Meier increments, on bins (edges[k], edges[k+1]]
+    (periods; S is right-continuous, and whole-period times never sit on the half-period edges): ``density``
+    (1/periods), ``standard_error`` (1/periods), ``centres`` (geometric; the middle of a first bin that starts
+    at 0), all of shape (bins,); ``edges`` (bins + 1,); ``mass`` = sum density x width = 1 - S(edges[-1]), 1
+    only when nothing is left unclogged after the last event."""
+
+    centres: np.ndarray
+    density: np.ndarray
+    standard_error: np.ndarray
+    edges: np.ndarray
+    mass: float
+
+
+def kaplan_meier_density(km: KaplanMeier, *, bins_per_decade: int = 5, period: float = 1.0,
+                         edges=None) -> KaplanMeierDensity:
+    """Censoring-aware probability density of the unclogging time: the Kaplan-Meier probability of unclogging
+    in each bin over its width,
+
+        p_k = (S(a_k) - S(b_k)) / (b_k - a_k),
+
+    on :func:`whole_period_log_edges` from the first to the last event (or on ``edges``, periods). Where the
+    curve ends above 0 (the last observation censored), the last edge is cut to the first half-period point
+    after the last observed time (and merged with the one before if that leaves a bin narrower than a period):
+    S is not estimated beyond it, and a bin reaching past it would spread its mass over unobserved time. Without
+    censoring it is the ordinary histogram density counts / (n width) (S(a) = #{t_i > a} / n); with it, the
+    censored replicas carry their share of the mass to later bins instead of being dropped, and the total is
+    1 - S(t_last), not 1. The standard error is from Greenwood's covariance of the Kaplan-Meier estimator,
+    Cov(S(a), S(b)) = S(a) S(b) G(a) for a <= b (G the Greenwood sum; Kalbfleisch & Prentice, 2002, §1.4):
+
+        Var(S(a) - S(b)) = se(a)^2 (1 - 2 S(b) / S(a)) + se(b)^2,
+
+    which without censoring is the multinomial p (1 - p) / n of the bin's probability p. Needs an event."""
+    if km.time.size == 0:
+        raise ValueError("no event: a density needs at least one unclogged replica")
+    if edges is None:
+        edges = whole_period_log_edges(float(km.time[0]), float(km.time[-1]), bins_per_decade=bins_per_decade,
+                                       period=period)
+        end = period * (math.ceil(km.last_time / period - 0.5) + 0.5)  # first half-period point >= last_time
+        if km.survival[-1] > 0.0 and math.isfinite(end) and edges[-1] > end:
+            edges = np.append(edges[:-1], end)
+            if edges.size > 2 and edges[-1] - edges[-2] < period:
+                edges = np.delete(edges, -2)
+    e = np.asarray(edges, dtype=np.float64)
+    if e.ndim != 1 or e.size < 2 or (np.diff(e) <= 0).any():
+        raise ValueError("edges: need at least 2, strictly increasing")
+    k = np.searchsorted(km.time, e, side="right")
+    s = np.concatenate([[1.0], km.survival])[k]
+    se = np.concatenate([[0.0], km.standard_error])[k]
+    sa, sb, ea, eb = s[:-1], s[1:], se[:-1], se[1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var = np.where(sa > 0, ea**2 * (1.0 - 2.0 * sb / sa) + eb**2, 0.0)
+    width = np.diff(e)
+    centres = np.where(e[:-1] > 0, np.sqrt(np.abs(e[:-1] * e[1:])), 0.5 * (e[:-1] + e[1:]))
+    return KaplanMeierDensity(centres, (sa - sb) / width, np.sqrt(np.maximum(var, 0.0)) / width, e,
+                              float(s[0] - s[-1]))
 
 
 def _traj(x) -> np.ndarray:
@@ -221,11 +384,16 @@ def tamsd_direct(x, lags, T: int | None = None) -> np.ndarray:
 def tamsd(x, lags, T: int | None = None) -> np.ndarray:
     """:func:`tamsd_direct` by FFT in O(T log T) for all lags at once (Kneller et al., J. Chem. Phys. 135,
     2011, 'nMoldyn'): sum_t |x(t+k) - x(t)|^2 = S_k - 2 A_k with A the autocorrelation by FFT and S_k the
-    running sums of |x|^2 from both ends."""
+    running sums of |x|^2 from both ends, of the series less its mean (a shift changes no TAMSD, and a large
+    offset would otherwise cancel all accuracy away)."""
     a = _traj(x)
     a = a[: (len(a) if T is None else T + 1)]
     n = len(a)
     lags = _check_lags(lags, n)
+    # S_k - 2 A_k cancels sum |x|^2 against itself: with a constant offset c it loses the digits of c^2
+    # (angles near 180 deg moving by 1e-5 deg: every digit). The TAMSD is blind to a shift, so the mean of
+    # each coordinate, which makes sum |x|^2 smallest, is taken out first.
+    a = a - a.mean(axis=0)
     sq = (a * a).sum(axis=1)
     csum = np.concatenate([[0.0], np.cumsum(sq)])
     size = 1 << int(math.ceil(math.log2(2 * n)))
@@ -360,18 +528,21 @@ def tamsd_piecewise(jump_times: np.ndarray, positions: np.ndarray, lags, T: int,
     c = tau if continuous else np.ceil(tau)
     vals = np.concatenate([[0.0], np.asarray(positions, dtype=np.float64)])
 
-    def at(t):
-        return vals[np.searchsorted(c, t, side="right")]
-
     out = []
     for lag in np.asarray(lags, dtype=np.float64).ravel():
         if not 1 <= lag <= T - 1:
             raise ValueError(f"lag = {lag}: must be in 1 .. T - 1 = {T - 1}")
+        if not continuous and lag != math.floor(lag):
+            raise ValueError(f"lag = {lag}: frame lags are whole frames (or pass continuous=True)")
         span = (T - lag) if continuous else (T - lag + 1)  # integral length, or number of frame pairs
-        b = np.concatenate([[0.0], c, c - lag])
+        shifted = c - lag
+        b = np.concatenate([[0.0], c, shifted])
         b = np.unique(b[(b >= 0) & (b < span)])
         widths = np.diff(np.concatenate([b, [span]]))
-        inc = at(b + lag) - at(b)
+        # x(b + lag) counts the jumps with c_k <= b + lag, i.e. c_k - lag <= b, compared against the very
+        # floats c - lag that the breakpoints were made of: (c_k - lag) + lag may round below c_k, and
+        # searchsorted(c, b + lag) then read the value before the jump on a whole piece
+        inc = vals[np.searchsorted(shifted, b, side="right")] - vals[np.searchsorted(c, b, side="right")]
         out.append(float((widths * inc * inc).sum() / span))
     return np.array(out)
 
