@@ -619,3 +619,15 @@ def test_the_collapse_frame_and_only_it_is_dropped():
     assert len(_before_collapse(x, 12.3)) == 13  # frames at 0 .. 12 periods came before t = 12.3
     assert len(_before_collapse(x, 500.0)) == 31  # a series that stops before its collapse keeps every frame
     assert len(_before_collapse(x[:1], 0.0)) == 0
+
+
+def test_how_the_clogs_ended_is_counted_from_the_chain_gaps(tmp_path):
+    """Slide (every chain bond within CHAIN_GAP at the unclogging), collapse, and not recorded (NaN: a file from
+    before the column); censored replicas are not counted."""
+    gaps = [0.0, 0.05, 0.1, 0.3, 1.2, np.nan]
+    reps = [dict(unclog_time=10.0 + k, unclog_gap=g) for k, g in enumerate(gaps)]
+    reps.append(dict(censored=True, unclog_gap=np.nan))
+    doc, _, _ = _analyze(tmp_path, reps)
+    g = doc["groups"][0]
+    assert g["unclog_modes"] == {"not_recorded": 1, "collapse": 2, "slide": 3}
+    np.testing.assert_allclose(g["unclog_gap_quartiles"], np.quantile([0.0, 0.05, 0.1, 0.3, 1.2], (0.25, 0.5, 0.75)))

@@ -450,6 +450,22 @@ def arch_size_histogram(rep) -> tuple[dict, list]:
     return {L: dict(sorted(hist[L].items())) for L in sorted(hist)}, notes
 
 
+def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
+    """How the group's clogs ended (:func:`warpgran.arches.unclog_mode` on ``replicas/unclog_gap``): counts of
+    collapse, slide and not recorded among the unclogged, and the quartiles of the gap (d1)."""
+    from .arches import CHAIN_GAP, UnclogMode, unclog_mode
+
+    g = np.asarray(gap, dtype=np.float64)[~censored]
+    mode = unclog_mode(g)
+    row["unclog_modes"] = {m.name.lower(): int((mode == m).sum()) for m in UnclogMode}
+    row["unclog_modes_rule"] = (f"slide: every pair of chain neighbours of the clogging arch within {CHAIN_GAP:g} d1 "
+                                "of touching at the look that saw the first grain below the outlet; collapse: not")
+    rec = g[np.isfinite(g)]
+    row["unclog_gap_quartiles"] = ([float(v) for v in np.quantile(rec, (0.25, 0.5, 0.75))] if rec.size else None)
+    if not rec.size:
+        row["unclog_gap_quartiles_note"] = "no unclogged replica with a recorded gap (files before the column)"
+
+
 def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None, msd_range=MSD_RANGE):
     """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
     ``msd_range``: frames of the alpha_msd fit.
@@ -490,6 +506,7 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
         cens = censored[idx]
         times = np.where(cens, rep["t_max"][idx], rep["unclog_time"][idx])
         km = _unclogging_numbers(row, times, cens, rep["t_max"][idx], running_all[idx])
+        _unclog_modes(row, rep["unclog_gap"][idx] if "unclog_gap" in rep else np.full(idx.size, np.nan), cens)
         row["arches"] = {}
         fd = {"gamma": gamma, "L": L, "times": times, "censored": cens, "km": km, "arches": {}}
         with_series = [i for i in idx if int(i) in results["series"]]
