@@ -631,3 +631,30 @@ def test_how_the_clogs_ended_is_counted_from_the_chain_gaps(tmp_path):
     g = doc["groups"][0]
     assert g["unclog_modes"] == {"not_recorded": 1, "collapse": 2, "slide": 3}
     np.testing.assert_allclose(g["unclog_gap_quartiles"], np.quantile([0.0, 0.05, 0.1, 0.3, 1.2], (0.25, 0.5, 0.75)))
+
+
+def test_arch_geometry_hazard_recovers_a_known_hazard_ratio():
+    """Exponential times whose rate doubles per 10 degrees of the largest opening angle and does not depend on
+    N_phi, 25 % censored: the Cox fit finds HR = 2 per 10 degrees and 1 for N_phi, within 3 of its standard
+    errors; with too few events it says so instead of fitting."""
+    from warpgran.analyze import COX_EVENTS_PER_COVARIATE, arch_geometry_hazard
+
+    rng = np.random.default_rng(4)
+    n = 600
+    n_phi = rng.integers(2, 6, n)
+    angles = np.full((n, 16), np.nan)
+    max_angle = rng.uniform(140.0, 200.0, n)
+    for i in range(n):
+        angles[i, : n_phi[i]] = max_angle[i] - rng.uniform(0.0, 30.0, n_phi[i])
+        angles[i, rng.integers(n_phi[i])] = max_angle[i]
+    t = rng.exponential(100.0 / 2.0 ** ((max_angle - 170.0) / 10.0))
+    t_max = np.quantile(t, 0.75)
+    out = arch_geometry_hazard(np.minimum(t, t_max), t < t_max, angles, n_phi)
+    assert out["covariates"] == ["max_angle_per_10deg", "n_phi"] and out["events"] == int((t < t_max).sum())
+    for key, truth in (("max_angle_per_10deg", 2.0), ("n_phi", 1.0)):
+        lo, hi = out["hazard_ratio_ci95"][key]
+        se = (np.log(hi) - np.log(lo)) / (2 * 1.96)
+        assert abs(np.log(out["hazard_ratio"][key]) - np.log(truth)) < 3 * se, (key, out)
+    assert out["p"]["max_angle_per_10deg"] < 1e-6 and 0.6 < out["concordance"] < 0.8
+    few = arch_geometry_hazard(t[:15], np.ones(15, bool), angles[:15], n_phi[:15])
+    assert "hazard_ratio" not in few and f"need >= {2 * COX_EVENTS_PER_COVARIATE}" in few["note"]

@@ -450,6 +450,65 @@ def arch_size_histogram(rep) -> tuple[dict, list]:
     return {L: dict(sorted(hist[L].items())) for L in sorted(hist)}, notes
 
 
+COX_EVENTS_PER_COVARIATE = 10
+"""Fewest unclogging events per covariate for the proportional-hazards fit: the usual rule for a Cox model
+(Peduzzi et al., J Clin Epidemiol 49, 1373, 1996: below ~10 events per variable the coefficients are biased and
+their intervals wrong)."""
+
+
+def arch_geometry_hazard(times, unclogged, angles, n_phi) -> dict:
+    """Arch geometry as a predictor of the unclogging (beyond the paper): a Cox proportional-hazards model
+    h(t | z) = h0(t) exp(b . z) of the unclogging times (periods; censored ones included as such) on the clogging
+    arch's largest opening angle (per 10 degrees; the larger, the weaker the arch: Lozano et al., PRL 109, 068001,
+    2012) and its N_phi (left out when all arches of the group have the same). Fitted with lifelines'
+    ``CoxPHFitter`` (Breslow ties), a well-kept, tested implementation of the partial likelihood. Returns the
+    hazard ratios exp(b) with 95 % intervals and p-values, Harrell's concordance index, the counts, or the
+    reason there is no fit (fewer than COX_EVENTS_PER_COVARIATE events per covariate, lifelines missing, no
+    convergence)."""
+    import warnings
+
+    t = np.asarray(times, dtype=np.float64)
+    e = np.asarray(unclogged, dtype=bool)
+    a = np.asarray(angles, dtype=np.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (no angle stored) give NaN, dropped below
+        max_angle = np.nanmax(np.where(np.isfinite(a), a, -np.inf), axis=1) if a.ndim == 2 and a.size else \
+            np.full(len(t), np.nan)
+    max_angle = np.where(np.isfinite(max_angle), max_angle, np.nan)
+    z = {"max_angle_per_10deg": max_angle / 10.0, "n_phi": np.asarray(n_phi, dtype=np.float64)}
+    keep = np.isfinite(t) & np.isfinite(z["max_angle_per_10deg"]) & np.isfinite(z["n_phi"])
+    covariates = [k for k in z if np.unique(z[k][keep]).size > 1]
+    out = {"covariates": covariates, "n": int(keep.sum()), "events": int(e[keep].sum()),
+           "model": "Cox proportional hazards (lifelines CoxPHFitter), unclogging time in periods"}
+    need = COX_EVENTS_PER_COVARIATE * max(1, len(covariates))
+    if not covariates or out["events"] < need:
+        out["note"] = (f"no fit: {out['events']} unclogging events with an arch's angles, need >= {need} "
+                       f"({COX_EVENTS_PER_COVARIATE} per covariate)" if covariates else
+                       "no fit: every arch of the group has the same largest angle and N_phi")
+        return out
+    try:
+        import pandas as pd
+        from lifelines import CoxPHFitter
+    except ImportError:
+        out["note"] = "no fit: lifelines is not installed (pip install lifelines)"
+        return out
+    df = pd.DataFrame({"t": t[keep], "e": e[keep], **{k: z[k][keep] for k in covariates}})
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cph = CoxPHFitter().fit(df, duration_col="t", event_col="e")
+    except Exception as exc:  # lifelines' ConvergenceError and the linear algebra below it
+        out["note"] = f"no fit: the partial likelihood did not converge ({type(exc).__name__})"
+        return out
+    summ = cph.summary
+    out["hazard_ratio"] = {k: float(summ.loc[k, "exp(coef)"]) for k in covariates}
+    out["hazard_ratio_ci95"] = {k: [float(summ.loc[k, "exp(coef) lower 95%"]),
+                                    float(summ.loc[k, "exp(coef) upper 95%"])] for k in covariates}
+    out["p"] = {k: float(summ.loc[k, "p"]) for k in covariates}
+    out["concordance"] = float(cph.concordance_index_)
+    return out
+
+
 def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
     """How the group's clogs ended (:func:`warpgran.arches.unclog_mode` on ``replicas/unclog_gap``): counts of
     collapse, slide and not recorded among the unclogged, and the quartiles of the gap (d1)."""
@@ -507,6 +566,8 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
         times = np.where(cens, rep["t_max"][idx], rep["unclog_time"][idx])
         km = _unclogging_numbers(row, times, cens, rep["t_max"][idx], running_all[idx])
         _unclog_modes(row, rep["unclog_gap"][idx] if "unclog_gap" in rep else np.full(idx.size, np.nan), cens)
+        row["arch_geometry_hazard"] = arch_geometry_hazard(times, ~cens, results["arch_angles"][idx],
+                                                           rep["arch_size"][idx] - 2)
         row["arches"] = {}
         fd = {"gamma": gamma, "L": L, "times": times, "censored": cens, "km": km, "arches": {}}
         with_series = [i for i in idx if int(i) in results["series"]]
