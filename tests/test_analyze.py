@@ -212,7 +212,7 @@ def _check_outputs(out):
         rows += max(1, len(g["arches"]))
         for n_phi in g["arches"]:
             tag = f"gamma{g['gamma']:g}_L{g['outlet_width']:g}_nphi{n_phi}"
-            expected |= {f"{p}_{tag}.png" for p in ("tamsd", "tamsd_vs_T", "eb", "msd")}
+            expected |= {f"{p}_{tag}.png" for p in ("tamsd", "tamsd_vs_T", "eb", "angles", "msd")}
     assert set(doc["figures"]) == expected
     for name in expected:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -658,3 +658,21 @@ def test_arch_geometry_hazard_recovers_a_known_hazard_ratio():
     assert out["p"]["max_angle_per_10deg"] < 1e-6 and 0.6 < out["concordance"] < 0.8
     few = arch_geometry_hazard(t[:15], np.ones(15, bool), angles[:15], n_phi[:15])
     assert "hazard_ratio" not in few and f"need >= {2 * COX_EVENTS_PER_COVARIATE}" in few["note"]
+
+
+def test_tamsd_at_chosen_lags(tmp_path):
+    """--lags: <delta^2>(T) at those lags, each the mean over the arches alive at T + margin; a lag beyond
+    T_max / 2 is named as left out."""
+    rng = np.random.default_rng(7)
+    reps = [dict(unclog_time=400.0 + 10 * k, arch_size=5, series=_walk(rng, 401 + 10 * k, 3)) for k in range(6)]
+    doc, _, _ = _analyze(tmp_path, reps, margin=10, lags=(7, 5000))
+    a = doc["groups"][0]["arches"]["3"]
+    got = a["tamsd_at_lags"]["7"]
+    assert "5000" not in a["tamsd_at_lags"] and "[5000]" in a["tamsd_at_lags_note"]
+    for T, N, mean in zip(got["T"], got["N"], got["mean"]):
+        # the arches alive for T + margin; their series without the collapse frame; the direct TAMSD twin
+        alive = [r["series"][:-1] for r in reps if r["unclog_time"] >= T + 10]
+        assert N == len(alive)
+        if N:
+            want = np.mean([stats.tamsd_direct(x, [7], T)[0] for x in alive])
+            assert np.isclose(mean, want, rtol=1e-9), (T, mean, want)

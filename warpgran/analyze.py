@@ -102,6 +102,9 @@ LEGEND_INSIDE_MAX = 4
 """Most legend entries drawn inside the axes (``loc="best"``); a longer legend goes beside the axes, off the
 curves."""
 
+SHOWN_ARCHES = 4
+"""Arches (the longest series of an ensemble) whose angles are drawn one by one, Delta phi_i(t)."""
+
 SINGLE_ARCH_CURVES = 40
 """Single-arch TAMSDs drawn in grey behind the mean (more only hide each other)."""
 
@@ -220,7 +223,7 @@ def _msd_fit_range(t, msd, longest: int, Ts, msd_range):
                           f"t = {start}-{end}")
 
 
-def _arch_analysis(series, lifetimes, margin, rng, walkers, msd_range=MSD_RANGE):
+def _arch_analysis(series, lifetimes, margin, rng, walkers, msd_range=MSD_RANGE, chosen_lags=()):
     """The numbers of one ensemble of arches (one N_phi of one group): EB on the plateau, alpha from both fits
     with bootstrap errors (alpha_msd over ``msd_range``, frames), the CTRW beside the data, the ensemble sizes
     N(T); and the data for its figures (``note``: why there is no TAMSD at all, None where there is one)."""
@@ -240,7 +243,19 @@ def _arch_analysis(series, lifetimes, margin, rng, walkers, msd_range=MSD_RANGE)
         for key in _FIT_KEYS:
             _null(out, key, data["note"])
         return out, data
+    chosen = sorted({int(lag) for lag in chosen_lags})
+    inside = [lag for lag in chosen if 1 <= lag <= Ts[-1] // 2]
+    lags = np.union1d(lags, np.asarray(inside, dtype=np.int64)) if inside else lags
     ens = stats.ensemble_tamsd(series, lifetimes, Ts, lags, margin=margin)
+    if chosen:
+        # <delta^2> at the lags the user chose (--lags), at every T, with the ensemble size behind each mean
+        out["tamsd_at_lags"] = {str(lag): {"T": ens.T.tolist(), "N": ens.count.tolist(),
+                                           "mean": [None if not np.isfinite(v) else float(v)
+                                                    for v in ens.mean[:, int(np.searchsorted(lags, lag))]]}
+                                for lag in inside}
+        if len(inside) < len(chosen):
+            out["tamsd_at_lags_note"] = (f"lags {[lag for lag in chosen if lag not in inside]} left out: a lag must "
+                                         f"be 1 .. T_max / 2 = {Ts[-1] // 2} periods")
     centres, eb, xi = stats.eb_by_ratio(ens, EB_RATIO_EDGES)
     data.update(ens=ens, centres=centres, eb=eb, xi=xi, lags=lags, Ts=Ts)
     # the paper's N(T) (SI: 704 arches at T = 1500 -> 303 at T = 5e4, N_phi = 5, Gamma = 2.8)
@@ -525,7 +540,7 @@ def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
         row["unclog_gap_quartiles_note"] = "no unclogged replica with a recorded gap (files before the column)"
 
 
-def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None, msd_range=MSD_RANGE):
+def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None, msd_range=MSD_RANGE, lags=()):
     """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
     ``msd_range``: frames of the alpha_msd fit.
 
@@ -594,7 +609,7 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
                     notes.insert(0, f"{collapse_only} series left out: no frame before the collapse frame")
                 rows = rows[kept]
                 life = np.where(censored[rows], rep["t_max"][rows], rep["unclog_time"][rows])
-                numbers, data = _arch_analysis(series, life, margin, rng, walkers, msd_range)
+                numbers, data = _arch_analysis(series, life, margin, rng, walkers, msd_range, lags)
                 if notes:
                     numbers["series_note"] = "; ".join(notes)
                 if data["note"] is not None:
@@ -896,6 +911,21 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
                         why.append(d["model_note"])
                     _finish(axes[1], bool(ok.any()), said, why, ylog=False, **eb_labels)
 
+            with figure(f"angles_{tag}.png", ncols=min(SHOWN_ARCHES, max(1, len(d["series"]))),
+                        size=(3.2 * min(SHOWN_ARCHES, max(1, len(d["series"]))), 3.4)) as (axes, said):
+                axes = np.atleast_1d(axes)
+                longest = sorted(range(len(d["series"])), key=lambda i: -len(d["series"][i]))[:SHOWN_ARCHES]
+                for ax, i in zip(axes, longest):
+                    x = np.asarray(d["series"][i], dtype=np.float64)
+                    for j in range(x.shape[1]):
+                        ax.plot(np.arange(len(x)), x[:, j] - x[0, j], lw=0.8, label=f"φ_{j + 1}")
+                    _finish(ax, len(x) > 1, said, [] if len(x) > 1 else ["one frame only"], xlog=False,
+                            ylog=False, legend_size=6, xlabel="t (periods)", ylabel="φ_i(t) - φ_i(0) (deg)",
+                            title=f"arch {i} ({len(x)} frames)")
+                if not longest:
+                    _finish(axes[0], False, said, [d["note"] or "no usable angle series"], xlog=False, ylog=False,
+                            xlabel="t (periods)", ylabel="φ_i(t) - φ_i(0) (deg)")
+
             with figure(f"msd_{tag}.png") as (ax, said):
                 drawn, why = False, []
                 if d["series"]:
@@ -966,11 +996,12 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int = 0, results=None,
-            msd_range=MSD_RANGE) -> dict:
+            msd_range=MSD_RANGE, lags=()) -> dict:
     """Write summary.json and summary.txt, then the figures, for a results file, or for several (one ensemble
     made in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at
     its ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``; ``results``:
-    the ensemble already read from ``path``; ``msd_range``: frames (periods) of the alpha_msd fit, the
+    the ensemble already read from ``path``; ``lags``: Delta (periods) at which <delta^2>(T) is reported
+    (``tamsd_at_lags``); ``msd_range``: frames (periods) of the alpha_msd fit, the
     paper's T = 1500-50000 by default (each ensemble states the range it used in ``msd_fit_range``).
 
     summary.json is written twice: first with the numbers (``figures`` empty, ``figures_note`` saying they
@@ -980,7 +1011,7 @@ def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int 
     out.mkdir(parents=True, exist_ok=True)
     results = read_ensemble(path) if results is None else results
     summary, figdata = summarize(results, margin=margin, walkers=walkers, rng=np.random.default_rng(seed),
-                                 msd_range=msd_range)
+                                 msd_range=msd_range, lags=lags)
     sizes, size_notes = arch_size_histogram(results["replicas"])
     doc = {"source": ", ".join(results["attrs"]["sources"]), "margin_periods": margin,
            "eb_ratio_range": list(EB_RATIOS), "eb_ratio_edges": EB_RATIO_EDGES,

@@ -210,6 +210,10 @@ def _parser():
     a.add_argument("--out", default="analysis", help="output folder (default ./analysis)")
     a.add_argument("--margin", type=_positive_int, default=100,
                    help="periods between the end of a TAMSD window and the arch's unclogging (default 100)")
+    a.add_argument("--lags", type=_positive_int, nargs="+", default=(),
+                   help="lags Delta (periods) at which <delta^2>(T) is reported in summary.json (tamsd_at_lags)")
+    a.add_argument("--msd-range", type=_positive_int, nargs=2, default=(1500, 50000), metavar=("FIRST", "LAST"),
+                   help="periods of the fit of the MSD exponent (default the paper's 1500 50000)")
     a.add_argument("--walkers", type=_positive_int, default=2000,
                    help="CTRW walkers simulated for the model EB beside the data (default 2000)")
     return ap
@@ -422,7 +426,10 @@ def analyze(args) -> int:
     results = read_ensemble(args.results)  # every file readable and of the results layout, or one line
     if len(results["replicas"]["gamma"]) == 0:
         raise ResultsFileError(f"{', '.join(args.results)}: no replicas yet (nothing to analyse)")
-    res = run(args.results, out, margin=args.margin, walkers=args.walkers, results=results)
+    if args.msd_range[0] >= args.msd_range[1]:
+        raise ConfigError(f"--msd-range {args.msd_range[0]} {args.msd_range[1]}: FIRST must be below LAST")
+    res = run(args.results, out, margin=args.margin, walkers=args.walkers, results=results, lags=args.lags,
+              msd_range=tuple(args.msd_range))
     print(res["table"], end="")
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
     return 0
