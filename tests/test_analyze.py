@@ -212,7 +212,7 @@ def _check_outputs(out):
         rows += max(1, len(g["arches"]))
         for n_phi in g["arches"]:
             tag = f"gamma{g['gamma']:g}_L{g['outlet_width']:g}_nphi{n_phi}"
-            expected |= {f"{p}_{tag}.png" for p in ("tamsd", "tamsd_vs_T", "eb", "angles", "msd")}
+            expected |= {f"{p}_{tag}.png" for p in ("tamsd", "tamsd_vs_T", "eb", "xi_by_T", "angles", "msd")}
     assert set(doc["figures"]) == expected
     for name in expected:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

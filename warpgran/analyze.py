@@ -911,6 +911,28 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
                         why.append(d["model_note"])
                     _finish(axes[1], bool(ok.any()), said, why, ylog=False, **eb_labels)
 
+            with figure(f"xi_by_T_{tag}.png") as (ax, said):
+                # phi(xi) at each T on its own (the pooled one is in eb_*.png): xi = delta_i^2 / <delta^2> at the
+                # lag nearest XI_RATIO T, over the arches alive for T + margin
+                drawn, why = False, []
+                if ens is None:
+                    why.append(d["note"])
+                else:
+                    for k, T in enumerate(ens.T):
+                        rows = ens.delta2[k]
+                        j = int(np.argmin(np.abs(ens.lags - XI_RATIO * T)))
+                        col = rows[:, j] if len(rows) else np.zeros(0)
+                        col = col[np.isfinite(col)]
+                        if col.size < MIN_ARCHES_TAMSD or not col.mean() > 0:
+                            continue
+                        c, dens = stats.xi_distribution(col / col.mean())
+                        ax.plot(c, dens, "-", lw=1, label=f"T = {T} (N = {col.size}, Δ = {ens.lags[j]})")
+                        drawn = True
+                    if not drawn:
+                        why.append(f"no T with >= {MIN_ARCHES_TAMSD} arches that moved")
+                _finish(ax, drawn, said, why, xlog=False, ylog=False, legend_size=6, xlabel="ξ = δ²/⟨δ²⟩",
+                        ylabel="φ(ξ)", title=f"φ(ξ) per T, Δ ≈ {XI_RATIO:g} T")
+
             with figure(f"angles_{tag}.png", ncols=min(SHOWN_ARCHES, max(1, len(d["series"]))),
                         size=(3.2 * min(SHOWN_ARCHES, max(1, len(d["series"]))), 3.4)) as (axes, said):
                 axes = np.atleast_1d(axes)
