@@ -46,7 +46,7 @@ def test_results_round_trip(results_file):
 
 def test_analyze_writes_every_figure_and_the_summary(results_file, tmp_path, capsys):
     out = tmp_path / "analysis"
-    assert main(["analyze", str(results_file), "--out", str(out), "--walkers", "300"]) == 0
+    assert main(["analyze", str(results_file), "--out", str(out), "--reference-batches", "2"]) == 0
     printed = capsys.readouterr().out
     assert "alpha_TAMSD" in printed and "wrote" in printed
     doc = json.loads((out / "summary.json").read_text())
@@ -129,7 +129,7 @@ def test_several_files_and_running_replicas_make_one_ensemble(results_file, tmp_
     assert both["arch_angles"][-1, 0] == 170.0
     assert len(both["series"]) == len(one["series"])
     out = tmp_path / "analysis"
-    assert main(["analyze", str(results_file), str(part), "--out", str(out), "--walkers", "200"]) == 0
+    assert main(["analyze", str(results_file), str(part), "--out", str(out), "--reference-batches", "2"]) == 0
     doc = json.loads((out / "summary.json").read_text())
     g14 = next(g for g in doc["groups"] if g["gamma"] == 14.0)
     assert g14["n"] == 62 and g14["n_running"] == 1
@@ -171,7 +171,7 @@ def _analyze(tmp_path, replicas, **kwargs):
     from warpgran.analyze import analyze
 
     out = tmp_path / "analysis"
-    res = analyze(_results(tmp_path / "results.h5", replicas), out, walkers=kwargs.pop("walkers", 100), **kwargs)
+    res = analyze(_results(tmp_path / "results.h5", replicas), out, reference_batches=kwargs.pop("reference_batches", 2), **kwargs)
     doc = _check_outputs(out)
     assert doc == json.loads(json.dumps(res["summary"]))
     return doc, (out / "summary.txt").read_text(), out
@@ -676,3 +676,28 @@ def test_tamsd_at_chosen_lags(tmp_path):
         if N:
             want = np.mean([stats.tamsd_direct(x, [7], T)[0] for x in alive])
             assert np.isclose(mean, want, rtol=1e-9), (T, mean, want)
+
+
+def test_analyze_reads_alpha_and_eb_of_ctrw_arches_like_the_reference(tmp_path):
+    """End to end on arches whose answer is known: frame-sampled CTRW angles (alpha = 0.3, two independent
+    angles, Pareto waits) as the angle series of 300 replicas of 3000-10000 periods. analyze's exact-form
+    alpha_TAMSD recovers 0.3 within 3 of its errors (0.32 +- 0.03 on two other seeds) while the paper's one-lag
+    reading is higher (0.38-0.40), and the data's EB on the plateau lies within 3 ensemble scatters of the
+    reference built like the data (the same CTRW, so it must). (Shorter series, 800-3000 periods, give
+    alpha_TAMSD 0.43 +- 0.06: t0 = 1 period is then not far enough below the T of the grid.)"""
+    from warpgran.ctrw_reference import ctrw_arches
+
+    rng = np.random.default_rng(11)
+    lengths = rng.integers(3000, 10000, 300)
+    series = ctrw_arches(0.3, lengths + 1, n_phi=2, jumps="independent", rng=rng)
+    reps = [dict(unclog_time=float(n), arch_size=4, series=150.0 + x) for n, x in zip(lengths, series)]
+    doc, _, _ = _analyze(tmp_path, reps, margin=10, reference_batches=4)
+    a = doc["groups"][0]["arches"]["2"]
+    assert abs(a["alpha_tamsd"] - 0.3) < 3 * a["alpha_tamsd_err"], a
+    assert a["alpha_tamsd_single_lag"] > a["alpha_tamsd"]
+    ref = a["eb_reference"]["independent"]
+    on_plateau = {r: v for r, v in ref.items() if 0.1 <= float(r) < 0.4}
+    assert on_plateau and a["eb_reference_alpha"] == a["alpha_tamsd"]
+    ref_mean = np.mean([v["eb"] for v in on_plateau.values()])
+    spread = np.mean([v["spread"] for v in on_plateau.values()])
+    assert abs(a["eb_0.1_0.4"] - ref_mean) < 3 * spread, (a["eb_0.1_0.4"], ref_mean, spread)

@@ -192,7 +192,8 @@ def _usable_series(series, n_phi: int):
     return kept, where, notes
 
 
-_FIT_KEYS = ("eb_0.1_0.4", "alpha_tamsd", "alpha_tamsd_err", "alpha_msd", "alpha_msd_err", "tamsd_ensemble_sizes")
+_FIT_KEYS = ("eb_0.1_0.4", "alpha_tamsd", "alpha_tamsd_err", "alpha_tamsd_single_lag", "alpha_tamsd_single_lag_err",
+             "alpha_msd", "alpha_msd_err", "tamsd_ensemble_sizes")
 """Keys of an arch ensemble's numbers that are all null when there is no TAMSD at all."""
 
 
@@ -223,7 +224,11 @@ def _msd_fit_range(t, msd, longest: int, Ts, msd_range):
                           f"t = {start}-{end}")
 
 
-def _arch_analysis(series, lifetimes, margin, rng, walkers, msd_range=MSD_RANGE, chosen_lags=()):
+def _finite(v):
+    return float(v) if np.isfinite(v) else None
+
+
+def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=MSD_RANGE, chosen_lags=(), n_phi=1):
     """The numbers of one ensemble of arches (one N_phi of one group): EB on the plateau, alpha from both fits
     with bootstrap errors (alpha_msd over ``msd_range``, frames), the CTRW beside the data, the ensemble sizes
     N(T); and the data for its figures (``note``: why there is no TAMSD at all, None where there is one)."""
@@ -268,25 +273,29 @@ def _arch_analysis(series, lifetimes, margin, rng, walkers, msd_range=MSD_RANGE,
         _null(out, "eb_0.1_0.4", f"no (Delta, T) with Delta/T in {EB_RATIOS[0]}-{EB_RATIOS[1]} and >= "
                                  f"{MIN_ARCHES_TAMSD} arches that moved (most arches at a T: {ens.count.max()})")
 
-    # alpha from <delta^2> against T at one small lag, over the T whose ensemble has enough arches (a T held by
-    # one arch would weigh that arch's noise as much as a whole ensemble)
+    # alpha from the TAMSD: the exact finite-Delta/T form of <delta^2(Delta, T)> (SPEC §5) fitted over every
+    # (Delta >= the fit's first lag, T) jointly, weighted by N(T) (ctrw_reference.fit_alpha_exact; on CTRWs its
+    # bias is below its error), and the paper's reading beside it: <delta^2> ~ Delta / T^(1 - alpha) at one small
+    # lag, which reads alpha = 0.38 for an exact 0.3 (docs/statistics.md)
+    from .ctrw_reference import FIT_MIN_LAG, fit_alpha_exact, fit_alpha_scaling
+
     fit_lag = int(lags[min(np.searchsorted(lags, max(1, Ts[0] // 10)), lags.size - 1)])
-    out["alpha_tamsd_lag"] = fit_lag
+    out["alpha_tamsd_single_lag_at"] = fit_lag
     col = ens.mean[:, int(np.searchsorted(lags, fit_lag))]
     fit_T = Ts[(ens.count >= MIN_ARCHES_TAMSD) & np.isfinite(col) & (col > 0)]
     if fit_T.size < MIN_FIT_POINTS:
         why = (f"too few T for a fit at Delta = {fit_lag}: {fit_T.size} with >= {MIN_ARCHES_TAMSD} arches and a "
                f"positive <delta^2>, need >= {MIN_FIT_POINTS}")
-        _null(out, "alpha_tamsd", why)
-        _null(out, "alpha_tamsd_err", why)
+        for key in ("alpha_tamsd", "alpha_tamsd_err", "alpha_tamsd_single_lag", "alpha_tamsd_single_lag_err"):
+            _null(out, key, why)
     else:
-        try:
-            a_t, e_t = stats.fit_alpha_tamsd(series, lifetimes, fit_T, fit_lag, margin=margin,
-                                             resamples=FIT_RESAMPLES, rng=rng)
-            failed = None
-        except (ValueError, np.linalg.LinAlgError) as e:
-            a_t, e_t, failed = math.nan, math.nan, f"the fit failed: {e}"
-        _set_fit(out, "alpha_tamsd", a_t, e_t, failed, len(series))
+        first = min(FIT_MIN_LAG, fit_lag)
+        out["alpha_tamsd_fit"] = (f"exact finite-Delta/T form over Delta >= {first}, Delta < T/2, T with >= "
+                                  f"{MIN_ARCHES_TAMSD} arches, weights N(T); bootstrap error over arches")
+        exact = fit_alpha_exact(ens, min_lag=first, min_arches=MIN_ARCHES_TAMSD, resamples=FIT_RESAMPLES, rng=rng)
+        _set_fit(out, "alpha_tamsd", exact.alpha, exact.alpha_err, exact.note, len(series))
+        single = fit_alpha_scaling(ens, fit_lag, min_arches=MIN_ARCHES_TAMSD, resamples=FIT_RESAMPLES, rng=rng)
+        _set_fit(out, "alpha_tamsd_single_lag", single.alpha, single.alpha_err, single.note, len(series))
 
     t, msd, _ = stats.ensemble_msd(series)
     t_range, range_note = _msd_fit_range(t, msd, longest, Ts, msd_range)
@@ -305,20 +314,39 @@ def _arch_analysis(series, lifetimes, margin, rng, walkers, msd_range=MSD_RANGE,
         a_m, e_m = stats.fit_alpha_msd(series, t_range, resamples=FIT_RESAMPLES, rng=rng)
         _set_fit(out, "alpha_msd", a_m, e_m, None, len(series))
 
-    finite_eb = np.isfinite(eb)
-    if not (np.isfinite(a_m) and 0.0 < a_m < 1.0):
-        data["model_note"] = ("no CTRW model: it needs 0 < alpha_msd < 1, alpha_msd = "
-                              + (f"{a_m:.3g}" if np.isfinite(a_m) else "none"))
-    elif not finite_eb.any():
-        data["model_note"] = "no CTRW model: no EB of the data to set it beside"
+    # the CTRW reference built like the data (ctrw_reference.reference_eb): twins of these arches (frame counts,
+    # lifetimes, N_phi angles), the same T grid, lags, margin, N(T) weights and Delta/T bins, at the alpha of the
+    # exact TAMSD fit (else alpha_msd); jumps independent across the angles, and common (one clock for all)
+    from .ctrw_reference import mittag_leffler_density, reference_eb, xi_density
+
+    a_ref = out.get("alpha_tamsd") if out.get("alpha_tamsd") is not None else (a_m if np.isfinite(a_m) else None)
+    if a_ref is None or not 0.0 < a_ref < 1.0:
+        data["model_note"] = ("no CTRW reference: it needs 0 < alpha < 1 (alpha_tamsd, else alpha_msd), alpha = "
+                              + (f"{a_ref:.3g}" if a_ref is not None else "none"))
+    elif not np.isfinite(eb).any():
+        data["model_note"] = "no CTRW reference: no EB of the data to set it beside"
+    elif n_phi < 1:
+        data["model_note"] = "no CTRW reference: no angle"
     else:
-        model_ratios = centres[finite_eb]
-        data["model"] = (model_ratios, stats.ctrw_eb(a_m, float(Ts[-1]), model_ratios, walkers=walkers, rng=rng),
-                         stats.eb_limit(a_m))
-        out["eb_ctrw_same_T"] = {f"{r:.3g}": float(v) for r, v in zip(*data["model"][:2])}
-        out["eb_limit"] = data["model"][2]
+        out["eb_reference_alpha"] = float(a_ref)
+        data["model"] = {"alpha": float(a_ref), "limit": stats.eb_limit(a_ref)}
+        out["eb_reference"] = {}
+        for jumps in ("independent", "common"):
+            ref = reference_eb(a_ref, [len(x) for x in series], lifetimes, Ts, lags, EB_RATIO_EDGES, n_phi=n_phi,
+                               jumps=jumps, margin=margin, batches=reference_batches, rng=rng)
+            data["model"][jumps] = ref
+            ok = np.isfinite(ref.eb)
+            out["eb_reference"][jumps] = {f"{r:.3g}": {"eb": float(e), "se": _finite(se), "spread": _finite(sp)}
+                                          for r, e, se, sp in zip(ref.centres[ok], ref.eb[ok], ref.eb_se[ok],
+                                                                  ref.eb_spread[ok])}
+        centres_xi, density_xi, se_xi = xi_density(data["model"]["independent"])
+        data["model"]["xi"] = (centres_xi, density_xi, se_xi)
+        data["model"]["ml"] = (centres_xi, mittag_leffler_density(np.maximum(centres_xi, 1e-9), a_ref))
+        out["eb_limit"] = data["model"]["limit"]
+        out["eb_reference_note"] = (f"{reference_batches} twins of every arch per variant; se: of the reference "
+                                    "mean; spread: the scatter of one ensemble the size of the data's")
     if data["model"] is None:
-        _null(out, "eb_ctrw_same_T", data["model_note"])
+        _null(out, "eb_reference", data["model_note"])
         _null(out, "eb_limit", data["model_note"])
     return out, data
 
@@ -540,7 +568,8 @@ def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
         row["unclog_gap_quartiles_note"] = "no unclogged replica with a recorded gap (files before the column)"
 
 
-def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None, msd_range=MSD_RANGE, lags=()):
+def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, rng=None, msd_range=MSD_RANGE,
+              lags=()):
     """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
     ``msd_range``: frames of the alpha_msd fit.
 
@@ -609,7 +638,7 @@ def summarize(results: dict, *, margin: int = 100, walkers: int = 2000, rng=None
                     notes.insert(0, f"{collapse_only} series left out: no frame before the collapse frame")
                 rows = rows[kept]
                 life = np.where(censored[rows], rep["t_max"][rows], rep["unclog_time"][rows])
-                numbers, data = _arch_analysis(series, life, margin, rng, walkers, msd_range, lags)
+                numbers, data = _arch_analysis(series, life, margin, rng, reference_batches, msd_range, lags, n_phi)
                 if notes:
                     numbers["series_note"] = "; ".join(notes)
                 if data["note"] is not None:
@@ -893,9 +922,14 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
                     if have:
                         k = min(have, key=lambda k: abs(math.log(centres[k] / XI_RATIO)))
                         c, dens = stats.xi_distribution(xi[k][np.isfinite(xi[k])])
-                        axes[0].plot(c, dens, "k-")
+                        axes[0].plot(c, dens, "k-", label="data")
+                        if d["model"] is not None:
+                            cx, dx, sx = d["model"]["xi"]
+                            axes[0].plot(cx, dx, "b--", lw=1, label="CTRW like the data (independent)")
+                            axes[0].plot(*d["model"]["ml"], "r:", lw=1,
+                                         label=f"Mittag-Leffler, α = {d['model']['alpha']:.2f} (Δ/T → 0)")
                         _finish(axes[0], True, said, xlog=False, ylog=False, title=f"Δ/T ≈ {centres[k]:.2g}",
-                                **xi_labels)
+                                legend_size=6, **xi_labels)
                     else:
                         _finish(axes[0], False, said, [f"no ξ: no (Δ, T) with >= {MIN_ARCHES_TAMSD} arches that "
                                                        "moved"], xlog=False, ylog=False, **xi_labels)
@@ -904,9 +938,16 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
                     if ok.any():
                         axes[1].plot(centres[ok], eb[ok], "bo-", label="data")
                     if d["model"] is not None:
-                        r, eb_model, limit = d["model"]
-                        axes[1].plot(r, eb_model, "k--", label="CTRW, same T and α")
-                        axes[1].axhline(limit, color="0.5", ls=":", label="Δ/T → 0 limit")
+                        for jumps, style in (("independent", "k--"), ("common", "g-.")):
+                            ref = d["model"][jumps]
+                            good = np.isfinite(ref.eb)
+                            axes[1].plot(ref.centres[good], ref.eb[good], style, lw=1,
+                                         label=f"CTRW like the data, jumps {jumps}")
+                            if jumps == "independent":
+                                spread = np.where(np.isfinite(ref.eb_spread), ref.eb_spread, 0.0)[good]
+                                axes[1].fill_between(ref.centres[good], ref.eb[good] - spread, ref.eb[good] + spread,
+                                                     color="0.8", alpha=0.6, label="± one ensemble's scatter")
+                        axes[1].axhline(d["model"]["limit"], color="0.5", ls=":", label="Δ/T → 0 limit")
                     elif ok.any():
                         why.append(d["model_note"])
                     _finish(axes[1], bool(ok.any()), said, why, ylog=False, **eb_labels)
@@ -1017,7 +1058,7 @@ def _write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int = 0, results=None,
+def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, seed: int = 0, results=None,
             msd_range=MSD_RANGE, lags=()) -> dict:
     """Write summary.json and summary.txt, then the figures, for a results file, or for several (one ensemble
     made in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at
@@ -1032,7 +1073,8 @@ def analyze(path, out_dir, *, margin: int = 100, walkers: int = 2000, seed: int 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = read_ensemble(path) if results is None else results
-    summary, figdata = summarize(results, margin=margin, walkers=walkers, rng=np.random.default_rng(seed),
+    summary, figdata = summarize(results, margin=margin, reference_batches=reference_batches,
+                                 rng=np.random.default_rng(seed),
                                  msd_range=msd_range, lags=lags)
     sizes, size_notes = arch_size_histogram(results["replicas"])
     doc = {"source": ", ".join(results["attrs"]["sources"]), "margin_periods": margin,

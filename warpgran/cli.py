@@ -214,8 +214,9 @@ def _parser():
                    help="lags Delta (periods) at which <delta^2>(T) is reported in summary.json (tamsd_at_lags)")
     a.add_argument("--msd-range", type=_positive_int, nargs=2, default=(1500, 50000), metavar=("FIRST", "LAST"),
                    help="periods of the fit of the MSD exponent (default the paper's 1500 50000)")
-    a.add_argument("--walkers", type=_positive_int, default=2000,
-                   help="CTRW walkers simulated for the model EB beside the data (default 2000)")
+    a.add_argument("--reference-batches", type=_positive_int, default=8,
+                   help="twins of every arch simulated for the CTRW reference EB beside the data, built like the "
+                        "data (default 8: its standard error from the spread over them)")
     return ap
 
 
@@ -422,14 +423,14 @@ def analyze(args) -> int:
     from .errors import ResultsFileError
     from .io import read_ensemble
 
+    if args.msd_range[0] >= args.msd_range[1]:
+        raise ConfigError(f"--msd-range {args.msd_range[0]} {args.msd_range[1]}: FIRST must be below LAST")
     out = _check_folder(args.out, overwrite=args.overwrite)
     results = read_ensemble(args.results)  # every file readable and of the results layout, or one line
     if len(results["replicas"]["gamma"]) == 0:
         raise ResultsFileError(f"{', '.join(args.results)}: no replicas yet (nothing to analyse)")
-    if args.msd_range[0] >= args.msd_range[1]:
-        raise ConfigError(f"--msd-range {args.msd_range[0]} {args.msd_range[1]}: FIRST must be below LAST")
-    res = run(args.results, out, margin=args.margin, walkers=args.walkers, results=results, lags=args.lags,
-              msd_range=tuple(args.msd_range))
+    res = run(args.results, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
+              lags=args.lags, msd_range=tuple(args.msd_range))
     print(res["table"], end="")
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
     return 0
