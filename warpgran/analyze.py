@@ -342,7 +342,8 @@ def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=
         centres_xi, density_xi, se_xi = xi_density(data["model"]["independent"])
         data["model"]["xi"] = (centres_xi, density_xi, se_xi)
         data["model"]["ml"] = (centres_xi, mittag_leffler_density(np.maximum(centres_xi, 1e-9), a_ref))
-        out["eb_limit"] = data["model"]["limit"]
+        out["eb_limit"] = data["model"]["limit"]  # Delta/T -> 0, one walk (and common jump times)
+        out["eb_limit_independent_angles"] = data["model"]["limit"] / n_phi
         out["eb_reference_note"] = (f"{reference_batches} twins of every arch per variant; se: of the reference "
                                     "mean; spread: the scatter of one ensemble the size of the data's")
     if data["model"] is None:
@@ -947,7 +948,13 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
                                 spread = np.where(np.isfinite(ref.eb_spread), ref.eb_spread, 0.0)[good]
                                 axes[1].fill_between(ref.centres[good], ref.eb[good] - spread, ref.eb[good] + spread,
                                                      color="0.8", alpha=0.6, label="± one ensemble's scatter")
-                        axes[1].axhline(d["model"]["limit"], color="0.5", ls=":", label="Δ/T → 0 limit")
+                        # Delta/T -> 0: EB(alpha) of one walk, which common jump times keep; N_phi independent
+                        # angles divide it by N_phi
+                        axes[1].axhline(d["model"]["limit"], color="0.5", ls=":",
+                                        label="Δ/T → 0, one angle or common jumps")
+                        if n_phi > 1:
+                            axes[1].axhline(d["model"]["limit"] / n_phi, color="0.5", ls="--", lw=0.8,
+                                            label=f"Δ/T → 0, {n_phi} independent angles")
                     elif ok.any():
                         why.append(d["model_note"])
                     _finish(axes[1], bool(ok.any()), said, why, ylog=False, **eb_labels)
