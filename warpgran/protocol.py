@@ -348,8 +348,7 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
         failures = {f.world: f for f in watch.check()}
         count_below(model, sim.state, sim.control, y_line=0.0, count=unclog)
         below = unclog.numpy() > 0
-        # positions come to the host for the angle series, or when a replica unclogged (to read its arch's gap)
-        x = sim.state.x.numpy().astype(np.float64) if record_angles or below.any() else None
+        x = sim.state.x.numpy().astype(np.float64) if record_angles else None
         changed = False
         for w in range(S):
             k = job[w]
@@ -363,8 +362,11 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
                 series[w].append(opening_angles(x[g0[w] + st.arch_grains]))
             if fail is not None or below[w] or elapsed >= r.t_max_periods - 1e-9:
                 unclogged = bool(below[w]) and fail is None
-                gap = (chain_gap(x[g0[w] + st.arch_grains], st.radius[st.arch_grains])
-                       if unclogged and len(st.arch_grains) >= 2 else math.nan)
+                gap = math.nan
+                if unclogged and len(st.arch_grains) >= 2:  # the arch's grains now: this slot's positions only
+                    a, b = int(g0[w]), int(g0[w]) + st.grain_count
+                    xw = x[a:b] if x is not None else sim.state.x[a:b].numpy().astype(np.float64)
+                    gap = chain_gap(xw[st.arch_grains], st.radius[st.arch_grains])
                 row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if unclogged else math.nan,
                            censored=not unclogged and fail is None, failed=fail is not None,
                            grains_left=st.grain_count, arch_size=len(st.arch_grains),
