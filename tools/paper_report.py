@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from warpgran.io import read_ensemble  # noqa: E402
 from warpgran.scene import scene_from_text  # noqa: E402
-from warpgran.stats import kaplan_meier  # noqa: E402
+from warpgran.stats import kaplan_meier, restricted_mean  # noqa: E402
 
 PAPER_MEAN = 1.58e3  # periods, Gamma = 14, L = 4.2 (SPEC §6)
 PAPER_N = 1469
@@ -105,10 +105,9 @@ def main() -> int:
     times, cens, kinds = np.asarray(times, float), np.asarray(cens, bool), np.asarray(kinds)
     km = kaplan_meier(times, cens)
     unclogged = times[kinds == "unclogged"]
+    # the restricted mean up to the longest time followed, with its standard error (warpgran.stats, as analyze)
     horizon = float(times.max())
-    grid = np.concatenate([[0.0], km.time[km.time <= horizon], [horizon]])
-    surv = np.concatenate([[1.0], km.survival[km.time <= horizon]])
-    restricted = float(np.sum(np.diff(grid) * surv))
+    restricted, restricted_se = restricted_mean(km, horizon)
     accepted = sum(p["accepted"] for p in per_run)
     tried = sum(p["fill_seeds"] for p in per_run)
     pool_s = sum(p["pool_s"] for p in per_run)
@@ -121,9 +120,11 @@ def main() -> int:
         "replicas": n_rep, "unclogged": int((kinds == "unclogged").sum()),
         "censored_at_t_max": int((kinds == "censored").sum()), "running_at_stop": int((kinds == "running").sum()),
         "grains_left_mean": float(np.mean(grains)),
-        "km_median_periods": km.median(), "km_quartiles_periods": [km.quantile(0.25), km.quantile(0.75)],
+        "km_median_periods": km.median(), "km_median_ci95_periods": list(km.median_ci()),
+        "km_quartiles_periods": [km.quantile(0.25), km.quantile(0.75)],
         "mean_unclogged_periods": float(unclogged.mean()) if unclogged.size else None,
-        "restricted_mean_periods": restricted, "restricted_horizon_periods": horizon,
+        "restricted_mean_periods": restricted, "restricted_mean_se_periods": restricted_se,
+        "restricted_horizon_periods": horizon,
         "paper_mean_periods": PAPER_MEAN,
         "pool_wall_s": pool_s, "vibration_wall_s": vib_s,
         "pool_s_per_accepted_clog": pool_s / accepted if accepted else None,
