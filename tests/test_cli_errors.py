@@ -88,6 +88,8 @@ CASES = {
     "no-outlet": (["run", "nooutlet.toml", "--out", "new.h5"], 2, "hopper.outlet: required key missing", []),
     "no-kn": (["check", "nokn.toml"], 2, "materials.grain_grain.kn: required key missing", []),
     "no-scene-file": (["check", "missing.toml"], 2, "missing.toml", []),
+    "seed-negative": (R + ["--seed", "-1"], 2, "argument --seed: -1: must be an integer >= 0", []),
+    "settle-seed-negative": (["settle", "--seed", "-1", "--out", "new.h5"], 2, "argument --seed: -1", []),
     "replicas-zero": (R[:2] + ["--replicas", "0"], 2, "argument --replicas: 0: must be an integer >= 1", []),
     "slots-not-a-number": (R + ["--slots", "x"], 2, "argument --slots: 'x': not a number", []),
     "time-limit-negative": (R + ["--time-limit", "-1"], 2, "argument --time-limit", []),

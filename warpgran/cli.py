@@ -49,8 +49,12 @@ def _positive_int(text):
     return _number(text, int, lambda v: v >= 1, "an integer >= 1")
 
 
-def _int(text):
-    return _number(text, int, lambda v: True, "an integer")
+def _seed(text):
+    return _number(text, int, lambda v: v >= 0, "an integer >= 0 (a seed of numpy's generator)")
+
+
+def _row(text):
+    return _number(text, int, lambda v: v >= 0, "an integer >= 0 (a row of the file's replicas)")
 
 
 def _positive_float(text):
@@ -101,7 +105,7 @@ def _parser():
     s.add_argument("--grains", type=_positive_int, default=200, help="grains per hopper (default 200)")
     s.add_argument("--width", type=_positive_float, default=12.0, help="hopper width W in d1 (default 12)")
     s.add_argument("--outlet", type=_positive_float, default=4.2, help="outlet width L in d1 (default 4.2)")
-    s.add_argument("--seed", type=_int, default=0, help="seed of world 0; world k uses seed + k")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of world 0; world k uses seed + k")
     s.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
     s.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
                    help=f"real type: float32, float64, or mixed (float64 positions, float32 the rest; default "
@@ -142,7 +146,7 @@ def _parser():
                            help="outlet widths L in d1 (default: the scene's)")
         else:
             r.add_argument("--pool", help="take the clogged states from this results file (its pool group)")
-        r.add_argument("--seed", type=_int, default=1, help="fill seed of the first pool state (default 1)")
+        r.add_argument("--seed", type=_seed, default=1, help="fill seed of the first pool state (default 1)")
         r.add_argument("--slots", type=_positive_int, default=64,
                        help="worlds per batch, for the pool and for the vibration (default 64)")
         r.add_argument("--record-angles", action="store_true",
@@ -185,7 +189,7 @@ def _parser():
                     "device and precision). --vtp DIR also writes the frames as .vtp files and a .pvd index for "
                     "ParaView. Rendering is offscreen (EGL, else OSMesa): no display needed.")
     v.add_argument("results", help="HDF5 results file with a pool (warpgran run / sweep)")
-    v.add_argument("--replica", type=_int, default=0, help="row of the replica in replicas/ (default 0)")
+    v.add_argument("--replica", type=_row, default=0, help="row of the replica in replicas/ (default 0)")
     v.add_argument("--frame", type=_nonnegative_float, nargs="+", default=[0.0],
                    help="times in periods since the start of vibration (default 0: the clogged state)")
     v.add_argument("--out", default="snapshot.png", help="PNG file (default snapshot.png)")
