@@ -156,3 +156,15 @@ def test_with_outlet_uses_the_same_messages():
         with_outlet(scene, 19.0)
     with pytest.raises(wg.ConfigError, match=r"invalid scene: hopper.outlet = nan: must be finite"):
         with_outlet(scene, float("nan"))
+
+
+@pytest.mark.parametrize("path", SCENES, ids=[p.stem for p in SCENES])
+def test_vibration_amplitude_is_the_formula_bit_for_bit(path):
+    """A = Gamma sqrt(2) / (2 pi f)^2 evaluated as written: a formula equal in exact arithmetic but not in
+    rounding (dividing by w twice) moved the wall motion by one ulp at Gamma = 14 and one small-scene replica's
+    unclogging from 105 to 102 periods; runs must stay bitwise those of earlier versions."""
+    import math
+
+    v = load_scene(path).vibration
+    for g in v.gamma + [2.8, 5.6, 8.4, 11.2, 14.0]:
+        assert v.amplitude(g) == g * math.sqrt(2.0) / (2.0 * math.pi * v.frequency) ** 2

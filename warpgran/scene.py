@@ -137,10 +137,14 @@ class VibrationSpec(_Strict):
         return v
 
     def amplitude(self, gamma: float) -> float:
-        """A = Gamma sqrt(2) / (2 pi f)^2 in d1. Divided by w twice, not by w**2: ``**`` raises OverflowError
-        for a huge f and w*w underflows to 0 for a tiny one; this way the result is 0 or inf there, never an
-        exception and never NaN."""
+        """A = Gamma sqrt(2) / (2 pi f)^2 in d1, evaluated as written (the wall motion, and so every run, is
+        bitwise that of earlier versions). Where (2 pi f)^2 is not a finite positive float (an absurd f: ``**``
+        raises OverflowError for a huge one and w*w underflows to 0 for a tiny one) it is divided by w twice,
+        which gives 0 or inf, never an exception or NaN, for validation to refuse."""
         w = 2.0 * math.pi * self.frequency
+        w2 = w * w
+        if math.isfinite(w2) and w2 > 0.0:
+            return gamma * math.sqrt(2.0) / (2.0 * math.pi * self.frequency) ** 2
         return (gamma / w) * (math.sqrt(2.0) / w)
 
 
