@@ -214,3 +214,17 @@ def test_a_dataset_of_impossible_size_is_refused_before_it_is_read(results_bytes
     for read in READERS[:2]:
         with pytest.raises(wg.ConfigError, match="claims .*more than a file of"):
             read(path)
+
+
+def test_contacts_that_point_outside_their_state_are_refused(results_bytes, tmp_path):
+    """A damaged contact index (a partner < 0, a grain past the state's) would load another world's grain into
+    the slot: the reader refuses it in one line."""
+    import h5py
+
+    for column, value in (("contact_partner", -3), ("contact_grain", 99)):
+        path = tmp_path / f"{column}.h5"
+        path.write_bytes(results_bytes)
+        with h5py.File(path, "r+") as f:
+            f[f"pool/{column}"][1] = value
+        with pytest.raises(wg.ConfigError, match="index outside its 12 grains"):
+            read_pool(path)

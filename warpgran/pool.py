@@ -392,10 +392,17 @@ def _check_pool_layout(name, group, data) -> None:
                 raise ResultsFileError(f"{name}: {group}/{t} has {len(data[t])} rows, {group}/{off} ends at {o[-1]}")
     n = np.diff(data["grain_offset"])
     ag, ao = data["arch_grains"], data["arch_offset"]
+    cg, cp, co = data["contact_grain"], data["contact_partner"], data["contact_offset"]
     for k in range(S):
         a = ag[ao[k]:ao[k + 1]]
         if a.size and (a.min() < 0 or a.max() >= n[k]):
             raise ResultsFileError(f"{name}: {group}/arch_grains of state {k} index outside its {n[k]} grains")
+        # a contact's grain is one of the state's; its partner a grain (< n) or a wall particle (>= n), never
+        # negative (load_state would read another world's grain)
+        g, p = cg[co[k]:co[k + 1]], cp[co[k]:co[k + 1]]
+        if g.size and (g.min() < 0 or g.max() >= n[k] or p.min() < 0):
+            raise ResultsFileError(f"{name}: {group}/contact_grain or contact_partner of state {k} index outside "
+                                   f"its {n[k]} grains")
 
 
 def _pool_states(data, outlet_width, with_rows) -> list:
