@@ -10,8 +10,9 @@ from conftest import settled_hopper
 from scipy.integrate import solve_ivp
 
 import warpgran as wg
-from warpgran.guards import (WorldWatch, check_time_step, contact_duration, contact_step, critical_time_step,
-                             impact_overlap, overlap_limit)
+from warpgran.guards import WorldWatch
+from warpgran.timestep import (check_time_step, contact_duration, contact_step, critical_time_step,
+                               impact_overlap, overlap_limit)
 from warpgran.scene import load_scene
 
 SCENES = Path(__file__).parents[1] / "scenes"

@@ -1,11 +1,11 @@
 """Stability map of the time integration: which (stiffness, dt, impact speed, damping, size ratio, overlap,
-friction, precision) combinations stay stable, and whether the critical-step estimate of warpgran.guards
+friction, precision) combinations stay stable, and whether the critical-step estimate of warpgran.timestep
 predicts the boundary.
 
 Each case is one two-grain collision in its own run (no gravity): grains of radii R and R * ratio (mass
 (2R)^3) approach at speed v, head-on (mu = 0) or with an impact parameter of half the radius sum (mu = 10),
 or start at rest overlapping by half the smaller radius ("deep overlap", v = 0). The time step is
-dt = s * dt_crit with dt_crit the estimate (guards.contact_step at the impact speed; for the deep overlap at
+dt = s * dt_crit with dt_crit the estimate (timestep.contact_step at the impact speed; for the deep overlap at
 the speed the stored elastic energy would give). A case is unstable when any value becomes non-finite, the
 kinetic energy after the contact exceeds 1.5 times the energy put in, or (head-on) the grains pass through
 each other.
@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 import warpgran as wg
-from warpgran.guards import contact_duration, contact_step
+from warpgran.timestep import contact_duration, contact_step
 from warpgran.materials import ContactParameters, MaterialTable
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,7 +11,7 @@
    the pile flows under gravity for 1 time unit; the largest drift of kinetic + gravitational + elastic
    energy (:func:`energy_run`), against the run time.
 
-Time steps from 1e-5 up to 0.8 of the estimated critical step (warpgran.guards). Writes
+Time steps from 1e-5 up to 0.8 of the estimated critical step (warpgran.timestep). Writes
 docs/benchmarks/work_precision_<device>.json and docs/images/work_precision_<device>.png, prints a table.
 
     python tools/work_precision.py [--device cpu|cuda] [--copies 256]
@@ -31,7 +31,7 @@ import warp as wp
 import warpgran as wg
 from warpgran import hopper as hp
 from warpgran._reference import contact_ode
-from warpgran.guards import contact_step
+from warpgran.timestep import contact_step
 
 ROOT = Path(__file__).resolve().parents[1]
 KN, GN = 2.0e5, 500.0  # the paper's grain-grain kn and gamma_n

@@ -172,7 +172,7 @@ def _parser():
                             "the missing states and run the missing replicas")
     c = sub.add_parser(
         "check", parents=[debug], help="validate a scene and estimate its critical time step",
-        description="Load and validate SCENE, estimate the critical time step of its contacts (warpgran.guards: "
+        description="Load and validate SCENE, estimate the critical time step of its contacts (warpgran.timestep: "
                     "the stiffest linearised Hertz contact at the largest impact speed the scene can produce), and "
                     "print it beside the scene's dt with the margin and the steps per contact. Exit status 1 "
                     "when dt is within a factor --margin of the estimate (unsafe), 2 for an invalid scene.")
@@ -308,8 +308,8 @@ def _check_folder(path, *, overwrite: bool, what: str = "--out") -> Path:
 
 def _check_dt(scene) -> None:
     """Refuse a time step above the scene's critical step (unstable for sure); one within a factor 2 of it
-    runs with a warning (:func:`warpgran.guards.check_time_step`)."""
-    from .guards import critical_time_step
+    runs with a warning (:func:`warpgran.timestep.check_time_step`)."""
+    from .timestep import critical_time_step
 
     crit = critical_time_step(scene)
     dt = scene.numerics.dt
@@ -382,7 +382,7 @@ def settle(args) -> int:
         hp.add_hopper(b, geom, world=w, lid=True, moving=False)
         top = max(top, float(pos[:, 1].max()))
     # the stiffest contact of a settle: a small grain landing on the floor after falling from the top of the fill
-    from .guards import contact_step
+    from .timestep import contact_step
     from .materials import paper_wall_contact
 
     wall = paper_wall_contact()
@@ -616,7 +616,7 @@ def run(args) -> int:
 
 def check(args) -> int:
     """``warpgran check``."""
-    from .guards import contact_duration, critical_time_step
+    from .timestep import contact_duration, critical_time_step
     from .scene import load_scene
 
     scene = load_scene(args.scene)

@@ -28,8 +28,6 @@ __all__ = [
     "MaterialTable",
     "paper_grain_contact",
     "paper_wall_contact",
-    "hertz_contact_duration",
-    "contact_time_step",
 ]
 
 
@@ -103,25 +101,3 @@ class MaterialTable:
 
     def as_array(self) -> np.ndarray:
         return np.array([p.as_tuple() for p in self.pairs()], dtype=np.float64)
-
-
-def hertz_contact_duration(m_eff: float, r_eff: float, kn: float, speed: float) -> float:
-    """Duration of an undamped Hertz impact, F = kn sqrt(R_eff) delta^(3/2), at normal impact speed ``speed``.
-
-    t_c = 3.2145 (m_eff^2 / (K^2 v))^(1/5) with K = kn sqrt(R_eff) (exact Hertz result, e.g. Johnson,
-    *Contact Mechanics*, 1985, §11.4: t_c = 2.9432 (delta_max / v) with delta_max = (15 m v^2 / (16 K))^(2/5)).
-    Damping lengthens the contact by a few per cent at gamma_n = 500 (SPEC §2 tabulates the damped values).
-    """
-    if min(m_eff, r_eff, kn, speed) <= 0.0:
-        raise ConfigError("hertz_contact_duration needs m_eff, r_eff, kn and speed > 0")
-    k = kn * math.sqrt(r_eff)
-    delta_max = (15.0 * m_eff * speed * speed / (16.0 * k)) ** 0.4
-    return 2.9432 * delta_max / speed
-
-
-def contact_time_step(m_eff: float, r_eff: float, kn: float, speed: float, steps_per_contact: float = 50.0) -> float:
-    """Time step that resolves the fastest expected impact with ``steps_per_contact`` steps (rule dt <= t_c / 50).
-
-    SPEC §2: for kn = 2e5 and a d1-d1 impact at speed 10 this gives about 3.2e-4.
-    """
-    return hertz_contact_duration(m_eff, r_eff, kn, speed) / steps_per_contact

@@ -40,7 +40,8 @@ import warp as wp
 from .arches import chain_gap, find_arch, opening_angles
 from .errors import ConfigError, RunError
 from .events import count_below, remove_below
-from .guards import WorldWatch, check_time_step, overlap_limit
+from .guards import WorldWatch
+from .timestep import check_time_step, overlap_limit
 from .pool import ClogState, build_slots, capture_state, clear_slot, load_state, slot_starts
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
