@@ -9,6 +9,19 @@ wp.init()
 import warpgran as wg  # noqa: E402
 
 
+def random_pile(rng, grains: int):
+    """(positions, radii) of ``grains`` bidisperse grains (R = 0.5, 0.6) dropped at random into a 6 x 6 box,
+    rejected where they would overlap by more than 3 % of the radius sum."""
+    pos, rad = [], []
+    while len(pos) < grains:
+        r = rng.choice([0.5, 0.6])
+        p = rng.uniform([0.55, 0.46 + r], [5.45, 5.0])
+        if all(np.hypot(*(p - q)) > 0.97 * (r + s) for q, s in zip(pos, rad)):
+            pos.append(p)
+            rad.append(r)
+    return np.array(pos), np.array(rad)
+
+
 def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12, friction: bool = True,
                  gamma_t: float = 0.0, moving: bool = True, planes: bool = True, shared_vibration: bool = False,
                  pair_list: str | None = None):
@@ -22,14 +35,8 @@ def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12
     mats.set(1, 1, wg.ContactParameters(kn=2e5, kt=2e5 * 2 / 7, gamma_n=500.0, gamma_t=0.0, mu=0.0))
     b = wg.ModelBuilder(materials=mats, world_count=worlds, gravity=(0.0, -1.0))
     for w in range(worlds):
-        pos, rad = [], []
-        while len(pos) < grains:
-            r = rng.choice([0.5, 0.6])
-            p = rng.uniform([0.55, 0.46 + r], [5.45, 5.0])
-            if all(np.hypot(*(p - q)) > 0.97 * (r + s) for q, s in zip(pos, rad)):
-                pos.append(p)
-                rad.append(r)
-        b.add_grains(world=w, positions=np.array(pos), radii=np.array(rad),
+        pos, rad = random_pile(rng, grains)
+        b.add_grains(world=w, positions=pos, radii=rad,
                      velocities=rng.normal(0.0, 0.5, (grains, 2)), omega=rng.normal(0.0, 2.0, grains), material=0)
         xs = np.arange(0.0, 6.01, 0.25)
         b.add_wall_particles(world=w, positions=np.stack([xs, np.full_like(xs, -0.02)], 1), radii=0.5,

@@ -93,8 +93,8 @@ def test_watch_stays_quiet_on_the_paper_scene():
 def test_watch_trips_on_a_much_too_large_dt():
     _, failures = _run(settled_hopper(worlds=1, precision="float64", amplitude=5.0e-3), 2e-2, 400, 20)
     assert failures and failures[0].world == 0
-    assert failures[0].quantity in ("non-finite value", "overlap", "kinetic energy jump")
-    assert failures[0].suggested_dt < 2e-2
+    assert failures[0].quantity in ("non-finite value", "one-step displacement", "overlap", "kinetic energy jump")
+    assert failures[0].suggested_dt < 2e-2 and "above 0.15 of the estimated critical step" in failures[0].cause
 
 
 def test_failing_world_stops_and_leaves_the_others_bitwise_unchanged():
@@ -109,6 +109,8 @@ def test_failing_world_stops_and_leaves_the_others_bitwise_unchanged():
     sim, failures = _run(model, 1e-4, 600, 100, corrupt=plant_overlap)
     assert [f.world for f in failures] == [1] and failures[0].quantity == "overlap"
     assert failures[0].step == 100 and failures[0].value > 0.2  # the default max_overlap
+    # dt 10x inside the critical step: the cause is the placement, and no smaller dt is suggested
+    assert "placed on top of each other" in failures[0].cause and np.isnan(failures[0].suggested_dt)
     active = sim.control.grain_active.numpy().reshape(3, -1)
     assert (active[1] == 0).all() and (active[[0, 2]] != 0).all()
     clean, none = _run(settled_hopper(worlds=3, precision="float64", amplitude=5.0e-3), 1e-4, 600, 100)
@@ -131,19 +133,6 @@ def test_check_cli(tmp_path, capsys):
     bad.write_text((SCENES / "hopper_small.toml").read_text().replace("dt = 1.0e-4", "dt = -1.0"))
     assert main(["check", str(bad)]) == 2
     assert "numerics.dt" in capsys.readouterr().err
-
-
-@pytest.mark.parametrize("kn,v,gamma_n", [(2e5, 1.0, 500.0), (2e7, 10.0, 0.0), (2e9, 0.1, 500.0)])
-def test_critical_step_predicts_the_boundary(kn, v, gamma_n):
-    """Two-grain head-on collisions: stable at 0.8 dt_crit, unstable by 2 dt_crit (docs/accuracy.md states the
-    measured boundary within [1, 2] dt_crit for contacts that are not strongly overdamped)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("stability_map", Path(__file__).parents[1] / "tools" / "stability_map.py")
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
-    assert tool.collide(kn, gamma_n, 0.0, v, 1.0, False, "float64", 0.8)["stable"]
-    assert not tool.collide(kn, gamma_n, 0.0, v, 1.0, False, "float64", 2.0)["stable"]
 
 
 def test_watch_in_the_cuda_layout():

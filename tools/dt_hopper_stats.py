@@ -1,17 +1,22 @@
-"""Hopper-level effect of the time step and the precision: the same fill seeds clogged and vibrated at
-several dt (and precisions), the distributions of grains left, arch sizes and unclogging times compared by a
-two-sample statistic, with its sampling noise beside it (docs/accuracy.md).
+"""Hopper-level effect of the time step, the precision and the contact scheme: the same fill seeds clogged and
+vibrated at several dt (and precisions, contact schemes), the distributions of grains left, arch sizes and
+unclogging times compared by a two-sample statistic, with its sampling noise beside it (docs/accuracy.md).
 
-For each dt (the scene's, and multiples) and each precision (by default the scene's): a pool of ``--count``
-clogged states from fill seeds 1, 2, ..., then each state vibrated at ``--gamma``. Every distribution is
-compared with the one of the first run (the smallest dt, the first precision) by the two-sample
-Kolmogorov-Smirnov statistic D and its p-value (scipy), and D is set beside its sampling noise: the median D
-between two random halves of the reference sample, scaled to the full sample sizes (D ~ 1/sqrt(n)).
-Writes docs/benchmarks/dt_hopper_<scene>.json (or --out) and prints a table.
+For each dt (the scene's, and multiples), each precision and each contact scheme (by default the scene's): a
+pool of ``--count`` clogged states from fill seeds 1, 2, ..., then each state vibrated at ``--gamma``. Every
+distribution is compared with the one of the reference run (the first run: the smallest dt, the first precision
+and scheme; or with ``--reference FILE`` the reference run stored in an earlier record of the same scene, seeds,
+gamma and censoring, which is then not run again) by the two-sample Kolmogorov-Smirnov statistic D and its
+p-value (scipy), and D is set beside its sampling noise: the median D between two random halves of the reference
+sample, scaled to the full sample sizes (D ~ 1/sqrt(n)). Writes docs/benchmarks/dt_hopper_<scene>.json (or
+--out) and prints a table. A run without a ``contact_scheme`` key (records before 2026-12-17) is LAMMPS's.
 
     python tools/dt_hopper_stats.py [--scene scenes/hopper_small.toml] [--dts 5e-5 1e-4 2e-4] [--count 24]
     python tools/dt_hopper_stats.py --dts 1e-4 --precisions float64 mixed --count 48 \
         --out docs/benchmarks/precision_hopper_hopper_small.json
+    python tools/dt_hopper_stats.py --dts 2e-4 --schemes second_order \
+        --reference docs/benchmarks/dt_hopper_hopper_small.json \
+        --out docs/benchmarks/dt_hopper_hopper_small_second_order.json
 """
 
 import argparse
@@ -25,6 +30,7 @@ import numpy as np
 import warp as wp
 from scipy import stats
 
+from warpgran.materials import CONTACT_SCHEMES
 from warpgran.protocol import Replica, make_pool, run_vibration
 from warpgran.scene import load_scene
 
@@ -54,6 +60,8 @@ def main():
     ap.add_argument("--gamma", type=float, default=14.0)
     ap.add_argument("--t-max", type=float, default=300.0, help="censoring, periods")
     ap.add_argument("--precisions", nargs="+", help="default: the scene's")
+    ap.add_argument("--schemes", nargs="+", choices=CONTACT_SCHEMES, help="contact schemes, default: the scene's")
+    ap.add_argument("--reference", help="compare with the reference run of this earlier record instead of running one")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", help="default docs/benchmarks/dt_hopper_<scene>.json")
     args = ap.parse_args()
@@ -62,8 +70,21 @@ def main():
     rng = np.random.default_rng(0)
     runs = []
     precisions = args.precisions or [base.numerics.precision]
-    for dt, precision in [(dt, p) for dt in sorted(args.dts) for p in precisions]:
-        numerics = base.numerics.model_copy(update={"dt": dt, "precision": precision})
+    schemes = args.schemes or [base.numerics.contact_scheme]
+    stored = None
+    if args.reference:
+        old = json.loads(Path(args.reference).read_text())
+        same = {"scene": Path(args.scene).name, "gamma": args.gamma, "t_max_periods": args.t_max, "count": args.count}
+        differ = {k: (old.get(k), v) for k, v in same.items() if old.get(k) != v}
+        if differ:
+            raise SystemExit(f"--reference {args.reference}: another experiment ({differ})")
+        ref_key = old.get("reference") or {"dt": old["runs"][0]["dt"], "precision": old["runs"][0].get("precision")}
+        stored = next(r for r in old["runs"] if r["dt"] == ref_key["dt"]
+                      and r.get("precision", base.numerics.precision) == (ref_key["precision"] or base.numerics.precision))
+        stored = {"precision": base.numerics.precision, "contact_scheme": "lammps", **stored, "stored_in": args.reference}
+        runs.append(stored)
+    for dt, precision, scheme in [(dt, p, c) for dt in sorted(args.dts) for p in precisions for c in schemes]:
+        numerics = base.numerics.model_copy(update={"dt": dt, "precision": precision, "contact_scheme": scheme})
         scene = base.model_copy(update={"numerics": numerics})
         t0 = time.perf_counter()
         states, rejected = make_pool(scene, count=args.count, first_seed=1, slots=args.count + 4, device=args.device,
@@ -73,13 +94,16 @@ def main():
         res = run_vibration(scene, states, [Replica(k, args.gamma, args.t_max) for k in range(len(states))],
                             slots=len(states), device=args.device, progress=None)
         t_vib = time.perf_counter() - t0
-        runs.append({"dt": dt, "precision": precision, "seeds": [s.seed for s in states], "rejected": len(rejected),
+        runs.append({"dt": dt, "precision": precision, "contact_scheme": scheme, "seeds": [s.seed for s in states],
+                     "rejected": len(rejected),
                      "grains_left": [s.grain_count for s in states], "arch_size": [len(s.arch_grains) for s in states],
                      "unclog_time": [r["unclog_time"] for r in res], "censored": [bool(r["censored"]) for r in res],
                      "pool_seconds": t_pool, "vibration_seconds": t_vib})
-        print(f"dt = {dt:.1e} {precision}: pool {t_pool:.0f} s ({len(rejected)} rejected), "
+        print(f"dt = {dt:.1e} {precision} {scheme}: pool {t_pool:.0f} s ({len(rejected)} rejected), "
               f"vibration {t_vib:.0f} s", flush=True)
     ref = runs[0]
+    if stored is not None and any(r["seeds"] != ref["seeds"] for r in runs[1:]):
+        raise SystemExit("the stored reference pool has other fill seeds than this run's")
     rows = []
     for run in runs:
         for key in ("grains_left", "arch_size", "unclog_time"):
@@ -87,17 +111,22 @@ def main():
             b = np.asarray(run[key], dtype=float)
             a, b = a[np.isfinite(a)], b[np.isfinite(b)]
             ks = stats.ks_2samp(a, b)
-            rows.append({"dt": run["dt"], "precision": run["precision"], "quantity": key, "mean": float(b.mean()), "mean_ref": float(a.mean()),
+            rows.append({"dt": run["dt"], "precision": run["precision"], "contact_scheme": run["contact_scheme"],
+                         "quantity": key, "mean": float(b.mean()), "mean_ref": float(a.mean()),
                          "ks_d": float(ks.statistic), "p_value": float(ks.pvalue),
                          "noise_d": noise_d(ref[key], rng), "n": int(b.size), "n_ref": int(a.size)})
-    out = {"scene": Path(args.scene).name, "device": args.device, "reference": {"dt": ref["dt"], "precision": ref["precision"]}, "date": datetime.date.today().isoformat(),
+    out = {"scene": Path(args.scene).name, "device": args.device,
+           "reference": {"dt": ref["dt"], "precision": ref["precision"], "contact_scheme": ref["contact_scheme"],
+                         **({"stored_in": args.reference} if stored is not None else {})},
+           "date": datetime.date.today().isoformat(),
            "gamma": args.gamma, "t_max_periods": args.t_max, "count": args.count, "runs": runs, "comparison": rows}
     path = Path(args.out) if args.out else ROOT / "docs" / "benchmarks" / f"dt_hopper_{Path(args.scene).stem}.json"
     path.write_text(json.dumps(out, indent=1))
-    print(f"{'dt':>8} {'precision':>9} {'quantity':>12} {'mean':>8} {'ref':>8} {'KS D':>6} {'noise D':>8} {'p':>6}")
+    print(f"{'dt':>8} {'precision':>9} {'scheme':>12} {'quantity':>12} {'mean':>8} {'ref':>8} {'KS D':>6} "
+          f"{'noise D':>8} {'p':>6}")
     for r in rows:
-        print(f"{r['dt']:8.1e} {r['precision']:>9} {r['quantity']:>12} {r['mean']:8.2f} {r['mean_ref']:8.2f} {r['ks_d']:6.2f} "
-              f"{r['noise_d']:8.2f} {r['p_value']:6.2f}")
+        print(f"{r['dt']:8.1e} {r['precision']:>9} {r['contact_scheme']:>12} {r['quantity']:>12} {r['mean']:8.2f} "
+              f"{r['mean_ref']:8.2f} {r['ks_d']:6.2f} {r['noise_d']:8.2f} {r['p_value']:6.2f}")
     print(f"wrote {path}")
 
 

@@ -173,12 +173,15 @@ def _parser():
     c = sub.add_parser(
         "check", parents=[debug], help="validate a scene and estimate its critical time step",
         description="Load and validate SCENE, estimate the critical time step of its contacts (warpgran.timestep: "
-                    "the stiffest linearised Hertz contact at the largest impact speed the scene can produce), and "
-                    "print it beside the scene's dt with the margin and the steps per contact. Exit status 1 "
-                    "when dt is within a factor --margin of the estimate (unsafe), 2 for an invalid scene.")
+                    "the worst grain's deepest impact at the largest speed the scene can produce, with its other "
+                    "contacts under the heaviest static load), and print it beside the scene's dt with what the "
+                    "stability map measured (docs/accuracy.md). Exit status 0 when dt is safe (at most "
+                    "--safe-fraction of the estimate: every case of the map keeps its energy within 1 % there), "
+                    "1 when it is not, 2 for an invalid scene.")
     c.add_argument("scene", help="scene file (scenes/*.toml)")
-    c.add_argument("--margin", type=_positive_float, default=2.0,
-                   help="required factor between the critical step and dt (default 2)")
+    c.add_argument("--safe-fraction", type=_positive_float, default=None,
+                   help="the largest dt / estimate called safe (default: the stability map's strict boundary, "
+                        "warpgran.timestep.STRICT_FACTOR)")
     v = sub.add_parser(
         "render", parents=[debug, overwrite], help="offscreen snapshots, a time-lapse GIF and ParaView files of a replica",
         description="Draw replica --replica of RESULTS.h5 (its row in the replicas group): its clogged state at "
@@ -307,16 +310,17 @@ def _check_folder(path, *, overwrite: bool, what: str = "--out") -> Path:
 
 
 def _check_dt(scene) -> None:
-    """Refuse a time step above the scene's critical step (unstable for sure); one within a factor 2 of it
-    runs with a warning (:func:`warpgran.timestep.check_time_step`)."""
-    from .timestep import critical_time_step
+    """Refuse a time step above the scene's critical step estimate (beyond the linear limit of its worst contact:
+    most cases of the stability map blow up there); one above the safe fraction of it runs with a warning
+    (:func:`warpgran.timestep.check_time_step`)."""
+    from .timestep import STRICT_FACTOR, critical_time_step
 
     crit = critical_time_step(scene)
     dt = scene.numerics.dt
     if dt > crit.dt_crit:
         raise ConfigError(f"numerics.dt = {dt:g}: above the critical time step {crit.dt_crit:.3g} of the scene "
                           f"({crit.pair} hit at {crit.v_max:.3g}), so the run would be unstable; use numerics.dt "
-                          f"<= {crit.dt_crit / 2:.3g} (warpgran check {scene.path})")
+                          f"<= {STRICT_FACTOR * crit.dt_crit:.3g} (warpgran check {scene.path})")
 
 
 # -- signals ---------------------------------------------------------------------------------------------------
@@ -382,14 +386,14 @@ def settle(args) -> int:
         hp.add_hopper(b, geom, world=w, lid=True, moving=False)
         top = max(top, float(pos[:, 1].max()))
     # the stiffest contact of a settle: a small grain landing on the floor after falling from the top of the fill
-    from .timestep import contact_step
     from .materials import paper_wall_contact
+    from .timestep import STRICT_FACTOR, contact_step
 
     wall = paper_wall_contact()
     dt_crit = contact_step(wall.kn, wall.gamma_n, 1.0, 0.5, math.sqrt(2.0 * max(top, 1.0)))[0]
     if args.dt > dt_crit:
         raise ConfigError(f"--dt {args.dt:g}: above the critical time step {dt_crit:.3g} of a grain landing from the "
-                          f"top of the fill (height {top:.3g}); use --dt <= {dt_crit / 2:.3g}")
+                          f"top of the fill (height {top:.3g}); use --dt <= {STRICT_FACTOR * dt_crit:.3g}")
     hp.add_side_planes(b, geom)
     model = b.finalize(args.device, precision=args.precision, domain=(0.0, -2.0, geom.width, top + 2.0))
     sim = Simulator(model, dt=args.dt, skin=0.2, neighbor_capacity=40)
@@ -616,25 +620,31 @@ def run(args) -> int:
 
 def check(args) -> int:
     """``warpgran check``."""
-    from .timestep import contact_duration, critical_time_step
     from .scene import load_scene
+    from .timestep import LOOSE_FACTOR, STRICT_FACTOR, contact_duration, critical_time_step
 
     scene = load_scene(args.scene)
     crit = critical_time_step(scene)
     dt = scene.numerics.dt
+    safe = args.safe_fraction if args.safe_fraction is not None else STRICT_FACTOR
     gg = scene.materials.grain_grain
     r = 0.5 * min(scene.grains.diameters)
     m = (2 * r) ** 3
     t_c1 = contact_duration(gg.kn, m / 2, r / 2, 1.0)
     t_cmax = contact_duration(gg.kn, m / 2, r / 2, crit.v_max)
+    s = dt / crit.dt_crit
     print(f"scene {scene.name} ({args.scene}): valid")
-    print(f"  critical time step  {crit.dt_crit:.3g} sqrt(d1/g)  ({crit.pair} hit at {crit.v_max:.3g} sqrt(g d1), "
-          f"the largest speed of the scene: free fall from the fill's top plus the wall speed)")
-    print(f"  dt                  {dt:.3g}  (margin dt_crit / dt = {crit.dt_crit / dt:.3g}, required {args.margin:g})")
+    print(f"  critical time step  {crit.dt_crit:.3g} sqrt(d1/g): {crit.pair} hit at {crit.v_max:.3g} sqrt(g d1) (the "
+          f"scene's largest speed), its {crit.contacts - 1} other contacts under a load of {crit.load:.3g} M g "
+          f"(that impact alone: {crit.impact_dt:.3g})")
+    print(f"  dt                  {dt:.3g} = {s:.3g} of the estimate")
+    print(f"  stability map       every case stable up to {LOOSE_FACTOR:g} x the estimate, its energy within 1 % "
+          f"up to {STRICT_FACTOR:g} x (docs/accuracy.md)")
     print(f"  steps per contact   {t_c1 / dt:.0f} at impact speed 1, {t_cmax / dt:.0f} at {crit.v_max:.3g} "
           f"(small-grain pair, elastic Hertz duration)")
-    if dt * args.margin > crit.dt_crit:
-        print(f"  UNSAFE: use numerics.dt <= {crit.dt_crit / args.margin:.3g}", file=sys.stderr)
+    if s > safe:
+        what = "UNSAFE" if s > LOOSE_FACTOR else "NOT SAFE (stable on the map, but energy errors above 1 %)"
+        print(f"  {what}: use numerics.dt <= {safe * crit.dt_crit:.3g}", file=sys.stderr)
         return 1
     print("  dt is safe")
     return 0

@@ -23,14 +23,20 @@ every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are g
 own neighbour list (each pair is evaluated by both partners), so there are no float atomics and a run is
 bitwise reproducible. A frozen partner (wall particle) has m_eff = m_grain (LAMMPS ``fix freeze``); a flat
 wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
+
+The velocity terms (the gamma_n and gamma_t dashpots, the history increment v_slip dt) see the velocities as
+LAMMPS hands them over (:attr:`warpgran.model.ContactScheme.LAMMPS`); with ``SECOND_ORDER`` each sees the
+velocity at the time it belongs to (the dashpots full-step estimates, the increment midpoint velocities over the
+time in contact; :class:`~warpgran.model.ContactScheme` derives both).
 """
 
 
 import functools
+import math
 
 import warp as wp
 
-from .model import Control, Features, Model, State, model_arrays_type
+from .model import SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Model, State, model_arrays_type
 from .neighbors import PARTNER_MASK, TOUCHING, neighbor_arrays_type
 
 __all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
@@ -38,12 +44,18 @@ __all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", 
 
 @functools.lru_cache(maxsize=None)
 def make_contact_law(features: Features):
-    """The pure law: ``law(d, v_rel, w_sum, radsum, r_eff, m_eff, params, s, dt, update) -> (force, tor, s)``.
+    """The pure law: ``law(d, v_rel, w_sum, radsum, r_eff, m_eff, params, s, dt, update, v_damp, w_damp, d_mid)
+    -> (force, tor, s)``.
 
     ``d`` = x_i - x_j (vec2), ``v_rel`` = v_i - v_j, ``w_sum`` = R_i omega_i + R_j omega_j (z), ``radsum``
     the distance below which the pair touches (R_i + R_j, or R_i for a flat wall), ``r_eff`` the Hertz radius,
-    ``params`` (kn, kt, gamma_n, gamma_t, mu), ``s`` the tangential history from i's side, ``update`` 1 to
-    integrate the history (0 in the setup force evaluation, as LAMMPS). Returns the force on i,
+    ``params`` (kn, kt, gamma_n, gamma_t, mu), ``s`` the tangential history from i's side, ``dt`` the time the
+    history increment covers (the step; with :attr:`~warpgran.model.ContactScheme.SECOND_ORDER` a new contact's
+    time in contact), ``update`` 1 to integrate the history (0 in the setup force evaluation, as LAMMPS).
+    ``v_damp``, ``w_damp``: the relative velocity and spin sum the dashpots see with ``SECOND_ORDER``, and
+    ``d_mid`` the separation at the midpoint of the time the history increment covers, whose direction is the
+    normal its slip velocity is taken against (unused otherwise: the dashpots see ``v_rel``, ``w_sum`` like the
+    history, and the slip is taken against ``d``). Returns the force on i,
     ``tor`` = (n x F_t)_z so that tau_i -= R_i tor, and the new history. The arithmetic follows LAMMPS
     operation by operation, so float64 results agree with it to a few ulps per step. The caller has checked that the pair touches.
     """
@@ -52,10 +64,11 @@ def make_contact_law(features: Features):
     vec5 = wp.types.vector(5, s_t)
     friction = features.friction
     damping = features.tangential_damping
+    second_order = features.contact_scheme is ContactScheme.SECOND_ORDER
 
     @wp.func
     def hertz_history(d: vec2, v_rel: vec2, w_sum: s_t, radsum: s_t, r_eff: s_t, m_eff: s_t, params: vec5,
-                      s: vec2, dt: s_t, update: int):
+                      s: vec2, dt: s_t, update: int, v_damp: vec2, w_damp: s_t, d_mid: vec2):
         kn = params[0]
         gamma_n = params[2]
         rsq = wp.dot(d, d)
@@ -64,6 +77,10 @@ def make_contact_law(features: Features):
         rsqinv = s_t(1.0) / rsq
         vnnr = wp.dot(v_rel, d)
         damp = m_eff * gamma_n * vnnr * rsqinv
+        vnnr_d = vnnr
+        if wp.static(second_order):
+            vnnr_d = wp.dot(v_damp, d)
+            damp = m_eff * gamma_n * vnnr_d * rsqinv
         polyhertz = wp.sqrt((radsum - r) * r_eff)
         ccel = (kn * (radsum - r) * rinv - damp) * polyhertz
         force = d * ccel
@@ -77,6 +94,17 @@ def make_contact_law(features: Features):
             wr = w_sum * rinv
             # v_slip = v_t + n x (R_i w_i + R_j w_j), with w along z: n x (0, 0, W) = (n_y W, -n_x W)
             vtr = vec2(vt[0] + d[1] * wr, vt[1] - d[0] * wr)
+            vtr_d = vtr  # the dashpot's slip velocity; the history integrates vtr
+            if wp.static(second_order):
+                # the increment's slip at the midpoint of the time it covers: against the normal there
+                rm2 = s_t(1.0) / wp.dot(d_mid, d_mid)
+                vt_h = v_rel - d_mid * (wp.dot(v_rel, d_mid) * rm2)
+                wr_h = w_sum * wp.sqrt(rm2)
+                vtr = vec2(vt_h[0] + d_mid[1] * wr_h, vt_h[1] - d_mid[0] * wr_h)
+                if wp.static(damping):
+                    vt_d = v_damp - d * vnnr_d * rsqinv
+                    wr_d = w_damp * rinv
+                    vtr_d = vec2(vt_d[0] + d[1] * wr_d, vt_d[1] - d[0] * wr_d)
             if update != 0:
                 s_new = s_new + vtr * dt
             shrmag = wp.length(s_new)
@@ -85,7 +113,7 @@ def make_contact_law(features: Features):
                 s_new = s_new - d * rsht
             spring = s_new * kt
             if wp.static(damping):
-                spring = spring + vtr * (m_eff * gamma_t)
+                spring = spring + vtr_d * (m_eff * gamma_t)
             fs = spring * (-polyhertz)
             fsm = wp.length(fs)
             fn = mu * wp.abs(ccel * r)
@@ -93,7 +121,7 @@ def make_contact_law(features: Features):
                 if shrmag != s_t(0.0):
                     scale = fn / fsm
                     if wp.static(damping):
-                        dash = vtr * (m_eff * gamma_t / kt)
+                        dash = vtr_d * (m_eff * gamma_t / kt)
                         s_new = (s_new + dash) * scale - dash
                     else:
                         s_new = s_new * scale
@@ -111,10 +139,19 @@ def make_contact_law(features: Features):
 def make_grain_force(features: Features):
     """The neighbour loop: the total force and torque on grain ``i`` and its updated histories.
 
-    ``grain_force(i, model arrays..., wall_motion, motion_offset, x, v, omega, neighbours..., dt, update)``
+    ``grain_force(i, model arrays..., wall_motion, motion_offset, vibration_frequency, x, v, omega, f_prev,
+    tau_prev, f_acc, tau_acc, dt, update, predict)``
     loops the grain's neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g.
     With a half list it also subtracts each pair's force (and R_j-weighted torque) from the partner's
     accumulator ``f_acc``, ``tau_acc`` (unused with a full list).
+    With :attr:`~warpgran.model.ContactScheme.SECOND_ORDER` (the class derives each term): the dashpots see
+    the full-step estimates v + dt/2 f_prev/m, omega + dt/2 tau_prev/I of the grain and of a grain partner
+    (``f_prev``, ``tau_prev``: the previous step's force and torque, state_in's) where ``predict`` != 0 (0 in the
+    setup evaluation, whose velocities v(0) are full-step already), and a wall particle's prescribed v(t); the
+    history increment sees the grains' v(n - 1/2) and a moving wall particle's v(t - dt/2) = v(t) + dt/2 (2 pi
+    f)^2 y(t) (the sine law of :mod:`warpgran.walls`, f = ``vibration_frequency`` of the world, to O(dt^2)),
+    against the normal at the midpoint separation d - v_rel dt_h/2; a new contact's first increment covers
+    dt_h = delta / (closing speed), the time it has been in contact, when that is shorter than the step.
     A moving wall particle of world w sits at its rest position plus (0, wall_motion[motion_offset + w][0])
     and moves with (0, wall_motion[motion_offset + w][1]) (:mod:`warpgran.walls` tabulates the motion law).
     Sums follow LAMMPS's order where it matters: contacts, then flat walls, then gravity. A grain whose
@@ -133,6 +170,9 @@ def make_grain_force(features: Features):
     has_planes = features.planes
     slot_major = features.slot_major
     half = features.half_list
+    second_order = features.contact_scheme is ContactScheme.SECOND_ORDER
+    inertia = SOLID_SPHERE_INERTIA
+    two_pi = 2.0 * math.pi  # a closure constant keeps float64
 
     @wp.func
     def grain_force(
@@ -141,13 +181,17 @@ def make_grain_force(features: Features):
         nb: NeighborArrays,
         wall_motion: wp.array(dtype=pvec2),
         motion_offset: int,
+        vibration_frequency: wp.array(dtype=wp.float64),
         x: wp.array(dtype=pvec2),
         v: wp.array(dtype=vec2),
         omega: wp.array(dtype=s_t),
+        f_prev: wp.array(dtype=vec2),
+        tau_prev: wp.array(dtype=s_t),
         f_acc: wp.array(dtype=vec2),
         tau_acc: wp.array(dtype=s_t),
         dt: s_t,
         update: int,
+        predict: int,
     ):
         n_grains = m.grain_radius.shape[0]
         capacity = nb.index.shape[0] // n_grains
@@ -160,13 +204,25 @@ def make_grain_force(features: Features):
         f = vec2(s_t(0.0), s_t(0.0))
         tau = s_t(0.0)
         zero2 = vec2(s_t(0.0), s_t(0.0))
+        # SECOND_ORDER: v(n) - v(n - 1/2) ~ dt/2 f(n - 1)/m and R (omega(n) - omega(n - 1/2)), in kick_drift's form
+        dtf = s_t(0.5) * dt
+        dv_i = zero2
+        dw_i = s_t(0.0)
+        if wp.static(second_order):
+            if predict != 0:
+                dv_i = f_prev[i] * (dtf / mi)
+                dw_i = (dtf / s_t(inertia)) / (ri * ri * mi) * tau_prev[i] * ri
         # the world's wall offset and velocity at this step (tabulated by warpgran.walls)
         wy = p_t(0.0)
         vy = s_t(0.0)
+        vy_h = s_t(0.0)  # SECOND_ORDER: the wall velocity at t - dt/2, for the history increment
         if wp.static(moving):
             motion = wall_motion[motion_offset + m.grain_world[i]]
             wy = motion[0]
             vy = s_t(motion[1])
+            if wp.static(second_order):
+                om = wp.float64(two_pi) * vibration_frequency[m.grain_world[i] % vibration_frequency.shape[0]]
+                vy_h = s_t(wp.float64(motion[1]) + om * om * wp.float64(motion[0]) * wp.float64(dtf))
         for k in range(nb.count[i]):
             slot = k * n_grains + i
             if wp.static(not slot_major):
@@ -198,17 +254,26 @@ def make_grain_force(features: Features):
                 continue
             deep = radsum - nb.overlap_limit * wp.min(ri, rj)
             if dd < deep * deep:
-                nb.deep_overlap[m.grain_world[i]] = 1  # the watch's flag (every writer stores 1)
+                # the watch's record: the world's deepest overlap (atomic max: the same in any thread order)
+                wp.atomic_max(nb.deep_overlap, m.grain_world[i], wp.float64((radsum - wp.sqrt(dd)) / wp.min(ri, rj)))
             vj = zero2
             w_sum = wi
             m_eff = mi
             mat = 0
+            dv_j = zero2
+            dw_j = s_t(0.0)
+            vj_h = zero2
             if j < n_grains:
                 vj = v[j]
                 w_sum = wi + omega[j] * rj
                 mj = m.grain_mass[j]
                 m_eff = mi * mj / (mi + mj)
                 mat = mat_i + m.grain_material[j]
+                if wp.static(second_order):
+                    vj_h = vj
+                    if predict != 0:
+                        dv_j = f_prev[j] * (dtf / mj)
+                        dw_j = (dtf / s_t(inertia)) / (rj * rj * mj) * tau_prev[j] * rj
             else:
                 if wp.static(has_walls):
                     b = j - n_grains
@@ -216,13 +281,32 @@ def make_grain_force(features: Features):
                     if wp.static(moving):
                         if m.wall_moving[b] != 0:
                             vj = vec2(s_t(0.0), vy)
+                            vj_h = vec2(s_t(0.0), vy_h)
+            v_rel = vi - vj
+            v_rel_d = v_rel
+            w_sum_d = w_sum
+            if wp.static(second_order):
+                v_rel_d = v_rel + (dv_i - dv_j)  # the dashpots: full-step estimates (a wall's v(t) is exact)
+                w_sum_d = w_sum + (dw_i + dw_j)
+                v_rel = vi - vj_h  # the history increment: midpoint velocities (a wall's at t - dt/2)
             s = zero2
+            dt_h = dt
             if wp.static(friction):
                 if was_touching:
                     s = nb.history[slot]
                 else:
                     nb.index[slot] = j | TOUCHING  # a new contact starts from zero nb.history
-            force, tor, s_new = law(d, vi - vj, w_sum, radsum, ri * rj / radsum, m_eff, m.pair_params[mat], s, dt, update)
+                    if wp.static(second_order):
+                        # its first increment covers the time in contact, delta / closing speed, if within the step
+                        r_ij = wp.sqrt(dd)
+                        closing = -wp.dot(v_rel, d) / r_ij
+                        if closing * dt > radsum - r_ij:
+                            dt_h = (radsum - r_ij) / closing
+            d_mid = d
+            if wp.static(second_order and friction):
+                d_mid = d - v_rel * (s_t(0.5) * dt_h)  # the separation at the increment's midpoint
+            force, tor, s_new = law(d, v_rel, w_sum, radsum, ri * rj / radsum, m_eff, m.pair_params[mat], s, dt_h,
+                                    update, v_rel_d, w_sum_d, d_mid)
             if wp.static(friction):
                 nb.history[slot] = s_new
             f = f + force
@@ -244,15 +328,22 @@ def make_grain_force(features: Features):
                     touch = touch & ~bit
                     continue
                 if dist < ri * (s_t(1.0) - nb.overlap_limit):
-                    nb.deep_overlap[m.grain_world[i]] = 1
+                    wp.atomic_max(nb.deep_overlap, m.grain_world[i], wp.float64((ri - dist) / ri))
                 slot = p * n_grains + i
                 s = zero2
+                dt_h = dt
                 if wp.static(friction):
                     if (touch & bit) != 0:
                         s = nb.plane_history[slot]
+                    else:
+                        if wp.static(second_order):  # a new contact: as for a pair
+                            closing = -wp.dot(vi, nrm)
+                            if closing * dt > ri - dist:
+                                dt_h = (ri - dist) / closing
                     touch = touch | bit
-                force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi,
-                                        m.pair_params[mat_i + m.plane_material[p]], s, dt, update)
+                # a flat wall's normal does not turn: the midpoint separation has the same direction
+                force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi, m.pair_params[mat_i + m.plane_material[p]],
+                                        s, dt_h, update, vi + dv_i, wi + dw_i, nrm)
                 if wp.static(friction):
                     nb.plane_history[slot] = s_new
                 f = f + force
@@ -268,7 +359,8 @@ def make_grain_force(features: Features):
 @functools.lru_cache(maxsize=None)
 def make_contact_force_kernel(features: Features):
     """Kernel: total force and torque on every active grain (updates the histories in place). With a half
-    list the outputs must be zero on entry: they accumulate the partners' reactions."""
+    list the outputs must be zero on entry: they accumulate the partners' reactions. ``f_in``, ``torque_in``:
+    the previous step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`)."""
     half = features.half_list
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
@@ -280,13 +372,16 @@ def make_contact_force_kernel(features: Features):
     @wp.kernel(module="unique", enable_backward=False)
     def contact_force_kernel(
         m: ModelArrays, grain_active: wp.array(dtype=wp.int32), wall_motion: wp.array(dtype=pvec2), motion_row: int,
-        x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t), dt: s_t, update: int,
+        vibration_frequency: wp.array(dtype=wp.float64),
+        x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
+        f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t), dt: s_t, update: int, predict: int,
         nb: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
     ):
         i = wp.tid()
         if grain_active[i] == 0:
             return
-        f, tau = grain_force(i, m, nb, wall_motion, motion_row, x_in, v_in, omega_in, f_out, torque_out, dt, update)
+        f, tau = grain_force(i, m, nb, wall_motion, motion_row, vibration_frequency, x_in, v_in, omega_in, f_in,
+                             torque_in, f_out, torque_out, dt, update, predict)
         if wp.static(half):
             # lower-index partners have already added their reactions (CPU threads run in order)
             f_out[i] = f_out[i] + f
@@ -303,7 +398,8 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     """Launcher: fill ``state.f`` and ``state.torque`` with the force and torque on every active grain at the
     positions ``state.x`` and velocities ``state.v``, ``state.omega``, with wall particles at time ``t``.
     ``neighbors`` (:class:`warpgran.neighbors.NeighborList`) must be valid for ``state.x``; its histories
-    are integrated over ``dt`` when ``update_history`` is true."""
+    are integrated over ``dt`` when ``update_history`` is true. The dashpots see ``state.v`` and ``state.omega``
+    as they are (no extrapolation, whatever the model's contact scheme)."""
     from .walls import WallMotion
 
     p = model.precision
@@ -313,6 +409,7 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     state.f.zero_()
     state.torque.zero_()
     wp.launch(kernel, dim=model.grain_count, device=model.device,
-              inputs=[model.arrays, control.grain_active, motion.table, 0, state.x, state.v, state.omega,
-                      p.scalar(dt), 1 if update_history else 0],
+              inputs=[model.arrays, control.grain_active, motion.table, 0, control.vibration_frequency,
+                      state.x, state.v, state.omega, state.f, state.torque, p.scalar(dt),
+                      1 if update_history else 0, 0],
               outputs=[neighbors.arrays, state.f, state.torque])

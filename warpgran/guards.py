@@ -1,14 +1,33 @@
 """Numerical safety: the per-world watch that stops a world going bad (the critical time step of a scene is
 :mod:`warpgran.timestep`).
 
-**Watch** (:class:`WorldWatch`). At every host check, per world and on the device: any non-finite position,
-velocity, spin or force of an active grain; the deepest overlap as a fraction of the smaller radius (grain
-pairs, wall particles at rest position plus the world's vibration offset, flat walls), now and at every force
-evaluation since the last check (the step kernel raises a per-world flag, so a transient deep overlap between
-two checks is not missed); a jump of the kinetic
-energy by more than ``ke_jump`` over the previous check (above a floor). A world that trips is stopped (its
-grains deactivated, so no kernel reads them again and no other world is touched) and reported with the
-quantity, its value, the step and a suggested dt.
+**Watch** (:class:`WorldWatch`). Many worlds run in one batch; a world that goes bad is retired alone (its
+grains deactivated, so no kernel reads them again; worlds share no list entry, so every other world goes on
+bitwise as it would without it) and reported as a :class:`Failure` with the quantity, the value seen, the limit,
+the likely cause and, only where the time step plausibly caused it, a smaller dt. What it watches, per world:
+
+* non-finite values: any non-finite position, velocity, spin or force of an active grain, or kinetic energy
+  (at each host check);
+* a grain stepping farther than its own radius in one step, the sufficient test for two grains passing through
+  each other unseen (recorded inside the step kernel at every step, :func:`warpgran.integrate.make_kick_drift`;
+  the value is the largest displacement in radii, with the grain's speed);
+* deep overlaps: the deepest overlap as a fraction of the smaller radius (grain pairs, wall particles at rest
+  position plus the world's vibration offset, flat walls) at the check, and the deepest one beyond the limit
+  at any force evaluation since the last check (an atomic max per world in the force kernel,
+  :mod:`warpgran.contact`, so a transient contact that has opened again is reported with the overlap it
+  reached, not with the limit);
+* a jump of the kinetic energy by more than ``ke_jump`` over the previous check (above a floor);
+* neighbour-capacity overflow: a grain with more partners than the list holds (its list is truncated and its
+  world's forces wrong from that build on); the simulator asks the watch after every chunk of steps
+  (:meth:`WorldWatch.retire_overflow`) instead of raising :class:`~warpgran.errors.CapacityError`.
+
+The likely cause (:func:`diagnose`): the time step is suspected when dt exceeds the safe fraction
+:data:`~warpgran.timestep.STRICT_FACTOR` of the estimated critical step ``dt_crit``
+(:func:`warpgran.timestep.critical_time_step`), or when no estimate was given. For a
+one-step displacement, an overlap or a capacity overflow with dt inside that bound, the cause names what else
+does it (grains placed on top of each other or crowded, a wall driven into grains, a state loaded wrong) and no
+smaller dt is suggested. Non-finite values and energy jumps are the symptoms of an unstable integration: they
+always come with a smaller dt, and the cause says whether dt or something else is the likelier source.
 """
 
 import dataclasses
@@ -20,28 +39,97 @@ import warp as wp
 
 from .model import Features, Model, model_arrays_type
 from .neighbors import PARTNER_MASK
+from .timestep import STRICT_FACTOR
 
-__all__ = ["WorldWatch", "Failure", "NONFINITE", "OVERLAP", "ENERGY"]
+__all__ = ["WorldWatch", "Failure", "diagnose", "NONFINITE", "OVERLAP", "ENERGY", "PASS_THROUGH", "CAPACITY"]
 
-NONFINITE, OVERLAP, ENERGY = 1, 2, 4
-_NAMES = {NONFINITE: "non-finite value", OVERLAP: "overlap", ENERGY: "kinetic energy jump"}
+NONFINITE, OVERLAP, ENERGY, PASS_THROUGH, CAPACITY = 1, 2, 4, 8, 16
+_NAMES = {NONFINITE: "non-finite value", OVERLAP: "overlap", ENERGY: "kinetic energy jump",
+          PASS_THROUGH: "one-step displacement", CAPACITY: "neighbour capacity"}
+_UNITS = {"non-finite value": "grains", "overlap": "of the smaller radius", "kinetic energy jump": "x",
+          "one-step displacement": "radii", "neighbour capacity": "partners"}
 
 
 @dataclasses.dataclass(frozen=True)
 class Failure:
-    """A world stopped by the watch: ``world``, ``step``, ``quantity`` (its name), ``value``, ``suggested_dt``
-    (half the current dt, or a quarter of the estimated critical step if that is smaller: a rerun should be
-    well inside the stable range, docs/accuracy.md)."""
+    """A world retired by the watch: ``world``, ``step`` (the host check that saw it), ``quantity`` (its
+    name: ``non-finite value``, ``one-step displacement``, ``overlap``, ``kinetic energy jump`` or
+    ``neighbour capacity``), ``value`` (what was seen: non-finite grains, displacement in radii, overlap as a
+    fraction of the smaller radius, energy growth factor, partners a grain needed), ``suggested_dt`` (a dt to
+    rerun with, half the current one or the safe fraction of the estimated critical step if that is smaller; NaN where
+    dt is not the likely cause), ``limit`` (the value's limit; NaN for non-finite values) and ``cause`` (the
+    likely cause, one sentence, :func:`diagnose`). ``str()`` is the one-line report."""
 
     world: int
     step: int
     quantity: str
     value: float
     suggested_dt: float
+    limit: float = math.nan
+    cause: str = ""
 
     def __str__(self):
-        return (f"world {self.world} stopped at step {self.step}: {self.quantity} = {self.value:.3g}; "
-                f"rerun with dt <= {self.suggested_dt:.3g}")
+        unit = _UNITS.get(self.quantity, "")
+        value = f"{self.value:.3g}" + ("x" if unit == "x" else f" {unit}" if unit else "")
+        limit = f" (limit {self.limit:.3g})" if math.isfinite(self.limit) else ""
+        cause = f"; likely cause: {self.cause}" if self.cause else ""
+        rerun = f"; rerun with dt <= {self.suggested_dt:.3g}" if math.isfinite(self.suggested_dt) else ""
+        return f"world {self.world} stopped at step {self.step}: {self.quantity} = {value}{limit}{cause}{rerun}"
+
+
+def diagnose(quantity: int, value: float, *, dt: float, dt_crit: float | None, speed: float = math.nan,
+             capacity: int | None = None) -> tuple[str, float]:
+    """``(cause, suggested_dt)`` of a failure (module docstring): ``quantity`` one of the flags, ``value`` as in
+    :class:`Failure`, ``speed`` the grain's speed for a one-step displacement, ``capacity`` the list's slots.
+    dt is suspected when ``dt > STRICT_FACTOR dt_crit`` (or ``dt_crit`` is None), and for non-finite values and
+    energy jumps whatever dt; ``suggested_dt`` is then min(dt / 2, STRICT_FACTOR dt_crit), else NaN.
+
+    Why that fraction: at and below :data:`warpgran.timestep.STRICT_FACTOR` (0.15) of the estimate every case of
+    the stability map (docs/accuracy.md) is stable and keeps its energy within 1 %, so the integration alone
+    does not blow a contact of the scene up; a deep overlap, a pass-through or a crowded list there has another
+    source (the paper scene's dt = 1e-4 is 0.068 of its dt_crit)."""
+    known = dt_crit is not None and math.isfinite(dt_crit) and dt_crit > 0.0
+    suspect = not known or dt > STRICT_FACTOR * dt_crit
+    if not known:
+        dt_note = f"dt = {dt:.3g} (no critical-step estimate given)"
+    elif suspect:
+        dt_note = f"dt = {dt:.3g} is above {STRICT_FACTOR:g} of the estimated critical step {dt_crit:.3g}"
+    else:
+        dt_note = f"dt = {dt:.3g} is {dt_crit / dt:.3g}x inside the estimated critical step {dt_crit:.3g}"
+    if quantity == NONFINITE:
+        cause = (f"the integration went unstable ({dt_note})" if suspect else
+                 f"a value became non-finite although {dt_note}: grains placed exactly on top of each other, a "
+                 "non-finite value loaded into the state, or a contact stiffer or faster than the estimate")
+        suspect = True
+    elif quantity == ENERGY:
+        cause = (f"the integration is gaining energy ({dt_note})" if suspect else
+                 f"the kinetic energy grew {value:.3g}x in one check although {dt_note}: a deep overlap released "
+                 "(grains placed on top of each other), a wall driven into grains, or a contact stiffer or faster "
+                 "than the estimate")
+        suspect = True
+    elif quantity == PASS_THROUGH:
+        moved = (f"a grain stepped farther than its radius at speed {speed:.3g}, so it can pass through a partner "
+                 "unseen")
+        cause = (f"{moved}: an unstable integration, or a step too long for that speed ({dt_note})" if suspect else
+                 f"{moved}, a speed no contact of the scene makes while {dt_note}: a grain placed or set moving by "
+                 "hand (a state loaded wrong) or flung by a deep overlap released")
+    elif quantity == OVERLAP:
+        cause = (f"contacts too stiff or impacts too fast for the time step: grains ran into each other deeper "
+                 f"than any impact of the scene ({dt_note})" if suspect else
+                 f"an overlap deeper than any impact of the scene makes while {dt_note}: grains placed on top of "
+                 "each other, or pressed together by a wall driven into them or a state loaded wrong")
+    elif quantity == CAPACITY:
+        cap = f"{capacity} slots" if capacity is not None else "the capacity"
+        cause = (f"grains crowded together: a grain had {value:.0f} partners within R_i + R_j + skin but the "
+                 f"neighbour list holds {cap}, so the world's forces were wrong from that list build on: "
+                 + (f"grains placed on top of each other, squeezed by a wall or crushed by an unstable integration "
+                    f"({dt_note})" if suspect else
+                    f"grains placed on top of each other or squeezed by a wall ({dt_note})")
+                 + "; raise numerics.neighbor_capacity (or reduce the skin) if the packing is sound")
+    else:
+        raise ValueError(f"unknown watch quantity {quantity!r}")
+    suggest = (min(0.5 * dt, STRICT_FACTOR * dt_crit) if known else 0.5 * dt) if suspect else math.nan
+    return cause, suggest
 
 
 @functools.lru_cache(maxsize=None)
@@ -133,14 +221,18 @@ def _kernels(features: Features):
 
 
 class WorldWatch:
-    """The per-world watch of a :class:`~warpgran.simulate.Simulator` (module docstring). ``max_overlap``: the
-    deepest allowed overlap as a fraction of the smaller radius (a Hertz contact in a settled pile of the paper's
-    materials overlaps by less than 0.05 of a radius); ``ke_jump``: the largest allowed growth of a world's kinetic
-    energy from one check to the next, above ``ke_floor`` per grain (M g d1); ``dt_crit`` for the suggestion.
-    (At the bottom of the paper's settled pile, about 80 grains deep, contacts overlap by up to 4 % of a
-    radius; a deep overlap means grains passed through each other or were placed on top of each other.)
+    """The per-world watch of a :class:`~warpgran.simulate.Simulator` (module docstring); making one attaches it
+    (``sim.watch``), so that a neighbour-capacity overflow retires the world instead of raising.
 
-    :meth:`check` returns the new :class:`Failure` list and stops those worlds; ``failed`` (R,) bool."""
+    ``max_overlap``: the deepest allowed overlap as a fraction of the smaller radius (the protocol gives each
+    stage :func:`warpgran.timestep.overlap_limit`: 1.5x the deepest impact the stage can make, at least 0.2; a
+    Hertz contact in a settled pile of the paper's materials overlaps by less than 0.05 of a radius, up to 4 %
+    at the bottom of the paper's settled pile, about 80 grains deep); ``ke_jump``: the largest allowed growth of
+    a world's kinetic energy from one check to the next, above ``ke_floor`` per grain (M g d1); ``dt_crit``
+    (the estimated critical step) for the cause and the suggestion (:func:`diagnose`).
+
+    :meth:`check` returns the new :class:`Failure` list (capacity overflows retired since the last check
+    first) and retires those worlds; ``failed`` (R,) bool."""
 
     def __init__(self, sim, *, max_overlap: float = 0.2, ke_jump: float = 1e3, ke_floor: float = 1e-2,
                  dt_crit: float | None = None):
@@ -165,8 +257,12 @@ class WorldWatch:
         self._stop = wp.zeros(r, dtype=wp.int32, device=dev)
         self.prev_energy = None
         self.failed = np.zeros(r, dtype=bool)
-        sim.neighbors.set_overlap_limit(self.max_overlap)
-        sim.neighbors.deep_overlap.zero_()
+        self._pending: list[Failure] = []
+        nb = sim.neighbors
+        nb.set_overlap_limit(self.max_overlap)
+        for record in (nb.deep_overlap, nb.pass_through, nb.pass_speed):
+            record.zero_()
+        sim.watch = self
 
     def _wall_offsets(self):
         ctl, sim = self.sim.control, self.sim
@@ -180,9 +276,11 @@ class WorldWatch:
         since = sim.steps - np.round(t0 / sim.dt)
         self._offset.assign(a * np.sin(2.0 * np.pi * f * since * sim.dt))
 
-    def measure(self):
-        """Per-world (non-finite grain count, deepest overlap fraction, kinetic energy, active grains) at the
-        current state, and whether a force evaluation since the last call saw an overlap beyond the limit."""
+    def measure(self) -> dict[str, np.ndarray]:
+        """Per world (R,) host arrays: ``bad`` non-finite grains, ``overlap`` the deepest overlap fraction now,
+        ``energy`` kinetic energy, ``active`` active grains, and the step kernels' records since the last call
+        (then cleared): ``deep`` the deepest overlap beyond the limit, ``passed`` the largest one-step
+        displacement beyond a grain's radius (radii) and ``speed`` that grain's speed (0 where none)."""
         from .events import world_kinetic_energy
 
         sim, m = self.sim, self.sim.model
@@ -196,10 +294,12 @@ class WorldWatch:
                   inputs=[self.index.grains, self.index.offsets, self._bad, self._overlap],
                   outputs=[self._world_bad, self._world_overlap])
         world_kinetic_energy(m, st, sim.control, self.index, energy=self._energy, active_count=self._active)
-        deep = nb.deep_overlap.numpy() != 0
-        nb.deep_overlap.zero_()
-        return (self._world_bad.numpy(), self._world_overlap.numpy(), self._energy.numpy(), self._active.numpy(),
-                deep)
+        out = dict(bad=self._world_bad.numpy(), overlap=self._world_overlap.numpy(), energy=self._energy.numpy(),
+                   active=self._active.numpy())
+        for key, record in (("deep", nb.deep_overlap), ("passed", nb.pass_through), ("speed", nb.pass_speed)):
+            out[key] = record.numpy().copy()  # on the CPU numpy() is a view of the array zeroed next
+            record.zero_()
+        return out
 
     def reset(self, worlds) -> None:
         """Forget the energy history of ``worlds`` (a slot that took a new replica) and clear their failure."""
@@ -208,34 +308,63 @@ class WorldWatch:
         if self.prev_energy is not None:
             self.prev_energy[worlds] = np.nan
 
+    def _failure(self, w, q, value, limit, **kw) -> Failure:
+        cause, suggest = diagnose(q, value, dt=self.sim.dt, dt_crit=self.dt_crit, **kw)
+        return Failure(int(w), int(self.sim.steps), _NAMES[q], float(value), suggest, float(limit), cause)
+
+    def retire_overflow(self) -> list[Failure]:
+        """Retire every running world whose neighbour list overflowed since the last call (the simulator calls
+        this after every chunk of steps; one small copy): a truncated list makes that world's forces wrong from
+        its build on, while no other world reads it. The failures are returned and also kept for the next
+        :meth:`check`. The counters are cleared (also those of worlds already retired, so a slot that takes a
+        new replica starts clean)."""
+        nb = self.sim.neighbors
+        over = nb.overflowed()
+        hit = np.flatnonzero(over)
+        if not hit.size:
+            return []
+        new = [self._failure(w, CAPACITY, over[w], nb.capacity, capacity=nb.capacity)
+               for w in hit if not self.failed[w]]
+        nb.clear_overflow(hit)
+        if new:
+            self.stop([f.world for f in new])
+            self._pending.extend(new)
+        return new
+
     def check(self) -> list[Failure]:
-        bad, overlap, energy, active, deep = self.measure()
+        """Measure every running world (module docstring), retire those that trip and return their failures,
+        after those of :meth:`retire_overflow` since the last check. One failure per world, the first of:
+        one-step displacement, non-finite value, overlap, kinetic energy jump (a grain flung through another
+        usually also overlaps it deeply, gains energy and may end non-finite: the step that was too long came
+        first, and a non-finite grain cannot record one)."""
+        self.retire_overflow()
+        new, self._pending = self._pending, []
+        mes = self.measure()
+        bad, overlap, energy, active, deep = (mes[k] for k in ("bad", "overlap", "energy", "active", "deep"))
+        passed, speed = mes["passed"], mes["speed"]
         prev = self.prev_energy if self.prev_energy is not None else np.full_like(energy, np.nan)
         floor = self.ke_floor * np.maximum(active, 1)
         jump = np.isfinite(prev) & (energy > self.ke_jump * np.maximum(prev, floor))
-        dt = self.sim.dt
-        new = []
         for w in np.flatnonzero(~self.failed):
-            q = None
-            if bad[w] or not np.isfinite(energy[w]):
-                q, value = NONFINITE, float(bad[w])
-            elif overlap[w] > self.max_overlap or deep[w]:
-                # the deepest overlap now, or (if the contact has opened since) the limit it passed
-                q, value = OVERLAP, float(max(overlap[w], self.max_overlap))
+            if passed[w] > 0.0:
+                new.append(self._failure(w, PASS_THROUGH, passed[w], 1.0, speed=float(speed[w])))
+            elif bad[w] or not np.isfinite(energy[w]):
+                new.append(self._failure(w, NONFINITE, bad[w], math.nan))
+            elif overlap[w] > self.max_overlap or deep[w] > 0.0:
+                # the deepest overlap seen: now, or at a force evaluation since the last check
+                new.append(self._failure(w, OVERLAP, max(overlap[w], deep[w]), self.max_overlap))
             elif jump[w]:
-                q, value = ENERGY, float(energy[w] / max(prev[w], floor[w]))
-            if q is None:
-                continue
-            suggest = min(0.5 * dt, self.dt_crit / 4.0) if self.dt_crit else 0.5 * dt
-            new.append(Failure(int(w), int(self.sim.steps), _NAMES[q], value, suggest))
+                new.append(self._failure(w, ENERGY, energy[w] / max(prev[w], floor[w]), self.ke_jump))
         self.prev_energy = np.where(np.isfinite(energy), energy, np.nan)
         self.energy, self.active = energy, active
-        if new:
-            self.stop([f.world for f in new])
+        fresh = [f.world for f in new if not self.failed[f.world]]
+        if fresh:
+            self.stop(fresh)
         return new
 
     def stop(self, worlds) -> None:
-        """Deactivate every grain of ``worlds`` (their lists are rebuilt empty); other worlds are untouched."""
+        """Deactivate every grain of ``worlds`` (their lists are rebuilt empty, theirs only, so no other world's
+        list changes); other worlds are untouched."""
         m = self.sim.model
         stop = np.zeros(m.world_count, dtype=np.int32)
         stop[np.asarray(worlds, dtype=np.int64)] = 1

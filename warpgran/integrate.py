@@ -36,7 +36,17 @@ __all__ = ["make_kick_drift", "make_step_kernel", "step", "full_step"]
 @functools.lru_cache(maxsize=None)
 def make_kick_drift(features: Features):
     """``kick_drift(i, ..., f, tau, ...)``: the two half-kicks and the drift of grain i (LAMMPS order), its
-    outputs, and the neighbour-list validity check that raises its world's rebuild flag."""
+    outputs, the neighbour-list validity check that raises its world's rebuild flag, and the watch's
+    pass-through record (:class:`warpgran.guards.WorldWatch`).
+
+    Pass-through: two grains can only pass through each other in one step unseen by the force evaluation if
+    their relative displacement exceeds R_i + R_j, and |dx_i - dx_j| > R_i + R_j implies |dx_i| > R_i or
+    |dx_j| > R_j, so a one-step displacement |x(n+1) - x(n)| = |v dt| above the grain's own radius is a
+    sufficient per-grain test (a flat wall or a wall particle, slower by far, is covered alike). It is one
+    compare per grain and step, inside the step kernel, so no transient between the watch's checks is missed;
+    only where it fires (never in a sound run: at the paper's dt it needs |v| > 5000) does the grain write its
+    displacement in radii and its speed to its world's ``pass_through`` and ``pass_speed`` (atomic max,
+    order-independent). Positions are x(n) + (v dt) exactly as before: the record changes no trajectory."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     pvec2 = features.precision.position_vec2
@@ -49,7 +59,8 @@ def make_kick_drift(features: Features):
                    x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
                    x_ref: wp.array(dtype=pvec2), dt: s_t, kicks: int, skin: s_t,
                    x_out: wp.array(dtype=pvec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
-                   world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
+                   world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
+                   pass_through: wp.array(dtype=wp.float64), pass_speed: wp.array(dtype=wp.float64)):
         m = model.grain_mass[i]
         r = model.grain_radius[i]
         dtf = s_t(0.5) * dt
@@ -60,13 +71,18 @@ def make_kick_drift(features: Features):
         if kicks == 2:
             v = v + f * dtfm
             w = w + dtirotate * tau
-        x = x_in[i] + pvec2(v * dt)
+        dx = v * dt
+        x = x_in[i] + pvec2(dx)
         x_out[i] = x
         v_out[i] = v
         omega_out[i] = w
+        world = model.grain_world[i]
+        # the watch's pass-through record: a step longer than the grain's radius (docstring)
+        if wp.dot(dx, dx) > r * r:
+            wp.atomic_max(pass_through, world, wp.float64(wp.length(dx) / r))
+            wp.atomic_max(pass_speed, world, wp.float64(wp.length(v)))
         # neighbour-list validity: a pair can only have closed by the grains' displacement since the last
         # rebuild plus the wall particles' vibration amplitude (they are binned at rest)
-        world = model.grain_world[i]
         limit = s_t(0.5) * skin
         if wp.static(moving):
             limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]])))
@@ -84,7 +100,10 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     caps the registers per thread on CUDA (more resident threads to hide memory latency, at the price of
     spills; docs/performance.md has the measurements). With a half list (CPU) this is the second of two
     kernels: the forces have been accumulated into ``f_out``, ``torque_out`` by the contact-force kernel, and
-    it zeroes ``f_in``, ``torque_in`` (stale from here on) so that the next step can accumulate into them."""
+    it zeroes ``f_in``, ``torque_in`` (stale from here on) so that the next step can accumulate into them.
+    With a full list ``f_in``, ``torque_in`` (the previous step's) are only read, by the second-order scheme's
+    dashpots (:class:`~warpgran.model.ContactScheme`), and the setup evaluation (``update`` = 0) extrapolates
+    nothing: its velocities are the initial full-step ones."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     pvec2 = features.precision.position_vec2
@@ -97,7 +116,7 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
     def step_kernel(
         m: ModelArrays, grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
-        wall_motion: wp.array(dtype=pvec2), motion_row: int,
+        vibration_frequency: wp.array(dtype=wp.float64), wall_motion: wp.array(dtype=pvec2), motion_row: int,
         x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
         dt: s_t, kicks: int, update: int, skin: s_t,
         nb: NeighborArrays, f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t),
@@ -120,12 +139,12 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
             f = f_out[i]
             tau = torque_out[i]
         else:
-            f, tau = grain_force(i, m, nb, wall_motion, motion_row, x_in, v_in, omega_in, f_out, torque_out, dt,
-                                 update)
+            f, tau = grain_force(i, m, nb, wall_motion, motion_row, vibration_frequency, x_in, v_in, omega_in, f_in,
+                                 torque_in, f_out, torque_out, dt, update, update)
             f_out[i] = f
             torque_out[i] = tau
         kick_drift(i, f, tau, m, vibration_amplitude, x_in, v_in, omega_in, nb.x_ref, dt, kicks, skin, x_out, v_out,
-                   omega_out, world_rebuild, rebuild_any)
+                   omega_out, world_rebuild, rebuild_any, nb.pass_through, nb.pass_speed)
 
     return step_kernel
 
@@ -145,18 +164,20 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
     p = model.precision
     launches = []
     if model.features.half_list:
-        # forces first, accumulated into state_out.f / state_out.torque (zeroed by the previous step)
+        # forces first, accumulated into state_out.f / state_out.torque (zeroed by the previous step); state_in.f
+        # and state_in.torque still hold the previous step's (the second-order scheme's dashpots read them)
         launches.append(wp.launch(
             make_contact_force_kernel(model.features), dim=model.grain_count, device=model.device,
             inputs=[model.arrays, control.grain_active, wall_motion.table, int(substep) * model.world_count,
-                    state_in.x, state_in.v, state_in.omega, p.scalar(dt), 0 if setup else 1],
+                    control.vibration_frequency, state_in.x, state_in.v, state_in.omega, state_in.f,
+                    state_in.torque, p.scalar(dt), 0 if setup else 1, 0 if setup else 1],
             outputs=[neighbors.arrays, state_out.f, state_out.torque],
             record_cmd=record))
     launches.append(wp.launch(
         make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
         block_dim=block_dim,
-        inputs=[model.arrays, control.grain_active, control.vibration_amplitude, wall_motion.table,
-                int(substep) * model.world_count, state_in.x, state_in.v, state_in.omega,
+        inputs=[model.arrays, control.grain_active, control.vibration_amplitude, control.vibration_frequency,
+                wall_motion.table, int(substep) * model.world_count, state_in.x, state_in.v, state_in.omega,
                 p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
         outputs=[neighbors.arrays, state_in.f, state_in.torque, state_out.x, state_out.v, state_out.omega,
                  state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],

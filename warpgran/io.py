@@ -328,6 +328,17 @@ file without them (NaN, never a value that could be a measurement): such a file 
 run resuming it adds the column with that value for its earlier rows."""
 
 
+FAILURE_CAUSE_BYTES = 512
+"""Room for a failure's likely cause in ``failures/cause`` (the longest the watch writes is about 420 bytes)."""
+
+FAILURE_FIELDS = (("replica", "i8", 256, -1), ("seed", "i8", 256, -1), ("step", "i8", 256, -1),
+                  ("value", "f8", 256, np.nan), ("suggested_dt", "f8", 256, np.nan), ("stage", "S32", 256, b""),
+                  ("quantity", "S32", 256, b""), ("limit", "f8", 256, np.nan),
+                  ("cause", f"S{FAILURE_CAUSE_BYTES}", 16, b""))
+"""The columns of ``failures`` (docs/results.md): name, dtype, chunk rows, and the value of a row written before
+the column existed (``limit`` and ``cause`` came later; the others are there in every file with the group)."""
+
+
 class ResultsWriter:
     """Appends replicas (and optional stroboscopic arch-angle series), clogged states, failures and
     checkpoints to a results file as they come, through a :class:`SnapshotFile`: ``path`` is always a whole
@@ -463,17 +474,22 @@ class ResultsWriter:
 
     def add_failure(self, failure, *, seed: int, stage: str, replica: int = -1) -> None:
         """Record a world stopped by the watch (:class:`~warpgran.guards.Failure`) in ``failures``: the replica
-        row (-1 while making the pool), the fill seed, the stage, the step, the quantity, its value and the
-        suggested dt."""
+        row (-1 while making the pool), the fill seed, the stage, the step, the quantity, its value, its limit,
+        the suggested dt (NaN where dt is not the likely cause) and the likely cause (UTF-8, at most
+        ``FAILURE_CAUSE_BYTES``). ``limit`` and ``cause`` came later: a file written before them gets them on its
+        next failure, NaN and empty for its earlier rows ("not recorded")."""
         with self._edit(force=False) as f:
             g = f.require_group("failures")
-            if "replica" not in g:
-                for name, dt in (("replica", "i8"), ("seed", "i8"), ("step", "i8"), ("value", "f8"),
-                                 ("suggested_dt", "f8"), ("stage", "S32"), ("quantity", "S32")):
-                    g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(256,), **CHECKSUM)
+            rows = g["replica"].shape[0] if "replica" in g else 0
+            for name, dt, chunk, missing in FAILURE_FIELDS:
+                if name not in g:
+                    g.create_dataset(name, data=np.full(rows, missing, dtype=dt), maxshape=(None,), chunks=(chunk,),
+                                     **CHECKSUM)
+            cause = failure.cause.encode()[:FAILURE_CAUSE_BYTES].decode(errors="ignore").encode()
             for name, value in (("replica", replica), ("seed", seed), ("step", failure.step),
                                 ("value", failure.value), ("suggested_dt", failure.suggested_dt),
-                                ("stage", stage.encode()), ("quantity", failure.quantity.encode())):
+                                ("stage", stage.encode()), ("quantity", failure.quantity.encode()),
+                                ("limit", failure.limit), ("cause", cause)):
                 self._append(g[name], [value])
 
     def save_checkpoints(self, items) -> None:

@@ -28,7 +28,19 @@ __all__ = [
     "MaterialTable",
     "paper_grain_contact",
     "paper_wall_contact",
+    "CONTACT_SCHEMES",
+    "DEFAULT_CONTACT_SCHEME",
 ]
+
+CONTACT_SCHEMES = ("lammps", "second_order")
+"""How the contact law's velocity terms are placed in time (:class:`warpgran.model.ContactScheme` has exactly
+these values): ``lammps``, as LAMMPS (first order in dt); ``second_order``, the dashpots at full-step velocity
+estimates and the shear-history increment at midpoint velocities over the time in contact (docs/accuracy.md).
+Here, not in :mod:`warpgran.model`, so that the scene loader needs no Warp."""
+
+DEFAULT_CONTACT_SCHEME = "lammps"
+"""The scheme of a scene without ``numerics.contact_scheme`` and of a builder call without ``contact_scheme=``:
+LAMMPS's, so that runs agree with LAMMPS to the last bits."""
 
 
 @dataclasses.dataclass(frozen=True)

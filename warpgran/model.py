@@ -27,11 +27,11 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
-from .materials import MaterialTable
+from .materials import CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, MaterialTable
 from .precision import DEFAULT_PRECISION, PRECISIONS
 
-__all__ = ["Precision", "Features", "Model", "State", "Control", "ModelBuilder", "SOLID_SPHERE_INERTIA",
-           "model_arrays_type"]
+__all__ = ["Precision", "ContactScheme", "Features", "Model", "State", "Control", "ModelBuilder",
+           "SOLID_SPHERE_INERTIA", "model_arrays_type"]
 
 SOLID_SPHERE_INERTIA = 0.4
 """Moment of inertia factor of a solid sphere, I = 0.4 m R^2 (LAMMPS ``fix nve/sphere``, also in 2D)."""
@@ -92,6 +92,49 @@ class Precision(enum.Enum):
             raise ConfigError(f"precision = {value!r}: allowed values are {allowed}") from None
 
 
+class ContactScheme(enum.Enum):
+    """Where in time the contact law's velocity terms are evaluated in the force evaluation of step n.
+
+    The step evaluates F(x(n), v(n - 1/2), omega(n - 1/2)) (:mod:`warpgran.integrate`): positions at the step,
+    grain velocities half a step old. Two of the law's terms use velocities: the dashpots (gamma_n, gamma_t),
+    which want the velocity at t_n, and the shear-history increment s += v_slip dt, a quadrature over the step
+    [t_(n-1), t_n] that wants the velocity at its midpoint.
+
+    * ``LAMMPS``: every term sees the velocities as LAMMPS hands them over: the grains' v(n - 1/2), omega(n -
+      1/2), a moving wall particle's v(t_n) (``fix move``); the slip is taken against the normal at t_n, and a
+      new contact's first increment covers the whole step. float64 runs agree with LAMMPS to the last bits.
+      Four first-order errors: the dashpots lag by dt/2 a(n); the history of a contact with a vibrating wall
+      integrates the wall's velocity half a step late (its acceleration reaches (2 pi f)^2 A = Gamma sqrt(2) g);
+      a turning contact's slip is taken against the normal half a step late; a new contact's history starts
+      with a whole step's slip, though the contact began at a fraction of the step (half a step on average).
+    * ``SECOND_ORDER``: the dashpots see the full-step estimates v(n) ~ v(n - 1/2) + dt/2 f(n - 1)/m and
+      omega(n) ~ omega(n - 1/2) + dt/2 tau(n - 1)/I of both grains (the half-step velocities extrapolated
+      linearly, since v(n - 1/2) - v(n - 3/2) = dt f(n - 1)/m: off by dt/2 (a(n) - a(n - 1)) = O(dt^2)) and a
+      wall particle's exact v(t_n); the history increment is the midpoint rule over the time dt_h it covers: the
+      grains' v(n - 1/2) (already the midpoint), the wall's v(t_n - dt/2) = v(t_n) + dt/2 (2 pi f)^2 y(t_n) (to
+      O(dt^2)), the slip taken against the normal of the midpoint separation d - v_rel dt_h/2, and dt_h = the
+      step, or for a new contact the time it has been in contact, delta / (closing speed), where that is shorter.
+      Still one explicit force evaluation per step and no new state; the linear stability limit becomes
+      dt < 2 / (c + sqrt(c^2 + w^2)) against LAMMPS's 2 / (c/2 + sqrt(c^2/4 + w^2)) (docs/accuracy.md). What
+      stays first order in both: the Coulomb cap where the normal force passes through zero (the attractive
+      tail of the normal dashpot at the end of a contact), and with gamma_t > 0 the onset, where the tangential
+      dashpot exceeds the cap for less than a step.
+    """
+
+    LAMMPS = "lammps"
+    SECOND_ORDER = "second_order"
+
+    @classmethod
+    def parse(cls, value) -> "ContactScheme":
+        if isinstance(value, ContactScheme):
+            return value
+        try:
+            return cls(str(value))
+        except ValueError:
+            allowed = ", ".join(map(repr, CONTACT_SCHEMES[:-1])) + f" and {CONTACT_SCHEMES[-1]!r}"
+            raise ConfigError(f"contact_scheme = {value!r}: allowed values are {allowed}") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class Features:
     """What a model needs compiled: kernels are specialised to these flags at build time.
@@ -105,7 +148,9 @@ class Features:
     each pair is listed once, by its lower grain index, evaluated once and its reaction scattered to the partner
     (LAMMPS ``newton_pair on``; the CPU default, half the pair work, and still deterministic since CPU kernels
     run their threads in order); otherwise every grain lists all its partners and gathers its own force
-    without atomics (the CUDA path, bitwise reproducible in parallel).
+    without atomics (the CUDA path, bitwise reproducible in parallel). ``contact_scheme``: where the contact
+    law's velocity terms sit in time (:class:`ContactScheme`); ``SECOND_ORDER`` only where the scene has a
+    dashpot or friction (the default compiles none of it).
     """
 
     precision: Precision
@@ -116,6 +161,7 @@ class Features:
     planes: bool
     slot_major: bool = True
     half_list: bool = False
+    contact_scheme: ContactScheme = ContactScheme.LAMMPS
 
 
 @functools.lru_cache(maxsize=None)
@@ -401,7 +447,7 @@ class ModelBuilder:
         return np.concatenate([p[key] for p in parts]).astype(dtype)
 
     def finalize(self, device=None, *, precision=DEFAULT_PRECISION, domain=None, pair_list=None,
-                 slot_major: bool | None = None) -> Model:
+                 slot_major: bool | None = None, contact_scheme=DEFAULT_CONTACT_SCHEME) -> Model:
         """Check everything and make the :class:`Model` on ``device`` (``"cpu"``, ``"cuda"``, or None for
         Warp's default). ``domain`` = (xmin, ymin, xmax, ymax) of the neighbour grid of each world; by default
         the bounding box of all grains and wall particles (grains that later leave it are still found, but
@@ -409,8 +455,10 @@ class ModelBuilder:
         CPU and full on CUDA (see :class:`Features`). ``slot_major``: the per-slot storage layout, by default
         slot-major on CUDA and grain-major on the CPU; the CUDA layout can be chosen on the CPU to test it.
         ``precision``: a :class:`Precision` or its value, by default the package's one default
-        (:data:`warpgran.precision.DEFAULT_PRECISION`, float64, which says why)."""
+        (:data:`warpgran.precision.DEFAULT_PRECISION`, float64, which says why). ``contact_scheme``: a
+        :class:`ContactScheme` or its value (default LAMMPS's)."""
         prec = Precision.parse(precision)
+        scheme = ContactScheme.parse(contact_scheme)
         dev = wp.get_device(device)
         if pair_list is None:
             pair_list = "full" if dev.is_cuda else "half"
@@ -435,15 +483,20 @@ class ModelBuilder:
         self._check_wall_overlaps(g, w)
 
         mus = self._used_pair_values(g, w, table)
+        tangential_damping = bool(((mus[:, 3] > 0.0) & (mus[:, 4] > 0.0)).any())
+        friction = bool((mus[:, 4] > 0.0).any())
+        if not (friction or (mus[:, 2] > 0.0).any()):
+            scheme = ContactScheme.LAMMPS  # no dashpot, no history: both schemes are the same arithmetic
         features = Features(
             precision=prec,
-            friction=bool((mus[:, 4] > 0.0).any()),
-            tangential_damping=bool(((mus[:, 3] > 0.0) & (mus[:, 4] > 0.0)).any()),
+            friction=friction,
+            tangential_damping=tangential_damping,
             moving_walls=moving,
             wall_particles=len(w["radius"]) > 0,
             planes=len(self._planes) > 0,
             slot_major=dev.is_cuda if slot_major is None else bool(slot_major),
             half_list=pair_list == "half",
+            contact_scheme=scheme,
         )
         if domain is None:
             lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)

@@ -20,7 +20,11 @@ their rest positions); the step kernel raises the world's flag, and only flagged
 (the sort is global, the list building and the history carry-over are per world).
 
 Capacities are fixed: ``capacity`` neighbour slots per grain. A grain with more candidates raises the
-world's overflow counter to the number it needed; the host turns that into :class:`CapacityError`.
+world's overflow counter to the number it needed (the list keeps the first ``capacity``: that world's forces
+are wrong from that build on). The host reads the counters after every chunk of steps
+(:meth:`NeighborList.overflowed`): a plain :class:`~warpgran.simulate.Simulator` turns an overflow into
+:class:`CapacityError`; one with a :class:`~warpgran.guards.WorldWatch` retires the overflowing worlds alone and
+reports them (:meth:`~warpgran.guards.WorldWatch.retire_overflow`), since worlds never share a list.
 
 Per-slot storage is slot-major on CUDA (``index[k * N + i]`` for slot k of grain i: threads of consecutive
 grains read consecutive words) and grain-major on the CPU (``index[i * K + k]``), see
@@ -60,10 +64,17 @@ def neighbor_arrays_type(features: Features):
         plane_history: wp.array(dtype=vec2)
         plane_touch: wp.array(dtype=wp.int32)
         x_ref: wp.array(dtype=pvec2)
-        # the watch (warpgran.guards): set to 1 for world w when a contact of w overlapped by more than
-        # overlap_limit times the smaller radius at any force evaluation
-        deep_overlap: wp.array(dtype=wp.int32)
+        # the watch's records (warpgran.guards), per world, 0 while nothing was seen; maxima by atomic_max, which
+        # is order-independent, so they are the same in every run:
+        # deep_overlap[w], the deepest overlap (fraction of the smaller radius) of a contact of w beyond
+        # overlap_limit at any force evaluation (set in warpgran.contact);
+        # pass_through[w], the largest one-step displacement |x(n+1) - x(n)| of a grain of w as a fraction of its
+        # radius, where it exceeded 1, and pass_speed[w] the largest speed |v| of such a grain (set in
+        # warpgran.integrate.make_kick_drift)
+        deep_overlap: wp.array(dtype=wp.float64)
         overlap_limit: features.precision.scalar
+        pass_through: wp.array(dtype=wp.float64)
+        pass_speed: wp.array(dtype=wp.float64)
 
     return NeighborArrays
 
@@ -243,9 +254,14 @@ class NeighborList:
     * ``history`` (K*N,) vec2, tangential displacement s of each slot from the grain's side (length), and
       ``plane_history`` (P*N,) vec2 per grain and flat wall; both None when the model has no friction;
     * ``x_ref`` (N,) vec2, positions at each world's last rebuild;
-    * ``arrays``: count, index, history, plane_history, plane_touch and x_ref in one ``wp.struct``;
+    * ``arrays``: count, index, history, plane_history, plane_touch, x_ref and the watch's records in one
+      ``wp.struct``;
     * ``world_rebuild`` (R,) int32 flags, ``rebuild_any`` (1,) int32, ``overflow`` (R,) int32 (the largest
-      candidate count seen above the capacity, 0 if none).
+      candidate count seen above the capacity, 0 if none);
+    * the watch's records (R,) float64, 0 while nothing was seen (:class:`~warpgran.guards.WorldWatch` reads and
+      clears them): ``deep_overlap`` the deepest contact overlap beyond ``overlap_limit`` (fraction of the
+      smaller radius), ``pass_through`` the largest one-step displacement beyond a grain's radius (in radii)
+      and ``pass_speed`` that grain's speed.
     """
 
     def __init__(self, model: Model, *, capacity: int, skin: float):
@@ -295,16 +311,19 @@ class NeighborList:
         self.world_rebuild = wp.ones(r, dtype=wp.int32, device=dev)
         self.rebuild_any = wp.ones(1, dtype=wp.int32, device=dev)
         self.overflow = wp.zeros(r, dtype=wp.int32, device=dev)
-        self.deep_overlap = wp.zeros(r, dtype=wp.int32, device=dev)
+        self.deep_overlap = wp.zeros(r, dtype=wp.float64, device=dev)
+        self.pass_through = wp.zeros(r, dtype=wp.float64, device=dev)
+        self.pass_speed = wp.zeros(r, dtype=wp.float64, device=dev)
         self.arrays = neighbor_arrays_type(model.features)()
-        for name in ("count", "index", "history", "plane_history", "plane_touch", "x_ref", "deep_overlap"):
+        for name in ("count", "index", "history", "plane_history", "plane_touch", "x_ref", "deep_overlap",
+                     "pass_through", "pass_speed"):
             setattr(self.arrays, name, getattr(self, name))
         self.set_overlap_limit(0.2)
         self._rebuilds = wp.zeros(1, dtype=wp.int64, device=dev)
 
     def set_overlap_limit(self, fraction: float) -> None:
-        """The overlap (fraction of the smaller radius) above which a force evaluation flags the world in
-        ``deep_overlap`` (R,) int32 (read and cleared by :class:`warpgran.guards.WorldWatch`)."""
+        """The overlap (fraction of the smaller radius) above which a force evaluation records the world's
+        deepest overlap in ``deep_overlap`` (R,) float64 (read and cleared by :class:`warpgran.guards.WorldWatch`)."""
         self.overlap_limit = float(fraction)
         self.arrays.overlap_limit = self.model.precision.scalar(fraction)
 
@@ -351,9 +370,22 @@ class NeighborList:
         wp.launch(clear_flags, dim=m.world_count, device=dev, inputs=[],
                   outputs=[self.world_rebuild, self.rebuild_any, self._rebuilds])
 
+    def overflowed(self) -> np.ndarray:
+        """Host copy of ``overflow`` (R,): per world the most partners a grain needed at a list build since the
+        counter was last cleared where that exceeded the capacity, else 0 (one small copy, a host
+        synchronisation)."""
+        return self.overflow.numpy().copy()
+
+    def clear_overflow(self, worlds) -> None:
+        """Zero the overflow counters of ``worlds`` (retired by the watch; a world that takes a new state starts
+        clean)."""
+        over = self.overflow.numpy()
+        over[np.asarray(worlds, dtype=np.int64)] = 0
+        self.overflow.assign(over)
+
     def check_overflow(self) -> None:
         """Raise :class:`CapacityError` if any world overflowed its neighbour capacity (host synchronisation)."""
-        over = self.overflow.numpy()
+        over = self.overflowed()
         bad = np.flatnonzero(over)
         if bad.size:
             w = int(bad[0])

@@ -25,6 +25,15 @@ resolved to one check interval) or ``t_max_periods`` (right-censored). A finishe
 at once, so the batch stays full (recycling); Gammas mix freely in one batch. A replica's result is bitwise
 independent of its slot and batch (:mod:`warpgran.pool`). With ``record_angles`` the host looks once per
 vibration period and records the arch's opening angles (a stroboscopic series, frame 0 at the start).
+
+**Failures.** Every batch (pool and unclogging) has a :class:`~warpgran.guards.WorldWatch`, with the stage's
+overlap limit (:func:`~warpgran.timestep.overlap_limit`: the fill's impacts in the pool, the walls' vibration
+while unclogging). A world that goes bad (non-finite values, a grain stepping farther than its radius, an
+overlap beyond the limit, an energy jump, a neighbour list over capacity) is retired alone at the next check
+(a capacity overflow at the end of the chunk of steps that saw it, instead of a
+:class:`~warpgran.errors.CapacityError` that would end every world of the batch) and reported with the value
+seen and the likely cause; the other worlds go on bitwise unchanged. A fill world that fails counts as neither
+accepted nor rejected; a failed replica is a row with ``failed`` set, and its slot takes the next replica.
 """
 
 import dataclasses

@@ -40,7 +40,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
-from .materials import ContactParameters, MaterialTable
+from .materials import CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, ContactParameters, MaterialTable
 from .precision import DEFAULT_PRECISION, PRECISIONS
 
 __all__ = ["Scene", "load_scene", "scene_from_text", "build_fill", "geometry_of", "with_outlet"]
@@ -173,6 +173,10 @@ class NumericsSpec(_Strict):
                                        "(Precision); the default float64 says why in warpgran.precision")
     skin: float = Field(0.2, gt=0, description="neighbour-list skin, d1")
     neighbor_capacity: int = Field(32, ge=1, le=_INT32_MAX)
+    contact_scheme: Literal[CONTACT_SCHEMES] = Field(
+        DEFAULT_CONTACT_SCHEME, description="lammps (bitwise LAMMPS, first order in dt) or second_order (the "
+                                            "contact law's velocities at the times they belong to; "
+                                            "warpgran.model.ContactScheme)")
 
 
 class Scene(_Strict):
@@ -458,5 +462,6 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     # the other seeds of its batch
     model = b.finalize(device, precision=scene.numerics.precision,
                        domain=(0.0, -2.0, geom.width, max(top, scene.grains.fill_height[1]) + 2.0),
-                       pair_list=pair_list)
+                       pair_list=pair_list,
+                       contact_scheme=scene.numerics.contact_scheme)
     return model, np.concatenate(lids)

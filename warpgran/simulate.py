@@ -8,9 +8,14 @@
 
 The steps are captured in a graph of ``graph_steps`` steps, the rebuild as a conditional node (a CUDA graph
 on the GPU; Warp's launch recording on the CPU, the same code), so a run costs one graph launch per chunk and
-no host synchronisation inside it. After each chunk the host checks the neighbour capacity (one small copy)
-and raises :class:`~warpgran.errors.CapacityError` on overflow. A remainder shorter than a chunk runs
-eagerly.
+no host synchronisation inside it. After each chunk the host checks the neighbour capacity (one small copy of
+the per-world overflow counters, :mod:`warpgran.neighbors`): a plain simulator raises
+:class:`~warpgran.errors.CapacityError` on overflow; one with a :class:`~warpgran.guards.WorldWatch` attached
+(``watch``, set by the watch) retires the overflowing worlds alone and reports them at its next check. Inside a
+graph the conditional rebuild cannot stop a world, and reading the counters after every rebuild would cost a
+host synchronisation per rebuild; a world whose list was truncated has wrong forces from that build on, but
+worlds share no list entry, so retiring it at the end of the chunk (at most ``graph_steps`` steps later)
+leaves every other world bitwise as it would be. A remainder shorter than a chunk runs eagerly.
 """
 
 
@@ -45,7 +50,8 @@ class Simulator:
     for the rebuild; on the CPU Warp's launch recording, which removes the per-launch Python cost); default
     on where supported. The same captured code runs on the CPU in the tests.
     ``state`` and ``control`` default to the builder's initial ones. ``self.state`` is the current state
-    (positions at ``self.time``).
+    (positions at ``self.time``). ``watch``: the :class:`~warpgran.guards.WorldWatch` attached to this
+    simulator (None until one is made for it), which then takes over the capacity check (module docstring).
     """
 
     def __init__(self, model: Model, *, dt: float, neighbor_capacity: int = 32, skin: float = 0.1,
@@ -76,6 +82,7 @@ class Simulator:
         if graph is None:
             graph = wp.is_conditional_graph_supported() if model.device.is_cuda else True
         self._use_graph = bool(graph)
+        self.watch = None
 
     @property
     def time(self) -> float:
@@ -170,7 +177,14 @@ class Simulator:
                 wp.launch(_advance_clock, dim=1, inputs=[chunk], outputs=[self.clock], device=dev)
             self.steps += chunk
             steps -= chunk
+            self._check_capacity()
+
+    def _check_capacity(self):
+        """After a chunk: a neighbour-capacity overflow raises, or with a watch retires those worlds alone."""
+        if self.watch is None:
             self.neighbors.check_overflow()
+        else:
+            self.watch.retire_overflow()
 
     def _check_vibration(self):
         """Wall particles are binned at rest, so their amplitude must stay inside the skin."""
