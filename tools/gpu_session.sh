@@ -12,11 +12,14 @@
 #      With PREC="float64 mixed" one run per precision starts, side by side on the same GPU and the same fill
 #      seeds (the hopper-level comparison of the precisions; a few hundred worlds leave an H100 half idle, so
 #      two runs cost little more than one)  -> $OUT/paper-float64/, $OUT/paper-mixed/
+#      SET="KEY=VALUE ..." runs the scene with those keys changed (tools/paper_run.py start --set), e.g.
+#      SET="readings.wall_mass=particle" or SET="readings.outlet=centre" for the paper's unstated choices
+#      (docs/paper_run.md); report such parts apart from those of the default readings
 # Later commands continue with: python tools/paper_run.py wait --dir .dev/paper --seconds S --export $OUT/paper
 # (or --dir .dev/paper-PREC --export $OUT/paper-PREC for each PREC of a side-by-side pair)
 set -u
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-: "${PREC:=}" "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
+: "${SET:=}" "${PREC:=}" "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 t0=$(date +%s)
 if [ "$BENCH" = full ]; then
@@ -49,7 +52,8 @@ fi
 for run in $runs; do
     prec=${run#paper}; prec=${prec#-}; prec=${prec:-$PREC}
     mkdir -p ".dev/$run"
-    python tools/paper_run.py start --dir ".dev/$run" -- scenes/hopper_paper.toml --device cuda \
+    sets=(); for kv in $SET; do sets+=(--set "$kv"); done
+    python tools/paper_run.py start --dir ".dev/$run" ${sets[@]+"${sets[@]}"} -- scenes/hopper_paper.toml --device cuda \
         --fill-seeds "$FILL_SEEDS" --slots "$FILL_SEEDS" --seed "$SEED" --gamma 14 --t-max "$T_MAX" \
         --time-limit "$TIME_LIMIT" ${prec:+--precision "$prec"} --out ".dev/$run/paper.h5"
 done

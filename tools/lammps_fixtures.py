@@ -3,7 +3,8 @@
 
 Runs the installed LAMMPS (Debian ``lmp``, 29 Sep 2021, GRANULAR package) serially on small
 quasi-2D cases (two-body collisions, a grain on a line of frozen wall particles, a grain on a flat
-wall) and writes one JSON file per case to ``tests/fixtures/lammps/<case>.json``.
+wall, grains against wall particles under ``fix freeze`` or ``fix move`` alone, the two readings of the
+wall particles' mass) and writes one JSON file per case to ``tests/fixtures/lammps/<case>.json``.
 
     python tools/lammps_fixtures.py               # all cases
     python tools/lammps_fixtures.py --case NAME   # one case (repeatable)
@@ -67,9 +68,11 @@ def gravity_vector(mag, gx, gy):
 # case definitions
 
 
-def atom(d, m, x, y, vx=0.0, vy=0.0, wz=0.0, frozen=False):
+def atom(d, m, x, y, vx=0.0, vy=0.0, wz=0.0, frozen=False, wall=None):
+    """``wall``: a wall particle (type 2, never integrated; by default exactly the ``frozen`` ones, which are
+    also under fix freeze)."""
     return {"radius": 0.5 * d, "diameter": d, "mass": m, "x": x, "y": y, "vx": vx, "vy": vy,
-            "wz": wz, "frozen": frozen}
+            "wz": wz, "frozen": frozen, "wall": frozen if wall is None else wall}
 
 
 def headon_pair(name, d1, m1, d2, m2, v):
@@ -149,6 +152,57 @@ def plane_incline(name, theta_deg):
                            f"gravity 1 tilted by {theta_deg} deg, mu=0.5"}
 
 
+# Wall particles held by fix freeze and/or moved by fix move (template wall_particles.in). "freeze": the group is
+# under fix freeze (m_eff = m_grain against it); "move": None, or the fix move style: "linear" with velocity
+# (0, 0) (at rest), or "wiggle" with amplitude A along y and period P (y = y0 + A sin(2 pi t / P)).
+GAMMA_VIB = 14.0
+F_VIB = 10.0
+A_VIB = GAMMA_VIB * math.sqrt(2.0) / (2.0 * math.pi * F_VIB) ** 2  # the scene's amplitude at Gamma = 14
+P_VIB = 0.1  # 1 / F_VIB: 2 pi / P_VIB == 2 pi F_VIB bit for bit (LAMMPS's omega and warpgran's)
+
+
+def wall_hold(freeze, move):
+    return {"freeze": bool(freeze), "move": move}
+
+
+def wall_particle_headon(name, d, m, v, freeze):
+    """Grain d (mass m) moving at +v along x onto one wall particle d = 1 at the origin, initial gap 2.5 v dt."""
+    gap = GAP_STEPS * v * DT
+    x0 = -(0.5 * d + 0.5 + gap)
+    atoms = [atom(d, m, x0, 0.0, vx=v), atom(1.0, 1.0, 0.0, 0.0, frozen=freeze, wall=True)]
+    move = None if freeze else {"style": "linear", "velocity": [0.0, 0.0]}
+    how = ("fix freeze (m_eff = m_grain)" if freeze
+           else "fix move linear 0 0 without fix freeze (m_eff = m m_w / (m + m_w))")
+    return {"case": name, "template": "wall_particles.in", "kind": "pair", "atoms": atoms,
+            "params": params(0.5), "gravity": None, "wall": None, "wall_particles": wall_hold(freeze, move),
+            "box": (-4.0, 4.0, -4.0, 4.0), "probe_steps": math.ceil((gap / v + 0.15) / DT),
+            "v_impact": v, "sample_every": COLLISION_SAMPLE_EVERY, "dense_group": "all",
+            "description": f"head-on impact of a grain d={d} (m={m}) at speed {v} along x on one wall particle "
+                           f"d=1 (m=1) at the origin held by {how}, initial gap {GAP_STEPS}*v*dt, mu=0.5"}
+
+
+def wall_particles_vibrated(name, freeze, gamma_t=0.0, dampflag=0):
+    """Three grains (d = 1, 1.2, 1) with spin hitting a line of 41 wall particles (d = 1, x = -5..5 step 0.25,
+    y = 0) obliquely under gravity, twice each in 2e4 steps, the line vibrating as the hopper's walls (fix move
+    wiggle along y at f = 10, Gamma = 14)."""
+    atoms = [atom(1.0, 1.0, -3.0, 1.02, vx=0.6, vy=-0.8, wz=2.0),
+             atom(1.2, 1.728, 0.3, 1.13, vx=-0.4, vy=-1.2, wz=-3.0),
+             atom(1.0, 1.0, 2.2, 1.05, vx=-0.9, vy=-0.3, wz=0.0)]
+    for k in range(41):
+        atoms.append(atom(1.0, 1.0, -5.0 + 0.25 * k, 0.0, frozen=freeze, wall=True))
+    move = {"style": "wiggle", "amplitude": A_VIB, "period": P_VIB}
+    how = ("fix move wiggle + fix freeze (m_eff = m_grain)" if freeze
+           else "fix move wiggle alone (m_eff = m m_w / (m + m_w))")
+    return {"case": name, "template": "wall_particles.in", "kind": "wall_particles", "atoms": atoms,
+            "params": params(0.5, gamma_t, dampflag), "gravity": (1.0, 0.0, -1.0), "wall": None,
+            "wall_particles": wall_hold(freeze, move), "box": (-6.0, 6.0, -2.0, 6.0), "steps": 20000,
+            "sample_every": 500, "dense_group": "grains",
+            "description": f"grains d=1 (m=1), d=1.2 (m=1.728), d=1 with spin (2, -3, 0) thrown obliquely onto a "
+                           f"line of 41 wall particles d=1 m=1 (x=-5..5 step 0.25, y=0) held by {how}, "
+                           f"vibrating along y with A={A_VIB!r} (Gamma=14), period {P_VIB}; gravity (0,-1), "
+                           f"mu=0.5, gamma_t={gamma_t}, dampflag={dampflag}"}
+
+
 def all_cases():
     cases = []
     speeds = [(0.01, "0.01"), (0.1, "0.1"), (1.0, "1"), (10.0, "10")]
@@ -171,6 +225,13 @@ def all_cases():
     cases.append(plane_slide("plane_slide"))
     for th in (20, 70):
         cases.append(plane_incline(f"plane_incline_theta{th}", th))
+    for (d, m, tag) in ((1.0, 1.0, "d1"), (1.2, 1.728, "d12")):
+        for freeze in (True, False):
+            hold = "freeze" if freeze else "move"
+            cases.append(wall_particle_headon(f"wallparticle_headon_{tag}_v1_{hold}", d, m, 1.0, freeze))
+    cases.append(wall_particles_vibrated("wallparticle_vibrated_freeze", True))
+    cases.append(wall_particles_vibrated("wallparticle_vibrated_move", False))
+    cases.append(wall_particles_vibrated("wallparticle_vibrated_move_gt", False, 250.0, 1))
     return cases
 
 
@@ -181,16 +242,16 @@ def all_cases():
 def atoms_block(atoms):
     lines = []
     for a in atoms:
-        t = 2 if a["frozen"] else 1
+        t = 2 if a["wall"] else 1
         lines.append(f"create_atoms    {t} single {num(a['x'])} {num(a['y'])} 0.0 units box")
-    nfrozen = sum(a["frozen"] for a in atoms)
-    if nfrozen:
-        fr = [a for a in atoms if a["frozen"]]
-        assert len({(a["diameter"], a["mass"]) for a in fr}) == 1
+    nwall = sum(a["wall"] for a in atoms)
+    if nwall:
+        fr = [a for a in atoms if a["wall"]]
+        assert len({(a["diameter"], a["mass"], a["frozen"]) for a in fr}) == 1
         lines.append(f"set             type 2 diameter {num(fr[0]['diameter'])}")
         lines.append(f"set             type 2 mass {num(fr[0]['mass'])}")
     for i, a in enumerate(atoms, start=1):
-        if a["frozen"]:
+        if a["wall"]:
             continue
         # diameter first, then mass: set diameter would not rescale the mass anyway, and
         # set density in 2d would give a disc-based mass
@@ -223,6 +284,25 @@ def render(case, steps):
                                f"{num(w['mu'])} {w['dampflag']} yplane {num(case['wall']['lo'])} NULL")
         else:
             sub["wall_fix"] = "# (no flat wall)"
+    if "{{wall_hold}}" in text:
+        hold = case["wall_particles"]
+        lines = []
+        if hold["freeze"]:
+            lines.append("fix             frz wall freeze")
+        move = hold["move"]
+        if move is not None and move["style"] == "linear":
+            vx, vy = move["velocity"]
+            lines.append(f"fix             mv wall move linear {num(vx)} {num(vy)} NULL")
+        elif move is not None:
+            assert move["style"] == "wiggle"
+            lines.append(f"fix             mv wall move wiggle 0.0 {num(move['amplitude'])} NULL {num(move['period'])}")
+        sub["wall_hold"] = "\n".join(lines)
+        sub["dense_group"] = case["dense_group"]
+        if case["gravity"] is not None:
+            sub["gravity_fix"] = (f"fix             grav grains gravity {sub['g_mag']} vector {sub['g_x']} "
+                                  f"{sub['g_y']} 0.0")
+        else:
+            sub["gravity_fix"] = "# (no gravity)"
 
     def repl(m):
         key = m.group(1)
@@ -351,7 +431,7 @@ def check_initial(case, init_frames):
     for i, a in enumerate(case["atoms"]):
         got = (d["radius"][i], d["mass"][i], d["x"][i], d["y"][i], d["vx"][i], d["vy"][i],
                d["omegaz"][i], d["type"][i])
-        want = (a["radius"], a["mass"], a["x"], a["y"], a["vx"], a["vy"], a["wz"], 2 if a["frozen"] else 1)
+        want = (a["radius"], a["mass"], a["x"], a["y"], a["vx"], a["vy"], a["wz"], 2 if a["wall"] else 1)
         if got != want:
             raise RuntimeError(f"{case['case']}: LAMMPS initial state of atom {i + 1} is {got}, "
                                f"expected {want}")
@@ -421,10 +501,13 @@ def generate(case, lmp, version):
     if case["wall"] is not None:
         fix["wall_params"] = case["wall"]["params"]
     fix["gravity"] = gravity_vector(*case["gravity"]) if case["gravity"] is not None else [0.0, 0.0]
+    if "wall_particles" in case:
+        fix["wall_particles"] = case["wall_particles"]
     fix["atoms"] = {
         "radius": [a["radius"] for a in atoms],
         "mass": [a["mass"] for a in atoms],
         "frozen": [a["frozen"] for a in atoms],
+        **({"wall": [a["wall"] for a in atoms]} if "wall_particles" in case else {}),
         "x": [[a["x"], a["y"]] for a in atoms],
         "v": [[a["vx"], a["vy"]] for a in atoms],
         "omega_z": [a["wz"] for a in atoms],
@@ -447,8 +530,8 @@ def generate(case, lmp, version):
 
 # ----------------------------------------------------------------------------------------------
 # independent replay (--verify): a plain-Python transcription of SPEC section 2 (gran/hertz/history,
-# fix wall/gran hertz/history yplane, fix gravity, fix freeze, nve/sphere + enforce2d), run from a
-# fixture's initial state and compared with its samples. Needs no LAMMPS.
+# fix wall/gran hertz/history yplane, fix gravity, fix freeze, fix move linear/wiggle, nve/sphere +
+# enforce2d), run from a fixture's initial state and compared with its samples. Needs no LAMMPS.
 
 
 def _contact(hist, key, dx, dy, radsum, reff, meff, vr, wsum, p, dt, update, wall):
@@ -503,20 +586,38 @@ def replay(fix):
     a = fix["atoms"]
     n = len(a["radius"])
     R, M, frozen = a["radius"], a["mass"], a["frozen"]
+    is_wall = a.get("wall", frozen)  # wall particles: never integrated (frozen ones also under fix freeze)
     x = [list(q) for q in a["x"]]
     v = [list(q) for q in a["v"]]
     w = list(a["omega_z"])
     g = fix["gravity"]
-    moving = [i for i in range(n) if not frozen[i]]
+    moving = [i for i in range(n) if not is_wall[i]]
+    hold = fix.get("wall_particles")
+    move = hold["move"] if hold else None
+    x_rest = [list(q) for q in a["x"]]
     hist = {}
+
+    def place_walls(step):
+        """fix move at the start of step ``step`` (before the forces): wiggle sets x = x0 + A sin(w t) and
+        v = A w cos(w t), t = step dt, w = 2 pi / period; linear with velocity (0, 0) leaves them at rest."""
+        if move is None or move["style"] != "wiggle":
+            return
+        om = 2.0 * math.pi / move["period"]
+        arg = om * (step * dt)
+        sine, cosine = math.sin(arg), math.cos(arg)
+        amp = move["amplitude"]
+        for j in range(n):
+            if is_wall[j]:
+                v[j][0], v[j][1] = 0.0 * om * cosine, amp * om * cosine
+                x[j][0], x[j][1] = x_rest[j][0] + 0.0 * sine, x_rest[j][1] + amp * sine
 
     def forces(update):
         f = [[0.0, 0.0] for _ in range(n)]
         t = [0.0] * n
         for i in moving:
             for j in range(n):
-                if j == i or (not frozen[j] and j < i):
-                    continue  # each moving-moving pair once, moving-frozen pairs from the moving side
+                if j == i or (not is_wall[j] and j < i):
+                    continue  # each moving-moving pair once, moving-wall pairs from the moving side
                 radsum = R[i] + R[j]
                 dx = x[i][0] - x[j][0]
                 if abs(dx) >= radsum and (i, j) not in hist:
@@ -529,7 +630,7 @@ def replay(fix):
                     f[i][0] += c[0]
                     f[i][1] += c[1]
                     t[i] -= R[i] * c[2]
-                    if not frozen[j]:
+                    if not is_wall[j]:
                         f[j][0] -= c[0]
                         f[j][1] -= c[1]
                         t[j] -= R[j] * c[2]
@@ -566,6 +667,7 @@ def replay(fix):
             x[i][0] += dt * v[i][0]
             x[i][1] += dt * v[i][1]
             w[i] += 0.5 * dt / 0.4 * t[i] / (R[i] * R[i] * M[i])
+        place_walls(step)
         f, t = forces(True)
         for i in moving:
             dtf = 0.5 * dt / M[i]
@@ -581,6 +683,34 @@ def replay(fix):
 # sanity summaries
 
 
+def wall_particles_summary(case, fix, dense):
+    """Per grain: its impacts on the wall line (runs of steps touching a wall particle, which sits at y0 + A
+    sin(2 pi n dt / P) at step n), grain-grain contact steps, and the final velocity and spin."""
+    atoms = case["atoms"]
+    grains = [k for k, a in enumerate(atoms) if not a["wall"]]
+    walls = [a for a in atoms if a["wall"]]
+    move = case["wall_particles"]["move"]
+    om = 2.0 * math.pi / move["period"]
+    impacts = [0] * len(grains)
+    touching = [False] * len(grains)
+    pair_steps = 0
+    for st, d in dense:
+        wy = move["amplitude"] * math.sin(om * (st * DT))
+        for k, i in enumerate(grains):
+            xi, yi, r = d["x"][k], d["y"][k], atoms[i]["radius"]
+            now = any((xi - a["x"]) ** 2 + (yi - a["y"] - wy) ** 2 < (r + a["radius"]) ** 2 for a in walls
+                      if abs(xi - a["x"]) < r + a["radius"])
+            impacts[k] += now and not touching[k]
+            touching[k] = now
+        for k in range(len(grains)):
+            for q in range(k + 1, len(grains)):
+                rs = atoms[grains[k]]["radius"] + atoms[grains[q]]["radius"]
+                pair_steps += (d["x"][k] - d["x"][q]) ** 2 + (d["y"][k] - d["y"][q]) ** 2 < rs * rs
+    v1, w1 = fix["samples"]["v"][-1], fix["samples"]["omega_z"][-1]
+    final = " ".join(f"({v1[i][0]:+.4f},{v1[i][1]:+.4f};{w1[i]:+.3f})" for i in grains)
+    return f"wall impacts per grain {impacts}, grain-grain contact steps {pair_steps}; final (vx,vy;w) {final}"
+
+
 def summary(case, fix, dense):
     name = case["case"]
     s = fix["samples"]
@@ -589,6 +719,9 @@ def summary(case, fix, dense):
     if case["kind"] == "pair":
         c = fix["contact"]
         tc = (c["last_step"] - c["first_step"] + 1) * DT
+        if name.startswith("wallparticle_headon"):
+            e = -v1[0][0] / v0[0][0]
+            return f"COR {e:.6f}  contact steps {c['first_step']}..{c['last_step']} (t_c ~ {tc:.4e})"
         if name.startswith("headon"):
             e = -(v1[1][0] - v1[0][0]) / (v0[1][0] - v0[0][0])
             return f"COR {e:.6f}  contact steps {c['first_step']}..{c['last_step']} (t_c ~ {tc:.4e})"
@@ -599,6 +732,8 @@ def summary(case, fix, dense):
         tc = (c["last_step"] - c["first_step"] + 1) * DT
         e = -v1[0][1] / v0[0][1]
         return f"COR {e:.6f}  contact steps {c['first_step']}..{c['last_step']} (t_c ~ {tc:.4e})"
+    if case["kind"] == "wall_particles":
+        return wall_particles_summary(case, fix, dense)
     R = case["atoms"][0]["radius"]
     g = fix["gravity"]
     if name == "plane_slide":
@@ -649,12 +784,12 @@ def main(argv=None):
         for case in cases:
             path = OUT_DIR / f"{case['case']}.json"
             if not path.exists():
-                print(f"{case['case']:<30s} missing ({path})")
+                print(f"{case['case']:<34s} missing ({path})")
                 worst = math.inf
                 continue
             ex, ev, ew = replay(json.loads(path.read_text()))
             worst = max(worst, ex, ev, ew)
-            print(f"{case['case']:<30s} replay vs LAMMPS: max|dx| {ex:.1e}  max|dv| {ev:.1e}  "
+            print(f"{case['case']:<34s} replay vs LAMMPS: max|dx| {ex:.1e}  max|dv| {ev:.1e}  "
                   f"max|domega| {ew:.1e}", flush=True)
         ok = worst < VERIFY_TOL
         print(f"verify: largest deviation {worst:.1e} ({'OK' if ok else 'FAIL'}, tolerance {VERIFY_TOL:g})")
@@ -666,7 +801,7 @@ def main(argv=None):
     for case in cases:
         fix, dense, out, warnings = generate(case, lmp, version)
         size = out.stat().st_size / 1024
-        line = f"{case['case']:<30s} steps {fix['steps']:>6d}  {size:6.1f} kB  {summary(case, fix, dense)}"
+        line = f"{case['case']:<34s} steps {fix['steps']:>6d}  {size:6.1f} kB  {summary(case, fix, dense)}"
         if warnings:
             line += "  LAMMPS warnings: " + "; ".join(warnings)
         print(line, flush=True)

@@ -8,6 +8,12 @@ started it) and each later command waits on it and brings back what it has writt
         --slots 320 --gamma 14 --time-limit 1500 --out .dev/paper/paper.h5
     python tools/paper_run.py wait --dir .dev/paper --seconds 540 --export $OUT
 
+``start --set KEY=VALUE`` (repeatable; KEY a dotted scene key such as ``readings.wall_mass``, VALUE a TOML value,
+a bare word taken as a string) runs the scene given first after ``--`` with those keys changed: the derived scene
+is written to ``DIR/scene.toml`` (the original text with each key's line replaced, or added under its table, and a
+comment naming the change) and run from there, so the results file stores the scene that ran. The paper's
+unstated choices (docs/paper_run.md) are run this way, e.g. ``--set readings.wall_mass=particle``.
+
 ``wait`` returns when the run has ended or after ``--seconds``, then writes to ``--export``: the run's log,
 ``status.json`` (running or exit code, wall times) and ``results_light.h5``, the results file without its
 large arrays (the replicas table, failures, rejected seeds and every other dataset under 4 MB; of the pool and
@@ -18,17 +24,21 @@ replicas finished since the last commit, never hold a half-written one.
 """
 
 import argparse
+import copy
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import h5py
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # warpgran's scene loader (no Warp) for --set
 LIGHT_BYTES = 4 << 20
 # of the pool and the checkpoint, only the rows per state (and the offsets and arches), not the grain and
 # contact arrays
@@ -37,9 +47,75 @@ STATE_ROWS = {"seed", "outlet_width", "time", "grain_offset", "contact_offset", 
               "series_offset"}
 
 
+def _toml_value(text: str):
+    """A TOML value from its text (``particle`` without quotes is the string "particle")."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def scene_with(text: str, overrides: list[str], source: str = "") -> str:
+    """The scene ``text`` with every ``KEY=VALUE`` of ``overrides`` set (module docstring): the key's line in its
+    table replaced, or the line added right under the table's header (the table appended when the file has none).
+    The result is checked to hold exactly the original data with those values changed, and to be a valid scene;
+    a ValueError (or warpgran's ConfigError) says what is wrong."""
+    want = copy.deepcopy(tomllib.loads(text))
+    lines = text.splitlines()
+    notes = []
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not sep or not re.fullmatch(r"[A-Za-z0-9_-]+(\.[A-Za-z0-9_-]+)+", key) or not raw:
+            raise ValueError(f"--set {item!r}: must be TABLE.KEY=VALUE, e.g. readings.wall_mass=particle")
+        table, name = key.rsplit(".", 1)
+        value = _toml_value(raw)
+        node = want
+        for part in table.split("."):
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"--set {item!r}: {table} is not a table of the scene")
+        node[name] = value
+        line = f"{name} = {json.dumps(value) if isinstance(value, str) else raw}"
+        header = re.compile(r"^\s*\[\s*" + r"\s*\.\s*".join(map(re.escape, table.split("."))) + r"\s*\]\s*(#.*)?$")
+        at = next((k for k, ln in enumerate(lines) if header.match(ln)), None)
+        if at is None:
+            lines += ["", f"[{table}]", line]
+        else:
+            end = next((k for k in range(at + 1, len(lines)) if re.match(r"^\s*\[", lines[k])), len(lines))
+            own = re.compile(r"^\s*" + re.escape(name) + r"\s*=")
+            hit = next((k for k in range(at + 1, end) if own.match(lines[k])), None)
+            if hit is None:
+                lines.insert(at + 1, line)
+            else:
+                lines[hit] = line
+        notes.append(f"{key} = {json.dumps(value) if isinstance(value, str) else raw}")
+    head = f"# derived from {source or 'a scene'} by tools/paper_run.py --set: {'; '.join(notes)}"
+    out = "\n".join([head, *lines]) + "\n"
+    if tomllib.loads(out) != want:
+        raise ValueError(f"--set {overrides!r}: could not be written into the scene text (a key set in an inline "
+                         "table or by a dotted key?); edit a copy of the scene instead")
+    from warpgran.scene import scene_from_text
+
+    scene_from_text(out, path=f"{source} with --set")  # a ConfigError names the key, the value and the allowed
+    return out
+
+
 def start(args) -> int:
     d = Path(args.dir)
     d.mkdir(parents=True, exist_ok=True)
+    if args.set:
+        if not args.run_args or args.run_args[0].startswith("-"):
+            raise SystemExit("paper_run.py start --set: the scene file must come first after --")
+        source = args.run_args[0]
+        derived = d / "scene.toml"
+        from warpgran.errors import ConfigError
+
+        try:
+            derived.write_text(scene_with(Path(source).read_text(), args.set, source))
+        except (OSError, ValueError, tomllib.TOMLDecodeError, ConfigError) as e:
+            raise SystemExit(f"paper_run.py start: {e}") from None
+        args.run_args = [str(derived.resolve()), *args.run_args[1:]]
     log = open(d / "run.log", "w")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "warpgran.cli", "run", *args.run_args]
@@ -113,6 +189,8 @@ def main() -> int:
     sub = ap.add_subparsers(dest="what", required=True)
     s = sub.add_parser("start", help="start `warpgran run RUN_ARGS` detached, logging to DIR/run.log")
     s.add_argument("--dir", required=True)
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a scene key for this run (repeatable), e.g. readings.wall_mass=particle")
     s.add_argument("run_args", nargs=argparse.REMAINDER)
     w = sub.add_parser("wait", help="wait for the run (at most --seconds), then export what it wrote")
     w.add_argument("--dir", required=True)

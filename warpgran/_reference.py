@@ -5,8 +5,10 @@
 * :class:`ReferenceSimulator` -- LAMMPS's algorithm written out independently of the Warp kernels: full 3D
   vectors with ``fix enforce2d`` applied after the forces, a half neighbour list (each pair once, i < j, with
   f_j -= F like LAMMPS ``newton_pair on``), the history in a dict keyed by the pair, the two half-kicks of
-  ``fix nve/sphere`` and the setup force evaluation without history update. It does not share a line with
-  :mod:`warpgran.contact` or :mod:`warpgran.integrate`.
+  ``fix nve/sphere`` and the setup force evaluation without history update. A wall particle contact has
+  LAMMPS's m_eff: the grain's mass (``fix freeze``), or with the model's ``wall_mass`` reading "particle" m_i m_w /
+  (m_i + m_w) (``fix move`` alone). It does not share a line with :mod:`warpgran.contact` or
+  :mod:`warpgran.integrate`.
 """
 
 import math
@@ -102,6 +104,7 @@ class ReferenceSimulator:
             self.freq = control.vibration_frequency.numpy()
             self.start = control.vibration_start.numpy()
         self.mass = model.grain_mass_np
+        self.wall_mass = model.wall_mass_np if model.features.wall_mass.value == "particle" else None
         self.radius = model.grain_radius_np
         self.inertia = 0.4 * self.mass * self.radius**2
         self.params = model.pair_params_np
@@ -163,8 +166,11 @@ class ReferenceSimulator:
                 key = ("w", i, b)
                 touching.add(key)
                 p = self.params[mat[i] * self.nmat + m.wall_material_np[b]]
+                meff = self.mass[i]  # fix freeze: the grain's own mass
+                if self.wall_mass is not None:  # fix move alone: the pair's reduced mass
+                    meff = self.mass[i] * self.wall_mass[b] / (self.mass[i] + self.wall_mass[b])
                 force, tor, s = _hertz_history_3d(delx, self.v[i] - vel, self.radius[i] * self.omega[i], radsum,
-                                                  self.radius[i], m.wall_radius_np[b], self.mass[i], p,
+                                                  self.radius[i], m.wall_radius_np[b], meff, p,
                                                   self.history.get(key, np.zeros(3)), self.dt, update)
                 self.history[key] = s
                 f[i] += force
@@ -207,16 +213,21 @@ class ReferenceSimulator:
         self.omega[:, :2] = 0.0
 
 
-def contact_ode(m_eff, r_eff, v, kn=2.0e5, gamma_n=500.0):
-    """Normal contact ODE m delta'' = -sqrt(delta R)(kn delta + m gamma_n delta'), delta(0) = 0, delta'(0) = v,
-    integrated to delta = 0 (DOP853, rtol 1e-12): returns (COR, contact time). The high-accuracy reference of
-    the collision tests and of tools/work_precision.py (scipy, a test dependency, imported here)."""
+def contact_ode(m_eff, r_eff, v, kn=2.0e5, gamma_n=500.0, m_damp=None):
+    """Normal contact ODE m delta'' = -sqrt(delta R)(kn delta + m_d gamma_n delta'), delta(0) = 0, delta'(0) = v,
+    integrated to delta = 0 (DOP853, rtol 1e-12): returns (COR, contact time). ``m_eff`` is the inertia m of the
+    relative motion and ``m_damp`` the dashpot's m_d, by default the same (they differ for a grain against a wall
+    particle with the ``particle`` wall-mass reading: m = m_grain, m_d = m_grain m_w / (m_grain + m_w)). The
+    high-accuracy reference of the collision tests and of tools/work_precision.py (scipy, a test dependency,
+    imported here)."""
     from scipy.integrate import solve_ivp
+
+    m_d = m_eff if m_damp is None else m_damp
 
     def rhs(t, y):
         d, dd = y
         h = math.sqrt(max(d, 0.0) * r_eff)
-        return [dd, -h * (kn * d + m_eff * gamma_n * dd) / m_eff]
+        return [dd, -h * (kn * d + m_d * gamma_n * dd) / m_eff]
 
     def end(t, y):
         return y[0]

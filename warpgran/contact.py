@@ -21,8 +21,9 @@ The history s of pair (i, j) is stored by i, from i's side, and flagged valid by
 list entry (per grain and flat wall, by a bit of ``plane_touch``); j stores its own copy, which is bitwise -s since
 every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are gathered per grain from its
 own neighbour list (each pair is evaluated by both partners), so there are no float atomics and a run is
-bitwise reproducible. A frozen partner (wall particle) has m_eff = m_grain (LAMMPS ``fix freeze``); a flat
-wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
+bitwise reproducible. A wall particle partner has m_eff = m_grain (LAMMPS ``fix freeze``), or with
+:attr:`~warpgran.model.WallMass.PARTICLE` m_eff = m_grain m_w / (m_grain + m_w), m_w its own mass (LAMMPS ``fix
+move`` without ``fix freeze``); a flat wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
 
 The velocity terms (the gamma_n and gamma_t dashpots, the history increment v_slip dt) see the velocities as
 LAMMPS hands them over (:attr:`warpgran.model.ContactScheme.LAMMPS`); with ``SECOND_ORDER`` each sees the
@@ -36,7 +37,7 @@ import math
 
 import warp as wp
 
-from .model import SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Model, State, model_arrays_type
+from .model import SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Model, State, WallMass, model_arrays_type
 from .neighbors import PARTNER_MASK, TOUCHING, neighbor_arrays_type
 
 __all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
@@ -154,6 +155,8 @@ def make_grain_force(features: Features):
     dt_h = delta / (closing speed), the time it has been in contact, when that is shorter than the step.
     A moving wall particle of world w sits at its rest position plus (0, wall_motion[motion_offset + w][0])
     and moves with (0, wall_motion[motion_offset + w][1]) (:mod:`warpgran.walls` tabulates the motion law).
+    Against a wall particle m_eff = m_i, or with :attr:`~warpgran.model.WallMass.PARTICLE` m_i m_w / (m_i + m_w)
+    (m_w = ``wall_mass[b]``, LAMMPS's m_i m_j / (m_i + m_j), the same bits in either order).
     Sums follow LAMMPS's order where it matters: contacts, then flat walls, then gravity. A grain whose
     centre is on or behind a flat wall gets no force from it (the builder refuses such a start).
     """
@@ -171,6 +174,7 @@ def make_grain_force(features: Features):
     slot_major = features.slot_major
     half = features.half_list
     second_order = features.contact_scheme is ContactScheme.SECOND_ORDER
+    particle_mass = features.wall_mass is WallMass.PARTICLE
     inertia = SOLID_SPHERE_INERTIA
     two_pi = 2.0 * math.pi  # a closure constant keeps float64
 
@@ -278,6 +282,9 @@ def make_grain_force(features: Features):
                 if wp.static(has_walls):
                     b = j - n_grains
                     mat = mat_i + m.wall_material[b]
+                    if wp.static(particle_mass):
+                        mw = m.wall_mass[b]
+                        m_eff = mi * mw / (mi + mw)
                     if wp.static(moving):
                         if m.wall_moving[b] != 0:
                             vj = vec2(s_t(0.0), vy)

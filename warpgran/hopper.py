@@ -2,8 +2,11 @@
 
 The hopper has two vertical flat side walls at x = 0 and x = W and two lower inclined walls, each a line of
 frozen, closely spaced, overlapping wall particles, rising at ``angle`` degrees from an outlet centred at
-x = W/2, y = 0. The outlet's free width L is measured between the surfaces of the two lowest wall particles:
-their centres sit at x = W/2 -+ (L/2 + r_w), y = 0.
+x = W/2, y = 0. The paper does not say how its outlet size L is measured (SPEC §1); ``outlet_reading`` says:
+
+* ``"surface"`` (the default): L is the free width between the surfaces of the two lowest wall particles, whose
+  centres sit at x = W/2 -+ (L/2 + r_w), y = 0;
+* ``"centre"``: L is the distance between their centres, x = W/2 -+ L/2, a free width of L - d_w.
 """
 
 import dataclasses
@@ -13,17 +16,25 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["HopperGeometry", "inclined_wall_particles", "random_fill", "random_fill_sequential", "close_pairs",
-           "lattice_fill"]
+__all__ = ["OUTLET_READINGS", "DEFAULT_OUTLET_READING", "HopperGeometry", "inclined_wall_particles", "random_fill",
+           "random_fill_sequential", "close_pairs", "lattice_fill"]
+
+OUTLET_READINGS = ("surface", "centre")
+"""How the outlet size L is measured (module docstring): between the two lowest wall particles' surfaces, or
+between their centres."""
+
+DEFAULT_OUTLET_READING = "surface"
+"""The reading of a scene without ``readings.outlet``: warpgran's geometry before the option (bitwise unchanged)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class HopperGeometry:
     """Hopper dimensions (lengths in small-grain diameters d1).
 
-    ``width`` W between the side planes; ``outlet`` L, free width between wall-particle surfaces;
-    ``angle`` of the inclined walls to the horizontal (degrees); ``wall_diameter`` and ``wall_spacing`` of
-    the wall particles (centre-to-centre along the line).
+    ``width`` W between the side planes; ``outlet`` L, free width between wall-particle surfaces (or with
+    ``outlet_reading = "centre"`` the distance between the two lowest wall-particle centres, a free width of
+    L - d_w: :attr:`free_width`); ``angle`` of the inclined walls to the horizontal (degrees); ``wall_diameter``
+    and ``wall_spacing`` of the wall particles (centre-to-centre along the line).
     """
 
     width: float = 20.0
@@ -31,6 +42,7 @@ class HopperGeometry:
     angle: float = 45.0
     wall_diameter: float = 1.0
     wall_spacing: float = 0.25
+    outlet_reading: str = DEFAULT_OUTLET_READING
 
     def __post_init__(self):
         checks = [("width", self.width, 0.0, math.inf), ("outlet", self.outlet, 0.0, self.width),
@@ -39,16 +51,32 @@ class HopperGeometry:
         for name, value, lo, hi in checks:
             if not (math.isfinite(value) and lo < value < hi):
                 raise ConfigError(f"hopper {name} = {value!r}: allowed range is ({lo}, {hi})")
+        if self.outlet_reading not in OUTLET_READINGS:
+            raise ConfigError(f"hopper outlet_reading = {self.outlet_reading!r}: allowed values are "
+                              f"{OUTLET_READINGS[0]!r} and {OUTLET_READINGS[1]!r}")
+        if not self.free_width > 0.0:
+            raise ConfigError(f"hopper outlet = {self.outlet!r} with outlet_reading = 'centre': the free width "
+                              f"outlet - wall_diameter = {self.free_width:.6g} must be > 0")
 
     @property
     def wall_radius(self) -> float:
         return 0.5 * self.wall_diameter
 
     @property
+    def free_width(self) -> float:
+        """The outlet's free width between the two lowest wall-particle surfaces: L, or L - d_w when L is read
+        centre to centre."""
+        return self.outlet if self.outlet_reading == "surface" else self.outlet - self.wall_diameter
+
+    @property
     def outlet_edges(self) -> tuple[float, float]:
-        """x of the two lowest wall-particle centres."""
+        """x of the two lowest wall-particle centres: W/2 -+ (L/2 + r_w), or W/2 -+ L/2 when L is read centre
+        to centre."""
         c = 0.5 * self.width
-        h = 0.5 * self.outlet + self.wall_radius
+        if self.outlet_reading == "surface":
+            h = 0.5 * self.outlet + self.wall_radius
+        else:
+            h = 0.5 * self.outlet
         return c - h, c + h
 
     @property

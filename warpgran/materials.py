@@ -30,6 +30,8 @@ __all__ = [
     "paper_wall_contact",
     "CONTACT_SCHEMES",
     "DEFAULT_CONTACT_SCHEME",
+    "WALL_MASSES",
+    "DEFAULT_WALL_MASS",
 ]
 
 CONTACT_SCHEMES = ("lammps", "second_order")
@@ -41,6 +43,17 @@ Here, not in :mod:`warpgran.model`, so that the scene loader needs no Warp."""
 DEFAULT_CONTACT_SCHEME = "lammps"
 """The scheme of a scene without ``numerics.contact_scheme`` and of a builder call without ``contact_scheme=``:
 LAMMPS's, so that runs agree with LAMMPS to the last bits."""
+
+WALL_MASSES = ("frozen", "particle")
+"""Which mass the contact law's dashpots see in a grain-wall-particle contact (:class:`warpgran.model.WallMass` has
+exactly these values): ``frozen``, m_eff = m_grain (LAMMPS ``fix freeze`` on the wall particles); ``particle``,
+m_eff = m_grain m_w / (m_grain + m_w) with m_w the wall particle's own mass (LAMMPS ``fix move`` without ``fix
+freeze``). A flat plane has m_eff = m_grain in both (LAMMPS ``fix wall/gran``). Here, not in
+:mod:`warpgran.model`, so that the scene loader needs no Warp."""
+
+DEFAULT_WALL_MASS = "frozen"
+"""The reading of a scene without ``readings.wall_mass`` and of a builder call without ``wall_mass=``: frozen wall
+particles, warpgran's behaviour before the option existed (bitwise unchanged)."""
 
 
 @dataclasses.dataclass(frozen=True)

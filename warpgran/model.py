@@ -27,10 +27,10 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
-from .materials import CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, MaterialTable
+from .materials import CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, DEFAULT_WALL_MASS, WALL_MASSES, MaterialTable
 from .precision import DEFAULT_PRECISION, PRECISIONS
 
-__all__ = ["Precision", "ContactScheme", "Features", "Model", "State", "Control", "ModelBuilder",
+__all__ = ["Precision", "ContactScheme", "WallMass", "Features", "Model", "State", "Control", "ModelBuilder",
            "SOLID_SPHERE_INERTIA", "model_arrays_type"]
 
 SOLID_SPHERE_INERTIA = 0.4
@@ -135,6 +135,38 @@ class ContactScheme(enum.Enum):
             raise ConfigError(f"contact_scheme = {value!r}: allowed values are {allowed}") from None
 
 
+class WallMass(enum.Enum):
+    """The mass m_eff of a grain-wall-particle contact (the dashpots' m_eff gamma_n v_n and m_eff gamma_t v_slip;
+    SPEC §1, §2). The paper writes m_eff = M_i M_j / (M_i + M_j) and vibrates its walls; in LAMMPS which mass a
+    grain sees against a wall particle depends on how the wall particles are held (``pair_gran_hertz_history.cpp``:
+    meff = m_i m_j / (m_i + m_j), then meff = m_j if i is in a ``fix freeze`` group, m_i if j is):
+
+    * ``FROZEN``: m_eff = m_grain, as against a body of infinite mass (the wall group under ``fix freeze``, with or
+      without ``fix move``). warpgran's behaviour before this option, and the default.
+    * ``PARTICLE``: m_eff = m_grain m_w / (m_grain + m_w), with m_w the wall particle's own mass (LAMMPS ``fix
+      move`` without ``fix freeze``: the wall particle keeps its per-atom mass; ``ModelBuilder.add_wall_particles``
+      stores one per particle, by default d_w^3 like a grain's, so 1 for the paper's d_w = 1). Only the damping
+      mass changes: the wall particle still follows its prescribed motion whatever the force, so the grain's
+      inertia is its own mass in both readings. A d = 1 grain hitting a d = 1 wall particle head-on at speed 1
+      rebounds at 0.754 (FROZEN) and 0.867 (PARTICLE) in LAMMPS (tests/fixtures/lammps/wallparticle_headon_*).
+
+    Flat planes have m_eff = m_grain in both (LAMMPS ``fix wall/gran``).
+    """
+
+    FROZEN = "frozen"
+    PARTICLE = "particle"
+
+    @classmethod
+    def parse(cls, value) -> "WallMass":
+        if isinstance(value, WallMass):
+            return value
+        try:
+            return cls(str(value))
+        except ValueError:
+            allowed = ", ".join(map(repr, WALL_MASSES[:-1])) + f" and {WALL_MASSES[-1]!r}"
+            raise ConfigError(f"wall_mass = {value!r}: allowed values are {allowed}") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class Features:
     """What a model needs compiled: kernels are specialised to these flags at build time.
@@ -150,7 +182,9 @@ class Features:
     run their threads in order); otherwise every grain lists all its partners and gathers its own force
     without atomics (the CUDA path, bitwise reproducible in parallel). ``contact_scheme``: where the contact
     law's velocity terms sit in time (:class:`ContactScheme`); ``SECOND_ORDER`` only where the scene has a
-    dashpot or friction (the default compiles none of it).
+    dashpot or friction (the default compiles none of it). ``wall_mass``: the m_eff of a grain-wall-particle
+    contact (:class:`WallMass`); ``PARTICLE`` only where the model has wall particles (the default compiles the
+    grain's mass, as before the option).
     """
 
     precision: Precision
@@ -162,6 +196,7 @@ class Features:
     slot_major: bool = True
     half_list: bool = False
     contact_scheme: ContactScheme = ContactScheme.LAMMPS
+    wall_mass: WallMass = WallMass.FROZEN
 
 
 @functools.lru_cache(maxsize=None)
@@ -182,6 +217,7 @@ def model_arrays_type(features: "Features"):
         wall_radius: wp.array(dtype=s_t)
         wall_material: wp.array(dtype=wp.int32)
         wall_moving: wp.array(dtype=wp.int32)
+        wall_mass: wp.array(dtype=s_t)
         plane_point: wp.array(dtype=pvec2)
         plane_normal: wp.array(dtype=vec2)
         plane_material: wp.array(dtype=wp.int32)
@@ -203,7 +239,9 @@ class Model:
       ``grain_material`` (N,) int32; ``grain_world`` (N,) int32.
     * ``wall_position`` (B,) vec2, rest position of each frozen wall particle (its motion law adds to it);
       ``wall_radius`` (B,); ``wall_material`` (B,) int32; ``wall_world`` (B,) int32;
-      ``wall_moving`` (B,) int32, 1 where the particle follows its world's vibration (only with moving walls).
+      ``wall_moving`` (B,) int32, 1 where the particle follows its world's vibration (only with moving walls);
+      ``wall_mass`` (B,) mass of each wall particle, the m_w of m_eff = m m_w / (m + m_w) (only with
+      :attr:`WallMass.PARTICLE`; ``wall_mass_np`` holds it in every model).
     * ``plane_point`` (P,) vec2, a point on each flat wall; ``plane_normal`` (P,) vec2, unit normal pointing
       into the grains' side; ``plane_material`` (P,) int32. Planes are shared by all worlds.
     * ``pair_params`` (M*M,) vec5 (kn, kt, gamma_n, gamma_t, mu) of material pair (a, b) at row a*M + b.
@@ -399,20 +437,28 @@ class ModelBuilder:
                                    omega=[omega], material=material)[0])
 
     # -- walls ----------------------------------------------------------------------------------------------
-    def add_wall_particles(self, *, world, positions, radii, material=0, moving=False) -> np.ndarray:
-        """Add frozen wall particles (never integrated; a grain touching one has m_eff = m_grain, LAMMPS
-        ``fix freeze``). ``moving=True`` makes them follow their world's vibration (:class:`Control`)."""
+    def add_wall_particles(self, *, world, positions, radii, material=0, moving=False, masses=None) -> np.ndarray:
+        """Add wall particles (never integrated: they stay at rest or follow a prescribed motion). A grain touching
+        one has m_eff = m_grain (LAMMPS ``fix freeze``), or with ``finalize(wall_mass="particle")`` m_eff = m_grain
+        m_w / (m_grain + m_w) (LAMMPS ``fix move`` alone; :class:`WallMass`), m_w = ``masses`` ((n,) or scalar;
+        by default (R / 0.5)^3, d^3 like a grain's). ``moving=True`` makes them follow their world's vibration
+        (:class:`Control`)."""
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
         n = pos.shape[0]
         rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
         _positive("wall particle radius", rad)
+        if masses is None:
+            mass = (rad / 0.5) ** 3
+        else:
+            mass = np.broadcast_to(np.asarray(masses, dtype=np.float64), (n,)).copy()
+        _positive("wall particle mass", mass)
         if not np.isfinite(pos).all():
             raise ConfigError("wall particle positions must be finite")
         self.materials.check_id(int(material), "wall particle material id")
         worlds = self._check_worlds(world, n)
         start = sum(len(w["radius"]) for w in self._walls)
         self._walls.append(dict(x=pos, radius=rad, world=worlds, material=np.full(n, int(material)),
-                                moving=np.full(n, 1 if moving else 0)))
+                                moving=np.full(n, 1 if moving else 0), mass=mass))
         return np.arange(start, start + n)
 
     def add_plane(self, *, point, normal, material=0) -> int:
@@ -447,7 +493,8 @@ class ModelBuilder:
         return np.concatenate([p[key] for p in parts]).astype(dtype)
 
     def finalize(self, device=None, *, precision=DEFAULT_PRECISION, domain=None, pair_list=None,
-                 slot_major: bool | None = None, contact_scheme=DEFAULT_CONTACT_SCHEME) -> Model:
+                 slot_major: bool | None = None, contact_scheme=DEFAULT_CONTACT_SCHEME,
+                 wall_mass=DEFAULT_WALL_MASS) -> Model:
         """Check everything and make the :class:`Model` on ``device`` (``"cpu"``, ``"cuda"``, or None for
         Warp's default). ``domain`` = (xmin, ymin, xmax, ymax) of the neighbour grid of each world; by default
         the bounding box of all grains and wall particles (grains that later leave it are still found, but
@@ -456,9 +503,11 @@ class ModelBuilder:
         slot-major on CUDA and grain-major on the CPU; the CUDA layout can be chosen on the CPU to test it.
         ``precision``: a :class:`Precision` or its value, by default the package's one default
         (:data:`warpgran.precision.DEFAULT_PRECISION`, float64, which says why). ``contact_scheme``: a
-        :class:`ContactScheme` or its value (default LAMMPS's)."""
+        :class:`ContactScheme` or its value (default LAMMPS's). ``wall_mass``: a :class:`WallMass` or its value,
+        the m_eff of a grain-wall-particle contact (default ``"frozen"``, m_eff = m_grain)."""
         prec = Precision.parse(precision)
         scheme = ContactScheme.parse(contact_scheme)
+        wall_reading = WallMass.parse(wall_mass)
         dev = wp.get_device(device)
         if pair_list is None:
             pair_list = "full" if dev.is_cuda else "half"
@@ -472,7 +521,7 @@ class ModelBuilder:
             ("material", (0,), np.int32)]}
         w = {k: self._gather(self._walls, k, s, t) for k, s, t in [
             ("x", (0, 2), np.float64), ("radius", (0,), np.float64), ("world", (0,), np.int32),
-            ("material", (0,), np.int32), ("moving", (0,), np.int32)]}
+            ("material", (0,), np.int32), ("moving", (0,), np.int32), ("mass", (0,), np.float64)]}
         n = len(g["radius"])
         if n == 0:
             raise ConfigError("the model has no grains: add some with add_grains before finalize")
@@ -487,6 +536,9 @@ class ModelBuilder:
         friction = bool((mus[:, 4] > 0.0).any())
         if not (friction or (mus[:, 2] > 0.0).any()):
             scheme = ContactScheme.LAMMPS  # no dashpot, no history: both schemes are the same arithmetic
+        if len(w["radius"]) == 0:
+            wall_reading = WallMass.FROZEN  # no wall particle: nothing to compile
+        particle_mass = wall_reading is WallMass.PARTICLE
         features = Features(
             precision=prec,
             friction=friction,
@@ -497,6 +549,7 @@ class ModelBuilder:
             slot_major=dev.is_cuda if slot_major is None else bool(slot_major),
             half_list=pair_list == "half",
             contact_scheme=scheme,
+            wall_mass=wall_reading,
         )
         if domain is None:
             lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
@@ -536,6 +589,7 @@ class ModelBuilder:
             wall_material=arr(w["material"], wp.int32),
             wall_world=arr(w["world"], wp.int32),
             wall_moving=arr(w["moving"], wp.int32) if moving else None,
+            wall_mass=arr(w["mass"].astype(npf), s) if particle_mass else None,
             plane_point=arr(plane_point.astype(npp), pv2),
             plane_normal=arr(plane_normal.astype(npf), v2),
             plane_material=arr(plane_material, wp.int32),
@@ -543,7 +597,7 @@ class ModelBuilder:
             grain_radius_np=g["radius"], grain_mass_np=g["mass"], grain_world_np=g["world"],
             grain_material_np=g["material"],
             wall_position_np=w["x"], wall_radius_np=w["radius"], wall_world_np=w["world"],
-            wall_material_np=w["material"], wall_moving_np=w["moving"],
+            wall_material_np=w["material"], wall_moving_np=w["moving"], wall_mass_np=w["mass"],
             plane_point_np=plane_point, plane_normal_np=plane_normal, plane_material_np=plane_material,
             pair_params_np=table,
             _initial=dict(x=g["x"], v=g["v"], omega=g["omega"]),
@@ -551,8 +605,8 @@ class ModelBuilder:
         )
         arrays = model_arrays_type(features)()
         for name in ("grain_radius", "grain_mass", "grain_material", "grain_world", "wall_position", "wall_radius",
-                     "wall_material", "wall_moving", "plane_point", "plane_normal", "plane_material", "pair_params",
-                     "material_count", "world_count"):
+                     "wall_material", "wall_moving", "wall_mass", "plane_point", "plane_normal", "plane_material",
+                     "pair_params", "material_count", "world_count"):
             setattr(arrays, name, fields[name])
         arrays.gravity = v2(*fields["gravity"])
         return Model(arrays=arrays, **fields)

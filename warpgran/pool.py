@@ -285,7 +285,7 @@ def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=Non
     b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency, start=np.zeros(int(slots)))
     return b.finalize(device, precision=scene.numerics.precision, domain=slot_domain(scene), pair_list=pair_list,
                       slot_major=slot_major,
-                      contact_scheme=scene.numerics.contact_scheme)
+                      contact_scheme=scene.numerics.contact_scheme, wall_mass=scene.readings.wall_mass)
 
 
 # -- HDF5 --------------------------------------------------------------------------------------------------

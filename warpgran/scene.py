@@ -17,13 +17,19 @@ Refused at load, before anything runs: unknown keys; values of another TOML type
 a boolean for a number, a float for an integer, a scalar for a table: validation is strict, since lax
 conversion would turn ``width = "20"`` or ``width = true`` into a number); NaN and infinities anywhere;
 values out of range; and combinations that cannot run: the outlet and its two wall particles wider than the
-hopper, a vibration amplitude not inside the neighbour skin, a time step that does not make one vibration
-period a whole even number of steps. Every refusal, including an unreadable file and text that is not TOML,
-is one :class:`~warpgran.errors.ConfigError` whose message is one line: where the scene came from, then each
-problem (``key = value: what is allowed``) joined by ``; ``.
+hopper, an outlet read centre to centre that leaves no free width, a vibration amplitude not inside the
+neighbour skin, a time step that does not make one vibration period a whole even number of steps. Every
+refusal, including an unreadable file and text that is not TOML, is one :class:`~warpgran.errors.ConfigError`
+whose message is one line: where the scene came from, then each problem (``key = value: what is allowed``)
+joined by ``; ``.
 
 Lengths in small-grain diameters d1, masses in small-grain masses, times in sqrt(d1/g), frequencies in
 sqrt(g/d1), unless a key says ``periods`` (vibration periods 1/f).
+
+The table ``[readings]`` holds the paper's unstated choices (SPEC §1; docs/scenes.md, docs/paper_run.md):
+``readings.wall_mass`` ("frozen" | "particle", the m_eff of a grain-wall-particle contact,
+:class:`warpgran.model.WallMass`) and ``readings.outlet`` ("surface" | "centre", how L is measured,
+:mod:`warpgran.hopper`). Their defaults are warpgran's readings before the options existed, bitwise.
 """
 
 import concurrent.futures
@@ -40,7 +46,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
-from .materials import CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, ContactParameters, MaterialTable
+from .hopper import DEFAULT_OUTLET_READING, OUTLET_READINGS
+from .materials import (CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, DEFAULT_WALL_MASS, WALL_MASSES, ContactParameters,
+                        MaterialTable)
 from .precision import DEFAULT_PRECISION, PRECISIONS
 
 __all__ = ["Scene", "load_scene", "scene_from_text", "build_fill", "geometry_of", "with_outlet"]
@@ -61,7 +69,8 @@ class HopperSpec(_Strict):
     and ``outlet`` are required (they define the study); the rest default to the paper's values."""
 
     width: float = Field(gt=0, description="W, distance between the side planes (d1)")
-    outlet: float = Field(gt=0, description="L, free width between the wall-particle surfaces (d1)")
+    outlet: float = Field(gt=0, description="L (d1): the free width between the wall-particle surfaces, or with "
+                                            "readings.outlet = 'centre' the distance between their centres")
     angle: float = Field(45.0, gt=0, lt=89, description="inclined walls to the horizontal, degrees")
     wall_diameter: float = Field(1.0, gt=0, description="d1")
     wall_spacing: float = Field(0.25, gt=0, description="centre-to-centre spacing of the wall particles (d1)")
@@ -179,6 +188,20 @@ class NumericsSpec(_Strict):
                                             "warpgran.model.ContactScheme)")
 
 
+class ReadingsSpec(_Strict):
+    """The paper's unstated choices (SPEC §1), each a reading of what the paper writes; the defaults are warpgran's
+    readings before the options existed (bitwise the same runs)."""
+
+    wall_mass: Literal[WALL_MASSES] = Field(
+        DEFAULT_WALL_MASS, description="frozen: m_eff = m_grain against a wall particle (LAMMPS fix freeze); "
+                                       "particle: m_eff = m_grain m_w / (m_grain + m_w), m_w = wall_diameter^3 "
+                                       "(LAMMPS fix move alone; warpgran.model.WallMass). Flat planes: m_grain")
+    outlet: Literal[OUTLET_READINGS] = Field(
+        DEFAULT_OUTLET_READING, description="surface: hopper.outlet is the free width between the two lowest "
+                                            "wall-particle surfaces; centre: the distance between their centres "
+                                            "(a free width of outlet - wall_diameter)")
+
+
 class Scene(_Strict):
     """A validated scene; ``text`` is the file's full text and ``path`` where it came from.
 
@@ -194,16 +217,26 @@ class Scene(_Strict):
     vibration: VibrationSpec = VibrationSpec()
     protocol: ProtocolSpec = ProtocolSpec()
     numerics: NumericsSpec = NumericsSpec()
+    readings: ReadingsSpec = ReadingsSpec()
     text: str = ""
     path: str = ""
 
     @model_validator(mode="after")
     def _tables_agree(self):
         # both checks are made and reported together, so one load names every cross-table problem
-        problems = [p for p in (self._skin_problem(), self._period_problem()) if p]
+        problems = [p for p in (self._outlet_problem(), self._skin_problem(), self._period_problem()) if p]
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def _outlet_problem(self) -> str | None:
+        # hopper's own check (outlet + 2 wall_diameter < width) holds under both readings: it is the exact fit for
+        # "surface" and stricter than the centre reading's outlet + wall_diameter < width
+        h = self.hopper
+        if self.readings.outlet == "centre" and not (h.outlet > h.wall_diameter):
+            return (f"hopper.outlet = {h.outlet!r} with readings.outlet = 'centre' leaves no free width: it must "
+                    f"exceed hopper.wall_diameter = {h.wall_diameter!r} (the free width is outlet - wall_diameter)")
+        return None
 
     def _skin_problem(self) -> str | None:
         a = max(self.vibration.amplitude(g) for g in self.vibration.gamma)
@@ -426,7 +459,7 @@ def geometry_of(scene: Scene):
 
     h = scene.hopper
     return hp.HopperGeometry(width=h.width, outlet=h.outlet, angle=h.angle, wall_diameter=h.wall_diameter,
-                             wall_spacing=h.wall_spacing)
+                             wall_spacing=h.wall_spacing, outlet_reading=scene.readings.outlet)
 
 
 def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None):
@@ -463,5 +496,5 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     model = b.finalize(device, precision=scene.numerics.precision,
                        domain=(0.0, -2.0, geom.width, max(top, scene.grains.fill_height[1]) + 2.0),
                        pair_list=pair_list,
-                       contact_scheme=scene.numerics.contact_scheme)
+                       contact_scheme=scene.numerics.contact_scheme, wall_mass=scene.readings.wall_mass)
     return model, np.concatenate(lids)

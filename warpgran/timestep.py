@@ -43,6 +43,8 @@ counts twice); the map was measured with the default scheme.
 import dataclasses
 import math
 
+from .errors import ConfigError
+
 __all__ = ["critical_time_step", "impact_overlap", "overlap_limit", "contact_duration", "contact_step",
            "check_time_step", "CriticalStep", "linear_step_limit", "hertz_tangent", "impact_overlap_of",
            "load_overlap", "Contact", "network_step", "disk_contacts", "wall_line_contacts", "LOOSE_FACTOR",
@@ -68,7 +70,7 @@ def linear_step_limit(omega2: float, c: float, scheme: str = "lammps") -> float:
     if scheme == "second_order":
         c = 2.0 * c
     elif scheme != "lammps":
-        raise ValueError(f"scheme = {scheme!r}: allowed values are 'lammps' and 'second_order'")
+        raise ConfigError(f"scheme = {scheme!r}: allowed values are 'lammps' and 'second_order'")
     return 2.0 / (0.5 * c + math.sqrt(0.25 * c * c + omega2))
 
 
@@ -179,20 +181,27 @@ def contact_duration(kn: float, m_eff: float, r_eff: float, v: float) -> float:
 
 
 def _pair_cases(scene):
-    """(name, material, m*, R*, smaller radius, grain radius, partner mass, partner) of every kind of contact the
-    scene can make: each grain size against each, against a wall particle (frozen: m* = m) and against a flat
-    plane (R* = R, m* = m)."""
+    """(name, material, m*, R*, smaller radius, grain radius, partner mass, partner, damping m*) of every kind of
+    contact the scene can make: each grain size against each, against a wall particle and against a flat plane
+    (R* = R). m* is the inertia of the contact's relative motion, m_i m_j / (m_i + m_j), and m (partner mass
+    infinite) against a wall particle or a plane, which follow their prescribed motion whatever the force; the
+    damping m* is the contact law's, the same except against a wall particle with ``readings.wall_mass =
+    "particle"``: m m_w / (m + m_w), m_w = d_w^3 (LAMMPS ``fix move`` without ``fix freeze``,
+    :class:`warpgran.model.WallMass`)."""
     radii = [0.5 * d for d in scene.grains.diameters]
     wall_r = 0.5 * scene.hopper.wall_diameter
+    particle = scene.readings.wall_mass == "particle"
+    wall_m = scene.hopper.wall_diameter ** 3
     for ri in radii:
         mi = (2.0 * ri) ** 3
         for rj in radii:
             mj = (2.0 * rj) ** 3
-            yield (f"grain-grain R = {ri:g}, {rj:g}", scene.materials.grain_grain, mi * mj / (mi + mj),
-                   ri * rj / (ri + rj), min(ri, rj), ri, mj, "grain")
+            m_eff = mi * mj / (mi + mj)
+            yield (f"grain-grain R = {ri:g}, {rj:g}", scene.materials.grain_grain, m_eff,
+                   ri * rj / (ri + rj), min(ri, rj), ri, mj, "grain", m_eff)
         yield (f"grain-wall particle R = {ri:g}", scene.materials.grain_wall, mi, ri * wall_r / (ri + wall_r),
-               min(ri, wall_r), ri, math.inf, "wall")
-        yield f"grain-plane R = {ri:g}", scene.materials.grain_wall, mi, ri, ri, ri, math.inf, "plane"
+               min(ri, wall_r), ri, math.inf, "wall", mi * wall_m / (mi + wall_m) if particle else mi)
+        yield f"grain-plane R = {ri:g}", scene.materials.grain_wall, mi, ri, ri, ri, math.inf, "plane", mi
 
 
 def scene_speed(scene) -> float:
@@ -225,15 +234,15 @@ def critical_time_step(scene, v_max: float | None = None) -> CriticalStep:
     for ri in sorted({0.5 * d for d in scene.grains.diameters}):
         mi = (2.0 * ri) ** 3
         impact, loaded = [], []
-        for name, mat, m_eff, r_eff, _, r_grain, m_j, kind in _pair_cases(scene):
+        for name, mat, m_eff, r_eff, _, r_grain, m_j, kind, m_damp in _pair_cases(scene):
             if r_grain != ri:
                 continue
             d_imp = impact_overlap_of(mat.kn, m_eff, r_eff, v_max)
             d_load = load_overlap(mat.kn, r_eff, load)
             n_imp = wall_line_contacts(ri, wall_r, spacing, d_imp) if kind == "wall" else 1
             n_load = wall_line_contacts(ri, wall_r, spacing, d_load) if kind == "wall" else 1
-            impact.append((Contact(mat.kn, mat.gamma_n, m_eff, r_eff, d_imp, m_j, n_imp), name, d_imp))
-            loaded.append(Contact(mat.kn, mat.gamma_n, m_eff, r_eff, d_load, m_j, n_load))
+            impact.append((Contact(mat.kn, mat.gamma_n, m_damp, r_eff, d_imp, m_j, n_imp), name, d_imp))
+            loaded.append(Contact(mat.kn, mat.gamma_n, m_damp, r_eff, d_load, m_j, n_load))
         z = disk_contacts(ri, smallest)
         worst_load = max(loaded, key=lambda ct: ct.row(mi)[0] / ct.count)
         worst_load = dataclasses.replace(worst_load, count=worst_load.count * (z - 1))
