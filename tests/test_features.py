@@ -66,6 +66,7 @@ def test_no_planes_compiles_no_plane_loop():
 
 
 def test_features_select_distinct_kernels():
-    kernels = {make_step_kernel(m.features).key + str(m.features) for m in
+    # the generated code, not a key that includes the features (such keys would differ whatever was compiled)
+    kernels = {generated_source(make_step_kernel(m.features)) for m in
                (scene(), scene(gamma_t=1.0), scene(mu=0.0), scene(moving=True), scene(planes=False))}
     assert len(kernels) == 5

@@ -91,9 +91,11 @@ def check_trajectory(model, precision):
     m = model.grain_mass_np[:, None]
     # warpgran stores v half a step before x: v(steps - 1/2) = v(steps) - dt/2 f(steps)/m
     v_half_ref = ref.v[:, :2] - 0.5 * dt * ref.f[:, :2] / m
-    # float32: each drift x += v dt rounds by up to ulp(x)/2 = 2.4e-7 at x ~ 5; 30 steps -> <= 7e-6
-    tol_x = 1e-11 if precision == "float64" else 1e-5
-    tol_v = 1e-9 if precision == "float64" else 2e-3
+    # float32: each drift x += v dt rounds by up to ulp(x)/2 = 2.4e-7 at x ~ 5; 30 steps -> <= 7e-6. mixed keeps x
+    # in float64 and rounds the forces to float32: measured over every case here (2026-12-17) 4.7e-9 in x and
+    # 3.0e-6 in v after 30 steps (float32: 7.1e-6 and 7.4e-5); its tolerances are 10x that, not float32's
+    tol_x = {"float64": 1e-11, "mixed": 5e-8, "float32": 1e-5}[precision]
+    tol_v = {"float64": 1e-9, "mixed": 3e-5, "float32": 2e-3}[precision]
     np.testing.assert_allclose(x, ref.x[:, :2], rtol=0, atol=tol_x)
     np.testing.assert_allclose(v, v_half_ref, rtol=0, atol=tol_v)
     if precision == "float64":

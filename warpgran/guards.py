@@ -37,6 +37,7 @@ import math
 import numpy as np
 import warp as wp
 
+from .errors import ConfigError
 from .model import Features, Model, model_arrays_type
 from .neighbors import PARTNER_MASK
 from .timestep import STRICT_FACTOR
@@ -240,7 +241,7 @@ class WorldWatch:
 
         for key, value, lo in (("max_overlap", max_overlap, 0.0), ("ke_jump", ke_jump, 1.0), ("ke_floor", ke_floor, 0.0)):
             if not (math.isfinite(value) and value > lo):
-                raise ValueError(f"watch {key} = {value!r}: must be finite and > {lo}")
+                raise ConfigError(f"watch {key} = {value!r}: must be finite and > {lo}")
         self.sim = sim
         m: Model = sim.model
         self.max_overlap, self.ke_jump, self.ke_floor = float(max_overlap), float(ke_jump), float(ke_floor)

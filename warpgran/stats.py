@@ -28,6 +28,7 @@ No function modifies its inputs.
 
 import dataclasses
 import math
+import statistics
 
 import numpy as np
 
@@ -167,7 +168,7 @@ def kaplan_meier(times, censored=None, *, confidence: float = 0.95) -> KaplanMei
     surv = np.cumprod(1.0 - events / at_risk)
     with np.errstate(divide="ignore", invalid="ignore"):
         green = np.cumsum(events / (at_risk * (at_risk - events)))
-        z = _normal_quantile(0.5 + 0.5 * confidence)
+        z = statistics.NormalDist().inv_cdf(0.5 + 0.5 * confidence)
         log_s = np.log(surv)
         se = np.sqrt(green) / np.abs(log_s)
         lo = np.exp(-np.exp(np.log(-log_s) + z * se))
@@ -223,18 +224,6 @@ def restricted_mean(km: KaplanMeier, tau: float) -> tuple[float, float]:
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(n > d, area_after**2 * d / (n * (n - d)), 0.0)
     return rmst, float(math.sqrt(terms.sum()))
-
-
-def _normal_quantile(p: float) -> float:
-    """Inverse of the standard normal CDF (bisection on math.erf; exact to 1e-12)."""
-    lo, hi = -10.0, 10.0
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if 0.5 * (1.0 + math.erf(mid / math.sqrt(2.0))) < p:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
 
 
 def log_binned_pdf(times, *, bins_per_decade: int = 5, lo: float | None = None, hi: float | None = None):
