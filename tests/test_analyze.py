@@ -44,6 +44,7 @@ def test_results_round_trip(results_file):
     assert r["attrs"]["scene"] == "synthetic"
 
 
+@pytest.mark.slow  # 11 s on 2 cores (measured 2026-12-17)
 def test_analyze_writes_every_figure_and_the_summary(results_file, tmp_path, capsys):
     out = tmp_path / "analysis"
     assert main(["analyze", str(results_file), "--out", str(out), "--reference-batches", "2"]) == 0
@@ -105,6 +106,7 @@ def _tiny_state(seed):
                      arch_angles=np.array([170.0]), time=100.0)
 
 
+@pytest.mark.slow  # 10 s on 2 cores (measured 2026-12-17)
 def test_several_files_and_running_replicas_make_one_ensemble(results_file, tmp_path, capsys):
     from pathlib import Path
 
@@ -237,6 +239,7 @@ SMALL_SCENE_N_PHI = (2, 3, 4, 3, 4, 3)
 
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
 @pytest.mark.parametrize("margin", [100, 10])
+@pytest.mark.slow  # 5 s on 2 cores (measured 2026-12-17)
 def test_a_short_record_angles_run_of_the_small_scene(tmp_path, margin):
     """Problem 1: the T grid of such a run started at T = 2 (no lag < T/2) and the TAMSD figure failed on a log
     axis of NaNs, before summary.json was written: with the default margin for N_phi = 3 (only its 118-period
@@ -355,6 +358,7 @@ def test_a_single_replica(tmp_path):
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+@pytest.mark.slow  # 5 s on 2 cores (measured 2026-12-17)
 def test_odd_arches_and_angle_series(tmp_path):
     rng = np.random.default_rng(4)
     part_nan = _walk(rng, 151, 3)
@@ -480,6 +484,7 @@ UNCLOG_GROUPS = ((14.0, 40.0, 200.0), (2.8, 300.0, 300.0))
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+@pytest.mark.slow  # 4 s on 2 cores (measured 2026-12-17)
 def test_unclogging_numbers_and_arch_sizes_have_their_known_answers(tmp_path, monkeypatch):
     """150 clogged states per L = 3.5 and 4.2, each vibrated at Gamma = 14 and 2.8 (unclogging times
     T = ceil(X), X exponential, censored at t_max) and 20 states of L = 4.2 at Gamma = 1 that all stay clogged.
@@ -551,6 +556,7 @@ def test_unclogging_numbers_and_arch_sizes_have_their_known_answers(tmp_path, mo
 
 # -- the angle analyses: the paper's ranges, the collapse frame, N(T) ----------------------------------------
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+@pytest.mark.slow  # 6 s on 2 cores (measured 2026-12-17)
 def test_angle_analysis_ranges_collapse_frame_and_ensemble_sizes(tmp_path):
     """12 unclogged arches (N_phi = 2, unclogging at 120 .. 300 periods, the collapse frame a 90-degree jump)
     and 2 censored at t_max = 300 (kept whole). alpha_msd is the fit over the requested range, up to the end
@@ -678,6 +684,7 @@ def test_tamsd_at_chosen_lags(tmp_path):
             assert np.isclose(mean, want, rtol=1e-9), (T, mean, want)
 
 
+@pytest.mark.slow  # 12 s on 2 cores (measured 2026-12-17)
 def test_analyze_reads_alpha_and_eb_of_ctrw_arches_like_the_reference(tmp_path):
     """End to end on arches whose answer is known: frame-sampled CTRW angles (alpha = 0.3, two independent
     angles, Pareto waits) as the angle series of 300 replicas of 3000-10000 periods. analyze's exact-form

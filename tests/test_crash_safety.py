@@ -129,6 +129,7 @@ def test_a_killed_run_is_readable_and_resumes_to_the_same_replicas(baseline, tmp
 
 
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.slow  # 16 s on 2 cores (measured 2026-12-17)
 def test_a_signal_saves_the_running_replicas_and_resume_finishes_bitwise(baseline, tmp_path, sig, code):
     scene, _, expected = baseline
     out = tmp_path / "stopped.h5"
@@ -149,6 +150,7 @@ def test_a_signal_saves_the_running_replicas_and_resume_finishes_bitwise(baselin
     assert table(out) == expected
 
 
+@pytest.mark.slow  # 9 s on 2 cores (measured 2026-12-17)
 def test_a_signal_while_the_pool_is_made_stops_at_once_and_resume_makes_it(baseline, tmp_path):
     scene, _, expected = baseline
     out = tmp_path / "pool.h5"
@@ -163,6 +165,7 @@ def test_a_signal_while_the_pool_is_made_stops_at_once_and_resume_makes_it(basel
     assert table(out) == expected
 
 
+@pytest.mark.slow  # 7 s on 2 cores (measured 2026-12-17)
 def test_the_file_is_readable_while_a_run_writes_it(baseline, tmp_path):
     """Another process opens the results file with plain h5py at every stage of a run (HDF5 file locking would
     refuse a file held open for writing: the writer only ever renames whole snapshots onto it)."""

@@ -221,6 +221,7 @@ def ref_common(data):
     return _reference(data, 2, "common", 7)  # 3.3 s
 
 
+@pytest.mark.slow  # 9 s on 2 cores (measured 2026-12-17)
 def test_reference_eb_one_and_two_independent_angles_against_direct_simulation(ref_one, ref_two, direct):
     """alpha = 0.3, the 12 Delta/T bins of analyze: reference_eb equals the direct simulation (stats.ctrw_events)
     within 4 combined standard errors in every bin, for one angle and for two independent angles; and two

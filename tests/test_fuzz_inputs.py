@@ -89,6 +89,7 @@ def _check_readers(tmp: Path, data: bytes) -> None:
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(damage=damage)
+@pytest.mark.slow  # 5 s on 2 cores (measured 2026-12-17)
 def test_damaged_results_files_read_or_fail_in_one_line(results_bytes, tmp_path, damage):
     _check_readers(tmp_path, _damage(results_bytes, *damage))
 
@@ -188,6 +189,7 @@ def _check_argv(folder: Path, argv, capsys) -> None:
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(argv=argv_lists)
+@pytest.mark.slow  # 4 s on 2 cores (measured 2026-12-17)
 def test_random_command_lines_end_in_one_line_or_reach_their_work(workdir, argv, capsys, results_bytes):
     (workdir / "small.h5").write_bytes(results_bytes)
     _check_argv(workdir, argv, capsys)
