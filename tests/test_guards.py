@@ -147,3 +147,31 @@ def test_watch_in_the_cuda_layout():
     assert model.features.slot_major
     _, failures = _run(model, 1e-4, 200, 100, corrupt=plant_overlap)
     assert [(f.world, f.quantity) for f in failures] == [(1, "overlap")]
+
+
+def test_a_captured_graph_sees_a_changed_overlap_limit():
+    """The overlap limit lives in a device array, so a graph captured before it changes reads the new value
+    (a struct field is passed by value and a captured graph would keep the old one)."""
+    mats = wg.MaterialTable(1)
+    mats.set(0, 0, wg.ContactParameters(kn=2e5, kt=2e5 * 2 / 7, gamma_n=500.0, gamma_t=0.0, mu=0.0))
+    b = wg.ModelBuilder(materials=mats, world_count=1, gravity=(0.0, 0.0))
+    b.add_grains(world=0, positions=[[0.0, 0.0], [3.0, 0.0]], radii=[0.5, 0.5], masses=[1.0, 1.0])
+    model = b.finalize("cpu", precision="float64", domain=(-4.0, -4.0, 6.0, 4.0))
+    sim = wg.Simulator(model, dt=1e-5, skin=0.2, neighbor_capacity=4, graph_steps=10, graph=True)
+    nb = sim.neighbors
+    sim.run(21)  # setup, then two whole chunks: the graph is captured with the limit 0.2
+    assert sim._graphs
+
+    def overlapped_run(limit):
+        nb.set_overlap_limit(limit)
+        nb.deep_overlap.zero_()
+        x = sim.state.x.numpy()
+        x[1] = x[0] + np.array([0.5, 0.0])  # overlapping by half the radius sum: 1.0 of the smaller radius
+        sim.state.x.assign(x)
+        sim.state.v.zero_()
+        sim.request_rebuild()
+        sim.run(10)
+        return float(nb.deep_overlap.numpy()[0])
+
+    assert overlapped_run(1.5) == 0.0  # beyond 1.5 radii nothing is recorded ...
+    assert overlapped_run(0.3) > 0.3  # ... beyond 0.3 the overlap is

@@ -256,7 +256,7 @@ def make_grain_force(features: Features):
                     if was_touching:
                         nb.index[slot] = j  # separated: the nb.history is void from now on
                 continue
-            deep = radsum - nb.overlap_limit * wp.min(ri, rj)
+            deep = radsum - nb.overlap_limit[0] * wp.min(ri, rj)
             if dd < deep * deep:
                 # the watch's record: the world's deepest overlap (atomic max: the same in any thread order)
                 wp.atomic_max(nb.deep_overlap, m.grain_world[i], wp.float64((radsum - wp.sqrt(dd)) / wp.min(ri, rj)))
@@ -334,7 +334,7 @@ def make_grain_force(features: Features):
                 if dist * dist > ri * ri or dist <= s_t(0.0):
                     touch = touch & ~bit
                     continue
-                if dist < ri * (s_t(1.0) - nb.overlap_limit):
+                if dist < ri * (s_t(1.0) - nb.overlap_limit[0]):
                     wp.atomic_max(nb.deep_overlap, m.grain_world[i], wp.float64((ri - dist) / ri))
                 slot = p * n_grains + i
                 s = zero2

@@ -72,7 +72,9 @@ def neighbor_arrays_type(features: Features):
         # radius, where it exceeded 1, and pass_speed[w] the largest speed |v| of such a grain (set in
         # warpgran.integrate.make_kick_drift)
         deep_overlap: wp.array(dtype=wp.float64)
-        overlap_limit: features.precision.scalar
+        # overlap_limit[0], the fraction of the smaller radius beyond which deep_overlap records: a device array,
+        # not a struct scalar, because a captured graph keeps a struct's fields as they were at the capture
+        overlap_limit: wp.array(dtype=features.precision.scalar)
         pass_through: wp.array(dtype=wp.float64)
         pass_speed: wp.array(dtype=wp.float64)
 
@@ -314,7 +316,9 @@ class NeighborList:
         self.deep_overlap = wp.zeros(r, dtype=wp.float64, device=dev)
         self.pass_through = wp.zeros(r, dtype=wp.float64, device=dev)
         self.pass_speed = wp.zeros(r, dtype=wp.float64, device=dev)
+        self._overlap_limit = wp.zeros(1, dtype=p.scalar, device=dev)
         self.arrays = neighbor_arrays_type(model.features)()
+        self.arrays.overlap_limit = self._overlap_limit
         for name in ("count", "index", "history", "plane_history", "plane_touch", "x_ref", "deep_overlap",
                      "pass_through", "pass_speed"):
             setattr(self.arrays, name, getattr(self, name))
@@ -323,9 +327,10 @@ class NeighborList:
 
     def set_overlap_limit(self, fraction: float) -> None:
         """The overlap (fraction of the smaller radius) above which a force evaluation records the world's
-        deepest overlap in ``deep_overlap`` (R,) float64 (read and cleared by :class:`warpgran.guards.WorldWatch`)."""
+        deepest overlap in ``deep_overlap`` (R,) float64 (read and cleared by :class:`warpgran.guards.WorldWatch`).
+        Written into a device array, so graphs captured before the change see it."""
         self.overlap_limit = float(fraction)
-        self.arrays.overlap_limit = self.model.precision.scalar(fraction)
+        self._overlap_limit.fill_(self.model.precision.scalar(fraction))
 
     @property
     def rebuild_count(self) -> int:
