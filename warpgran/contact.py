@@ -20,8 +20,10 @@ h = sqrt(delta R_eff)::
 The history s of pair (i, j) is stored by i, from i's side, and flagged valid by the ``TOUCHING`` bit of the
 list entry (per grain and flat wall, by a bit of ``plane_touch``); j stores its own copy, which is bitwise -s since
 every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are gathered per grain from its
-own neighbour list (each pair is evaluated by both partners), so there are no float atomics and a run is
-bitwise reproducible. A wall particle partner has m_eff = m_grain (LAMMPS ``fix freeze``), or with
+own neighbour list (each pair is evaluated by both partners), so the full list (the CUDA path) has no float
+atomics and a run is bitwise reproducible. The half list (the CPU path) evaluates each pair once and subtracts
+the reaction from the partner's accumulator with ``atomic_sub``; CPU threads run in order, so that sum is in a
+fixed order and reproducible too. A wall particle partner has m_eff = m_grain (LAMMPS ``fix freeze``), or with
 :attr:`~warpgran.model.WallMass.PARTICLE` m_eff = m_grain m_w / (m_grain + m_w), m_w its own mass (LAMMPS ``fix
 move`` without ``fix freeze``); a flat wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
 

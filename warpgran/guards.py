@@ -41,6 +41,7 @@ from .errors import ConfigError
 from .model import Features, Model, model_arrays_type
 from .neighbors import PARTNER_MASK
 from .timestep import STRICT_FACTOR
+from .walls import WallMotion
 
 __all__ = ["WorldWatch", "Failure", "diagnose", "NONFINITE", "OVERLAP", "ENERGY", "PASS_THROUGH", "CAPACITY"]
 
@@ -147,7 +148,7 @@ def _kernels(features: Features):
     def grain_health(m: arrays, x: wp.array(dtype=pvec2), v: wp.array(dtype=vec2), omega: wp.array(dtype=s_t),
                      f: wp.array(dtype=vec2), grain_active: wp.array(dtype=wp.int32),
                      wall_active: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
-                     index: wp.array(dtype=wp.int32), wall_offset: wp.array(dtype=wp.float64),
+                     index: wp.array(dtype=wp.int32), wall_motion: wp.array(dtype=pvec2),
                      bad: wp.array(dtype=wp.int32), overlap: wp.array(dtype=wp.float64)):
         i = wp.tid()
         bad[i] = 0
@@ -186,7 +187,7 @@ def _kernels(features: Features):
                     xj = wp.vec2d(wp.float64(m.wall_position[b][0]), wp.float64(m.wall_position[b][1]))
                     if wp.static(moving):
                         if m.wall_moving[b] != 0:
-                            xj = wp.vec2d(xj[0], xj[1] + wall_offset[m.grain_world[i]])
+                            xj = wp.vec2d(xj[0], xj[1] + wp.float64(wall_motion[m.grain_world[i]][0]))
                     rj = wp.float64(m.wall_radius[b])
             d = wp.vec2d(wp.float64(xi[0]), wp.float64(xi[1])) - xj
             depth = ri + rj - wp.length(d)
@@ -252,7 +253,7 @@ class WorldWatch:
         self._overlap = wp.zeros(n, dtype=wp.float64, device=dev)
         self._world_bad = wp.zeros(r, dtype=wp.int32, device=dev)
         self._world_overlap = wp.zeros(r, dtype=wp.float64, device=dev)
-        self._offset = wp.zeros(r, dtype=wp.float64, device=dev)
+        self._motion = WallMotion(m, steps=1)  # the walls' offsets at the check, from warpgran.walls' own law
         self._energy = wp.zeros(r, dtype=wp.float64, device=dev)
         self._active = wp.zeros(r, dtype=wp.int32, device=dev)
         self._stop = wp.zeros(r, dtype=wp.int32, device=dev)
@@ -266,16 +267,9 @@ class WorldWatch:
         sim.watch = self
 
     def _wall_offsets(self):
-        ctl, sim = self.sim.control, self.sim
-        if ctl.vibration_amplitude is None:
-            return
-        a = ctl.vibration_amplitude.numpy()
-        f = ctl.vibration_frequency.numpy()
-        t0 = ctl.vibration_start.numpy()
-        r = sim.model.world_count
-        a, f, t0 = (np.broadcast_to(q, (r,)) if q.size == 1 else q for q in (a, f, t0))
-        since = sim.steps - np.round(t0 / sim.dt)
-        self._offset.assign(a * np.sin(2.0 * np.pi * f * since * sim.dt))
+        """Tabulate the walls' offsets at the current step (warpgran.walls: the law the step kernel uses)."""
+        sim = self.sim
+        self._motion.tabulate(sim.control, dt=sim.dt, steps=1, clock=sim.clock)
 
     def measure(self) -> dict[str, np.ndarray]:
         """Per world (R,) host arrays: ``bad`` non-finite grains, ``overlap`` the deepest overlap fraction now,
@@ -290,7 +284,7 @@ class WorldWatch:
         st, nb = sim.state, sim.neighbors
         wp.launch(health, dim=m.grain_count, device=m.device,
                   inputs=[m.arrays, st.x, st.v, st.omega, st.f, sim.control.grain_active, sim.control.wall_active,
-                          nb.count, nb.index, self._offset], outputs=[self._bad, self._overlap])
+                          nb.count, nb.index, self._motion.table], outputs=[self._bad, self._overlap])
         wp.launch(world_health, dim=m.world_count, device=m.device,
                   inputs=[self.index.grains, self.index.offsets, self._bad, self._overlap],
                   outputs=[self._world_bad, self._world_overlap])
