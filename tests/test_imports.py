@@ -22,3 +22,14 @@ def test_public_names():
     assert set(wg.__all__) <= set(dir(wg))
     for name in wg.__all__:
         assert getattr(wg, name).__name__ == name
+
+
+def test_the_neighbour_word_format_has_one_owner():
+    """Only neighbors.py knows how a list entry encodes its partner and the touching flag; kernels use
+    neighbors.list_funcs, host code NeighborList's methods."""
+    import pathlib
+
+    package = pathlib.Path(__file__).parents[1] / "warpgran"
+    users = [p.name for p in package.glob("*.py") if p.name != "neighbors.py"
+             and any(word in p.read_text() for word in ("PARTNER_MASK", "TOUCHING"))]
+    assert users == []

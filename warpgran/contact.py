@@ -17,7 +17,7 @@ h = sqrt(delta R_eff)::
     if |F_t| > mu |F_n|: rescale s and F_t to the Coulomb cap (s only if |s| != 0, else F_t = 0)
     f_i += F_n + F_t ; tau_i -= R_i n x F_t
 
-The history s of pair (i, j) is stored by i, from i's side, and flagged valid by the ``TOUCHING`` bit of the
+The history s of pair (i, j) is stored by i, from i's side, and flagged valid by the touching flag of the
 list entry (per grain and flat wall, by a bit of ``plane_touch``); j stores its own copy, which is bitwise -s since
 every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are gathered per grain from its
 own neighbour list (each pair is evaluated by both partners), so the full list (the CUDA path) has no float
@@ -40,7 +40,7 @@ import math
 import warp as wp
 
 from .model import SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Model, State, WallMass, model_arrays_type
-from .neighbors import PARTNER_MASK, TOUCHING, neighbor_arrays_type
+from .neighbors import list_funcs, neighbor_arrays_type
 
 __all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
 
@@ -173,7 +173,7 @@ def make_grain_force(features: Features):
     moving = features.moving_walls
     has_walls = features.wall_particles
     has_planes = features.planes
-    slot_major = features.slot_major
+    slot_of, partner_of, touching_entry = list_funcs(features)
     half = features.half_list
     second_order = features.contact_scheme is ContactScheme.SECOND_ORDER
     particle_mass = features.wall_mass is WallMass.PARTICLE
@@ -230,11 +230,9 @@ def make_grain_force(features: Features):
                 om = wp.float64(two_pi) * vibration_frequency[m.grain_world[i] % vibration_frequency.shape[0]]
                 vy_h = s_t(wp.float64(motion[1]) + om * om * wp.float64(motion[0]) * wp.float64(dtf))
         for k in range(nb.count[i]):
-            slot = k * n_grains + i
-            if wp.static(not slot_major):
-                slot = i * capacity + k
+            slot = slot_of(i, k, n_grains, capacity)
             entry = nb.index[slot]
-            j = entry & PARTNER_MASK
+            j = partner_of(entry)
             was_touching = entry != j
             # position and radius first: a third of the listed pairs do not touch and need nothing else
             xj = pvec2(p_t(0.0), p_t(0.0))
@@ -304,7 +302,7 @@ def make_grain_force(features: Features):
                 if was_touching:
                     s = nb.history[slot]
                 else:
-                    nb.index[slot] = j | TOUCHING  # a new contact starts from zero nb.history
+                    nb.index[slot] = touching_entry(j)  # a new contact starts from zero nb.history
                     if wp.static(second_order):
                         # its first increment covers the time in contact, delta / closing speed, if within the step
                         r_ij = wp.sqrt(dd)

@@ -39,7 +39,7 @@ import warp as wp
 
 from .errors import ConfigError
 from .model import Features, Model, model_arrays_type
-from .neighbors import PARTNER_MASK
+from .neighbors import list_funcs
 from .timestep import STRICT_FACTOR
 from .walls import WallMotion
 
@@ -138,7 +138,7 @@ def diagnose(quantity: int, value: float, *, dt: float, dt_crit: float | None, s
 def _kernels(features: Features):
     s_t, vec2 = features.precision.scalar, features.precision.vec2
     pvec2 = features.precision.position_vec2
-    slot_major = features.slot_major
+    slot_of, partner_of, _ = list_funcs(features)
     moving = features.moving_walls
     has_walls = features.wall_particles
     has_planes = features.planes
@@ -168,10 +168,7 @@ def _kernels(features: Features):
         ri = wp.float64(m.grain_radius[i])
         worst = wp.float64(0.0)
         for k in range(count[i]):
-            slot = k * n + i
-            if wp.static(not slot_major):
-                slot = i * capacity + k
-            j = index[slot] & PARTNER_MASK
+            j = partner_of(index[slot_of(i, k, n, capacity)])
             xj = wp.vec2d(wp.float64(0.0), wp.float64(0.0))
             rj = wp.float64(0.0)
             if j < n:

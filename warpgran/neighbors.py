@@ -41,13 +41,40 @@ import warp as wp
 from .errors import CapacityError, ConfigError
 from .model import Control, Features, Model
 
-__all__ = ["NeighborList", "neighbor_arrays_type", "TOUCHING", "PARTNER_MASK"]
+__all__ = ["NeighborList", "neighbor_arrays_type", "list_funcs"]
 
 TOUCHING = wp.constant(1 << 30)
 """Flag bit of a neighbour-list entry whose pair touched at the last force evaluation (its history is valid);
 a pair that is not flagged starts from zero history, so separation needs no write to the history."""
 PARTNER_MASK = wp.constant((1 << 30) - 1)
 """The partner id bits of a neighbour-list entry."""
+
+
+@functools.lru_cache(maxsize=None)
+def list_funcs(features: Features):
+    """The neighbour-list word format for kernels, owned here alone: ``(slot, partner, touching_entry)``.
+
+    ``slot(i, k, n, capacity)`` is the index of grain i's k-th entry (slot-major k n + i on CUDA, grain-major
+    i capacity + k on the CPU: :class:`~warpgran.model.Features` ``slot_major``); ``partner(entry)`` the partner
+    id of an entry (grain j < n, or n + b for wall particle b); ``touching_entry(j)`` the entry of partner j
+    flagged as touching (its history valid). An entry is touching exactly when it differs from its partner."""
+    slot_major = features.slot_major
+
+    @wp.func
+    def slot(i: int, k: int, n: int, capacity: int):
+        if wp.static(slot_major):
+            return k * n + i
+        return i * capacity + k
+
+    @wp.func
+    def partner(entry: int):
+        return entry & PARTNER_MASK
+
+    @wp.func
+    def touching_entry(j: int):
+        return j | TOUCHING
+
+    return slot, partner, touching_entry
 
 
 @functools.lru_cache(maxsize=None)
@@ -91,11 +118,7 @@ def _kernels(features: Features):
     slot_major = features.slot_major
     half = features.half_list
 
-    @wp.func
-    def slot_of(i: int, k: int, n: int, capacity: int):
-        if wp.static(slot_major):
-            return k * n + i
-        return i * capacity + k
+    slot_of, partner_of, _ = list_funcs(features)
 
     @wp.kernel(module="unique", enable_backward=False)
     def cell_keys(
@@ -200,7 +223,7 @@ def _kernels(features: Features):
                                 for k in range(n_old):
                                     old = slot_of(i, k, n, capacity)
                                     entry = old_index[old]
-                                    if (entry & PARTNER_MASK) == p:
+                                    if partner_of(entry) == p:
                                         if entry != p:  # touching: carry the history and its flag
                                             h = old_history[old]
                                             new_index[slot] = entry
@@ -431,6 +454,36 @@ class NeighborList:
                 arr[s * n + start: s * n + stop].assign(values[s])
         else:
             arr[start * k: stop * k].assign(np.ascontiguousarray(np.swapaxes(values, 0, 1)).reshape(-1, *values.shape[2:]))
+
+    def range_contacts(self, start: int, stop: int):
+        """The touching contacts of grains ``start .. stop-1`` (host): ``(slot, grain, partner, history)``, each
+        (c,) (grain relative to ``start``; history (c, 2) float64), in no particular order."""
+        count = self.count[start:stop].numpy()
+        raw = self.grain_range_slots("index", start, stop)
+        hist = self.grain_range_slots("history", start, stop).astype(np.float64)
+        k = np.arange(self.capacity)[:, None]
+        touching = (k < count[None]) & ((raw & int(TOUCHING)) != 0)
+        slot, grain = np.nonzero(touching)
+        return slot, grain, raw[slot, grain] & int(PARTNER_MASK), hist[slot, grain]
+
+    def set_range_contacts(self, start: int, grains: int, grain: np.ndarray, partner: np.ndarray,
+                           history: np.ndarray) -> None:
+        """Make ``grain`` (relative to ``start``, sorted) touch ``partner`` with ``history`` in the lists of
+        grains ``start .. start + grains - 1``, which hold nothing else (their counts are set to match); each
+        grain's contacts take its slots in the order given."""
+        count = np.bincount(grain, minlength=grains).astype(np.int32)
+        if count.size and count.max() > self.capacity:
+            raise CapacityError(f"a grain has {int(count.max())} contacts but the neighbour capacity is "
+                                f"{self.capacity} slots")
+        first = np.concatenate([[0], np.cumsum(count)])[grain]
+        slot = np.arange(grain.size) - first
+        index = np.zeros((self.capacity, grains), dtype=np.int32)
+        hist = np.zeros((self.capacity, grains, 2), dtype=self.model.precision.numpy)
+        index[slot, grain] = partner | int(TOUCHING)
+        hist[slot, grain] = history
+        self.count[start:start + grains].assign(count)
+        self.set_grain_range_slots("index", start, index)
+        self.set_grain_range_slots("history", start, hist)
 
     def contact_histories(self) -> list[dict[int, np.ndarray]]:
         """Per grain, the tangential history of every pair that touched at the last force evaluation,

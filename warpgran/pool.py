@@ -25,7 +25,6 @@ import numpy as np
 
 from .errors import CapacityError, ConfigError, ResultsFileError
 from .io import CHECKSUM, _reading, open_results
-from .neighbors import PARTNER_MASK, TOUCHING
 
 __all__ = ["ClogState", "slot_starts", "capture_state", "load_state", "clear_slot", "build_slots", "slot_domain",
            "write_pool", "read_pool", "POOL_GRAIN_FIELDS"]
@@ -139,13 +138,9 @@ def capture_state(sim, w: int, *, exclude_walls=None, seed: int = -1, outlet_wid
     plane_touch = np.zeros(n, dtype=np.int32)
     plane_history = np.zeros((n, P, 2))
     if friction:
-        count = nb.count[g0:g1].numpy()[sel]
-        raw = nb.grain_range_slots("index", g0, g1)[:, sel]
-        hist = nb.grain_range_slots("history", g0, g1)[:, sel].astype(np.float64)
-        slot = np.arange(nb.capacity)[:, None]
-        touching = (slot < count[None]) & ((raw & int(TOUCHING)) != 0)
-        k_idx, i_idx = np.nonzero(touching)
-        partner = raw[k_idx, i_idx] & int(PARTNER_MASK)
+        k_idx, i_all, partner, h_all = nb.range_contacts(g0, g1)
+        keep = local[i_all] >= 0  # contacts of active grains, numbered as the state numbers them
+        k_idx, i_idx, partner, h_all = k_idx[keep], local[i_all[keep]], partner[keep], h_all[keep]
         is_grain = partner < m.grain_count
         loc = np.empty(partner.size, dtype=np.int64)
         gp = partner[is_grain] - g0
@@ -159,7 +154,7 @@ def capture_state(sim, w: int, *, exclude_walls=None, seed: int = -1, outlet_wid
         order = np.lexsort((k_idx, i_idx))  # by grain, then by slot
         cg = i_idx[order].astype(np.int32)
         cp = loc[order].astype(np.int32)
-        ch = hist[k_idx, i_idx][order]
+        ch = h_all[order]
         if P:
             plane_touch = nb.plane_touch[g0:g1].numpy()[sel].astype(np.int32)
             ph = np.stack([nb.plane_history[p * m.grain_count + g0: p * m.grain_count + g1].numpy()[sel]
@@ -216,25 +211,15 @@ def load_state(sim, w: int, state: ClogState) -> None:
     nb = sim.neighbors
     if m.features.friction:
         g, p, h = state.contacts_for("half" if m.features.half_list else "full")
-        count = np.bincount(g, minlength=cap).astype(np.int32)
-        if count.size and count.max() > nb.capacity:
-            raise CapacityError(f"clogged state (seed {state.seed}): a grain has {int(count.max())} contacts but "
-                                f"the neighbour capacity is {nb.capacity} slots")
         walls = _walls_of(m, w)
         partner = (g0 + p).astype(np.int64)
         on_wall = p >= n
         partner[on_wall] = m.grain_count + walls[p[on_wall] - n]
         order = np.argsort(g, kind="stable")
-        g, partner, h = g[order], partner[order], h[order]
-        first = np.concatenate([[0], np.cumsum(count)])[g]
-        slot = np.arange(g.size) - first
-        index = np.zeros((nb.capacity, cap), dtype=np.int32)
-        hist = np.zeros((nb.capacity, cap, 2), dtype=npf)
-        index[slot, g] = partner | int(TOUCHING)
-        hist[slot, g] = h
-        nb.count[g0:g0 + cap].assign(count)
-        nb.set_grain_range_slots("index", g0, index)
-        nb.set_grain_range_slots("history", g0, hist)
+        try:
+            nb.set_range_contacts(g0, cap, g[order], partner[order], h[order])
+        except CapacityError as e:
+            raise CapacityError(f"clogged state (seed {state.seed}): {e}") from None
         if P:
             touch = np.zeros(cap, dtype=np.int32)
             touch[:n] = state.plane_touch
