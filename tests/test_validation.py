@@ -131,3 +131,24 @@ def test_model_is_immutable():
     model = builder().finalize("cpu")
     with pytest.raises(AttributeError, match="immutable"):
         model.grain_count = 3
+
+
+def test_replace_grains_is_the_models_one_change():
+    """Model.replace_grains writes a slot's per-grain properties to the device arrays and their numpy copies
+    together; anything else is refused."""
+    b = wg.ModelBuilder(materials=_one_material(), world_count=1)
+    b.add_grains(world=0, positions=[[0.0, 0.0], [2.0, 0.0], [4.0, 0.0]], radii=[0.5, 0.5, 0.5])
+    m = b.finalize("cpu", precision="float64", domain=(-2.0, -2.0, 6.0, 2.0))
+    m.replace_grains(1, radius=[0.6, 0.7], mass=[1.728, 2.744], material=[0, 0])
+    assert m.grain_radius.numpy().tolist() == [0.5, 0.6, 0.7] == m.grain_radius_np.tolist()
+    assert m.grain_mass.numpy().tolist() == [1.0, 1.728, 2.744] == m.grain_mass_np.tolist()
+    with pytest.raises(wg.ConfigError, match="replace_grains: 2 radii"):
+        m.replace_grains(2, radius=[0.6, 0.7], mass=[1.0, 1.0], material=[0, 0])
+    with pytest.raises(AttributeError, match="immutable"):
+        m.grain_radius = None
+
+
+def _one_material():
+    mats = wg.MaterialTable(1)
+    mats.set(0, 0, wg.ContactParameters(kn=2e5, kt=2e5 * 2 / 7, gamma_n=500.0, gamma_t=0.0, mu=0.5))
+    return mats

@@ -230,7 +230,8 @@ def model_arrays_type(features: "Features"):
 
 
 class Model:
-    """Immutable description of a batch of worlds; made only by :meth:`ModelBuilder.finalize`.
+    """Immutable description of a batch of worlds; made only by :meth:`ModelBuilder.finalize`. The one change
+    it takes is :meth:`replace_grains` (a recycled slot's grains).
 
     Device arrays (N = ``grain_count`` grains over all worlds, B = ``wall_particle_count``, P = ``plane_count``,
     M = ``material_count``; real arrays in the model's precision, positions in its position precision):
@@ -252,12 +253,44 @@ class Model:
     grid of every world; ``features``; ``device``; and numpy copies ``*_np`` of the geometry for analysis.
     """
 
+    FIELDS = ("device", "features", "world_count", "grain_count", "wall_particle_count", "plane_count", "material_count",
+              "gravity", "domain", "grain_radius", "grain_mass", "grain_material", "grain_world", "wall_position",
+              "wall_radius", "wall_material", "wall_world", "wall_moving", "wall_mass", "plane_point", "plane_normal",
+              "plane_material", "pair_params", "grain_radius_np", "grain_mass_np", "grain_world_np",
+              "grain_material_np", "wall_position_np", "wall_radius_np", "wall_world_np", "wall_material_np",
+              "wall_moving_np", "wall_mass_np", "plane_point_np", "plane_normal_np", "plane_material_np",
+              "pair_params_np", "arrays", "_initial", "_vibration")
+    """Every attribute a Model has (the docstring above says what each holds); the builder gives all of them."""
+
     def __init__(self, **fields):
+        if set(fields) != set(self.FIELDS):
+            missing, unknown = set(self.FIELDS) - set(fields), set(fields) - set(self.FIELDS)
+            raise TypeError(f"Model fields: missing {sorted(missing)}, unknown {sorted(unknown)}")
         for key, value in fields.items():
             object.__setattr__(self, key, value)
 
     def __setattr__(self, key, value):
         raise AttributeError(f"Model is immutable (tried to set {key!r}); build a new one with ModelBuilder")
+
+    def replace_grains(self, start: int, *, radius, mass, material) -> None:
+        """The one change a model takes after it is built: new per-grain properties (radius, mass, material,
+        each (n,)) for grains ``start .. start + n - 1``, when a recycled slot of a batch takes another clogged
+        state (:func:`warpgran.pool.load_state`). The device arrays and their numpy copies change together;
+        kernels (captured graphs included: they hold the arrays, not their values) read them at their next
+        launch, so call it between steps only. Worlds, counts, walls and materials' parameters stay as built."""
+        radius, mass = np.asarray(radius, dtype=np.float64), np.asarray(mass, dtype=np.float64)
+        material = np.asarray(material, dtype=np.int32)
+        n = radius.size
+        if not (mass.size == n and material.size == n and 0 <= start and start + n <= self.grain_count):
+            raise ConfigError(f"replace_grains: {n} radii, {mass.size} masses and {material.size} materials for "
+                              f"grains {start} .. {start + n - 1} of {self.grain_count}")
+        npf = self.precision.numpy
+        self.grain_radius[start:start + n].assign(radius.astype(npf))
+        self.grain_radius_np[start:start + n] = radius
+        self.grain_mass[start:start + n].assign(mass.astype(npf))
+        self.grain_mass_np[start:start + n] = mass
+        self.grain_material[start:start + n].assign(material)
+        self.grain_material_np[start:start + n] = material
 
     @property
     def precision(self) -> Precision:

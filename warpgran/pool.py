@@ -194,11 +194,7 @@ def load_state(sim, w: int, state: ClogState) -> None:
     if state.contact_partner.size and state.contact_partner.max() >= n + B:
         raise ConfigError(f"clogged state (seed {state.seed}) touches wall particle "
                           f"{int(state.contact_partner.max()) - n} but slot {w} has {B}")
-    for name, values in (("grain_radius", state.radius), ("grain_mass", state.mass)):
-        getattr(m, name)[g0:g0 + n].assign(values.astype(npf))
-        getattr(m, name + "_np")[g0:g0 + n] = values
-    m.grain_material[g0:g0 + n].assign(state.material.astype(np.int32))
-    m.grain_material_np[g0:g0 + n] = state.material
+    m.replace_grains(g0, radius=state.radius, mass=state.mass, material=state.material)
     st = sim.state
     st.x[g0:g0 + n].assign(state.x.astype(m.precision.position_numpy))
     st.v[g0:g0 + n].assign(state.v.astype(npf))
