@@ -78,3 +78,18 @@ def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float
 def pair_list(request):
     """Both force paths run on the CPU: the half list (CPU default) and the full gather list (the CUDA path)."""
     return request.param
+
+
+def assert_forces_match_twin(model, state, control, precision):
+    """The force and torque in ``state`` (one evaluation with the history updated from zero) against the numpy
+    twin's: to 1e-12 in float64; in float32 and mixed the overlap delta = R - r cancels ~3 of float32's 7
+    digits of r (delta / r ~ 1e-3), and F ~ delta^1.5, hence 2e-4."""
+    from warpgran._reference import ReferenceSimulator
+
+    ref = ReferenceSimulator(model, model.state(), control, 1e-4)
+    ref.history = {}
+    f_ref, tq_ref = ref._forces(update=True)
+    scale = np.abs(f_ref[:, :2]).max()
+    rtol, atol = (1e-12, 1e-12 * scale) if precision == "float64" else (2e-4, 2e-6 * scale)
+    np.testing.assert_allclose(state.f.numpy(), f_ref[:, :2], rtol=rtol, atol=atol)
+    np.testing.assert_allclose(state.torque.numpy(), tq_ref[:, 2], rtol=rtol, atol=atol)

@@ -56,12 +56,7 @@ def test_grains_on_vibrated_wall_particles_match_lammps(case):
     (``fix move wiggle``, f = 10, Gamma = 14), with friction, gravity and grain-grain contacts, 2e4 steps, float64:
     under ``fix freeze`` + ``fix move`` ("frozen") and under ``fix move`` alone ("particle", also with a
     tangential dashpot, gamma_t = 250). The trajectories agree with LAMMPS's as the rolling cases do."""
-    fx = load(case)
-    got, free = run_samples(fx, "float64")
-    ref = lammps_samples(fx, free)
-    np.testing.assert_allclose(got["x"], ref["x"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(got["v"], ref["v"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(got["omega_z"], ref["omega_z"], rtol=0, atol=1e-12)
+    assert_trajectory_matches_lammps(load(case))
 
 
 def test_vibrated_fixtures_move_their_walls_by_warpgrans_law():
@@ -91,9 +86,12 @@ def test_vibrated_fixtures_move_their_walls_by_warpgrans_law():
 @pytest.mark.parametrize("case", cases("incline_particles_") + cases("plane_"))
 def test_rolling_trajectories_match_lammps(case):
     """A grain rolling/sliding over a line of wall particles or on a flat wall: 2e4-3e4 steps, float64."""
-    fx = load(case)
+    assert_trajectory_matches_lammps(load(case))
+
+
+def assert_trajectory_matches_lammps(fx):
+    """Every sample of a float64 run of fixture ``fx`` within 1e-12 of LAMMPS's (positions, velocities, spins)."""
     got, free = run_samples(fx, "float64")
     ref = lammps_samples(fx, free)
-    np.testing.assert_allclose(got["x"], ref["x"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(got["v"], ref["v"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(got["omega_z"], ref["omega_z"], rtol=0, atol=1e-12)
+    for key in ("x", "v", "omega_z"):
+        np.testing.assert_allclose(got[key], ref[key], rtol=0, atol=1e-12)

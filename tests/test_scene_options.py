@@ -17,7 +17,7 @@ from warpgran.pool import build_slots
 from warpgran.scene import build_fill, geometry_of, scene_from_text
 from warpgran.timestep import _pair_cases, critical_time_step, impact_overlap
 
-from conftest import random_pile
+from conftest import assert_forces_match_twin, random_pile
 
 ROOT = Path(__file__).parents[1]
 PAPER = (ROOT / "scenes" / "hopper_paper.toml").read_text()
@@ -83,20 +83,14 @@ def test_wall_particle_mass_in_the_force_matches_the_twin(seed, precision, pair_
     model = wall_batch(seed, precision, "particle", pair_list=pair_list)
     assert model.features.wall_mass is WallMass.PARTICLE
     state, control = one_force_evaluation(model)
-    ref = ReferenceSimulator(model, model.state(), control, 1e-4)
-    ref.history = {}
-    f_ref, tq_ref = ref._forces(update=True)
-    scale = np.abs(f_ref[:, :2]).max()
-    rtol, atol = (1e-12, 1e-12 * scale) if precision == "float64" else (2e-4, 2e-6 * scale)
-    np.testing.assert_allclose(state.f.numpy(), f_ref[:, :2], rtol=rtol, atol=atol)
-    np.testing.assert_allclose(state.torque.numpy(), tq_ref[:, 2], rtol=rtol, atol=atol)
+    assert_forces_match_twin(model, state, control, precision)
     frozen = wall_batch(seed, precision, "frozen", pair_list=pair_list)
     f_frozen = one_force_evaluation(frozen)[0].f.numpy()
     f = state.f.numpy()
     near = wall_touching(model)
     assert near.sum() >= 4 and (~near).sum() >= 4
     np.testing.assert_array_equal(f[~near], f_frozen[~near])
-    assert (np.abs(f[near] - f_frozen[near]).max(axis=1) > 1e-3 * scale).sum() >= 2
+    assert (np.abs(f[near] - f_frozen[near]).max(axis=1) > 1e-3 * np.abs(f).max()).sum() >= 2
 
 
 @pytest.mark.parametrize("seed", range(2))

@@ -7,7 +7,7 @@ import warpgran as wg
 from warpgran._reference import ReferenceSimulator, brute_force_neighbors
 from warpgran.contact import compute_forces
 
-from conftest import random_batch
+from conftest import assert_forces_match_twin, random_batch
 
 SEEDS = range(6)
 
@@ -53,14 +53,7 @@ def test_forces_match_reference(seed, precision, pair_list):
     sim = wg.Simulator(model, dt=1e-4, skin=0.15, state=state, control=control)
     sim.request_rebuild()
     compute_forces(model, state, control, sim.neighbors, t=0.0, dt=1e-4, update_history=True)
-    ref = ReferenceSimulator(model, model.state(), control, 1e-4)
-    ref.history = {}
-    f_ref, tq_ref = ref._forces(update=True)
-    scale = np.abs(f_ref[:, :2]).max()
-    # float32: the overlap delta = R - r cancels ~3 of the 7 digits of r (delta / r ~ 1e-3), and F ~ delta^1.5
-    rtol, atol = (1e-12, 1e-12 * scale) if precision == "float64" else (2e-4, 2e-6 * scale)
-    np.testing.assert_allclose(state.f.numpy(), f_ref[:, :2], rtol=rtol, atol=atol)
-    np.testing.assert_allclose(state.torque.numpy(), tq_ref[:, 2], rtol=rtol, atol=atol)
+    assert_forces_match_twin(model, state, control, precision)
 
 
 @pytest.mark.parametrize("seed", SEEDS)

@@ -37,6 +37,18 @@ SOLID_SPHERE_INERTIA = 0.4
 """Moment of inertia factor of a solid sphere, I = 0.4 m R^2 (LAMMPS ``fix nve/sphere``, also in 2D)."""
 
 
+def _parse_option(cls, value, key: str, allowed):
+    """``value`` as a member of enum ``cls`` (a member, or its string), else a one-line ConfigError naming
+    ``key``, the value and the ``allowed`` strings."""
+    if isinstance(value, cls):
+        return value
+    try:
+        return cls(str(value))
+    except ValueError:
+        listed = ", ".join(map(repr, allowed[:-1])) + f" and {allowed[-1]!r}"
+        raise ConfigError(f"{key} = {value!r}: allowed values are {listed}") from None
+
+
 class Precision(enum.Enum):
     """Floating-point types of the device arrays and of the kernel arithmetic.
 
@@ -83,13 +95,7 @@ class Precision(enum.Enum):
 
     @classmethod
     def parse(cls, value) -> "Precision":
-        if isinstance(value, Precision):
-            return value
-        try:
-            return cls(str(value))
-        except ValueError:
-            allowed = ", ".join(map(repr, PRECISIONS[:-1])) + f" and {PRECISIONS[-1]!r}"
-            raise ConfigError(f"precision = {value!r}: allowed values are {allowed}") from None
+        return _parse_option(cls, value, "precision", PRECISIONS)
 
 
 class ContactScheme(enum.Enum):
@@ -126,13 +132,7 @@ class ContactScheme(enum.Enum):
 
     @classmethod
     def parse(cls, value) -> "ContactScheme":
-        if isinstance(value, ContactScheme):
-            return value
-        try:
-            return cls(str(value))
-        except ValueError:
-            allowed = ", ".join(map(repr, CONTACT_SCHEMES[:-1])) + f" and {CONTACT_SCHEMES[-1]!r}"
-            raise ConfigError(f"contact_scheme = {value!r}: allowed values are {allowed}") from None
+        return _parse_option(cls, value, "contact_scheme", CONTACT_SCHEMES)
 
 
 class WallMass(enum.Enum):
@@ -158,13 +158,7 @@ class WallMass(enum.Enum):
 
     @classmethod
     def parse(cls, value) -> "WallMass":
-        if isinstance(value, WallMass):
-            return value
-        try:
-            return cls(str(value))
-        except ValueError:
-            allowed = ", ".join(map(repr, WALL_MASSES[:-1])) + f" and {WALL_MASSES[-1]!r}"
-            raise ConfigError(f"wall_mass = {value!r}: allowed values are {allowed}") from None
+        return _parse_option(cls, value, "wall_mass", WALL_MASSES)
 
 
 @dataclasses.dataclass(frozen=True)
