@@ -180,7 +180,6 @@ def _column_estimate():
     return network_step([(1.0, light), (100.0, heavy)])[0]
 
 
-@pytest.mark.skipif(STRICT_FACTOR is None, reason="the stability map has not set the factors yet")
 def test_loaded_contact_below_and_above_the_stated_boundary():
     """The heavy-on-light column: stable by the strict criterion at the safe fraction of the estimate that
     `warpgran check` uses, and blown up (energy growth beyond the oscillation energy) at 1.25 x the estimate,
@@ -188,6 +187,8 @@ def test_loaded_contact_below_and_above_the_stated_boundary():
     est = _column_estimate()
     growth, _ = _column(STRICT_FACTOR * est)
     assert growth <= 0.01
+    growth, _ = _column(LOOSE_FACTOR * est, steps=2000)  # stable (loose) at the stated stable fraction
+    assert growth <= 0.5
     growth, _ = _column(1.25 * est, steps=1000)
     assert growth > 1.0
 
