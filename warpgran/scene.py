@@ -221,6 +221,12 @@ class Scene(_Strict):
     text: str = ""
     path: str = ""
 
+    @property
+    def steps_per_period(self) -> int:
+        """Steps of one vibration period, 1/(f dt): a whole even number, as validated on load. The one place it
+        is derived; a results file stores it (docs/results.md)."""
+        return round(1.0 / (self.vibration.frequency * self.numerics.dt))
+
     @model_validator(mode="after")
     def _tables_agree(self):
         # both checks are made and reported together, so one load names every cross-table problem
