@@ -49,7 +49,7 @@ def test_static_walls_allocate_and_evaluate_no_motion():
     static, moving = scene(moving=False), scene(moving=True)
     assert static.wall_moving is None
     ctl = static.control()
-    assert ctl.vibration_amplitude is None and ctl.vibration_frequency is None and ctl.vibration_start is None
+    assert ctl.vibration_amplitude is None and ctl.vibration_frequency is None and ctl.vibration_start_step is None
     with pytest.raises(wg.ConfigError, match="no moving wall"):
         ctl.set_vibration(1e-3, 10.0)
     assert "motion = wall_motion[" not in generated_source(make_step_kernel(static.features))

@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import warpgran as wg
-from warpgran.io import ResultsWriter, read_ensemble, read_results
-from warpgran.pool import ClogState, read_pool
+from warpgran.io import ResultsWriter, read_ensemble, read_pool, read_results
+from warpgran.pool import ClogState
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "scenes" / "hopper_small.toml"

@@ -179,7 +179,7 @@ def test_a_captured_graph_sees_a_changed_overlap_limit():
 
 def test_the_watch_places_the_walls_by_the_steps_own_law():
     """The watch measures overlaps against wall particles where warpgran.walls puts them at the check's step:
-    y0 + A sin(2 pi f (n - round(t0/dt)) dt)."""
+    y0 + A sin(2 pi f (n - n0) dt)."""
     model = settled_hopper(worlds=2, precision="float64", amplitude=5.0e-3)
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=50)
     watch = WorldWatch(sim, dt_crit=1e-3)
@@ -187,6 +187,6 @@ def test_the_watch_places_the_walls_by_the_steps_own_law():
     watch.measure()
     ctl = sim.control
     a, f = ctl.vibration_amplitude.numpy(), ctl.vibration_frequency.numpy()
-    since = sim.steps - np.round(ctl.vibration_start.numpy() / sim.dt)
+    since = sim.steps - ctl.vibration_start_step.numpy()
     expected = np.broadcast_to(a * np.sin(2.0 * np.pi * f * since * sim.dt), (2,))
     np.testing.assert_allclose(watch._motion.table.numpy()[:2, 0], expected, rtol=1e-12, atol=1e-15)

@@ -33,3 +33,16 @@ def test_the_neighbour_word_format_has_one_owner():
     users = [p.name for p in package.glob("*.py") if p.name != "neighbors.py"
              and any(word in p.read_text() for word in ("PARTNER_MASK", "TOUCHING"))]
     assert users == []
+
+
+def test_the_results_format_has_one_owner():
+    """Only io.py opens an HDF5 file or names a group of one (docs/results.md): every other module of the package,
+    and the tools, read and write results through warpgran.io's functions."""
+    import pathlib
+
+    root = pathlib.Path(__file__).parents[1]
+    words = ("h5py", "open_results", "writer.file", '"replicas/', '"pool/', '"pool_rejected', '"checkpoint/',
+             '"failures/', '"arch_series', "grain_offset", "angle_offset", ".attrs[", ".attrs.get(")
+    sources = [p for p in (root / "warpgran").glob("*.py") if p.name != "io.py"] + list((root / "tools").glob("*.py"))
+    users = {p.name: [w for w in words if w in p.read_text()] for p in sources}
+    assert {name: found for name, found in users.items() if found} == {}

@@ -11,7 +11,8 @@ from conftest import settled_hopper
 import warpgran as wg
 from warpgran import hopper as hp
 from warpgran.errors import ConfigError
-from warpgran.pool import build_slots, capture_state, load_state, read_pool, write_pool
+from warpgran.io import read_pool, write_pool
+from warpgran.pool import build_slots, capture_state, load_state
 from warpgran.protocol import Replica, make_pool, run_vibration
 from warpgran.scene import load_scene
 

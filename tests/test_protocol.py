@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from warpgran.cli import main
-from warpgran.io import read_results
-from warpgran.pool import read_pool
+from warpgran.io import read_pool, read_results
 from warpgran.protocol import Replica, flow_arrested, make_pool, run_vibration
 from warpgran.scene import load_scene
 

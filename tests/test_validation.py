@@ -101,6 +101,16 @@ def test_bad_vibration_lengths():
         b.set_vibration(amplitude=1e-3, frequency=-1.0)
 
 
+def test_vibration_start_is_a_whole_step():
+    # the start is a step index (warpgran.walls counts the phase in whole steps since it), never a time
+    b = wg.ModelBuilder(materials=materials(), world_count=2)
+    with pytest.raises(wg.ConfigError, match=r"vibration start_step = 0.5: must be a whole step index"):
+        b.set_vibration(amplitude=1e-3, frequency=10.0, start_step=[3, 0.5])
+    with pytest.raises(wg.ConfigError, match=r"vibration start_step = 1.8014398509481984e\+16: allowed range"):
+        b.set_vibration(amplitude=1e-3, frequency=10.0, start_step=2**54)
+    b.set_vibration(amplitude=1e-3, frequency=10.0, start_step=np.array([7, 2**40], dtype=np.int64))
+
+
 def test_precision_choices_are_the_engine_precisions():
     # warpgran.precision is the one list (and default) that the scene, the builder and the CLI all take
     import warpgran.precision

@@ -21,13 +21,12 @@ import re
 import sys
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from warpgran.io import read_ensemble  # noqa: E402
+from warpgran.io import read_ensemble, read_failures, read_pool_rows, read_rejected  # noqa: E402
 from warpgran.scene import scene_from_text  # noqa: E402
 from warpgran.stats import kaplan_meier, restricted_mean  # noqa: E402
 
@@ -47,14 +46,14 @@ def wall_times(log: str) -> dict:
 
 
 def read_run(d: Path) -> dict:
-    with h5py.File(d / "results_light.h5", "r") as f:
-        scene = scene_from_text(str(f.attrs["scene"]))
-        seeds = f["pool/seed"][()]
-        rejected = f["pool_rejected/seed"][()] if "pool_rejected/seed" in f else np.zeros(0)
-        failed_pool = int((f["failures/stage"][()] == b"pool").sum()) if "failures/stage" in f else 0
-        attrs = dict(f.attrs)
+    path = d / "results_light.h5"  # a light copy (warpgran.io.write_light_copy): the pool's rows, not its states
     # finished replicas, and those still running at the run's stop as right-censored at the periods they had run
-    rep = read_ensemble([d / "results_light.h5"])["replicas"]
+    ens = read_ensemble([path])
+    rep, attrs = ens["replicas"], ens["attrs"]
+    scene = scene_from_text(str(attrs["scene"]))
+    seeds = read_pool_rows(path)["seed"]
+    rejected = read_rejected(path)["seed"]
+    failed_pool = int((read_failures(path)["stage"] == "pool").sum())
     log = (d / "run.log").read_text(errors="replace") if (d / "run.log").exists() else ""
     return {"scene": scene, "rep": rep, "seeds": seeds, "rejected": rejected, "failed_pool": failed_pool,
             "attrs": attrs, "wall": wall_times(log), "dir": str(d)}

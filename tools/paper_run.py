@@ -35,16 +35,10 @@ import time
 import tomllib
 from pathlib import Path
 
-import h5py
-
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # warpgran's scene loader (no Warp) for --set
-LIGHT_BYTES = 4 << 20
-# of the pool and the checkpoint, only the rows per state (and the offsets and arches), not the grain and
-# contact arrays
-STATE_ROWS = {"seed", "outlet_width", "time", "grain_offset", "contact_offset", "arch_offset", "angle_offset",
-              "arch_grains", "arch_angles", "half_list", "pool_state", "gamma", "elapsed_steps", "series",
-              "series_offset"}
+sys.path.insert(0, str(ROOT))  # warpgran's scene loader and file formats (no Warp)
+
+from warpgran.io import write_light_copy  # noqa: E402  (the light copy is a format of warpgran.io's)
 
 
 def _toml_value(text: str):
@@ -136,24 +130,6 @@ def _running(pid: int) -> bool:
         return False
 
 
-def light_copy(src: Path, dst: Path) -> None:
-    with h5py.File(src, "r") as fi, h5py.File(dst, "w") as fo:
-        fo.attrs.update(dict(fi.attrs))
-
-        def visit(name, obj):
-            top, _, leaf = name.partition("/")
-            if isinstance(obj, h5py.Group):
-                fo.require_group(name).attrs.update(dict(obj.attrs))
-            elif (leaf in STATE_ROWS if top in ("pool", "checkpoint") else obj.size * obj.dtype.itemsize < LIGHT_BYTES):
-                fo.create_dataset(name, data=obj[()])
-                fo[name].attrs.update(dict(obj.attrs))
-            else:
-                fo.require_group(os.path.dirname(name) or "/").attrs[f"left_out:{os.path.basename(name)}"] = \
-                    f"{obj.shape} {obj.dtype}"
-
-        fi.visititems(visit)
-
-
 def wait(args) -> int:
     d = Path(args.dir)
     st = json.loads((d / "status.json").read_text())
@@ -176,7 +152,7 @@ def wait(args) -> int:
     results = Path(cmd[cmd.index("--out") + 1]) if "--out" in cmd else ROOT / "results.h5"
     results = results if results.is_absolute() else ROOT / results
     if results.exists():
-        light_copy(results, out / "results_light.h5")
+        write_light_copy(results, out / "results_light.h5")
     status = {"running": running, "wall_s_since_start": time.time() - st["started"], "pid": st["pid"],
               "command": cmd, "results_bytes": results.stat().st_size if results.exists() else 0}
     (out / "status.json").write_text(json.dumps(status, indent=1))

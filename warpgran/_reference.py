@@ -102,7 +102,7 @@ class ReferenceSimulator:
         if model.features.moving_walls:
             self.amp = control.vibration_amplitude.numpy()
             self.freq = control.vibration_frequency.numpy()
-            self.start = control.vibration_start.numpy()
+            self.start_step = control.vibration_start_step.numpy()
         self.mass = model.grain_mass_np
         self.wall_mass = model.wall_mass_np if model.features.wall_mass.value == "particle" else None
         self.radius = model.grain_radius_np
@@ -120,7 +120,7 @@ class ReferenceSimulator:
             w = self.m.wall_world_np[b]
             a = self.amp[w % len(self.amp)]
             om = 2.0 * math.pi * self.freq[w % len(self.freq)]
-            ph = om * ((round(t / self.dt) - round(self.start[w % len(self.start)] / self.dt)) * self.dt)
+            ph = om * ((round(t / self.dt) - int(self.start_step[w % len(self.start_step)])) * self.dt)
             pos[1] += a * math.sin(ph)
             vel[1] = a * om * math.cos(ph)
         return pos, vel

@@ -372,6 +372,7 @@ def settle(args) -> int:
     from . import hopper as hp
     from .io import SettleWriter
     from .model import ModelBuilder
+    from .runloop import KineticEnergy, Progress, RunLoop
     from .simulate import Simulator
 
     try:
@@ -397,23 +398,29 @@ def settle(args) -> int:
     hp.add_side_planes(b, geom)
     model = b.finalize(args.device, precision=args.precision, domain=(0.0, -2.0, geom.width, top + 2.0))
     sim = Simulator(model, dt=args.dt, skin=0.2, neighbor_capacity=40)
-    mass = model.grain_mass_np[:, None]
     world = model.grain_world_np
-    chunk = max(2, int(round(0.5 / args.dt / 2)) * 2)  # report every 0.5 time units
+    look = max(2, int(round(0.5 / args.dt / 2)) * 2)  # a look every 0.5 time units
     print(f"settling {args.worlds} hoppers x {args.grains} grains (W = {geom.width}, L = {geom.outlet}) on "
           f"{model.device} in {args.precision}, dt = {args.dt}", flush=True)
     t0 = time.perf_counter()
+
+    def finished(t, ke):  # every world below the threshold, or out of time
+        return float(ke.max()) / args.grains < args.ke_per_grain or t >= args.max_time
+
+    def status(loop):
+        worst = float(energy.energy.max()) / args.grains
+        # a log line when the worst world's energy falls by a decade
+        return ((math.floor(math.log10(worst)) if worst > 0 else None,), None, None,
+                f"t = {sim.time:6.1f}  max KE/grain = {worst:.2e}  "
+                f"({model.grain_count * sim.steps / max(bar.elapsed(), 1e-9):.2e} grain-steps/s)")
+
     with SettleWriter(args.out, model=model, dt=args.dt, overwrite=args.overwrite) as out:
-        while True:
-            sim.run(chunk)
-            v = sim.state.v.numpy().astype(np.float64)
-            ke = np.bincount(world, weights=0.5 * (mass * v * v).sum(axis=1), minlength=args.worlds)
-            out.append(sim.time, ke)
-            worst = float(ke.max()) / args.grains
-            rate = model.grain_count * sim.steps / (time.perf_counter() - t0)
-            print(f"  t = {sim.time:6.1f}  max KE/grain = {worst:.2e}  ({rate:.2e} grain-steps/s)", flush=True)
-            if worst < args.ke_per_grain or sim.time >= args.max_time:
-                break
+        # the loop of every run (warpgran.runloop): the kinetic energy (translation and rotation, as the protocol's
+        # settle counts it) recorded at each look until the worlds have settled
+        energy = KineticEnergy(sim, look, on_record=out.append, until=finished)
+        bar = Progress(sys.stdout, "settle", status, look, t0=t0)
+        RunLoop(sim, [energy, bar]).run()
+        ke = energy.energy
         x = sim.state.x.numpy().astype(np.float64)
         out.finish(x)
     y_top = np.array([x[world == w, 1].max() for w in range(args.worlds)])
@@ -444,20 +451,12 @@ def analyze(args) -> int:
     return 0
 
 
-def _rejected_seeds(file, outlet_width: float) -> list[int]:
-    if "pool_rejected/seed" not in file:
-        return []
-    g = file["pool_rejected"]
-    return [int(s) for s, L in zip(g["seed"][()], g["outlet_width"][()]) if np.isclose(L, outlet_width)]
-
-
 def _plan_run(args):
     """Every check of ``run`` / ``sweep`` that can fail, made before any output is touched: the scene and its
     overrides, the device, the time step, the arguments together, the output, the ``--pool`` file and, for
     ``--resume``, the existing file's layout, scene and precision. Returns (scene, scenes per L, pool states or
     None, resume)."""
-    from .io import open_results
-    from .pool import read_pool
+    from .io import check_resumable, read_pool
     from .scene import load_scene, with_outlet
 
     if args.resume and args.overwrite:
@@ -492,31 +491,19 @@ def _plan_run(args):
             raise ConfigError(f"--replicas {args.replicas}: {args.pool} holds only {len(pool_from)} clogged states "
                               f"of L = {scene.hopper.outlet:g}")
     if resume:
-        with open_results(out) as f:
-            if "replicas/arch_angles" not in f:
-                raise ConfigError(f"--resume: {args.out} is not a warpgran results file (no replicas group)")
-            if f.attrs.get("scene") != scene.text:
-                raise ConfigError(f"--resume: {args.out} was written for another scene text than {args.scene}")
-            prec = f.attrs.get("precision", scene.numerics.precision)
-            if prec != scene.numerics.precision:
-                raise ConfigError(f"--resume: {args.out} was written in precision {prec}, not "
-                                  f"{scene.numerics.precision} (pass --precision {prec})")
+        check_resumable(args.out, scene_text=scene.text, precision=scene.numerics.precision, scene_name=args.scene)
     return scene, scenes, pool_from, resume
 
 
-def _file_summary(file) -> list[str]:
-    """One line per (L, Gamma) over every replica in the results file (all invocations of a resumed run)."""
-    g = file["replicas"]
-    L, gam = g["outlet_width"][()], g["gamma"][()]
-    t, cens, failed = g["unclog_time"][()], g["censored"][()], g["failed"][()]
+def _file_summary(rows) -> list[str]:
+    """One line per (L, Gamma) of :func:`warpgran.io.replica_summary` rows (every replica in the results file: all
+    invocations of a resumed run)."""
     lines = []
-    for key in sorted(set(zip(L.tolist(), gam.tolist()))):
-        sel = (L == key[0]) & (gam == key[1])
-        ok = sel & ~cens & ~failed
-        mean = f"{np.mean(t[ok]):.4g}" if ok.any() else "-"
-        lines.append(f"L = {key[0]:g}  Gamma = {key[1]:g}: {int(sel.sum())} replicas, {int(cens[sel].sum())} censored"
-                     + (f", {int(failed[sel].sum())} FAILED (numerically unstable, see the failures group)"
-                        if failed[sel].any() else "")
+    for r in rows:
+        mean = f"{r['mean_unclog_time']:.4g}" if r["unclogged"] else "-"
+        lines.append(f"L = {r['outlet_width']:g}  Gamma = {r['gamma']:g}: {r['replicas']} replicas, {r['censored']} "
+                     "censored"
+                     + (f", {r['failed']} FAILED (numerically unstable, see the failures group)" if r["failed"] else "")
                      + f", mean unclogging time of the unclogged {mean} periods")
     return lines
 
@@ -528,13 +515,13 @@ def run(args) -> int:
     scene, scenes, pool_from, resume = _plan_run(args)
     _warp()
     from .io import ResultsWriter
-    from .pool import read_pool
     from .protocol import make_pool, replicas_for, run_vibration
 
     gammas = args.gamma or scene.vibration.gamma
     t0 = time.perf_counter()
     attrs = {"scene": scene.text, "scene_path": scene.path, "device": args.device, "dt": scene.numerics.dt,
-             "precision": scene.numerics.precision, "first_seed": args.seed, "command": " ".join(sys.argv)}
+             "steps_per_period": scene.steps_per_period, "precision": scene.numerics.precision,
+             "first_seed": args.seed, "command": " ".join(sys.argv)}
     limit = args.time_limit
     pending = []
     with _GracefulStop() as sig:
@@ -546,7 +533,7 @@ def run(args) -> int:
         with writer:
             for sc in scenes:
                 L = sc.hopper.outlet
-                have = read_pool(writer.file, outlet_width=L, with_rows=True) if writer.pool_size else []
+                have = writer.pool_states(L)
                 if args.fill_seeds is None:
                     have = have[: args.replicas]
                 if pool_from is not None and not have:
@@ -554,7 +541,7 @@ def run(args) -> int:
                     first = writer.add_pool(states)
                     have = list(zip(range(first, first + len(states)), states))
                     print(f"L = {L:g}: {len(states)} clogged states from {args.pool}", file=sys.stderr)
-                tried = [s.seed for _, s in have] + _rejected_seeds(writer.file, L)
+                tried = [s.seed for _, s in have] + writer.rejected_seeds(L)
                 seed = max(tried) + 1 if tried else args.seed
                 if args.fill_seeds is not None:  # the seeds --seed .. --seed + K - 1 not tried yet
                     size = {"seed_count": args.seed + args.fill_seeds - seed}
@@ -576,7 +563,7 @@ def run(args) -> int:
                               should_stop=stop, interrupted=lambda: sig.signum is not None, **size)
                     if sig.signum is not None:
                         break
-                    print(f"L = {L:g}: pool of {len(have)} states, {len(_rejected_seeds(writer.file, L))} clogs "
+                    print(f"L = {L:g}: pool of {len(have)} states, {len(writer.rejected_seeds(L))} clogs "
                           f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
                 pool_rows = [r for r, _ in have]
                 states = [s for _, s in have]
@@ -602,7 +589,7 @@ def run(args) -> int:
                 writer.save_checkpoints(pending)
                 if pending or sig.signum is not None:
                     break
-            summary = _file_summary(writer.file)
+            summary = _file_summary(writer.summary())
     for line in summary:
         print(line)
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
@@ -662,8 +649,7 @@ def _size(text: str, key: str):
 
 def render(args) -> int:
     """``warpgran render``."""
-    from .io import read_results
-    from .pool import read_pool
+    from .io import read_pool, read_results
     from .scene import geometry_of, scene_from_text, with_outlet
 
     size, gif_size = _size(args.size, "--size"), _size(args.gif_size, "--gif-size")

@@ -39,7 +39,8 @@ import math
 
 import warp as wp
 
-from .model import SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Model, State, WallMass, model_arrays_type
+from .model import (SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Model, State, WallMass,
+                    control_arrays_type, model_arrays_type, state_arrays_type)
 from .neighbors import list_funcs, neighbor_arrays_type
 
 __all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
@@ -142,11 +143,12 @@ def make_contact_law(features: Features):
 def make_grain_force(features: Features):
     """The neighbour loop: the total force and torque on grain ``i`` and its updated histories.
 
-    ``grain_force(i, model arrays..., wall_motion, motion_offset, vibration_frequency, x, v, omega, f_prev,
-    tau_prev, f_acc, tau_acc, dt, update, predict)``
-    loops the grain's neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g.
-    With a half list it also subtracts each pair's force (and R_j-weighted torque) from the partner's
-    accumulator ``f_acc``, ``tau_acc`` (unused with a full list).
+    ``grain_force(i, m, wall_motion, motion_offset, vibration_frequency, x, v, omega, f_prev, tau_prev, dt,
+    update, predict, neighbors_out, f_out, torque_out)`` (inputs first, outputs last: ``neighbors_out`` holds the
+    histories and touching flags it updates in place and the watch's deepest-overlap record) loops the grain's
+    neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g, and returns the
+    total. With a half list it also subtracts each pair's force (and R_j-weighted torque) from the partner's
+    accumulator ``f_out``, ``torque_out`` (not touched with a full list).
     With :attr:`~warpgran.model.ContactScheme.SECOND_ORDER` (the class derives each term): the dashpots see
     the full-step estimates v + dt/2 f_prev/m, omega + dt/2 tau_prev/I of the grain and of a grain partner
     (``f_prev``, ``tau_prev``: the previous step's force and torque, state_in's) where ``predict`` != 0 (0 in the
@@ -184,7 +186,6 @@ def make_grain_force(features: Features):
     def grain_force(
         i: int,
         m: ModelArrays,
-        nb: NeighborArrays,
         wall_motion: wp.array(dtype=pvec2),
         motion_offset: int,
         vibration_frequency: wp.array(dtype=wp.float64),
@@ -193,14 +194,15 @@ def make_grain_force(features: Features):
         omega: wp.array(dtype=s_t),
         f_prev: wp.array(dtype=vec2),
         tau_prev: wp.array(dtype=s_t),
-        f_acc: wp.array(dtype=vec2),
-        tau_acc: wp.array(dtype=s_t),
         dt: s_t,
         update: int,
         predict: int,
+        neighbors_out: NeighborArrays,
+        f_out: wp.array(dtype=vec2),
+        torque_out: wp.array(dtype=s_t),
     ):
         n_grains = m.grain_radius.shape[0]
-        capacity = nb.index.shape[0] // n_grains
+        capacity = neighbors_out.index.shape[0] // n_grains
         xi = x[i]
         vi = v[i]
         ri = m.grain_radius[i]
@@ -229,9 +231,9 @@ def make_grain_force(features: Features):
             if wp.static(second_order):
                 om = wp.float64(two_pi) * vibration_frequency[m.grain_world[i] % vibration_frequency.shape[0]]
                 vy_h = s_t(wp.float64(motion[1]) + om * om * wp.float64(motion[0]) * wp.float64(dtf))
-        for k in range(nb.count[i]):
+        for k in range(neighbors_out.count[i]):
             slot = slot_of(i, k, n_grains, capacity)
-            entry = nb.index[slot]
+            entry = neighbors_out.index[slot]
             j = partner_of(entry)
             was_touching = entry != j
             # position and radius first: a third of the listed pairs do not touch and need nothing else
@@ -254,12 +256,13 @@ def make_grain_force(features: Features):
             if dd >= radsum * radsum:
                 if wp.static(friction):
                     if was_touching:
-                        nb.index[slot] = j  # separated: the nb.history is void from now on
+                        neighbors_out.index[slot] = j  # separated: the history is void from now on
                 continue
-            deep = radsum - nb.overlap_limit[0] * wp.min(ri, rj)
+            deep = radsum - neighbors_out.overlap_limit[0] * wp.min(ri, rj)
             if dd < deep * deep:
                 # the watch's record: the world's deepest overlap (atomic max: the same in any thread order)
-                wp.atomic_max(nb.deep_overlap, m.grain_world[i], wp.float64((radsum - wp.sqrt(dd)) / wp.min(ri, rj)))
+                wp.atomic_max(neighbors_out.deep_overlap, m.grain_world[i],
+                              wp.float64((radsum - wp.sqrt(dd)) / wp.min(ri, rj)))
             vj = zero2
             w_sum = wi
             m_eff = mi
@@ -300,9 +303,9 @@ def make_grain_force(features: Features):
             dt_h = dt
             if wp.static(friction):
                 if was_touching:
-                    s = nb.history[slot]
+                    s = neighbors_out.history[slot]
                 else:
-                    nb.index[slot] = touching_entry(j)  # a new contact starts from zero nb.history
+                    neighbors_out.index[slot] = touching_entry(j)  # a new contact starts from zero history
                     if wp.static(second_order):
                         # its first increment covers the time in contact, delta / closing speed, if within the step
                         r_ij = wp.sqrt(dd)
@@ -315,17 +318,17 @@ def make_grain_force(features: Features):
             force, tor, s_new = law(d, v_rel, w_sum, radsum, ri * rj / radsum, m_eff, m.pair_params[mat], s, dt_h,
                                     update, v_rel_d, w_sum_d, d_mid)
             if wp.static(friction):
-                nb.history[slot] = s_new
+                neighbors_out.history[slot] = s_new
             f = f + force
             tau = tau - ri * tor
             if wp.static(half):
                 if j < n_grains:  # the reaction on the partner (half list: it does not evaluate this pair)
-                    wp.atomic_sub(f_acc, j, force)
-                    wp.atomic_sub(tau_acc, j, m.grain_radius[j] * tor)
+                    wp.atomic_sub(f_out, j, force)
+                    wp.atomic_sub(torque_out, j, m.grain_radius[j] * tor)
         if wp.static(has_planes):
             touch_in = int(0)
             if wp.static(friction):
-                touch_in = nb.plane_touch[i]
+                touch_in = neighbors_out.plane_touch[i]
             touch = touch_in
             for p in range(m.plane_point.shape[0]):
                 nrm = m.plane_normal[p]
@@ -334,14 +337,14 @@ def make_grain_force(features: Features):
                 if dist * dist > ri * ri or dist <= s_t(0.0):
                     touch = touch & ~bit
                     continue
-                if dist < ri * (s_t(1.0) - nb.overlap_limit[0]):
-                    wp.atomic_max(nb.deep_overlap, m.grain_world[i], wp.float64((ri - dist) / ri))
+                if dist < ri * (s_t(1.0) - neighbors_out.overlap_limit[0]):
+                    wp.atomic_max(neighbors_out.deep_overlap, m.grain_world[i], wp.float64((ri - dist) / ri))
                 slot = p * n_grains + i
                 s = zero2
                 dt_h = dt
                 if wp.static(friction):
                     if (touch & bit) != 0:
-                        s = nb.plane_history[slot]
+                        s = neighbors_out.plane_history[slot]
                     else:
                         if wp.static(second_order):  # a new contact: as for a pair
                             closing = -wp.dot(vi, nrm)
@@ -352,12 +355,12 @@ def make_grain_force(features: Features):
                 force, tor, s_new = law(nrm * dist, vi, wi, ri, ri, mi, m.pair_params[mat_i + m.plane_material[p]],
                                         s, dt_h, update, vi + dv_i, wi + dw_i, nrm)
                 if wp.static(friction):
-                    nb.plane_history[slot] = s_new
+                    neighbors_out.plane_history[slot] = s_new
                 f = f + force
                 tau = tau - ri * tor
             if wp.static(friction):
                 if touch != touch_in:
-                    nb.plane_touch[i] = touch
+                    neighbors_out.plane_touch[i] = touch
         return f + m.gravity * mi, tau
 
     return grain_force
@@ -365,30 +368,33 @@ def make_grain_force(features: Features):
 
 @functools.lru_cache(maxsize=None)
 def make_contact_force_kernel(features: Features):
-    """Kernel: total force and torque on every active grain (updates the histories in place). With a half
-    list the outputs must be zero on entry: they accumulate the partners' reactions. ``f_in``, ``torque_in``:
-    the previous step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`)."""
+    """Kernel ``contact_force_kernel(m, control, state_in, wall_motion, motion_row, dt, update, predict,
+    neighbors_out, f_out, torque_out)``: total force and torque on every active grain into ``f_out``,
+    ``torque_out`` (the histories in ``neighbors_out`` are updated in place). With a half list the outputs must be
+    zero on entry: they accumulate the partners' reactions. ``state_in.f``, ``state_in.torque``: the previous
+    step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`)."""
     half = features.half_list
+    pvec2 = features.precision.position_vec2
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
-    pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
+    ControlArrays = control_arrays_type(features)
+    StateArrays = state_arrays_type(features)
     NeighborArrays = neighbor_arrays_type(features)
     grain_force = make_grain_force(features)
 
     @wp.kernel(module="unique", enable_backward=False)
     def contact_force_kernel(
-        m: ModelArrays, grain_active: wp.array(dtype=wp.int32), wall_motion: wp.array(dtype=pvec2), motion_row: int,
-        vibration_frequency: wp.array(dtype=wp.float64),
-        x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-        f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t), dt: s_t, update: int, predict: int,
-        nb: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
+        m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=pvec2),
+        motion_row: int, dt: s_t, update: int, predict: int,
+        neighbors_out: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
     ):
         i = wp.tid()
-        if grain_active[i] == 0:
+        if control.grain_active[i] == 0:
             return
-        f, tau = grain_force(i, m, nb, wall_motion, motion_row, vibration_frequency, x_in, v_in, omega_in, f_in,
-                             torque_in, f_out, torque_out, dt, update, predict)
+        f, tau = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x, state_in.v,
+                             state_in.omega, state_in.f, state_in.torque, dt, update, predict, neighbors_out, f_out,
+                             torque_out)
         if wp.static(half):
             # lower-index partners have already added their reactions (CPU threads run in order)
             f_out[i] = f_out[i] + f
@@ -406,7 +412,9 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     positions ``state.x`` and velocities ``state.v``, ``state.omega``, with wall particles at time ``t``.
     ``neighbors`` (:class:`warpgran.neighbors.NeighborList`) must be valid for ``state.x``; its histories
     are integrated over ``dt`` when ``update_history`` is true. The dashpots see ``state.v`` and ``state.omega``
-    as they are (no extrapolation, whatever the model's contact scheme)."""
+    as they are (no extrapolation, whatever the model's contact scheme: ``predict`` = 0, so the kernel never
+    reads ``state_in.f``, ``state_in.torque``, which are here the very arrays it writes as ``f_out``,
+    ``torque_out``)."""
     from .walls import WallMotion
 
     p = model.precision
@@ -416,7 +424,6 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     state.f.zero_()
     state.torque.zero_()
     wp.launch(kernel, dim=model.grain_count, device=model.device,
-              inputs=[model.arrays, control.grain_active, motion.table, 0, control.vibration_frequency,
-                      state.x, state.v, state.omega, state.f, state.torque, p.scalar(dt),
+              inputs=[model.arrays, control.arrays, state.arrays, motion.table, 0, p.scalar(dt),
                       1 if update_history else 0, 0],
               outputs=[neighbors.arrays, state.f, state.torque])

@@ -17,7 +17,8 @@ import functools
 import numpy as np
 import warp as wp
 
-from .model import SOLID_SPHERE_INERTIA, Control, Features, Model, State
+from .model import (SOLID_SPHERE_INERTIA, Control, Features, Model, State, control_arrays_type,
+                    model_arrays_type, state_arrays_type)
 
 __all__ = ["WorldIndex", "world_kinetic_energy", "remove_below", "count_below"]
 
@@ -36,53 +37,56 @@ class WorldIndex:
 
 @functools.lru_cache(maxsize=None)
 def _kernels(features: Features):
-    s_t, vec2 = features.precision.scalar, features.precision.vec2
-    p_t, pvec2 = features.precision.position_scalar, features.precision.position_vec2
+    p_t = features.precision.position_scalar
+    ModelArrays = model_arrays_type(features)
+    ControlArrays = control_arrays_type(features)
+    StateArrays = state_arrays_type(features)
     half_inertia = 0.5 * SOLID_SPHERE_INERTIA  # a closure constant keeps float64 (an inline 0.5 * 0.4 would not)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def kinetic_energy(grain_mass: wp.array(dtype=s_t), grain_radius: wp.array(dtype=s_t),
-                       grain_active: wp.array(dtype=wp.int32), v: wp.array(dtype=vec2), omega: wp.array(dtype=s_t),
+    def kinetic_energy(m: ModelArrays, control: ControlArrays, state_in: StateArrays,
                        grains: wp.array(dtype=wp.int32), offsets: wp.array(dtype=wp.int32),
-                       energy: wp.array(dtype=wp.float64), active_count: wp.array(dtype=wp.int32)):
+                       energy_out: wp.array(dtype=wp.float64), active_count_out: wp.array(dtype=wp.int32)):
         w = wp.tid()
         e = wp.float64(0.0)
         n = int(0)
         for k in range(offsets[w], offsets[w + 1]):
             i = grains[k]
-            if grain_active[i] != 0:
-                m = wp.float64(grain_mass[i])
-                r = wp.float64(grain_radius[i])
-                vi = v[i]
+            if control.grain_active[i] != 0:
+                mass = wp.float64(m.grain_mass[i])
+                r = wp.float64(m.grain_radius[i])
+                vi = state_in.v[i]
                 vx = wp.float64(vi[0])
                 vy = wp.float64(vi[1])
-                wz = wp.float64(omega[i])
-                e += wp.float64(0.5) * m * (vx * vx + vy * vy) + wp.float64(half_inertia) * m * r * r * wz * wz
+                wz = wp.float64(state_in.omega[i])
+                e += wp.float64(0.5) * mass * (vx * vx + vy * vy) + wp.float64(half_inertia) * mass * r * r * wz * wz
                 n += 1
-        energy[w] = e
-        active_count[w] = n
+        energy_out[w] = e
+        active_count_out[w] = n
 
     @wp.kernel(module="unique", enable_backward=False)
-    def below(grain_world: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2), y_exit: p_t,
-              grain_active: wp.array(dtype=wp.int32), exits: wp.array(dtype=wp.int32),
-              world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32)):
+    def below(m: ModelArrays, state_in: StateArrays, y_exit: p_t,
+              grain_active_out: wp.array(dtype=wp.int32), exits_out: wp.array(dtype=wp.int32),
+              world_rebuild_out: wp.array(dtype=wp.int32), rebuild_any_out: wp.array(dtype=wp.int32)):
+        # grain_active_out is updated in place (read, and cleared for a grain that leaves): the Control's
+        # array goes among the outputs alone, not inside its (read-only) struct
         i = wp.tid()
-        if grain_active[i] == 0:
+        if grain_active_out[i] == 0:
             return
-        if x[i][1] < y_exit:
-            grain_active[i] = 0
-            w = grain_world[i]
-            wp.atomic_add(exits, w, 1)
-            wp.atomic_max(world_rebuild, w, 1)
-            wp.atomic_max(rebuild_any, 0, 1)
+        if state_in.x[i][1] < y_exit:
+            grain_active_out[i] = 0
+            w = m.grain_world[i]
+            wp.atomic_add(exits_out, w, 1)
+            wp.atomic_max(world_rebuild_out, w, 1)
+            wp.atomic_max(rebuild_any_out, 0, 1)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def count_below_kernel(grain_world: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2), y_line: p_t,
-                           grain_active: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32)):
+    def count_below_kernel(m: ModelArrays, control: ControlArrays, state_in: StateArrays, y_line: p_t,
+                           count_out: wp.array(dtype=wp.int32)):
         i = wp.tid()
-        if grain_active[i] != 0:
-            if x[i][1] < y_line:
-                wp.atomic_add(count, grain_world[i], 1)
+        if control.grain_active[i] != 0:
+            if state_in.x[i][1] < y_line:
+                wp.atomic_add(count_out, m.grain_world[i], 1)
 
     return kinetic_energy, below, count_below_kernel
 
@@ -93,8 +97,7 @@ def world_kinetic_energy(model: Model, state: State, control: Control, index: Wo
     with its active grains (device only, graph-safe)."""
     kernel = _kernels(model.features)[0]
     wp.launch(kernel, dim=model.world_count, device=model.device,
-              inputs=[model.grain_mass, model.grain_radius, control.grain_active, state.v, state.omega,
-                      index.grains, index.offsets],
+              inputs=[model.arrays, control.arrays, state.arrays, index.grains, index.offsets],
               outputs=[energy, active_count])
 
 
@@ -105,7 +108,7 @@ def remove_below(model: Model, state: State, control: Control, neighbors, *, y_e
     next force evaluation no longer sees them."""
     kernel = _kernels(model.features)[1]
     wp.launch(kernel, dim=model.grain_count, device=model.device,
-              inputs=[model.grain_world, state.x, model.precision.position_scalar(y_exit)],
+              inputs=[model.arrays, state.arrays, model.precision.position_scalar(y_exit)],
               outputs=[control.grain_active, exits, neighbors.world_rebuild, neighbors.rebuild_any])
     wp.capture_if(neighbors.rebuild_any, on_true=functools.partial(neighbors.rebuild, state.x, control))
 
@@ -115,5 +118,5 @@ def count_below(model: Model, state: State, control: Control, *, y_line: float, 
     first; device only). The unclogging event: the first grain centre below the outlet."""
     count.zero_()
     wp.launch(_kernels(model.features)[2], dim=model.grain_count, device=model.device,
-              inputs=[model.grain_world, state.x, model.precision.position_scalar(y_line), control.grain_active],
+              inputs=[model.arrays, control.arrays, state.arrays, model.precision.position_scalar(y_line)],
               outputs=[count])

@@ -38,8 +38,8 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
-from .model import Features, Model, model_arrays_type
-from .neighbors import list_funcs
+from .model import Features, Model, control_arrays_type, model_arrays_type, state_arrays_type
+from .neighbors import list_funcs, neighbor_arrays_type
 from .timestep import STRICT_FACTOR
 from .walls import WallMotion
 
@@ -136,50 +136,53 @@ def diagnose(quantity: int, value: float, *, dt: float, dt_crit: float | None, s
 
 @functools.lru_cache(maxsize=None)
 def _kernels(features: Features):
-    s_t, vec2 = features.precision.scalar, features.precision.vec2
+    vec2 = features.precision.vec2
     pvec2 = features.precision.position_vec2
     slot_of, partner_of, _ = list_funcs(features)
     moving = features.moving_walls
     has_walls = features.wall_particles
     has_planes = features.planes
-    arrays = model_arrays_type(features)
+    ModelArrays = model_arrays_type(features)
+    ControlArrays = control_arrays_type(features)
+    StateArrays = state_arrays_type(features)
+    NeighborArrays = neighbor_arrays_type(features)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def grain_health(m: arrays, x: wp.array(dtype=pvec2), v: wp.array(dtype=vec2), omega: wp.array(dtype=s_t),
-                     f: wp.array(dtype=vec2), grain_active: wp.array(dtype=wp.int32),
-                     wall_active: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
-                     index: wp.array(dtype=wp.int32), wall_motion: wp.array(dtype=pvec2),
-                     bad: wp.array(dtype=wp.int32), overlap: wp.array(dtype=wp.float64)):
+    def grain_health(m: ModelArrays, control: ControlArrays, state_in: StateArrays, neighbors_in: NeighborArrays,
+                     wall_motion: wp.array(dtype=pvec2),
+                     bad_out: wp.array(dtype=wp.int32), overlap_out: wp.array(dtype=wp.float64)):
         i = wp.tid()
-        bad[i] = 0
-        overlap[i] = wp.float64(0.0)
-        if grain_active[i] == 0:
+        bad_out[i] = 0
+        overlap_out[i] = wp.float64(0.0)
+        if control.grain_active[i] == 0:
             return
+        x = state_in.x
         xi = x[i]
-        vi = v[i]
-        fi = f[i]
+        vi = state_in.v[i]
+        fi = state_in.f[i]
         finite = wp.isfinite(xi[0]) and wp.isfinite(xi[1]) and wp.isfinite(vi[0]) and wp.isfinite(vi[1])
-        finite = finite and wp.isfinite(omega[i]) and wp.isfinite(fi[0]) and wp.isfinite(fi[1])
+        finite = finite and wp.isfinite(state_in.omega[i]) and wp.isfinite(fi[0]) and wp.isfinite(fi[1])
         if not finite:
-            bad[i] = 1
+            bad_out[i] = 1
             return
         n = m.grain_radius.shape[0]
+        index = neighbors_in.index
         capacity = index.shape[0] // n
         ri = wp.float64(m.grain_radius[i])
         worst = wp.float64(0.0)
-        for k in range(count[i]):
+        for k in range(neighbors_in.count[i]):
             j = partner_of(index[slot_of(i, k, n, capacity)])
             xj = wp.vec2d(wp.float64(0.0), wp.float64(0.0))
             rj = wp.float64(0.0)
             if j < n:
-                if grain_active[j] == 0:
+                if control.grain_active[j] == 0:
                     continue
                 xj = wp.vec2d(wp.float64(x[j][0]), wp.float64(x[j][1]))
                 rj = wp.float64(m.grain_radius[j])
             else:
                 if wp.static(has_walls):
                     b = j - n
-                    if wall_active[b] == 0:
+                    if control.wall_active[b] == 0:
                         continue
                     xj = wp.vec2d(wp.float64(m.wall_position[b][0]), wp.float64(m.wall_position[b][1]))
                     if wp.static(moving):
@@ -193,28 +196,27 @@ def _kernels(features: Features):
             for p in range(m.plane_point.shape[0]):
                 dist = wp.float64(wp.dot(vec2(xi - m.plane_point[p]), m.plane_normal[p]))
                 worst = wp.max(worst, (ri - dist) / ri)
-        overlap[i] = worst
+        overlap_out[i] = worst
 
     @wp.kernel(module="unique", enable_backward=False)
     def world_health(grains: wp.array(dtype=wp.int32), offsets: wp.array(dtype=wp.int32),
                      bad: wp.array(dtype=wp.int32), overlap: wp.array(dtype=wp.float64),
-                     world_bad: wp.array(dtype=wp.int32), world_overlap: wp.array(dtype=wp.float64)):
+                     world_bad_out: wp.array(dtype=wp.int32), world_overlap_out: wp.array(dtype=wp.float64)):
         w = wp.tid()
-        nb = int(0)
+        nbad = int(0)
         worst = wp.float64(0.0)
         for k in range(offsets[w], offsets[w + 1]):
             i = grains[k]
-            nb += bad[i]
+            nbad += bad[i]
             worst = wp.max(worst, overlap[i])
-        world_bad[w] = nb
-        world_overlap[w] = worst
+        world_bad_out[w] = nbad
+        world_overlap_out[w] = worst
 
     @wp.kernel(module="unique", enable_backward=False)
-    def stop_worlds(grain_world: wp.array(dtype=wp.int32), stopped: wp.array(dtype=wp.int32),
-                    grain_active: wp.array(dtype=wp.int32)):
+    def stop_worlds(m: ModelArrays, stopped: wp.array(dtype=wp.int32), grain_active_out: wp.array(dtype=wp.int32)):
         i = wp.tid()
-        if stopped[grain_world[i]] != 0:
-            grain_active[i] = 0
+        if stopped[m.grain_world[i]] != 0:
+            grain_active_out[i] = 0
 
     return grain_health, world_health, stop_worlds
 
@@ -280,8 +282,8 @@ class WorldWatch:
         self._wall_offsets()
         st, nb = sim.state, sim.neighbors
         wp.launch(health, dim=m.grain_count, device=m.device,
-                  inputs=[m.arrays, st.x, st.v, st.omega, st.f, sim.control.grain_active, sim.control.wall_active,
-                          nb.count, nb.index, self._motion.table], outputs=[self._bad, self._overlap])
+                  inputs=[m.arrays, sim.control.arrays, st.arrays, nb.arrays, self._motion.table],
+                  outputs=[self._bad, self._overlap])
         wp.launch(world_health, dim=m.world_count, device=m.device,
                   inputs=[self.index.grains, self.index.offsets, self._bad, self._overlap],
                   outputs=[self._world_bad, self._world_overlap])
@@ -362,6 +364,6 @@ class WorldWatch:
         stop[np.asarray(worlds, dtype=np.int64)] = 1
         self._stop.assign(stop)
         wp.launch(_kernels(m.features)[2], dim=m.grain_count, device=m.device,
-                  inputs=[m.grain_world, self._stop], outputs=[self.sim.control.grain_active])
+                  inputs=[m.arrays, self._stop], outputs=[self.sim.control.grain_active])
         self.failed[np.asarray(worlds, dtype=np.int64)] = True
         self.sim.request_rebuild(np.asarray(worlds, dtype=np.int64))

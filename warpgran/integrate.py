@@ -27,7 +27,8 @@ import numpy as np
 import warp as wp
 
 from .contact import make_contact_force_kernel, make_grain_force
-from .model import SOLID_SPHERE_INERTIA, Control, Features, Model, State, model_arrays_type
+from .model import (SOLID_SPHERE_INERTIA, Control, Features, Model, State, control_arrays_type,
+                    model_arrays_type, state_arrays_type)
 from .neighbors import neighbor_arrays_type
 
 __all__ = ["make_kick_drift", "make_step_kernel", "step", "full_step"]
@@ -35,9 +36,10 @@ __all__ = ["make_kick_drift", "make_step_kernel", "step", "full_step"]
 
 @functools.lru_cache(maxsize=None)
 def make_kick_drift(features: Features):
-    """``kick_drift(i, ..., f, tau, ...)``: the two half-kicks and the drift of grain i (LAMMPS order), its
-    outputs, the neighbour-list validity check that raises its world's rebuild flag, and the watch's
-    pass-through record (:class:`warpgran.guards.WorldWatch`).
+    """``kick_drift(i, f, tau, m, control, state_in, x_ref, dt, kicks, skin, state_out, world_rebuild_out,
+    rebuild_any_out, pass_through_out, pass_speed_out)``: the two half-kicks and the drift of grain i (LAMMPS
+    order) from ``state_in`` into ``state_out`` (x, v, omega), the neighbour-list validity check that raises its
+    world's rebuild flag, and the watch's pass-through record (:class:`warpgran.guards.WorldWatch`).
 
     Pass-through: two grains can only pass through each other in one step unseen by the force evaluation if
     their relative displacement exceeds R_i + R_j, and |dx_i - dx_j| > R_i + R_j implies |dx_i| > R_i or
@@ -51,45 +53,47 @@ def make_kick_drift(features: Features):
     vec2 = features.precision.vec2
     pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
+    ControlArrays = control_arrays_type(features)
+    StateArrays = state_arrays_type(features)
     moving = features.moving_walls
     inertia = SOLID_SPHERE_INERTIA
 
     @wp.func
-    def kick_drift(i: int, f: vec2, tau: s_t, model: ModelArrays, vibration_amplitude: wp.array(dtype=wp.float64),
-                   x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
+    def kick_drift(i: int, f: vec2, tau: s_t, m: ModelArrays, control: ControlArrays, state_in: StateArrays,
                    x_ref: wp.array(dtype=pvec2), dt: s_t, kicks: int, skin: s_t,
-                   x_out: wp.array(dtype=pvec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
-                   world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
-                   pass_through: wp.array(dtype=wp.float64), pass_speed: wp.array(dtype=wp.float64)):
-        m = model.grain_mass[i]
-        r = model.grain_radius[i]
+                   state_out: StateArrays, world_rebuild_out: wp.array(dtype=wp.int32),
+                   rebuild_any_out: wp.array(dtype=wp.int32), pass_through_out: wp.array(dtype=wp.float64),
+                   pass_speed_out: wp.array(dtype=wp.float64)):
+        mass = m.grain_mass[i]
+        r = m.grain_radius[i]
         dtf = s_t(0.5) * dt
-        dtfm = dtf / m
-        dtirotate = (dtf / s_t(inertia)) / (r * r * m)
-        v = v_in[i] + f * dtfm
-        w = omega_in[i] + dtirotate * tau
+        dtfm = dtf / mass
+        dtirotate = (dtf / s_t(inertia)) / (r * r * mass)
+        v = state_in.v[i] + f * dtfm
+        w = state_in.omega[i] + dtirotate * tau
         if kicks == 2:
             v = v + f * dtfm
             w = w + dtirotate * tau
         dx = v * dt
-        x = x_in[i] + pvec2(dx)
-        x_out[i] = x
-        v_out[i] = v
-        omega_out[i] = w
-        world = model.grain_world[i]
+        x = state_in.x[i] + pvec2(dx)
+        state_out.x[i] = x
+        state_out.v[i] = v
+        state_out.omega[i] = w
+        world = m.grain_world[i]
         # the watch's pass-through record: a step longer than the grain's radius (docstring)
         if wp.dot(dx, dx) > r * r:
-            wp.atomic_max(pass_through, world, wp.float64(wp.length(dx) / r))
-            wp.atomic_max(pass_speed, world, wp.float64(wp.length(v)))
+            wp.atomic_max(pass_through_out, world, wp.float64(wp.length(dx) / r))
+            wp.atomic_max(pass_speed_out, world, wp.float64(wp.length(v)))
         # neighbour-list validity: a pair can only have closed by the grains' displacement since the last
         # rebuild plus the wall particles' vibration amplitude (they are binned at rest)
         limit = s_t(0.5) * skin
         if wp.static(moving):
-            limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(vibration_amplitude[world % vibration_amplitude.shape[0]])))
+            amp = control.vibration_amplitude[world % control.vibration_amplitude.shape[0]]
+            limit = wp.max(s_t(0.0), wp.min(limit, skin - s_t(amp)))
         moved = vec2(x - x_ref[i])
         if wp.dot(moved, moved) > limit * limit:
-            wp.atomic_max(world_rebuild, world, 1)
-            wp.atomic_max(rebuild_any, 0, 1)
+            wp.atomic_max(world_rebuild_out, world, 1)
+            wp.atomic_max(rebuild_any_out, 0, 1)
 
     return kick_drift
 
@@ -98,16 +102,27 @@ def make_kick_drift(features: Features):
 def make_step_kernel(features: Features, max_registers: int | None = None):
     """The fused force + leapfrog kernel for a model's features (see module docstring); ``max_registers``
     caps the registers per thread on CUDA (more resident threads to hide memory latency, at the price of
-    spills; docs/performance.md has the measurements). With a half list (CPU) this is the second of two
-    kernels: the forces have been accumulated into ``f_out``, ``torque_out`` by the contact-force kernel, and
-    it zeroes ``f_in``, ``torque_in`` (stale from here on) so that the next step can accumulate into them.
-    With a full list ``f_in``, ``torque_in`` (the previous step's) are only read, by the second-order scheme's
-    dashpots (:class:`~warpgran.model.ContactScheme`), and the setup evaluation (``update`` = 0) extrapolates
-    nothing: its velocities are the initial full-step ones."""
+    spills; docs/performance.md has the measurements).
+
+    ``step_kernel(m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
+    state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out)``: inputs first, outputs last
+    (tests/test_kernel_signatures.py checks it), ``state_in`` only read. ``neighbors_out``: the lists, whose
+    histories and touching flags the force evaluation updates in place, and the watch's records.
+
+    With a half list (CPU) this is the second of two kernels: the forces have been accumulated into
+    ``state_out.f``, ``state_out.torque`` by the contact-force kernel, and this one zeroes ``f_next``,
+    ``torque_next``: the arrays of ``state_in.f``, ``state_in.torque`` (stale from here on), which are the next
+    step's ``state_out`` accumulators (the caller swaps the buffers). They are passed again among the outputs
+    under those names, so that nothing named ``_in`` is written. With a full list ``f_next``, ``torque_next`` are
+    not touched, ``state_in.f``, ``state_in.torque`` (the previous step's) are only read, by the second-order
+    scheme's dashpots (:class:`~warpgran.model.ContactScheme`), and the setup evaluation (``update`` = 0)
+    extrapolates nothing: its velocities are the initial full-step ones."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
+    ControlArrays = control_arrays_type(features)
+    StateArrays = state_arrays_type(features)
     NeighborArrays = neighbor_arrays_type(features)
     grain_force = make_grain_force(features)
     kick_drift = make_kick_drift(features)
@@ -115,36 +130,34 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
     def step_kernel(
-        m: ModelArrays, grain_active: wp.array(dtype=wp.int32), vibration_amplitude: wp.array(dtype=wp.float64),
-        vibration_frequency: wp.array(dtype=wp.float64), wall_motion: wp.array(dtype=pvec2), motion_row: int,
-        x_in: wp.array(dtype=pvec2), v_in: wp.array(dtype=vec2), omega_in: wp.array(dtype=s_t),
-        dt: s_t, kicks: int, update: int, skin: s_t,
-        nb: NeighborArrays, f_in: wp.array(dtype=vec2), torque_in: wp.array(dtype=s_t),
-        x_out: wp.array(dtype=pvec2), v_out: wp.array(dtype=vec2), omega_out: wp.array(dtype=s_t),
-        f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
-        world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
+        m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=pvec2),
+        motion_row: int, dt: s_t, kicks: int, update: int, skin: s_t,
+        neighbors_out: NeighborArrays, state_out: StateArrays, f_next: wp.array(dtype=vec2),
+        torque_next: wp.array(dtype=s_t), world_rebuild_out: wp.array(dtype=wp.int32),
+        rebuild_any_out: wp.array(dtype=wp.int32),
     ):
         i = wp.tid()
         if wp.static(half):
-            f_in[i] = vec2(s_t(0.0), s_t(0.0))
-            torque_in[i] = s_t(0.0)
-        if grain_active[i] == 0:
-            x_out[i] = x_in[i]
-            v_out[i] = v_in[i]
-            omega_out[i] = omega_in[i]
+            f_next[i] = vec2(s_t(0.0), s_t(0.0))
+            torque_next[i] = s_t(0.0)
+        if control.grain_active[i] == 0:
+            state_out.x[i] = state_in.x[i]
+            state_out.v[i] = state_in.v[i]
+            state_out.omega[i] = state_in.omega[i]
             return
         f = vec2(s_t(0.0), s_t(0.0))
         tau = s_t(0.0)
         if wp.static(half):
-            f = f_out[i]
-            tau = torque_out[i]
+            f = state_out.f[i]
+            tau = state_out.torque[i]
         else:
-            f, tau = grain_force(i, m, nb, wall_motion, motion_row, vibration_frequency, x_in, v_in, omega_in, f_in,
-                                 torque_in, f_out, torque_out, dt, update, update)
-            f_out[i] = f
-            torque_out[i] = tau
-        kick_drift(i, f, tau, m, vibration_amplitude, x_in, v_in, omega_in, nb.x_ref, dt, kicks, skin, x_out, v_out,
-                   omega_out, world_rebuild, rebuild_any, nb.pass_through, nb.pass_speed)
+            f, tau = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x, state_in.v,
+                                 state_in.omega, state_in.f, state_in.torque, dt, update, update, neighbors_out,
+                                 state_out.f, state_out.torque)
+            state_out.f[i] = f
+            state_out.torque[i] = tau
+        kick_drift(i, f, tau, m, control, state_in, neighbors_out.x_ref, dt, kicks, skin, state_out,
+                   world_rebuild_out, rebuild_any_out, neighbors_out.pass_through, neighbors_out.pass_speed)
 
     return step_kernel
 
@@ -168,19 +181,18 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
         # and state_in.torque still hold the previous step's (the second-order scheme's dashpots read them)
         launches.append(wp.launch(
             make_contact_force_kernel(model.features), dim=model.grain_count, device=model.device,
-            inputs=[model.arrays, control.grain_active, wall_motion.table, int(substep) * model.world_count,
-                    control.vibration_frequency, state_in.x, state_in.v, state_in.omega, state_in.f,
-                    state_in.torque, p.scalar(dt), 0 if setup else 1, 0 if setup else 1],
+            inputs=[model.arrays, control.arrays, state_in.arrays, wall_motion.table,
+                    int(substep) * model.world_count, p.scalar(dt), 0 if setup else 1, 0 if setup else 1],
             outputs=[neighbors.arrays, state_out.f, state_out.torque],
             record_cmd=record))
     launches.append(wp.launch(
         make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
         block_dim=block_dim,
-        inputs=[model.arrays, control.grain_active, control.vibration_amplitude, control.vibration_frequency,
-                wall_motion.table, int(substep) * model.world_count, state_in.x, state_in.v, state_in.omega,
+        inputs=[model.arrays, control.arrays, state_in.arrays, wall_motion.table, int(substep) * model.world_count,
                 p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
-        outputs=[neighbors.arrays, state_in.f, state_in.torque, state_out.x, state_out.v, state_out.omega,
-                 state_out.f, state_out.torque, neighbors.world_rebuild, neighbors.rebuild_any],
+        # state_in.f / state_in.torque as f_next / torque_next: zeroed (half list) for the next step's accumulation
+        outputs=[neighbors.arrays, state_out.arrays, state_in.f, state_in.torque, neighbors.world_rebuild,
+                 neighbors.rebuild_any],
         record_cmd=record))
     return launches if record else None
 

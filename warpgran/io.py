@@ -1,5 +1,15 @@
-"""HDF5 output (h5py, imported lazily): run metadata, the results of a batched settle, and hopper results
-(one row per replica, schema in docs/results.md).
+"""Every warpgran file format, written and read here alone (h5py, imported lazily): settle files and results files,
+the latter's root attributes and their ``replicas``, ``arch_series``, ``pool``, ``pool_rejected``, ``failures``
+and ``checkpoint`` groups (schema in docs/results.md), and the light copy of a results file.
+
+Why one module: a layout known in several places drifts (the pool's offsets were once decoded in three modules
+and the steps of a period re-derived from the stored scene); here each group has one writer and one reader,
+every reader checks the layout it reads and turns whatever a damaged file raises into one
+:class:`~warpgran.errors.ResultsFileError` line naming the file, and every other module and tool (the CLI, the
+protocol, the analysis, ``tools/``) goes through these functions: ``tests/test_imports.py`` checks that no other
+module of the package opens an HDF5 file or names a group of one. The clogged states themselves
+(:class:`~warpgran.pool.ClogState`) are :mod:`warpgran.pool`'s, which imports only numpy, so this module and the
+analysis load no Warp. Files are only ever replaced whole (:class:`SnapshotFile`).
 
 Schema of a settle file (every length in d1, time in sqrt(d1/g), energy in M g d1):
 
@@ -22,9 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ResultsFileError
+from .pool import ClogState
 
 __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
-           "SnapshotFile", "CHECKSUM", "open_results"]
+           "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
+           "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
+           "write_light_copy"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
@@ -455,14 +468,12 @@ class ResultsWriter:
         """Append clogged states (:class:`~warpgran.pool.ClogState`) to the file's pool and the rejected clogs
         ((seed, grains_left) pairs, at ``outlet_width``) to ``pool_rejected``; returns the pool row of
         the first appended state (replicas refer to pool rows in ``pool_state``)."""
-        from .pool import write_pool
-
         first = self.pool_size
         with self._edit(force=True) as f:
             write_pool(f, list(states), dtype=self.pool_dtype)
             g = f.require_group("pool_rejected")
             if "seed" not in g:
-                for name, dt in (("seed", "i8"), ("grains_left", "i4"), ("outlet_width", "f8")):
+                for name, dt in _REJECTED_FIELDS:
                     g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
             rejected = list(rejected)
             if rejected:
@@ -499,8 +510,6 @@ class ResultsWriter:
             self._save_checkpoints(list(items))
 
     def _save_checkpoints(self, items) -> None:
-        from .pool import write_pool
-
         if "checkpoint" in self.file:
             del self.file["checkpoint"]
         if not items:
@@ -525,14 +534,30 @@ class ResultsWriter:
 
     def checkpoints(self) -> dict:
         """{(pool_state row, gamma): (ClogState, elapsed steps, list of angle frames)} from ``checkpoint``."""
-        from .pool import read_pool
-
         if "checkpoint" not in self.file:
             return {}
-        g = self.file["checkpoint"]
+        with _opened(self.file) as (name, f):
+            rows = _checkpoint_rows(name, f)
         states = read_pool(self.file, group="checkpoint")
-        return {(int(g["pool_state"][k]), float(g["gamma"][k])): (st, int(g["elapsed_steps"][k]), list(frames))
-                for k, (st, frames) in enumerate(zip(states, _checkpoint_series(g)))}
+        return {(int(p), float(g)): (st, int(n), list(frames))
+                for p, g, n, st, frames in zip(rows["pool_state"], rows["gamma"], rows["elapsed_steps"], states,
+                                               rows["series"])}
+
+    def pool_states(self, outlet_width: float | None = None) -> list:
+        """(pool row, :class:`~warpgran.pool.ClogState`) of every state of the file's pool (of outlet width L
+        only, if given), in row order; [] before the pool has any."""
+        return read_pool(self.file, outlet_width, with_rows=True) if self.pool_size else []
+
+    def rejected_seeds(self, outlet_width: float) -> list[int]:
+        """Fill seeds of the clogs of outlet width L rejected so far (``pool_rejected``): tried, not to be tried
+        again."""
+        rej = read_rejected(self.file)
+        return [int(s) for s, L in zip(rej["seed"], rej["outlet_width"]) if np.isclose(L, outlet_width)]
+
+    def summary(self) -> list[dict]:
+        """:func:`replica_summary` of every replica in the file (every invocation of a resumed run)."""
+        g = self.file["replicas"]
+        return replica_summary({k: g[k][()] for k in ("outlet_width", "gamma", "unclog_time", "censored", "failed")})
 
     def done(self) -> set:
         """(pool_state, gamma) of every replica already in the file."""
@@ -605,15 +630,312 @@ def _checkpoint_series(g) -> list:
     return out
 
 
+@contextlib.contextmanager
+def _opened(path_or_file):
+    """(name, file): a path opened read-only (:func:`open_results`) and closed after, or an open h5py file (a
+    writer's work copy) left open; whatever reading it raises is one ResultsFileError line (:func:`_reading`)."""
+    import h5py
+
+    if isinstance(path_or_file, h5py.File):
+        with _reading(path_or_file.filename):
+            yield path_or_file.filename, path_or_file
+    else:
+        with _reading(path_or_file), open_results(path_or_file) as f:
+            yield path_or_file, f
+
+
+# -- the clogged-state pool: groups pool and checkpoint ---------------------------------------------------------
+POOL_GRAIN_FIELDS = ("x", "v", "omega", "f", "torque", "radius", "mass", "material", "plane_touch")
+"""Per-grain datasets of a pool group, each the :class:`~warpgran.pool.ClogState` field of its name (as is
+``plane_history``, (G, P, 2))."""
+
+_POOL_STATE_ROWS = ("seed", "outlet_width", "time", "half_list", "grain_offset", "contact_offset", "arch_offset",
+                    "angle_offset", "arch_grains", "arch_angles")
+"""The datasets of a pool group with a row per state (or per arch grain, per arch angle), none per grain or contact:
+what :func:`read_pool_rows` reads and a light copy keeps whatever its size (:func:`write_light_copy`)."""
+_POOL_ROWS = _POOL_STATE_ROWS + ("plane_history",)
+_POOL_CONTACTS = ("contact_grain", "contact_partner", "contact_history")
+_CHECKPOINT_ROWS = ("pool_state", "gamma", "elapsed_steps", "series", "series_offset")
+"""What a checkpoint group adds to the pool layout: a row per running replica (its angle series, a row per frame)."""
+
+
+def write_pool(file, states, *, dtype: str = "f8", group: str = "pool") -> None:
+    """Append ``states`` to the ``pool`` group of an open h5py ``file`` (created if absent; ragged per-state
+    data concatenated with offsets, schema in docs/results.md) and flush. ``dtype`` of the real-valued
+    per-grain and per-contact data, fixed when the group is created: "f4" is exact for the states of a
+    float32 run and halves the file; the data are gzip-compressed (a paper-size pool is about 1e3 states of
+    1600 grains)."""
+    if not states and group not in file:
+        return
+    g = file.require_group(group)
+    if "grain_offset" not in g:
+        for name in ("grain_offset", "contact_offset", "arch_offset", "angle_offset"):
+            g.create_dataset(name, data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,), **CHECKSUM)
+        for name, dt in (("seed", "i8"), ("outlet_width", "f8"), ("time", "f8"), ("half_list", "?")):
+            g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
+        P = states[0].plane_history.shape[1] if states else 0
+        shapes = {"x": (2,), "v": (2,), "omega": (), "f": (2,), "torque": (), "radius": (), "mass": (),
+                  "material": (), "plane_touch": (), "plane_history": (P, 2)}
+        packed = dict(compression="gzip", compression_opts=4, shuffle=True, **CHECKSUM)
+        for name, shp in shapes.items():
+            dt = "i4" if name in ("material", "plane_touch") else dtype
+            g.create_dataset(name, shape=(0, *shp), maxshape=(None, *shp), dtype=dt, chunks=(4096, *shp), **packed)
+        g.create_dataset("contact_grain", shape=(0,), maxshape=(None,), dtype="i4", chunks=(8192,), **packed)
+        g.create_dataset("contact_partner", shape=(0,), maxshape=(None,), dtype="i4", chunks=(8192,), **packed)
+        g.create_dataset("contact_history", shape=(0, 2), maxshape=(None, 2), dtype=dtype, chunks=(8192, 2),
+                         **packed)
+        g.create_dataset("arch_grains", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,), **CHECKSUM)
+        g.create_dataset("arch_angles", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,), **CHECKSUM)
+        g.attrs["units"] = "lengths d1, times sqrt(d1/g), masses m1; v, omega at t - dt/2, f, torque at t - dt"
+
+    def append(name, values):
+        ds = g[name]
+        values = np.asarray(values)
+        k = ds.shape[0]
+        ds.resize((k + values.shape[0],) + ds.shape[1:])
+        ds[k:] = values
+
+    for s in states:
+        for name in POOL_GRAIN_FIELDS + ("plane_history",):
+            append(name, getattr(s, name))
+        append("contact_grain", s.contact_grain)
+        append("contact_partner", s.contact_partner)
+        append("contact_history", s.contact_history.reshape(-1, 2))
+        append("arch_grains", s.arch_grains)
+        append("arch_angles", s.arch_angles)
+        append("grain_offset", [g["grain_offset"][-1] + s.grain_count])
+        append("contact_offset", [g["contact_offset"][-1] + s.contact_grain.size])
+        append("arch_offset", [g["arch_offset"][-1] + s.arch_grains.size])
+        append("angle_offset", [g["angle_offset"][-1] + s.arch_angles.size])
+        append("seed", [s.seed])
+        append("outlet_width", [s.outlet_width])
+        append("time", [s.time])
+        append("half_list", [s.pair_list == "half"])
+    file.flush()
+
+
+def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: bool = False, group: str = "pool") -> list:
+    """Every clogged state of a file's ``pool`` group (optionally only those of outlet width L), as float64
+    arrays; with ``with_rows``, (pool row, state) pairs. A file that is not a results file with such a group,
+    or whose offsets do not fit its datasets, is a :class:`~warpgran.errors.ResultsFileError`."""
+    with _opened(path_or_file) as (name, f):
+        if group not in f:
+            raise ResultsFileError(f"{name}: no {group} group (clogged states) in this file")
+        g = f[group]
+        missing = sorted(set(POOL_GRAIN_FIELDS + _POOL_ROWS + _POOL_CONTACTS) - set(g))
+        if missing:
+            raise ResultsFileError(f"{name}: {group} lacks {', '.join(missing)}")
+        data = {k: g[k][()] for k in g}
+        for k in ("x", "v", "omega", "f", "torque", "radius", "mass", "plane_history", "contact_history"):
+            data[k] = data[k].astype(np.float64)
+        _check_pool_layout(name, group, data)
+        return _pool_states(data, outlet_width, with_rows)
+
+
+def read_pool_rows(path_or_file, group: str = "pool") -> dict:
+    """The per-state rows of a file's ``pool`` (or ``checkpoint``) group, without reading its grain and contact
+    arrays (so a light copy, :func:`write_light_copy`, reads too): ``seed``, ``outlet_width``, ``time``,
+    ``half_list``, and ``grain_count``, ``contact_count``, ``arch_size`` (S,); ``arch_grains`` and
+    ``arch_angles``, lists of S arrays. Offsets are checked as :func:`read_pool` checks them."""
+    with _opened(path_or_file) as (name, f):
+        return _pool_rows(name, f, group)
+
+
+def _pool_rows(name, f, group) -> dict:
+    if group not in f:
+        raise ResultsFileError(f"{name}: no {group} group (clogged states) in this file")
+    g = f[group]
+    missing = sorted(set(_POOL_STATE_ROWS) - set(g))
+    if missing:
+        raise ResultsFileError(f"{name}: {group} lacks {', '.join(missing)}")
+    data = {k: g[k][()] for k in _POOL_STATE_ROWS}
+    _check_pool_layout(name, group, data)
+    go, co, ao, po = (data[k] for k in ("grain_offset", "contact_offset", "arch_offset", "angle_offset"))
+    S = len(data["seed"])
+    return {"seed": data["seed"], "outlet_width": data["outlet_width"], "time": data["time"],
+            "half_list": data["half_list"], "grain_count": np.diff(go), "contact_count": np.diff(co),
+            "arch_size": np.diff(ao), "arch_grains": [data["arch_grains"][ao[k]:ao[k + 1]] for k in range(S)],
+            "arch_angles": [data["arch_angles"][po[k]:po[k + 1]] for k in range(S)]}
+
+
+def _check_pool_layout(name, group, data) -> None:
+    """Offsets that start at 0, never decrease and end at their datasets' lengths; rows of equal count; arch grains
+    and contacts inside their state. Of the datasets ``data`` holds: the rows alone (:func:`_pool_rows`) or all."""
+    S = len(data["seed"])
+    for key in ("outlet_width", "time", "half_list"):
+        if len(data[key]) != S:
+            raise ResultsFileError(f"{name}: {group}/{key} has {len(data[key])} rows, {group}/seed {S}")
+    for off, targets in (("grain_offset", POOL_GRAIN_FIELDS + ("plane_history",)),
+                         ("contact_offset", _POOL_CONTACTS), ("arch_offset", ("arch_grains",)),
+                         ("angle_offset", ("arch_angles",))):
+        o = np.asarray(data[off])
+        if o.ndim != 1 or len(o) != S + 1 or o[0] != 0 or (np.diff(o) < 0).any():
+            raise ResultsFileError(f"{name}: {group}/{off} is not an offset table of {S} states")
+        for t in targets:
+            if t in data and len(data[t]) != o[-1]:
+                raise ResultsFileError(f"{name}: {group}/{t} has {len(data[t])} rows, {group}/{off} ends at {o[-1]}")
+    n = np.diff(data["grain_offset"])
+    ag, ao = data["arch_grains"], data["arch_offset"]
+    contacts = "contact_grain" in data
+    for k in range(S):
+        a = ag[ao[k]:ao[k + 1]]
+        if a.size and (a.min() < 0 or a.max() >= n[k]):
+            raise ResultsFileError(f"{name}: {group}/arch_grains of state {k} index outside its {n[k]} grains")
+        if not contacts:
+            continue
+        # a contact's grain is one of the state's; its partner a grain (< n) or a wall particle (>= n), never
+        # negative (load_state would read another world's grain)
+        co = data["contact_offset"]
+        g, p = data["contact_grain"][co[k]:co[k + 1]], data["contact_partner"][co[k]:co[k + 1]]
+        if g.size and (g.min() < 0 or g.max() >= n[k] or p.min() < 0):
+            raise ResultsFileError(f"{name}: {group}/contact_grain or contact_partner of state {k} index outside "
+                                   f"its {n[k]} grains")
+
+
+def _pool_states(data, outlet_width, with_rows) -> list:
+    go, co, ao, po = data["grain_offset"], data["contact_offset"], data["arch_offset"], data["angle_offset"]
+    out = []
+    for k in range(len(data["seed"])):
+        a, b = go[k], go[k + 1]
+        c, d = co[k], co[k + 1]
+        e, h = ao[k], ao[k + 1]
+        s = ClogState(
+            seed=int(data["seed"][k]), outlet_width=float(data["outlet_width"][k]),
+            **{name: data[name][a:b] for name in POOL_GRAIN_FIELDS}, plane_history=data["plane_history"][a:b],
+            contact_grain=data["contact_grain"][c:d], contact_partner=data["contact_partner"][c:d],
+            contact_history=data["contact_history"][c:d], pair_list="half" if data["half_list"][k] else "full",
+            arch_grains=data["arch_grains"][e:h],
+            arch_angles=data["arch_angles"][po[k]:po[k + 1]],
+            time=float(data["time"][k]))
+        if outlet_width is None or np.isclose(s.outlet_width, outlet_width):
+            out.append((k, s) if with_rows else s)
+    return out
+
+
+def _checkpoint_rows(name, f) -> dict:
+    """The rows of a file's ``checkpoint`` group, one per replica still running when its run stopped:
+    ``pool_state`` (the ``pool`` row it started from), ``gamma``, ``elapsed_steps``, ``grain_count`` (of its
+    state now) and ``series`` (its angle frames so far, a list of (frames, N_phi)); checked to be of one length
+    and to name rows of ``pool``. Its grain and contact arrays are not read (a light copy lacks them)."""
+    held = _pool_rows(name, f, "checkpoint")
+    g = f["checkpoint"]
+    m = len(held["seed"])
+    rows = {k: g[k][()] for k in ("pool_state", "gamma", "elapsed_steps")}
+    for k, v in rows.items():
+        if v.shape != (m,):
+            raise ResultsFileError(f"{name}: checkpoint/{k} is {v.shape}, expected ({m},), a row per held state")
+    off = g["series_offset"][()]
+    if off.ndim != 1 or len(off) != m + 1 or off[0] != 0 or (np.diff(off) < 0).any() or off[-1] != len(g["series"]):
+        raise ResultsFileError(f"{name}: checkpoint/series_offset is not an offset table of {m} series")
+    if "pool/seed" not in f:
+        raise ResultsFileError(f"{name}: a checkpoint group but no pool group (the states its replicas started from)")
+    S = f["pool/seed"].shape[0]
+    ps = rows["pool_state"]
+    if m and (ps.min() < 0 or ps.max() >= S):
+        raise ResultsFileError(f"{name}: checkpoint/pool_state names rows outside the pool's {S} states")
+    return {**rows, "grain_count": held["grain_count"], "series": _checkpoint_series(g)}
+
+
+# -- the other groups: pool_rejected, failures ------------------------------------------------------------------
+_REJECTED_FIELDS = (("seed", "i8"), ("grains_left", "i4"), ("outlet_width", "f8"))
+"""The columns of ``pool_rejected`` (docs/results.md) and their dtypes."""
+
+
+def read_rejected(path_or_file) -> dict:
+    """The clogs rejected while making the pool (``pool_rejected``): ``seed``, ``grains_left`` and
+    ``outlet_width`` (r,) columns; empty in a file without the group (no pool batch made yet)."""
+    with _opened(path_or_file) as (name, f):
+        if "pool_rejected/seed" not in f:
+            return {k: np.zeros(0, dtype=dt) for k, dt in _REJECTED_FIELDS}
+        g = f["pool_rejected"]
+        out = {k: g[k][()] for k, _ in _REJECTED_FIELDS}
+    r = len(out["seed"])
+    for k, v in out.items():
+        if v.shape != (r,):
+            raise ResultsFileError(f"{name}: pool_rejected/{k} is {v.shape}, expected ({r},)")
+    return out
+
+
+def read_failures(path_or_file) -> dict:
+    """The worlds the numerical watch stopped (``failures``, docs/results.md): a (f,) column per name of
+    :data:`FAILURE_FIELDS`, ``stage``, ``quantity`` and ``cause`` as str; a column the file predates reads as
+    its "not recorded" value, as the writer fills it; empty columns in a file without failures."""
+    with _opened(path_or_file) as (name, f):
+        g = f["failures"] if "failures/replica" in f else None
+        n = g["replica"].shape[0] if g is not None else 0
+        out = {}
+        for col, dt, _, missing in FAILURE_FIELDS:
+            v = g[col][()] if g is not None and col in g else np.full(n, missing, dtype=dt)
+            if v.shape != (n,):
+                raise ResultsFileError(f"{name}: failures/{col} is {v.shape}, expected ({n},)")
+            out[col] = np.char.decode(v, "utf-8", errors="replace") if col in ("stage", "quantity", "cause") else v
+    return out
+
+
+# -- what the command line asks of a results file ---------------------------------------------------------------
+def replica_summary(replicas: dict) -> list[dict]:
+    """One row per (L, Gamma), in increasing order, of the replica columns ``replicas`` (as :func:`read_results`
+    gives them): ``outlet_width``, ``gamma``, the counts ``replicas``, ``censored``, ``failed`` and ``unclogged``
+    (neither), and ``mean_unclog_time``, periods, over the unclogged (NaN where none is)."""
+    L, gam = np.asarray(replicas["outlet_width"]), np.asarray(replicas["gamma"])
+    t, cens, failed = (np.asarray(replicas[k]) for k in ("unclog_time", "censored", "failed"))
+    rows = []
+    for key in sorted(set(zip(L.tolist(), gam.tolist()))):
+        sel = (L == key[0]) & (gam == key[1])
+        ok = sel & ~cens & ~failed
+        rows.append({"outlet_width": key[0], "gamma": key[1], "replicas": int(sel.sum()),
+                     "censored": int(cens[sel].sum()), "failed": int(failed[sel].sum()), "unclogged": int(ok.sum()),
+                     "mean_unclog_time": float(np.mean(t[ok])) if ok.any() else math.nan})
+    return rows
+
+
+def check_resumable(path, *, scene_text: str, precision: str, scene_name: str) -> None:
+    """Refuse to continue ``path`` (``warpgran run --resume``, checked before anything is written) unless it is a
+    results file written for the very scene text ``scene_text`` (called ``scene_name`` in the message) in
+    ``precision``: a one-line ConfigError, or a ResultsFileError where the file cannot be read. A file without a
+    ``precision`` attribute predates it and was written in its scene's precision."""
+    from .errors import ConfigError
+
+    with _opened(path) as (_, f):  # the ConfigErrors are raised outside: _reading would rename them
+        results = "replicas/arch_angles" in f
+        scene, prec = (f.attrs.get("scene"), f.attrs.get("precision", precision)) if results else (None, None)
+    if not results:
+        raise ConfigError(f"--resume: {path} is not a warpgran results file (no replicas group)")
+    if scene != scene_text:
+        raise ConfigError(f"--resume: {path} was written for another scene text than {scene_name}")
+    if prec != precision:
+        raise ConfigError(f"--resume: {path} was written in precision {prec}, not {precision} (pass --precision "
+                          f"{prec})")
+
+
+# -- several files as one ensemble ------------------------------------------------------------------------------
+def _steps_per_period(name, attrs) -> int:
+    """Steps of one vibration period of the run that wrote a results file: its root attribute ``steps_per_period``
+    (:attr:`warpgran.scene.Scene.steps_per_period`, stored when the file is created)."""
+    if "steps_per_period" in attrs:
+        n = attrs["steps_per_period"]
+    elif "scene" in attrs:
+        # files written before the attribute existed: their run counted its steps with the scene it stored whole,
+        # so that scene gives the same number. The one place io parses a scene, and only for such files.
+        from .scene import scene_from_text
+
+        n = scene_from_text(str(attrs["scene"])).steps_per_period
+    else:
+        raise ResultsFileError(f"{name}: neither a steps_per_period nor a scene attribute: the periods its "
+                               "checkpointed replicas ran cannot be counted")
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ResultsFileError(f"{name}: steps_per_period = {n}: not a whole number >= 1")
+    return int(n)
+
+
 def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     """Several results files (disjoint fill seeds: one ensemble made in parts, docs/results.md) as one
     :func:`read_results` dict, rows in file order. With ``running_as_censored``, each replica a run left in
     its ``checkpoint`` (still running when it stopped at ``--time-limit``) is a row too, right-censored at
     the periods it had run (``t_max`` = elapsed steps / steps per period, ``unclog_time`` NaN), marked in the
     extra column ``running``; its angle series so far is kept. ``attrs`` are the first file's, with
-    ``sources`` listing every file."""
-    from .scene import scene_from_text
-
+    ``sources`` listing every file. Only the pool's and the checkpoint's rows are read, so a light copy
+    (:func:`write_light_copy`) reads the same."""
     cols = {k: [] for k in RESULTS_FIELDS}
     cols["running"] = []
     angles, series, row = [], {}, 0
@@ -632,34 +954,64 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
         row += n
         if not running_as_censored:
             continue
-        with _reading(path), open_results(path) as f:
+        with _opened(path) as (name, f):
             if "checkpoint/pool_state" not in f:
                 continue
-            g, pool = f["checkpoint"], f["pool"]
-            scene = scene_from_text(str(f.attrs["scene"]))
-            per_period = 1.0 / (scene.vibration.frequency * scene.numerics.dt)
-            ps, gam, steps = g["pool_state"][()], g["gamma"][()], g["elapsed_steps"][()]
+            ck = _checkpoint_rows(name, f)
+            pool = _pool_rows(name, f, "pool")
+            per_period = _steps_per_period(name, f.attrs)
+            ps = ck["pool_state"]
             m = len(ps)
-            n_grains = np.diff(g["grain_offset"][()])
-            arch_off = pool["arch_offset"][()]
-            ang_off = pool["angle_offset"][()]
             init = np.full((m, res["arch_angles"].shape[1]), np.nan)
             for k, p in enumerate(ps):
-                a = pool["arch_angles"][ang_off[p]:ang_off[p + 1]]
+                a = pool["arch_angles"][p]
                 init[k, : len(a)] = a
-            values = {"gamma": gam, "outlet_width": pool["outlet_width"][()][ps], "unclog_time": np.full(m, np.nan),
-                      "censored": np.ones(m, bool), "grains_left": n_grains.astype(np.int32),
-                      "arch_size": np.diff(arch_off)[ps].astype(np.int32), "t_max": steps / per_period,
-                      "seed": pool["seed"][()][ps], "pool_state": ps, "failed": np.zeros(m, bool),
+            values = {"gamma": ck["gamma"], "outlet_width": pool["outlet_width"][ps], "unclog_time": np.full(m, np.nan),
+                      "censored": np.ones(m, bool), "grains_left": ck["grain_count"].astype(np.int32),
+                      "arch_size": pool["arch_size"][ps].astype(np.int32), "t_max": ck["elapsed_steps"] / per_period,
+                      "seed": pool["seed"][ps], "pool_state": ps, "failed": np.zeros(m, bool),
                       "unclog_gap": np.full(m, np.nan)}
             for k in RESULTS_FIELDS:
                 cols[k].append(np.asarray(values[k]).astype(RESULTS_FIELDS[k]))
             cols["running"].append(np.ones(m, dtype=bool))
             angles.append(init)
-            series.update({row + k: s for k, s in enumerate(_checkpoint_series(g)) if len(s)})
+            series.update({row + k: s for k, s in enumerate(ck["series"]) if len(s)})
             row += m
     width = max(a.shape[1] for a in angles)
     angles = [np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=np.nan) for a in angles]
     attrs["sources"] = [str(p) for p in paths]
     return {"replicas": {k: np.concatenate(v) for k, v in cols.items()}, "arch_angles": np.concatenate(angles),
             "attrs": attrs, "series": series}
+
+
+# -- a light copy: a results file without its large arrays ------------------------------------------------------
+LIGHT_BYTES = 4 << 20
+"""A light copy keeps every dataset outside ``pool`` and ``checkpoint`` below this many bytes."""
+
+
+def write_light_copy(src, dst, *, max_bytes: int = LIGHT_BYTES) -> None:
+    """The results file ``src`` copied to ``dst`` without its large arrays, to bring a run's results back from a
+    machine (``tools/paper_run.py wait``): every attribute, every dataset under ``max_bytes``, and of the ``pool``
+    and ``checkpoint`` groups only the rows per state (``_POOL_STATE_ROWS`` and the checkpoint's
+    ``_CHECKPOINT_ROWS``, whatever their size), not the grain and contact arrays (about 330 kB per paper-scene
+    state); a dataset left out is named in its group's attribute ``left_out:NAME`` (its shape and dtype). The copy
+    reads with :func:`read_results`, :func:`read_ensemble` (the running replicas included) and
+    :func:`read_pool_rows`; :func:`read_pool` refuses it (the states are not whole)."""
+    import h5py
+
+    rows = set(_POOL_STATE_ROWS) | set(_CHECKPOINT_ROWS)
+    with open_results(src) as fi, h5py.File(dst, "w") as fo:
+        fo.attrs.update(dict(fi.attrs))
+
+        def visit(name, obj):
+            top, _, leaf = name.partition("/")
+            if isinstance(obj, h5py.Group):
+                fo.require_group(name).attrs.update(dict(obj.attrs))
+            elif (leaf in rows if top in ("pool", "checkpoint") else obj.size * obj.dtype.itemsize < max_bytes):
+                fo.create_dataset(name, data=obj[()])
+                fo[name].attrs.update(dict(obj.attrs))
+            else:
+                fo.require_group(os.path.dirname(name) or "/").attrs[f"left_out:{os.path.basename(name)}"] = \
+                    f"{obj.shape} {obj.dtype}"
+
+        fi.visititems(visit)

@@ -31,7 +31,7 @@ from .materials import CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, DEFAULT_WALL_MAS
 from .precision import DEFAULT_PRECISION, PRECISIONS
 
 __all__ = ["Precision", "ContactScheme", "WallMass", "Features", "Model", "State", "Control", "ModelBuilder",
-           "SOLID_SPHERE_INERTIA", "model_arrays_type"]
+           "SOLID_SPHERE_INERTIA", "model_arrays_type", "state_arrays_type", "control_arrays_type"]
 
 SOLID_SPHERE_INERTIA = 0.4
 """Moment of inertia factor of a solid sphere, I = 0.4 m R^2 (LAMMPS ``fix nve/sphere``, also in 2D)."""
@@ -195,8 +195,8 @@ class Features:
 
 @functools.lru_cache(maxsize=None)
 def model_arrays_type(features: "Features"):
-    """The ``wp.struct`` that carries a model's device arrays into kernels (one argument instead of 14);
-    field meanings as in :class:`Model`."""
+    """The ``wp.struct`` that carries a model's device arrays into kernels (one argument instead of 17);
+    field meanings as in :class:`Model`. Kernels take it first, as ``m``, and only ever read it."""
     s_t, vec2 = features.precision.scalar, features.precision.vec2
     pvec2 = features.precision.position_vec2
     vec5 = wp.types.vector(5, s_t)
@@ -210,6 +210,7 @@ def model_arrays_type(features: "Features"):
         wall_position: wp.array(dtype=pvec2)
         wall_radius: wp.array(dtype=s_t)
         wall_material: wp.array(dtype=wp.int32)
+        wall_world: wp.array(dtype=wp.int32)
         wall_moving: wp.array(dtype=wp.int32)
         wall_mass: wp.array(dtype=s_t)
         plane_point: wp.array(dtype=pvec2)
@@ -221,6 +222,64 @@ def model_arrays_type(features: "Features"):
         gravity: vec2
 
     return ModelArrays
+
+
+def state_arrays_type(features: "Features"):
+    """The ``wp.struct`` that carries a :class:`State`'s arrays (x, v, omega, f, torque) into kernels
+    (``state.arrays``). It depends on the precision alone, so a state fits every kernel of its precision.
+
+    Why a struct: a kernel then takes ``state_in`` and ``state_out`` instead of five arrays each, in an order
+    that cannot be mixed up at the launch. The truth-telling rule that goes with it
+    (tests/test_kernel_signatures.py): a struct passed as an input (``state_in``) is read only, every field of
+    it; an array of it that a kernel must write (the half list's next force accumulators,
+    :func:`warpgran.integrate.make_step_kernel`) is passed once more, alone, among the outputs under a name
+    that says what it becomes."""
+    return _state_arrays_type(features.precision)
+
+
+@functools.lru_cache(maxsize=None)
+def _state_arrays_type(precision: "Precision"):
+    s_t, vec2, pvec2 = precision.scalar, precision.vec2, precision.position_vec2
+
+    @wp.struct
+    class StateArrays:
+        x: wp.array(dtype=pvec2)
+        v: wp.array(dtype=vec2)
+        omega: wp.array(dtype=s_t)
+        f: wp.array(dtype=vec2)
+        torque: wp.array(dtype=s_t)
+
+    return StateArrays
+
+
+def control_arrays_type(features: "Features"):
+    """The ``wp.struct`` that carries a :class:`Control`'s arrays (grain_active, wall_active and the vibration's
+    amplitude, frequency and start step) into kernels (``control.arrays``); the same type for every model (its
+    arrays are int32, float64 and int64 whatever the precision). Read only wherever it is passed: the kernels
+    that change ``grain_active`` (:func:`warpgran.events.remove_below`'s and the watch's stop,
+    :meth:`warpgran.guards.WorldWatch.stop`) take that array alone among their outputs, as ``grain_active_out``."""
+    return _control_arrays_type()
+
+
+@functools.lru_cache(maxsize=None)
+def _control_arrays_type():
+    @wp.struct
+    class ControlArrays:
+        grain_active: wp.array(dtype=wp.int32)
+        wall_active: wp.array(dtype=wp.int32)
+        vibration_amplitude: wp.array(dtype=wp.float64)
+        vibration_frequency: wp.array(dtype=wp.float64)
+        vibration_start_step: wp.array(dtype=wp.int64)
+
+    return ControlArrays
+
+
+def _struct_of(struct_type, owner, names):
+    """A ``struct_type`` instance whose fields are ``owner``'s arrays of the same ``names``."""
+    arrays = struct_type()
+    for name in names:
+        setattr(arrays, name, getattr(owner, name))
+    return arrays
 
 
 class Model:
@@ -308,7 +367,13 @@ class State:
 
     This is LAMMPS ``fix nve/sphere`` (velocity Verlet) stored at the half step: its full-step velocity at
     t - dt is ``v - dt/2 f / m`` (:func:`warpgran.integrate.full_step`).
+
+    ``arrays``: the five arrays in one ``wp.struct`` (:func:`state_arrays_type`) for kernels, made on first use
+    and made again after any of the five attributes is replaced by another array (assigning into an array, as
+    :meth:`assign` does, keeps it).
     """
+
+    ARRAYS = ("x", "v", "omega", "f", "torque")
 
     def __init__(self, model: Model, initial: dict | None = None):
         self.model = model
@@ -326,9 +391,21 @@ class State:
         self.f = wp.zeros(n, dtype=p.vec2, device=dev)
         self.torque = wp.zeros(n, dtype=p.scalar, device=dev)
 
+    def __setattr__(self, key, value):
+        object.__setattr__(self, key, value)
+        if key in self.ARRAYS:
+            object.__setattr__(self, "_arrays", None)
+
+    @property
+    def arrays(self):
+        if self._arrays is None:
+            object.__setattr__(self, "_arrays", _struct_of(state_arrays_type(self.model.features), self,
+                                                           self.ARRAYS))
+        return self._arrays
+
     def assign(self, other: "State") -> None:
         """Copy every array of ``other`` into this state (same model)."""
-        for name in ("x", "v", "omega", "f", "torque"):
+        for name in self.ARRAYS:
             wp.copy(getattr(self, name), getattr(other, name))
 
 
@@ -340,10 +417,19 @@ class Control:
     * ``wall_active`` (B,) int32: 0 for a wall particle that was removed (an opened lid): it is in no
       neighbour list from the next rebuild of its world on.
     * With moving walls only: ``vibration_amplitude`` (R,) float64, A; ``vibration_frequency`` (R,) float64,
-      f; ``vibration_start`` (R,) float64, t0. Moving wall particles of world w sit at
-      y = y0 + A sin(2 pi f (t - t0)) with v_y = 2 pi f A cos(2 pi f (t - t0)) (LAMMPS ``fix move wiggle``).
-      Arrays of length 1 apply to every world.
+      f; ``vibration_start_step`` (R,) int64, n0, the step index at which the world's vibration has phase 0.
+      Moving wall particles of world w sit at y = y0 + A sin(2 pi f (n - n0) dt) with v_y = 2 pi f A cos(2 pi f
+      (n - n0) dt) at step n (LAMMPS ``fix move wiggle``; :mod:`warpgran.walls`). The start is a whole step
+      index, not a time: the phase is a function of the whole steps since the start (so that a replica started
+      at any step of any batch sees the same wall motion bit for bit), and a start held as a time would have to
+      be rounded back to steps, with dt, in every tabulation. Arrays of length 1 apply to every world.
+
+    ``arrays``: the same arrays in one ``wp.struct`` (:func:`control_arrays_type`) for kernels, made on first use
+    and made again after an attribute is replaced by another array (:meth:`set_vibration` and
+    :meth:`deactivate` assign into the arrays and keep it).
     """
+
+    ARRAYS = ("grain_active", "wall_active", "vibration_amplitude", "vibration_frequency", "vibration_start_step")
 
     def __init__(self, model: Model):
         self.model = model
@@ -353,20 +439,34 @@ class Control:
             vib = model._vibration
             self.vibration_amplitude = wp.array(vib["amplitude"], dtype=wp.float64, device=model.device)
             self.vibration_frequency = wp.array(vib["frequency"], dtype=wp.float64, device=model.device)
-            self.vibration_start = wp.array(vib["start"], dtype=wp.float64, device=model.device)
+            self.vibration_start_step = wp.array(vib["start_step"], dtype=wp.int64, device=model.device)
         else:
             self.vibration_amplitude = None
             self.vibration_frequency = None
-            self.vibration_start = None
+            self.vibration_start_step = None
 
-    def set_vibration(self, amplitude, frequency, start=0.0) -> None:
-        """Set per-world vibration (scalars or arrays of length 1 or ``world_count``)."""
+    def __setattr__(self, key, value):
+        object.__setattr__(self, key, value)
+        if key in self.ARRAYS:
+            object.__setattr__(self, "_arrays", None)
+
+    @property
+    def arrays(self):
+        if self._arrays is None:
+            object.__setattr__(self, "_arrays", _struct_of(control_arrays_type(self.model.features), self,
+                                                           self.ARRAYS))
+        return self._arrays
+
+    def set_vibration(self, amplitude, frequency, start_step=0) -> None:
+        """Set per-world vibration: ``amplitude`` A, ``frequency`` f and ``start_step`` n0, the step index at which
+        the vibration has phase 0 (whole numbers, as integers or floats with no fraction); each a scalar or an
+        array of length 1 or ``world_count``."""
         if not self.model.features.moving_walls:
             raise ConfigError("set_vibration: this model has no moving wall particles (add them with moving=True)")
-        vib = _vibration_arrays(self.model.world_count, amplitude, frequency, start)
+        vib = _vibration_arrays(self.model.world_count, amplitude, frequency, start_step)
         self.vibration_amplitude.assign(vib["amplitude"])
         self.vibration_frequency.assign(vib["frequency"])
-        self.vibration_start.assign(vib["start"])
+        self.vibration_start_step.assign(vib["start_step"])
 
     def deactivate(self, grains) -> None:
         """Mark grains (indices) as gone before a run starts; during a run use
@@ -386,11 +486,16 @@ def _per_world(name: str, value, world_count: int, lo: float, hi: float) -> np.n
     return arr
 
 
-def _vibration_arrays(world_count, amplitude, frequency, start):
+def _vibration_arrays(world_count, amplitude, frequency, start_step):
+    # |n0| < 2^53: the tabulation forms (n - n0) in float64 (warpgran.walls), exactly below that
+    start = _per_world("vibration start_step", start_step, world_count, -2.0**53, 2.0**53)
+    whole = np.round(start)
+    if (whole != start).any():
+        raise ConfigError(f"vibration start_step = {float(start[whole != start][0])!r}: must be a whole step index")
     return {
         "amplitude": _per_world("vibration amplitude", amplitude, world_count, 0.0, math.inf),
         "frequency": _per_world("vibration frequency", frequency, world_count, 0.0, math.inf),
-        "start": _per_world("vibration start", start, world_count, -math.inf, math.inf),
+        "start_step": whole.astype(np.int64),
     }
 
 
@@ -502,9 +607,10 @@ class ModelBuilder:
         self._planes.append((p, nrm / length, self.materials.check_id(int(material), "plane material id")))
         return len(self._planes) - 1
 
-    def set_vibration(self, *, amplitude, frequency, start=0.0) -> None:
-        """Initial vibration of moving wall particles per world (see :class:`Control`)."""
-        self._vibration = _vibration_arrays(self.world_count, amplitude, frequency, start)
+    def set_vibration(self, *, amplitude, frequency, start_step=0) -> None:
+        """Initial vibration of moving wall particles per world: amplitude A, frequency f and the step index
+        ``start_step`` at which the phase is 0 (see :class:`Control`)."""
+        self._vibration = _vibration_arrays(self.world_count, amplitude, frequency, start_step)
 
     def _check_worlds(self, world, n):
         worlds = np.broadcast_to(np.asarray(world), (n,)).astype(np.int64)
@@ -555,7 +661,7 @@ class ModelBuilder:
         table = self.materials.as_array()
         moving = bool(w["moving"].any())
         if moving and self._vibration is None:
-            self._vibration = _vibration_arrays(self.world_count, 0.0, 0.0, 0.0)
+            self._vibration = _vibration_arrays(self.world_count, 0.0, 0.0, 0)
         self._check_wall_overlaps(g, w)
 
         mus = self._used_pair_values(g, w, table)
@@ -632,7 +738,7 @@ class ModelBuilder:
         )
         arrays = model_arrays_type(features)()
         for name in ("grain_radius", "grain_mass", "grain_material", "grain_world", "wall_position", "wall_radius",
-                     "wall_material", "wall_moving", "wall_mass", "plane_point", "plane_normal", "plane_material",
+                     "wall_material", "wall_world", "wall_moving", "wall_mass", "plane_point", "plane_normal", "plane_material",
                      "pair_params", "material_count", "world_count"):
             setattr(arrays, name, fields[name])
         arrays.gravity = v2(*fields["gravity"])

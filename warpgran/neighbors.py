@@ -39,9 +39,9 @@ import numpy as np
 import warp as wp
 
 from .errors import CapacityError, ConfigError
-from .model import Control, Features, Model
+from .model import Control, Features, Model, control_arrays_type, model_arrays_type
 
-__all__ = ["NeighborList", "neighbor_arrays_type", "list_funcs"]
+__all__ = ["NeighborList", "neighbor_arrays_type", "cell_grid_type", "list_funcs"]
 
 TOUCHING = wp.constant(1 << 30)
 """Flag bit of a neighbour-list entry whose pair touched at the last force evaluation (its history is valid);
@@ -79,7 +79,11 @@ def list_funcs(features: Features):
 
 @functools.lru_cache(maxsize=None)
 def neighbor_arrays_type(features: Features):
-    """The ``wp.struct`` that carries a :class:`NeighborList`'s arrays into the force kernels."""
+    """The ``wp.struct`` that carries a :class:`NeighborList`'s arrays into kernels (``neighbors.arrays``).
+
+    The force evaluation updates the histories and touching flags in place and raises the watch's records, so
+    the step and force kernels take it among their outputs (``neighbors_out``); the list build reads the old
+    lists from it (``neighbors_in``) and the commit writes the new ones into it (``neighbors_out``)."""
     vec2 = features.precision.vec2
     pvec2 = features.precision.position_vec2
 
@@ -109,6 +113,24 @@ def neighbor_arrays_type(features: Features):
 
 
 @functools.lru_cache(maxsize=None)
+def cell_grid_type(features: Features):
+    """The ``wp.struct`` of a :class:`NeighborList`'s cell grid (``neighbors.grid``): ``origin`` (x, y) of each
+    world's domain and ``inv_cell`` (cells per length in x and y; position precision), ``nx`` x ``ny`` cells per
+    world, and ``sentinel`` = R nx ny, the key of a particle that is in no cell. Fixed when the list is made."""
+    pvec2 = features.precision.position_vec2
+
+    @wp.struct
+    class CellGrid:
+        origin: pvec2
+        inv_cell: pvec2
+        nx: int
+        ny: int
+        sentinel: int
+
+    return CellGrid
+
+
+@functools.lru_cache(maxsize=None)
 def _kernels(features: Features):
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
@@ -119,81 +141,80 @@ def _kernels(features: Features):
     half = features.half_list
 
     slot_of, partner_of, _ = list_funcs(features)
+    ModelArrays = model_arrays_type(features)
+    ControlArrays = control_arrays_type(features)
+    NeighborArrays = neighbor_arrays_type(features)
+    CellGrid = cell_grid_type(features)
 
     @wp.kernel(module="unique", enable_backward=False)
     def cell_keys(
-        x: wp.array(dtype=pvec2), grain_world: wp.array(dtype=wp.int32), grain_active: wp.array(dtype=wp.int32),
-        wall_position: wp.array(dtype=pvec2), wall_world: wp.array(dtype=wp.int32),
-        wall_active: wp.array(dtype=wp.int32),
-        origin: pvec2, inv_cell: pvec2, nx: int, ny: int, sentinel: int,
-        keys: wp.array(dtype=wp.int32), values: wp.array(dtype=wp.int32),
+        m: ModelArrays, control: ControlArrays, x: wp.array(dtype=pvec2), grid: CellGrid,
+        keys_out: wp.array(dtype=wp.int32), values_out: wp.array(dtype=wp.int32),
     ):
         p = wp.tid()
         n = x.shape[0]
         pos = pvec2(p_t(0.0), p_t(0.0))
         w = int(0)
         if p < n:
-            if grain_active[p] == 0:
-                keys[p] = sentinel
-                values[p] = p
+            if control.grain_active[p] == 0:
+                keys_out[p] = grid.sentinel
+                values_out[p] = p
                 return
             pos = x[p]
-            w = grain_world[p]
+            w = m.grain_world[p]
         else:
-            if wall_active[p - n] == 0:  # a removed wall particle (an opened lid) is nobody's partner
-                keys[p] = sentinel
-                values[p] = p
+            if control.wall_active[p - n] == 0:  # a removed wall particle (an opened lid) is nobody's partner
+                keys_out[p] = grid.sentinel
+                values_out[p] = p
                 return
-            pos = wall_position[p - n]
-            w = wall_world[p - n]
-        fx = wp.clamp((pos[0] - origin[0]) * inv_cell[0], p_t(0.0), p_t(nx - 1))
-        fy = wp.clamp((pos[1] - origin[1]) * inv_cell[1], p_t(0.0), p_t(ny - 1))
-        keys[p] = (w * ny + int(fy)) * nx + int(fx)
-        values[p] = p
+            pos = m.wall_position[p - n]
+            w = m.wall_world[p - n]
+        fx = wp.clamp((pos[0] - grid.origin[0]) * grid.inv_cell[0], p_t(0.0), p_t(grid.nx - 1))
+        fy = wp.clamp((pos[1] - grid.origin[1]) * grid.inv_cell[1], p_t(0.0), p_t(grid.ny - 1))
+        keys_out[p] = (w * grid.ny + int(fy)) * grid.nx + int(fx)
+        values_out[p] = p
 
     @wp.kernel(module="unique", enable_backward=False)
     def cell_ranges(keys: wp.array(dtype=wp.int32), count: int, sentinel: int,
-                    cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32)):
+                    cell_start_out: wp.array(dtype=wp.int32), cell_end_out: wp.array(dtype=wp.int32)):
         t = wp.tid()
         k = keys[t]
         if k == sentinel:
             return
         if t == 0:
-            cell_start[k] = t
+            cell_start_out[k] = t
         elif keys[t - 1] != k:
-            cell_start[k] = t
+            cell_start_out[k] = t
         if t == count - 1:
-            cell_end[k] = t + 1
+            cell_end_out[k] = t + 1
         elif keys[t + 1] != k:
-            cell_end[k] = t + 1
+            cell_end_out[k] = t + 1
 
     @wp.kernel(module="unique", enable_backward=False)
     def build_lists(
-        grain_radius: wp.array(dtype=s_t), grain_world: wp.array(dtype=wp.int32),
-        wall_position: wp.array(dtype=pvec2), wall_radius: wp.array(dtype=s_t),
-        grain_active: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2),
-        origin: pvec2, inv_cell: pvec2, nx: int, ny: int, skin: s_t,
+        m: ModelArrays, control: ControlArrays, x: wp.array(dtype=pvec2), grid: CellGrid, skin: s_t,
         sorted_values: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
-        cell_end: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32),
-        old_count: wp.array(dtype=wp.int32), old_index: wp.array(dtype=wp.int32), old_history: wp.array(dtype=vec2),
+        cell_end: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32), neighbors_in: NeighborArrays,
         capacity: int,
-        new_count: wp.array(dtype=wp.int32), new_index: wp.array(dtype=wp.int32), new_history: wp.array(dtype=vec2),
-        overflow: wp.array(dtype=wp.int32),
+        new_count_out: wp.array(dtype=wp.int32), new_index_out: wp.array(dtype=wp.int32),
+        new_history_out: wp.array(dtype=vec2), overflow_out: wp.array(dtype=wp.int32),
     ):
         i = wp.tid()
-        w = grain_world[i]
+        w = m.grain_world[i]
         if world_rebuild[w] == 0:
             return
         n = x.shape[0]
-        if grain_active[i] == 0:
-            new_count[i] = 0
+        if control.grain_active[i] == 0:
+            new_count_out[i] = 0
             return
         xi = x[i]
-        ri = grain_radius[i]
-        cx = int(wp.clamp((xi[0] - origin[0]) * inv_cell[0], p_t(0.0), p_t(nx - 1)))
-        cy = int(wp.clamp((xi[1] - origin[1]) * inv_cell[1], p_t(0.0), p_t(ny - 1)))
+        ri = m.grain_radius[i]
+        nx = grid.nx
+        ny = grid.ny
+        cx = int(wp.clamp((xi[0] - grid.origin[0]) * grid.inv_cell[0], p_t(0.0), p_t(nx - 1)))
+        cy = int(wp.clamp((xi[1] - grid.origin[1]) * grid.inv_cell[1], p_t(0.0), p_t(ny - 1)))
         found = int(0)
-        n_old = old_count[i]
+        n_old = neighbors_in.count[i]
         for gy in range(wp.max(cy - 1, 0), wp.min(cy + 2, ny)):
             for gx in range(wp.max(cx - 1, 0), wp.min(cx + 2, nx)):
                 cell = (w * ny + gy) * nx + gx
@@ -208,61 +229,60 @@ def _kernels(features: Features):
                     rp = s_t(0.0)
                     if p < n:
                         xp = x[p]
-                        rp = grain_radius[p]
+                        rp = m.grain_radius[p]
                     else:
-                        xp = wall_position[p - n]
-                        rp = wall_radius[p - n]
+                        xp = m.wall_position[p - n]
+                        rp = m.wall_radius[p - n]
                     d = vec2(xi - xp)
                     cut = ri + rp + skin
                     if wp.dot(d, d) < cut * cut:
                         if found < capacity:
                             slot = slot_of(i, found, n, capacity)
-                            new_index[slot] = p
+                            new_index_out[slot] = p
                             if wp.static(friction):
                                 h = vec2(s_t(0.0), s_t(0.0))
                                 for k in range(n_old):
                                     old = slot_of(i, k, n, capacity)
-                                    entry = old_index[old]
+                                    entry = neighbors_in.index[old]
                                     if partner_of(entry) == p:
                                         if entry != p:  # touching: carry the history and its flag
-                                            h = old_history[old]
-                                            new_index[slot] = entry
-                                new_history[slot] = h
+                                            h = neighbors_in.history[old]
+                                            new_index_out[slot] = entry
+                                new_history_out[slot] = h
                         found += 1
         if found > capacity:
-            wp.atomic_max(overflow, w, found)
+            wp.atomic_max(overflow_out, w, found)
             found = capacity
-        new_count[i] = found
+        new_count_out[i] = found
 
     @wp.kernel(module="unique", enable_backward=False)
     def commit_lists(
-        grain_world: wp.array(dtype=wp.int32), world_rebuild: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2),
+        m: ModelArrays, world_rebuild: wp.array(dtype=wp.int32), x: wp.array(dtype=pvec2),
         new_count: wp.array(dtype=wp.int32), new_index: wp.array(dtype=wp.int32), new_history: wp.array(dtype=vec2),
-        count: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32), history: wp.array(dtype=vec2),
-        x_ref: wp.array(dtype=pvec2),
+        neighbors_out: NeighborArrays,
     ):
         i = wp.tid()
-        if world_rebuild[grain_world[i]] == 0:
+        if world_rebuild[m.grain_world[i]] == 0:
             return
         n = x.shape[0]
         c = new_count[i]
-        count[i] = c
-        capacity = index.shape[0] // n
+        neighbors_out.count[i] = c
+        capacity = neighbors_out.index.shape[0] // n
         for k in range(c):
             slot = slot_of(i, k, n, capacity)
-            index[slot] = new_index[slot]
+            neighbors_out.index[slot] = new_index[slot]
             if wp.static(friction):
-                history[slot] = new_history[slot]
-        x_ref[i] = x[i]
+                neighbors_out.history[slot] = new_history[slot]
+        neighbors_out.x_ref[i] = x[i]
 
     @wp.kernel(module="unique", enable_backward=False)
-    def clear_flags(world_rebuild: wp.array(dtype=wp.int32), rebuild_any: wp.array(dtype=wp.int32),
-                    rebuilds: wp.array(dtype=wp.int64)):
+    def clear_flags(world_rebuild_out: wp.array(dtype=wp.int32), rebuild_any_out: wp.array(dtype=wp.int32),
+                    rebuilds_out: wp.array(dtype=wp.int64)):
         w = wp.tid()
-        world_rebuild[w] = 0
+        world_rebuild_out[w] = 0
         if w == 0:
-            rebuild_any[0] = 0
-            rebuilds[0] = rebuilds[0] + wp.int64(1)
+            rebuild_any_out[0] = 0
+            rebuilds_out[0] = rebuilds_out[0] + wp.int64(1)
 
     return cell_keys, cell_ranges, build_lists, commit_lists, clear_flags
 
@@ -280,7 +300,7 @@ class NeighborList:
       ``plane_history`` (P*N,) vec2 per grain and flat wall; both None when the model has no friction;
     * ``x_ref`` (N,) vec2, positions at each world's last rebuild;
     * ``arrays``: count, index, history, plane_history, plane_touch, x_ref and the watch's records in one
-      ``wp.struct``;
+      ``wp.struct`` (:func:`neighbor_arrays_type`); ``grid``: the cell grid (:func:`cell_grid_type`);
     * ``world_rebuild`` (R,) int32 flags, ``rebuild_any`` (1,) int32, ``overflow`` (R,) int32 (the largest
       candidate count seen above the capacity, 0 if none);
     * the watch's records (R,) float64, 0 while nothing was seen (:class:`~warpgran.guards.WorldWatch` reads and
@@ -312,6 +332,9 @@ class NeighborList:
         self.inv_cell = p.position_vec2(self.nx / (xmax - xmin), self.ny / (ymax - ymin))
         self.particle_count = n + model.wall_particle_count
         self.sentinel = r * self.nx * self.ny
+        self.grid = cell_grid_type(model.features)()
+        for name in ("origin", "inv_cell", "nx", "ny", "sentinel"):
+            setattr(self.grid, name, getattr(self, name))
         friction = model.features.friction
         k = self.capacity
 
@@ -377,9 +400,7 @@ class NeighborList:
         cell_keys, cell_ranges, build_lists, commit_lists, clear_flags = _kernels(m.features)
         dev = m.device
         count = self.particle_count
-        wp.launch(cell_keys, dim=count, device=dev,
-                  inputs=[x, m.grain_world, control.grain_active, m.wall_position, m.wall_world, control.wall_active,
-                          self.origin, self.inv_cell, self.nx, self.ny, self.sentinel],
+        wp.launch(cell_keys, dim=count, device=dev, inputs=[m.arrays, control.arrays, x, self.grid],
                   outputs=[self._keys, self._values])
         wp.utils.radix_sort_pairs(self._keys, self._values, count)
         self._cell_start.zero_()
@@ -387,14 +408,12 @@ class NeighborList:
         wp.launch(cell_ranges, dim=count, device=dev, inputs=[self._keys, count, self.sentinel],
                   outputs=[self._cell_start, self._cell_end])
         wp.launch(build_lists, dim=m.grain_count, device=dev,
-                  inputs=[m.grain_radius, m.grain_world, m.wall_position, m.wall_radius, control.grain_active, x,
-                          self.origin, self.inv_cell, self.nx, self.ny, m.precision.scalar(self.skin),
-                          self._values, self._cell_start, self._cell_end, self.world_rebuild,
-                          self.count, self.index, self.history, self.capacity],
+                  inputs=[m.arrays, control.arrays, x, self.grid, m.precision.scalar(self.skin), self._values,
+                          self._cell_start, self._cell_end, self.world_rebuild, self.arrays, self.capacity],
                   outputs=[self._new_count, self._new_index, self._new_history, self.overflow])
         wp.launch(commit_lists, dim=m.grain_count, device=dev,
-                  inputs=[m.grain_world, self.world_rebuild, x, self._new_count, self._new_index, self._new_history],
-                  outputs=[self.count, self.index, self.history, self.x_ref])
+                  inputs=[m.arrays, self.world_rebuild, x, self._new_count, self._new_index, self._new_history],
+                  outputs=[self.arrays])
         wp.launch(clear_flags, dim=m.world_count, device=dev, inputs=[],
                   outputs=[self.world_rebuild, self.rebuild_any, self._rebuilds])
 

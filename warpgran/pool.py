@@ -1,10 +1,16 @@
-"""Clogged states: one hopper world frozen at the moment it clogged, stored, and loaded into a slot of a batch.
+"""Clogged states in memory: one hopper world frozen at the moment it clogged, captured from a running batch and
+loaded into a slot of another.
 
 The unclogging protocol (SPEC §3) starts every replica from a clogged state. The states are made once
-(:func:`warpgran.protocol.make_pool`), kept in the results file (:func:`write_pool` / :func:`read_pool`,
-schema in docs/results.md) and reused for every Gamma, as the paper did. A vibration batch
-(:func:`build_slots`) has a fixed number of slots, each a world with room for ``capacity`` grains; a slot
-whose replica finished takes the next one (:func:`load_state`), so the batch stays full.
+(:func:`warpgran.protocol.make_pool`), kept in the results file and reused for every Gamma, as the paper did. A
+vibration batch (:func:`build_slots`) has a fixed number of slots, each a world with room for ``capacity``
+grains; a slot whose replica finished takes the next one (:func:`load_state`), so the batch stays full.
+
+It owns the states in memory (:class:`ClogState`, :func:`capture_state`, :func:`load_state`, :func:`clear_slot`)
+and the batch (:func:`build_slots`, :func:`slot_domain`, :func:`slot_starts`), not their file format: the
+``pool`` and ``checkpoint`` groups are :mod:`warpgran.io`'s (:func:`~warpgran.io.write_pool`,
+:func:`~warpgran.io.read_pool`), the one owner of every warpgran file. It imports only numpy and the errors at
+module level, so that io imports :class:`ClogState` without loading Warp.
 
 A :class:`ClogState` holds everything the next step reads, so a loaded world continues the clogged world's
 dynamics, not a restart of it: positions at t, velocities and spins at t - dt/2, forces and torques at t - dt
@@ -23,13 +29,9 @@ import dataclasses
 
 import numpy as np
 
-from .errors import CapacityError, ConfigError, ResultsFileError
-from .io import CHECKSUM, _reading, open_results
+from .errors import CapacityError, ConfigError
 
-__all__ = ["ClogState", "slot_starts", "capture_state", "load_state", "clear_slot", "build_slots", "slot_domain",
-           "write_pool", "read_pool", "POOL_GRAIN_FIELDS"]
-
-POOL_GRAIN_FIELDS = ("x", "v", "omega", "f", "torque", "radius", "mass", "material", "plane_touch")
+__all__ = ["ClogState", "slot_starts", "capture_state", "load_state", "clear_slot", "build_slots", "slot_domain"]
 
 
 @dataclasses.dataclass
@@ -263,145 +265,8 @@ def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=Non
         b.add_grains(world=w, positions=pos, radii=rad, masses=(2.0 * rad) ** 3, material=hp.GRAIN)
         hp.add_hopper(b, geom, world=w, lid=False, moving=True)
     hp.add_side_planes(b, geom)
-    b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency, start=np.zeros(int(slots)))
+    b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency, start_step=np.zeros(int(slots)))
     return b.finalize(device, precision=scene.numerics.precision, domain=slot_domain(scene), pair_list=pair_list,
                       slot_major=slot_major,
                       contact_scheme=scene.numerics.contact_scheme, wall_mass=scene.readings.wall_mass)
 
-
-# -- HDF5 --------------------------------------------------------------------------------------------------
-def write_pool(file, states, *, dtype: str = "f8", group: str = "pool") -> None:
-    """Append ``states`` to the ``pool`` group of an open h5py ``file`` (created if absent; ragged per-state
-    data concatenated with offsets, schema in docs/results.md) and flush. ``dtype`` of the real-valued
-    per-grain and per-contact data, fixed when the group is created: "f4" is exact for the states of a
-    float32 run and halves the file; the data are gzip-compressed (a paper-size pool is about 1e3 states of
-    1600 grains)."""
-    if not states and group not in file:
-        return
-    g = file.require_group(group)
-    if "grain_offset" not in g:
-        for name in ("grain_offset", "contact_offset", "arch_offset", "angle_offset"):
-            g.create_dataset(name, data=np.zeros(1, dtype=np.int64), maxshape=(None,), chunks=(1024,), **CHECKSUM)
-        for name, dt in (("seed", "i8"), ("outlet_width", "f8"), ("time", "f8"), ("half_list", "?")):
-            g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
-        P = states[0].plane_history.shape[1] if states else 0
-        shapes = {"x": (2,), "v": (2,), "omega": (), "f": (2,), "torque": (), "radius": (), "mass": (),
-                  "material": (), "plane_touch": (), "plane_history": (P, 2)}
-        packed = dict(compression="gzip", compression_opts=4, shuffle=True, **CHECKSUM)
-        for name, shp in shapes.items():
-            dt = "i4" if name in ("material", "plane_touch") else dtype
-            g.create_dataset(name, shape=(0, *shp), maxshape=(None, *shp), dtype=dt, chunks=(4096, *shp), **packed)
-        g.create_dataset("contact_grain", shape=(0,), maxshape=(None,), dtype="i4", chunks=(8192,), **packed)
-        g.create_dataset("contact_partner", shape=(0,), maxshape=(None,), dtype="i4", chunks=(8192,), **packed)
-        g.create_dataset("contact_history", shape=(0, 2), maxshape=(None, 2), dtype=dtype, chunks=(8192, 2),
-                         **packed)
-        g.create_dataset("arch_grains", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,), **CHECKSUM)
-        g.create_dataset("arch_angles", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,), **CHECKSUM)
-        g.attrs["units"] = "lengths d1, times sqrt(d1/g), masses m1; v, omega at t - dt/2, f, torque at t - dt"
-
-    def append(name, values):
-        ds = g[name]
-        values = np.asarray(values)
-        k = ds.shape[0]
-        ds.resize((k + values.shape[0],) + ds.shape[1:])
-        ds[k:] = values
-
-    for s in states:
-        for name in POOL_GRAIN_FIELDS + ("plane_history",):
-            append(name, getattr(s, name))
-        append("contact_grain", s.contact_grain)
-        append("contact_partner", s.contact_partner)
-        append("contact_history", s.contact_history.reshape(-1, 2))
-        append("arch_grains", s.arch_grains)
-        append("arch_angles", s.arch_angles)
-        append("grain_offset", [g["grain_offset"][-1] + s.grain_count])
-        append("contact_offset", [g["contact_offset"][-1] + s.contact_grain.size])
-        append("arch_offset", [g["arch_offset"][-1] + s.arch_grains.size])
-        append("angle_offset", [g["angle_offset"][-1] + s.arch_angles.size])
-        append("seed", [s.seed])
-        append("outlet_width", [s.outlet_width])
-        append("time", [s.time])
-        append("half_list", [s.pair_list == "half"])
-    file.flush()
-
-
-def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: bool = False, group: str = "pool") -> list:
-    """Every clogged state of a file's ``pool`` group (optionally only those of outlet width L), as float64
-    arrays; with ``with_rows``, (pool row, state) pairs. A file that is not a results file with such a group,
-    or whose offsets do not fit its datasets, is a :class:`~warpgran.errors.ResultsFileError`."""
-    import h5py
-
-    own = not isinstance(path_or_file, h5py.File)
-    name = path_or_file if own else path_or_file.filename
-    with _reading(name):
-        f = open_results(path_or_file) if own else path_or_file
-        try:
-            if group not in f:
-                raise ResultsFileError(f"{name}: no {group} group (clogged states) in this file")
-            g = f[group]
-            missing = sorted(set(POOL_GRAIN_FIELDS + _POOL_ROWS + _POOL_CONTACTS) - set(g))
-            if missing:
-                raise ResultsFileError(f"{name}: {group} lacks {', '.join(missing)}")
-            data = {k: g[k][()] for k in g}
-            for k in ("x", "v", "omega", "f", "torque", "radius", "mass", "plane_history", "contact_history"):
-                data[k] = data[k].astype(np.float64)
-        finally:
-            if own:
-                f.close()
-        _check_pool_layout(name, group, data)
-        return _pool_states(data, outlet_width, with_rows)
-
-
-_POOL_ROWS = ("seed", "outlet_width", "time", "half_list", "grain_offset", "contact_offset", "arch_offset",
-              "angle_offset", "plane_history", "arch_grains", "arch_angles")
-_POOL_CONTACTS = ("contact_grain", "contact_partner", "contact_history")
-
-
-def _check_pool_layout(name, group, data) -> None:
-    """Offsets that start at 0, never decrease and end at their datasets' lengths; rows of equal count."""
-    S = len(data["seed"])
-    for key in ("outlet_width", "time", "half_list"):
-        if len(data[key]) != S:
-            raise ResultsFileError(f"{name}: {group}/{key} has {len(data[key])} rows, {group}/seed {S}")
-    for off, targets in (("grain_offset", POOL_GRAIN_FIELDS + ("plane_history",)),
-                         ("contact_offset", _POOL_CONTACTS), ("arch_offset", ("arch_grains",)),
-                         ("angle_offset", ("arch_angles",))):
-        o = np.asarray(data[off])
-        if o.ndim != 1 or len(o) != S + 1 or o[0] != 0 or (np.diff(o) < 0).any():
-            raise ResultsFileError(f"{name}: {group}/{off} is not an offset table of {S} states")
-        for t in targets:
-            if len(data[t]) != o[-1]:
-                raise ResultsFileError(f"{name}: {group}/{t} has {len(data[t])} rows, {group}/{off} ends at {o[-1]}")
-    n = np.diff(data["grain_offset"])
-    ag, ao = data["arch_grains"], data["arch_offset"]
-    cg, cp, co = data["contact_grain"], data["contact_partner"], data["contact_offset"]
-    for k in range(S):
-        a = ag[ao[k]:ao[k + 1]]
-        if a.size and (a.min() < 0 or a.max() >= n[k]):
-            raise ResultsFileError(f"{name}: {group}/arch_grains of state {k} index outside its {n[k]} grains")
-        # a contact's grain is one of the state's; its partner a grain (< n) or a wall particle (>= n), never
-        # negative (load_state would read another world's grain)
-        g, p = cg[co[k]:co[k + 1]], cp[co[k]:co[k + 1]]
-        if g.size and (g.min() < 0 or g.max() >= n[k] or p.min() < 0):
-            raise ResultsFileError(f"{name}: {group}/contact_grain or contact_partner of state {k} index outside "
-                                   f"its {n[k]} grains")
-
-
-def _pool_states(data, outlet_width, with_rows) -> list:
-    go, co, ao, po = data["grain_offset"], data["contact_offset"], data["arch_offset"], data["angle_offset"]
-    out = []
-    for k in range(len(data["seed"])):
-        a, b = go[k], go[k + 1]
-        c, d = co[k], co[k + 1]
-        e, h = ao[k], ao[k + 1]
-        s = ClogState(
-            seed=int(data["seed"][k]), outlet_width=float(data["outlet_width"][k]),
-            **{name: data[name][a:b] for name in POOL_GRAIN_FIELDS}, plane_history=data["plane_history"][a:b],
-            contact_grain=data["contact_grain"][c:d], contact_partner=data["contact_partner"][c:d],
-            contact_history=data["contact_history"][c:d], pair_list="half" if data["half_list"][k] else "full",
-            arch_grains=data["arch_grains"][e:h],
-            arch_angles=data["arch_angles"][po[k]:po[k + 1]],
-            time=float(data["time"][k]))
-        if outlet_width is None or np.isclose(s.outlet_width, outlet_width):
-            out.append((k, s) if with_rows else s)
-    return out

@@ -1,5 +1,9 @@
 """The clog-unclog protocol (SPEC §3): a pool of clogged states, then the unclogging of each under vibration.
 
+Each stage is the run loop of :mod:`warpgran.runloop` with the stage's observers, called at every check in this
+order: the watch (:class:`~warpgran.runloop.Watch`), the stage's logic (:class:`_Fill`, or :class:`_Unclogging`
+and :class:`_Checkpoint`), the lists' rebuild (unclogging only) and the progress line.
+
 **Making the pool** (:func:`make_pool`), one world per fill seed, all in one batch, each world with its own
 stage and clock; the host looks at the worlds every ``check_steps`` steps (small per-world arrays computed on
 the device, :mod:`warpgran.events`):
@@ -52,6 +56,7 @@ from .events import count_below, remove_below
 from .guards import WorldWatch
 from .timestep import check_time_step, overlap_limit
 from .pool import ClogState, build_slots, capture_state, clear_slot, load_state, slot_starts
+from .runloop import Observer, Progress, Rebuild, RunLoop, Slots, Watch
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
 
@@ -79,40 +84,6 @@ class Replica:
 def replicas_for(scene: Scene, pool_size: int, gammas) -> list[Replica]:
     """Every pool state at every Gamma, Gamma-major, censored at the scene's ``t_max_periods``."""
     return [Replica(k, float(g), scene.protocol.t_max_periods) for g in gammas for k in range(pool_size)]
-
-
-class _Progress:
-    """A live line on a terminal; in a log, a line when the counts change or every 30 s."""
-
-    def __init__(self, stream, what: str):
-        self.stream = stream
-        self.what = what
-        self.tty = stream is not None and hasattr(stream, "isatty") and stream.isatty()
-        self.t0 = time.perf_counter()
-        self.last, self.last_key = -math.inf, None
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.t0
-
-    def show(self, key, text: str) -> None:
-        if self.stream is None:
-            return
-        wall = self.elapsed()
-        if self.tty or key != self.last_key or wall - self.last > 30.0:
-            line = f" {self.what}: {text} [{wall:.0f} s]"
-            print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", file=self.stream, flush=True)
-            self.last, self.last_key = wall, key
-
-    def close(self) -> None:
-        if self.tty:
-            print(file=self.stream)
-
-
-def _eta(done: int, total: int, wall: float) -> str:
-    if done == 0 or done >= total:
-        return "ETA -"
-    s = wall / done * (total - done)
-    return "ETA " + (f"{s / 3600:.1f} h" if s > 5400 else f"{s / 60:.1f} min" if s > 90 else f"{s:.0f} s")
 
 
 def flow_arrested(prot, quiet: float, kinetic_energy: float) -> bool:
@@ -146,7 +117,7 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
     max_seeds = (10 * count + 10 if max_seeds is None else max_seeds) if count is not None else seed_count
     states, rejected = [], []
     seed = first_seed
-    bar = _Progress(progress, f"pool L={scene.hopper.outlet:g}")
+    t0 = time.perf_counter()
     while (len(states) < count) if count is not None else (seed < first_seed + seed_count):
         if should_stop is not None and should_stop():
             break
@@ -164,7 +135,7 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
             batch = int(min(slots, max(need + 1, math.ceil(need / max(frac, 0.1)))))
         seeds = list(range(seed, seed + batch))
         seed += batch
-        made = _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, len(states), count, pair_list,
+        made = _clog_batch(scene, seeds, device, check_steps, exit_depth, (progress, t0), len(states), count, pair_list,
                            need=need, on_failure=on_failure, interrupted=interrupted)
         if made is None:
             break
@@ -173,59 +144,50 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
         rejected.extend(rej)
         if on_batch is not None:
             on_batch(got, rej)
-    bar.close()
     return states, rejected
 
 
-def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before, target, pair_list, need=None,
-                on_failure=None, interrupted=None):
-    """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected
-    (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
-    order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the batch is dropped: the
-    pool is the first ``need`` accepted seeds)."""
-    model, lid_walls = build_fill(scene, seeds=seeds, device=device, pair_list=pair_list)
-    R = model.world_count
-    num, prot = scene.numerics, scene.protocol
-    check_steps = max(2, (int(check_steps) // 2) * 2)
-    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=check_steps)
-    geom = geometry_of(scene)
-    lid = np.zeros(model.wall_particle_count, dtype=bool)
-    lid[lid_walls] = True
-    # the fill's grains land at free-fall speed: the overlap limit allows the deepest impact such a fall makes
-    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene))
-    exits = wp.zeros(R, dtype=wp.int32, device=model.device)
-    stage = np.full(R, Stage.SETTLE)
-    last_exit = np.zeros(R)
-    last_exits = np.zeros(R, dtype=np.int64)
-    accepted, rejected = {}, []
+class _Fill(Observer):
+    """The pool's stages at every check (module docstring, 1-2), for the worlds of one batch (a slot per fill
+    seed, ``loop.slots``): the lid removed when a world has settled, exits counted while it flows, a clog
+    rejected or captured with its arch, the finished worlds deactivated; the loop stops when every world has
+    finished, or when the first seeds hold ``need`` accepted clogs."""
 
-    def enough():
-        if need is None:
+    def __init__(self, scene, sim, seeds, lid, watch, exit_depth, every, need=None, on_failure=None, note=print):
+        super().__init__(every)
+        self.scene, self.sim, self.seeds, self.lid, self.watch = scene, sim, seeds, lid, watch
+        self.exit_depth, self.need, self.on_failure, self.note = exit_depth, need, on_failure, note
+        self.geometry = geometry_of(scene)
+        self.exits = wp.zeros(sim.model.world_count, dtype=wp.int32, device=sim.model.device)
+        self.accepted, self.rejected = {}, []
+
+    def failed(self, w, failure) -> None:
+        """A world the watch stopped: neither accepted nor rejected."""
+        self.slots.stage[w] = Stage.FAILED
+        if self.on_failure is not None:
+            self.on_failure(self.seeds[w], failure)
+        self.note(f" fill seed {self.seeds[w]}: {failure}")
+
+    def enough(self) -> bool:
+        if self.need is None:
             return False
-        unfinished = np.flatnonzero(stage < Stage.CLOGGED)
-        first_open = unfinished[0] if unfinished.size else R
-        return sum(1 for w in accepted if w < first_open) >= need
+        unfinished = np.flatnonzero(self.slots.stage < Stage.CLOGGED)
+        first_open = unfinished[0] if unfinished.size else len(self.slots)
+        return sum(1 for w in self.accepted if w < first_open) >= self.need
 
-    while (stage < Stage.CLOGGED).any() and not enough():
-        sim.run(check_steps)
-        if interrupted is not None and interrupted():
-            return None
+    def __call__(self, loop):
+        sim, model, prot, stage = self.sim, self.sim.model, self.scene.protocol, self.slots.stage
         now = sim.time
-        for f in watch.check():
-            stage[f.world] = Stage.FAILED
-            if on_failure is not None:
-                on_failure(seeds[f.world], f)
-            if bar.stream is not None:
-                print(f" fill seed {seeds[f.world]}: {f}", file=bar.stream, flush=True)
-        ke, left = watch.energy, watch.active
+        ke, left = self.watch.energy, self.watch.active
         if (stage == Stage.FLOW).any():
-            remove_below(model, sim.state, sim.control, sim.neighbors, y_exit=-exit_depth, exits=exits)
-        ex = exits.numpy()
+            remove_below(model, sim.state, sim.control, sim.neighbors, y_exit=-self.exit_depth, exits=self.exits)
+        ex = self.exits.numpy()
+        last_exit, last_exits = self.slots.mark, self.slots.mark_count
         x = on = None
         done_worlds = []
-        for w in range(R):
+        for w in range(len(stage)):
             if stage[w] == Stage.SETTLE and (ke[w] < prot.settle_kinetic_energy or now >= prot.settle_time):
-                sim.remove_wall_particles(np.flatnonzero(lid & (model.wall_world_np == w)))
+                sim.remove_wall_particles(np.flatnonzero(self.lid & (model.wall_world_np == w)))
                 stage[w], last_exit[w], last_exits[w] = Stage.FLOW, now, ex[w]
             elif stage[w] == Stage.FLOW:
                 if ex[w] > last_exits[w]:
@@ -233,36 +195,82 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, bar, done_before,
                 elif flow_arrested(prot, now - last_exit[w], ke[w]):
                     if left[w] < prot.min_grains:
                         stage[w] = Stage.REJECTED
-                        rejected.append((seeds[w], int(left[w])))
+                        self.rejected.append((self.seeds[w], int(left[w])))
                         done_worlds.append(w)
                         continue
                     if x is None:
                         x = sim.state.x.numpy().astype(np.float64)
                         on = sim.control.grain_active.numpy() != 0
                     sel = np.flatnonzero((model.grain_world_np == w) & on)
-                    walls = (model.wall_world_np == w) & ~lid
+                    walls = (model.wall_world_np == w) & ~self.lid
                     arch = find_arch(x[sel], model.grain_radius_np[sel], model.wall_position_np[walls],
-                                     model.wall_radius_np[walls], outlet_center=geom.width / 2)
+                                     model.wall_radius_np[walls], outlet_center=self.geometry.width / 2)
                     # arch.grains index the world's active grains, the order capture_state stores them in
-                    accepted[w] = capture_state(sim, w, exclude_walls=lid, seed=seeds[w],
-                                                outlet_width=scene.hopper.outlet, arch_grains=arch.grains,
-                                                arch_angles=arch.angles)
+                    self.accepted[w] = capture_state(sim, w, exclude_walls=self.lid, seed=self.seeds[w],
+                                                     outlet_width=self.scene.hopper.outlet, arch_grains=arch.grains,
+                                                     arch_angles=arch.angles)
                     stage[w] = Stage.CLOGGED
                     done_worlds.append(w)
         if done_worlds:
             # a finished world's grains leave every kernel: the batch's tail costs only the worlds still going
             # (worlds never read each other, so the others' trajectories are unchanged, bit for bit)
             sim.deactivate(np.flatnonzero(np.isin(model.grain_world_np, done_worlds)))
-        counts = {s.name.lower(): int((stage == s).sum()) for s in Stage}
-        done = done_before + len(accepted)
-        bar.show(tuple(counts.values()), f"t = {now:7.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items())
-                 + f"  accepted {done}" + (f"/{target}" if target else "")
-                 + f"  ({model.grain_count * sim.steps / bar.elapsed():.2e} grain-steps/s)")
-    order = sorted(accepted)
+        if not (stage < Stage.CLOGGED).any() or self.enough():
+            loop.stop()
+
+
+class _Interrupted(Observer):
+    """Abandons the batch at once when ``interrupted()`` turns true (nothing after it runs at that check)."""
+
+    def __init__(self, interrupted, every):
+        super().__init__(every)
+        self.interrupted, self.hit = interrupted, False
+
+    def __call__(self, loop):
+        if self.interrupted():
+            self.hit = True
+            loop.stop(now=True)
+
+
+def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_before, target, pair_list, need=None,
+                on_failure=None, interrupted=None):
+    """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected
+    (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
+    order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the batch is dropped: the
+    pool is the first ``need`` accepted seeds). ``progress`` is (stream, perf_counter() at the pool's start)."""
+    model, lid_walls = build_fill(scene, seeds=seeds, device=device, pair_list=pair_list)
+    num = scene.numerics
+    check_steps = max(2, (int(check_steps) // 2) * 2)
+    sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=check_steps)
+    lid = np.zeros(model.wall_particle_count, dtype=bool)
+    lid[lid_walls] = True
+    # the fill's grains land at free-fall speed: the overlap limit allows the deepest impact such a fall makes
+    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene))
+    slots = Slots.empty(model.world_count, stage=Stage.SETTLE)
+    slots.job[:] = np.arange(model.world_count)
+
+    def status(loop):
+        counts = {s.name.lower(): int((slots.stage == s).sum()) for s in Stage}
+        done = done_before + len(fill.accepted)  # (clogs beyond the need are dropped at the end)
+        return (tuple(counts.values()), min(done, target) if target else done, target,
+                f"t = {sim.time:7.1f}  " + "  ".join(f"{k} {v}" for k, v in counts.items())
+                + f"  ({model.grain_count * sim.steps / max(bar.elapsed(), 1e-9):.2e} grain-steps/s)")
+
+    bar = Progress(progress[0], f"pool L={scene.hopper.outlet:g}", status, check_steps, noun="accepted", t0=progress[1])
+    fill = _Fill(scene, sim, seeds, lid, watch, exit_depth, check_steps, need=need, on_failure=on_failure,
+                 note=bar.note)
+    fill.slots = slots
+    stop = _Interrupted(interrupted or (lambda: False), check_steps)
+    loop = RunLoop(sim, [stop, Watch(watch, check_steps, on_failure=fill.failed), fill, bar], slots=slots)
+    loop.run()
+    if stop.hit:
+        return None
+    order = sorted(fill.accepted)
+    rejected = fill.rejected
     if need is not None and len(order) >= need:
         order = order[:need]
         rejected = [(s, n) for s, n in rejected if s < seeds[order[-1]]]
-    return [accepted[w] for w in order], rejected
+    return [fill.accepted[w] for w in order], rejected
 
 
 def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps) -> Simulator:
@@ -292,16 +300,10 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     running replica is handed to ``on_checkpoint(k, state, elapsed_steps, series)`` (its current
     :class:`~warpgran.pool.ClogState`); ``resume_from`` {replica index: (state, elapsed_steps, series)}
     continues such replicas, bitwise as if never stopped. Unfinished replicas are None in the returned list."""
-    num = scene.numerics
-    period = 1.0 / scene.vibration.frequency
-    spp = period / num.dt
-    if record_angles or check_steps is None:
-        if abs(spp - round(spp)) > 1e-9 * spp:
-            raise ConfigError(f"one vibration period is {spp:g} steps (1 / (f dt)); it must be a whole number for "
-                              "checks once per period: change numerics.dt or vibration.frequency")
-        if record_angles and check_steps not in (None, round(spp)):
-            raise ConfigError(f"check_steps = {check_steps}: with record_angles it must be one period ({round(spp)})")
-        check_steps = int(round(spp))
+    spp = scene.steps_per_period  # whole and even (validated on load)
+    if record_angles and check_steps not in (None, spp):
+        raise ConfigError(f"check_steps = {check_steps}: with record_angles it must be one period ({spp})")
+    check_steps = spp if check_steps is None else int(check_steps)
     if check_steps % 2:
         raise ConfigError(f"check_steps = {check_steps}: must be even (the step alternates two state buffers)")
     for r in replicas:
@@ -309,111 +311,160 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
             raise ConfigError(f"replica state = {r.state}: must index the pool (0 .. {len(pool) - 1})")
         if not (r.gamma >= 0 and r.t_max_periods > 0):
             raise ConfigError(f"replica gamma = {r.gamma}, t_max_periods = {r.t_max_periods}: need >= 0 and > 0")
-    results: list = [None] * len(replicas)
     if not replicas:
-        return results
+        return []
     S = int(min(slots, len(replicas)))
     capacity = max(pool[r.state].grain_count for r in replicas)
     sim = _empty_batch(scene, S, capacity, device, pair_list, check_steps)
-    model = sim.model
     # from a clog the fastest contact is a vibrating wall's (2 pi f A): the limit is the floor
     wall_speed = max(2.0 * math.pi * scene.vibration.frequency * scene.vibration.amplitude(r.gamma) for r in replicas)
     watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene, wall_speed))
-    g0 = slot_starts(model)
-    unclog = wp.zeros(S, dtype=wp.int32, device=model.device)
-    amp, start = np.zeros(S), np.zeros(S)
-    job = [None] * S
-    t_start = np.zeros(S, dtype=np.int64)
-    series = [None] * S
-    queue = deque(range(len(replicas)))
-    done = censored = 0
-    bar = _Progress(progress, f"unclog L={scene.hopper.outlet:g}")
+    slots = Slots.empty(S)
+    unclogging = _Unclogging(scene, sim, watch, pool, replicas, slots, check_steps, writer=writer,
+                             record_angles=record_angles, pool_rows=pool_rows, resume_from=resume_from)
 
-    def start_next(w):
-        if not queue:
-            job[w] = None
+    def status(loop):
+        u, wall = unclogging, max(bar.elapsed(), 1e-9)
+        return ((u.done, u.censored), u.done, len(replicas),
+                f"censored {u.censored}  running {slots.busy().size}  {u.done / wall * 60:.3g} replicas/min"
+                f"  ({sim.model.grain_count * sim.steps / wall:.2e} slot-grain-steps/s)")
+
+    bar = Progress(progress, f"unclog L={scene.hopper.outlet:g}", status, check_steps, noun="done")
+    unclogging.note = bar.note
+    observers = [Watch(watch, check_steps), unclogging,
+                 _Checkpoint(unclogging, check_steps, should_stop, on_checkpoint), Rebuild(check_steps), bar]
+    loop = RunLoop(sim, observers, slots=slots)
+    unclogging.fill_slots()
+    loop.run()
+    return unclogging.results
+
+
+class _Unclogging(Observer):
+    """The unclogging of the replicas in the batch's slots (module docstring), at every check: a frame of each
+    running replica's arch angles (``record_angles``), then each replica that unclogged (a grain centre below
+    y = 0), reached its censoring time or failed is written and its slot takes the next replica (recycling); the
+    loop stops when every slot is empty. ``results`` one dict per replica, None while unfinished."""
+
+    def __init__(self, scene, sim, watch, pool, replicas, slots, every, *, writer=None, record_angles=False,
+                 pool_rows=None, resume_from=None):
+        super().__init__(every)
+        self.scene, self.sim, self.watch, self.pool, self.replicas, self.slots = scene, sim, watch, pool, replicas, slots
+        self.writer, self.record_angles, self.pool_rows = writer, record_angles, pool_rows
+        self.resume_from = resume_from or {}
+        self.spp = scene.steps_per_period
+        model = sim.model
+        self.g0 = slot_starts(model)
+        self.below = wp.zeros(len(slots), dtype=wp.int32, device=model.device)
+        self.amplitude = np.zeros(len(slots))
+        self.queue = deque(range(len(replicas)))
+        self.results: list = [None] * len(replicas)
+        self.done = self.censored = 0
+        self.note = print
+
+    def fill_slots(self) -> None:
+        """Load the first replicas into every slot and start their vibration."""
+        for w in range(len(self.slots)):
+            self.start_next(w)
+        self._set_vibration()
+
+    def _set_vibration(self) -> None:
+        # each slot's walls vibrate from the step its replica began (warpgran.walls: the phase counts whole steps)
+        self.sim.control.set_vibration(self.amplitude, self.scene.vibration.frequency, self.slots.start)
+
+    def start_next(self, w: int) -> None:
+        """Slot ``w`` takes the next replica in the queue (a checkpointed one goes on from where it stopped), or
+        is emptied when none is left."""
+        sim, slots = self.sim, self.slots
+        if not self.queue:
+            slots.job[w] = -1
+            slots.series[w] = None
             clear_slot(sim, w)
-            amp[w] = 0.0
+            self.amplitude[w] = 0.0
             return
-        k = queue.popleft()
-        r = replicas[k]
-        st = pool[r.state]
+        k = self.queue.popleft()
+        r = self.replicas[k]
+        st = self.pool[r.state]
         elapsed_steps = 0
-        if resume_from and k in resume_from:  # a checkpointed replica goes on from where it stopped
-            current, elapsed_steps, saved = resume_from[k]
+        if k in self.resume_from:
+            current, elapsed_steps, saved = self.resume_from[k]
             load_state(sim, w, current)
-            series[w] = [np.asarray(f) for f in saved] if record_angles else None
+            slots.series[w] = [np.asarray(f) for f in saved] if self.record_angles else None
         else:
             load_state(sim, w, st)
-            series[w] = [opening_angles(st.x[st.arch_grains])] if record_angles else None
-        watch.reset(w)
-        job[w], t_start[w] = k, sim.steps - int(elapsed_steps)
-        amp[w], start[w] = scene.vibration.amplitude(r.gamma), t_start[w] * num.dt
+            slots.series[w] = [opening_angles(st.x[st.arch_grains])] if self.record_angles else None
+        self.watch.reset(w)
+        slots.job[w], slots.start[w] = k, sim.steps - int(elapsed_steps)
+        self.amplitude[w] = self.scene.vibration.amplitude(r.gamma)
 
-    for w in range(S):
-        start_next(w)
-    sim.control.set_vibration(amp, scene.vibration.frequency, start)
-    while any(j is not None for j in job):
-        sim.run(check_steps)
-        failures = {f.world: f for f in watch.check()}
-        count_below(model, sim.state, sim.control, y_line=0.0, count=unclog)
-        below = unclog.numpy() > 0
-        x = sim.state.x.numpy().astype(np.float64) if record_angles else None
+    def __call__(self, loop):
+        sim, slots, g0 = self.sim, self.slots, self.g0
+        count_below(sim.model, sim.state, sim.control, y_line=0.0, count=self.below)
+        below = self.below.numpy() > 0
+        x = sim.state.x.numpy().astype(np.float64) if self.record_angles else None
         changed = False
-        for w in range(S):
-            k = job[w]
-            if k is None:
-                continue
-            r = replicas[k]
-            st = pool[r.state]
-            elapsed = (sim.steps - t_start[w]) / spp
-            fail = failures.get(w)
-            if record_angles and fail is None:
-                series[w].append(opening_angles(x[g0[w] + st.arch_grains]))
+        for w in slots.busy():
+            k = int(slots.job[w])
+            r = self.replicas[k]
+            st = self.pool[r.state]
+            elapsed = slots.elapsed(w, sim.steps) / self.spp
+            fail = loop.failures.get(w)
+            if self.record_angles and fail is None:
+                slots.series[w].append(opening_angles(x[g0[w] + st.arch_grains]))
             if fail is not None or below[w] or elapsed >= r.t_max_periods - 1e-9:
-                unclogged = bool(below[w]) and fail is None
-                gap = math.nan
-                if unclogged and len(st.arch_grains) >= 2:  # the arch's grains now: this slot's positions only
-                    a, b = int(g0[w]), int(g0[w]) + st.grain_count
-                    xw = x[a:b] if x is not None else sim.state.x[a:b].numpy().astype(np.float64)
-                    gap = chain_gap(xw[st.arch_grains], st.radius[st.arch_grains])
-                row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if unclogged else math.nan,
-                           censored=not unclogged and fail is None, failed=fail is not None,
-                           grains_left=st.grain_count, arch_size=len(st.arch_grains),
-                           t_max=r.t_max_periods, seed=st.seed,
-                           pool_state=int(pool_rows[r.state]) if pool_rows is not None else r.state, unclog_gap=gap)
-                angles = np.asarray(series[w]) if record_angles else None
-                if writer is not None:
-                    written = writer.add_replica(angles=st.arch_angles, series=angles, **row)
-                    if fail is not None:
-                        writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written)
-                if fail is not None and bar.stream is not None:
-                    print(f" replica {k} (pool state {row['pool_state']}, Gamma {r.gamma:g}): {fail}",
-                          file=bar.stream, flush=True)
-                results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w, failure=fail)
-                done += 1
-                censored += row["censored"]
-                start_next(w)
+                self._finish(w, k, elapsed, unclogged=bool(below[w]) and fail is None, fail=fail, x=x)
+                self.start_next(w)
                 changed = True
         if changed:
-            sim.control.set_vibration(amp, scene.vibration.frequency, start)
-        if should_stop is not None and should_stop():
-            for w in range(S):
-                if job[w] is None:
-                    continue
-                st = pool[replicas[job[w]].state]
-                now_state = capture_state(sim, w, seed=st.seed, outlet_width=st.outlet_width,
-                                          arch_grains=st.arch_grains, arch_angles=st.arch_angles)
-                if on_checkpoint is not None:
-                    on_checkpoint(job[w], now_state, int(sim.steps - t_start[w]), series[w])
-            break
-        sim.request_rebuild()  # every list rebuilt at every check: the trajectory is a function of the checks
-        running = sum(j is not None for j in job)
-        bar.show((done, censored), f"done {done}/{len(replicas)}  censored {censored}  running {running}  "
-                 f"{done / max(bar.elapsed(), 1e-9) * 60:.3g} replicas/min  {_eta(done, len(replicas), bar.elapsed())}"
-                 f"  ({model.grain_count * sim.steps / max(bar.elapsed(), 1e-9):.2e} slot-grain-steps/s)")
-    bar.close()
-    return results
+            self._set_vibration()
+        if not slots.busy().size:
+            loop.stop()
+
+    def _finish(self, w, k, elapsed, *, unclogged, fail, x) -> None:
+        """Write replica ``k`` (in slot ``w``) and keep its row in ``results``."""
+        r = self.replicas[k]
+        st = self.pool[r.state]
+        gap = math.nan
+        if unclogged and len(st.arch_grains) >= 2:  # the arch's grains now: this slot's positions only
+            a, b = int(self.g0[w]), int(self.g0[w]) + st.grain_count
+            xw = x[a:b] if x is not None else self.sim.state.x[a:b].numpy().astype(np.float64)
+            gap = chain_gap(xw[st.arch_grains], st.radius[st.arch_grains])
+        row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if unclogged else math.nan,
+                   censored=not unclogged and fail is None, failed=fail is not None,
+                   grains_left=st.grain_count, arch_size=len(st.arch_grains), t_max=r.t_max_periods, seed=st.seed,
+                   pool_state=int(self.pool_rows[r.state]) if self.pool_rows is not None else r.state, unclog_gap=gap)
+        angles = np.asarray(self.slots.series[w]) if self.record_angles else None
+        if self.writer is not None:
+            written = self.writer.add_replica(angles=st.arch_angles, series=angles, **row)
+            if fail is not None:
+                self.writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written)
+        if fail is not None:
+            self.note(f" replica {k} (pool state {row['pool_state']}, Gamma {r.gamma:g}): {fail}")
+        self.results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w, failure=fail)
+        self.done += 1
+        self.censored += row["censored"]
+
+
+class _Checkpoint(Observer):
+    """When ``should_stop()`` turns true at a check: every running replica's current state is handed to
+    ``on_checkpoint(k, state, elapsed_steps, series)`` and the run ends at once (the lists are not rebuilt: the
+    saved states are those a resumed run loads, and it rebuilds them on loading)."""
+
+    def __init__(self, unclogging, every, should_stop, on_checkpoint):
+        super().__init__(every)
+        self.u, self.should_stop, self.on_checkpoint = unclogging, should_stop, on_checkpoint
+
+    def __call__(self, loop):
+        if self.should_stop is None or not self.should_stop():
+            return
+        u, slots = self.u, self.u.slots
+        for w in slots.busy():
+            k = int(slots.job[w])
+            st = u.pool[u.replicas[k].state]
+            now_state = capture_state(u.sim, w, seed=st.seed, outlet_width=st.outlet_width,
+                                      arch_grains=st.arch_grains, arch_angles=st.arch_angles)
+            if self.on_checkpoint is not None:
+                self.on_checkpoint(k, now_state, slots.elapsed(w, u.sim.steps), slots.series[w])
+        loop.stop(now=True)
 
 
 def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu"):
@@ -421,23 +472,19 @@ def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu")
     each of ``times`` (periods since the start of vibration, in increasing order; ``sim`` holds the state at
     t in slot 0). The trajectory is bitwise the original one where the original ran on the same kind of
     device with the same precision (slot independence, :mod:`warpgran.pool`): a replica's snapshots and its
-    collapse can be recovered from the pool without storing positions. (The lists are rebuilt once per period
-    as in :func:`run_vibration`, whose checks are once per period by default.)"""
-    num = scene.numerics
-    spp = round(1.0 / (scene.vibration.frequency * num.dt))
-    sim = _empty_batch(scene, 1, state.grain_count, device, None, spp + (spp % 2))
+    collapse can be recovered from the pool without storing positions. It is :func:`run_vibration`'s loop with
+    the same rebuild at every period (its checks are once per period by default) and no other observer."""
+    spp = scene.steps_per_period
+    sim = _empty_batch(scene, 1, state.grain_count, device, None, spp)
     load_state(sim, 0, state)
     s0 = sim.steps
     sim.control.set_vibration(np.array([scene.vibration.amplitude(gamma)]), scene.vibration.frequency,
-                              np.array([s0 * num.dt]))
+                              np.array([s0]))
+    loop = RunLoop(sim, [Rebuild(spp)])
     for t in times:
         target = s0 + int(round(float(t) * spp))
         if target < sim.steps:
             raise ConfigError(f"replay times must increase: {t} periods is before the current "
                               f"{(sim.steps - s0) / spp:g}")
-        while sim.steps < target:  # period by period, with the lists rebuilt at each, as run_vibration does
-            n = min(spp - (sim.steps - s0) % spp, target - sim.steps)
-            sim.run(n)
-            if (sim.steps - s0) % spp == 0:
-                sim.request_rebuild()
+        loop.run_to(target)
         yield (sim.steps - s0) / spp, sim

@@ -1,4 +1,4 @@
-"""The run loop: one step is
+"""The device side of a run: steps in chunks (the host's loop around it is :mod:`warpgran.runloop`). One step is
 
     1. half-kick, drift              (fused with 3 and 4 in :func:`warpgran.integrate.step`, LAMMPS order)
     2. move walls                    (wall particles are placed by their motion law, tabulated per chunk)
@@ -35,8 +35,8 @@ __all__ = ["Simulator"]
 
 
 @wp.kernel(enable_backward=False)
-def _advance_clock(steps: int, clock: wp.array(dtype=wp.int64)):
-    clock[0] = clock[0] + wp.int64(steps)
+def _advance_clock(steps: int, clock_out: wp.array(dtype=wp.int64)):
+    clock_out[0] = clock_out[0] + wp.int64(steps)
 
 
 class Simulator:

@@ -2,11 +2,12 @@
 
 Moving wall particles of world w follow its vibration (:class:`~warpgran.model.Control`)::
 
-    y(t) = y0 + A_w sin(2 pi f_w (t - t0_w)),   v_y(t) = 2 pi f_w A_w cos(2 pi f_w (t - t0_w))
+    y(n) = y0 + A_w sin(2 pi f_w (n - n0_w) dt),   v_y(n) = 2 pi f_w A_w cos(2 pi f_w (n - n0_w) dt)
 
-with t - t0_w evaluated as (n - round(t0_w / dt)) dt from the step index n: the start is rounded to a whole
-step, and the phase is a function of the steps since the start alone (not of the global clock), which makes a
-recycled world's trajectory independent of when and in which slot it started.
+at step index n, with n0_w the world's start step (``Control.vibration_start_step``, a whole step index, so
+the steps since the start n - n0_w are exact, formed in float64 as float64(n) - float64(n0_w)): the phase is a
+function of the steps since the start alone (not of the global clock), which makes a recycled world's
+trajectory independent of when and in which slot it started.
 
 A motion law depends on the world and the time only, so it is evaluated once per world and step -- in float64,
 so that the phase keeps its precision over 2e6 vibration periods -- into a table of ``steps x R`` entries
@@ -20,7 +21,7 @@ import math
 
 import warp as wp
 
-from .model import Control, Features, Model
+from .model import Control, Features, Model, control_arrays_type
 
 __all__ = ["WallMotion"]
 
@@ -29,22 +30,23 @@ __all__ = ["WallMotion"]
 def _tabulate_kernel(features: Features):
     pvec2 = features.precision.position_vec2
     p_t = features.precision.position_scalar
+    ControlArrays = control_arrays_type(features)
     two_pi = 2.0 * math.pi  # a closure constant keeps float64; an inline 2.0 * math.pi would be float32
 
     @wp.kernel(module="unique", enable_backward=False)
     def tabulate_wall_motion(
-        vibration_amplitude: wp.array(dtype=wp.float64), vibration_frequency: wp.array(dtype=wp.float64),
-        vibration_start: wp.array(dtype=wp.float64), clock: wp.array(dtype=wp.int64), step0: wp.float64,
-        dt: wp.float64, world_count: int, table: wp.array(dtype=pvec2),
+        control: ControlArrays, clock: wp.array(dtype=wp.int64), step0: wp.float64, dt: wp.float64,
+        world_count: int, table_out: wp.array(dtype=pvec2),
     ):
         k, w = wp.tid()
-        amp = vibration_amplitude[w % vibration_amplitude.shape[0]]
-        omega = wp.float64(two_pi) * vibration_frequency[w % vibration_frequency.shape[0]]
+        amp = control.vibration_amplitude[w % control.vibration_amplitude.shape[0]]
+        omega = wp.float64(two_pi) * control.vibration_frequency[w % control.vibration_frequency.shape[0]]
         # whole steps since the start: the phase depends on the time since the world's own start only, not on
         # the global clock, so a replica started at any step of any batch sees the same wall motion bit for bit
-        since = wp.float64(clock[0]) + step0 + wp.float64(k) - wp.round(vibration_start[w % vibration_start.shape[0]] / dt)
+        start_step = control.vibration_start_step[w % control.vibration_start_step.shape[0]]
+        since = wp.float64(clock[0]) + step0 + wp.float64(k) - wp.float64(start_step)
         phase = omega * (since * dt)
-        table[k * world_count + w] = pvec2(p_t(amp * wp.sin(phase)), p_t(amp * omega * wp.cos(phase)))
+        table_out[k * world_count + w] = pvec2(p_t(amp * wp.sin(phase)), p_t(amp * omega * wp.cos(phase)))
 
     return tabulate_wall_motion
 
@@ -74,6 +76,5 @@ class WallMotion:
             step0 = 0.0
         wp.launch(_tabulate_kernel(self.model.features), dim=(steps, self.model.world_count),
                   device=self.model.device,
-                  inputs=[control.vibration_amplitude, control.vibration_frequency, control.vibration_start, clock,
-                          wp.float64(step0), wp.float64(dt), self.model.world_count],
+                  inputs=[control.arrays, clock, wp.float64(step0), wp.float64(dt), self.model.world_count],
                   outputs=[self.table])

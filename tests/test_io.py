@@ -1,0 +1,161 @@
+"""warpgran.io, the one owner of the file formats: the steps of a period stored in a results file (and derived
+from the stored scene for files written before), the readers of the pool's rows, the rejected clogs and the
+failures, the writer's views the command line reads, the resume check, and the light copy."""
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from warpgran.cli import main
+from warpgran.errors import ConfigError, ResultsFileError
+from warpgran.io import (ResultsWriter, check_resumable, read_ensemble, read_failures, read_pool, read_pool_rows,
+                         read_rejected, read_results, replica_summary, write_light_copy)
+from warpgran.pool import ClogState
+from warpgran.scene import load_scene
+
+SMALL = Path(__file__).parents[1] / "scenes" / "hopper_small.toml"
+
+
+def _state(seed, n=3, outlet_width=4.2, angles=(170.0,)):
+    z = np.zeros((n, 2))
+    return ClogState(seed=seed, outlet_width=outlet_width, x=z + seed, v=z, omega=np.zeros(n), f=z,
+                     torque=np.zeros(n), radius=np.full(n, 0.5), mass=np.ones(n), material=np.zeros(n, np.int32),
+                     plane_touch=np.zeros(n, np.int32), plane_history=np.zeros((n, 2, 2)),
+                     contact_grain=np.zeros(1, np.int32), contact_partner=np.ones(1, np.int32),
+                     contact_history=np.full((1, 2), 1e-3), pair_list="half", arch_grains=np.arange(n),
+                     arch_angles=np.array(angles), time=100.0 + seed)
+
+
+def _row(**kw):
+    return dict(dict(gamma=14.0, outlet_width=4.2, unclog_time=12.0, censored=False, grains_left=3, arch_size=3,
+                     t_max=2000.0, seed=1, pool_state=0, failed=False), **kw)
+
+
+def _file_with_a_checkpoint(path, attrs, steps=3000):
+    """A pool of two states, one finished replica and one still running ``steps`` steps in (a checkpoint)."""
+    with ResultsWriter(path, attrs=attrs) as w:
+        first = w.add_pool([_state(1), _state(2, n=4, angles=(150.0, 160.0))], [(7, 20)], outlet_width=4.2)
+        w.add_replica(angles=[170.0], series=np.full((4, 1), 170.0), **_row(pool_state=first))
+        w.save_checkpoints([(first + 1, 14.0, _state(2, n=4), steps, np.full((3, 2), 155.0))])
+    return path
+
+
+def test_the_command_line_stores_the_steps_of_a_period(tmp_path):
+    out = tmp_path / "r.h5"
+    assert main(["run", str(SMALL), "--replicas", "1", "--slots", "1", "--time-limit", "0", "--out", str(out)]) == 0
+    attrs = read_results(out)["attrs"]
+    assert isinstance(attrs["steps_per_period"], np.integer)
+    assert attrs["steps_per_period"] == load_scene(SMALL).steps_per_period == 1000
+
+
+def test_running_replicas_count_their_periods_with_the_stored_steps_per_period(tmp_path):
+    """The attribute is what counts (500 here, against the scene's 1000, to tell the two apart); a file written
+    before it existed counts with its stored scene's; one with neither, or a damaged value, is refused."""
+    text = SMALL.read_text()
+    stored = read_ensemble(_file_with_a_checkpoint(tmp_path / "new.h5", {"scene": text, "steps_per_period": 500}))
+    old = read_ensemble(_file_with_a_checkpoint(tmp_path / "old.h5", {"scene": text}))
+    for res, periods in ((stored, 6.0), (old, 3.0)):
+        rep = res["replicas"]
+        assert rep["running"].tolist() == [False, True]
+        assert rep["t_max"][1] == periods and rep["censored"][1] and np.isnan(rep["unclog_time"][1])
+        # the running replica's row from the pool's rows (seed, L, arch) and its held state (grains now)
+        assert (rep["seed"][1], rep["pool_state"][1], rep["arch_size"][1], rep["grains_left"][1]) == (2, 1, 4, 4)
+        assert res["arch_angles"][1, :2].tolist() == [150.0, 160.0]
+        assert res["series"][1].shape == (3, 2)
+    for name, attrs, match in (("none.h5", {}, "neither a steps_per_period nor a scene"),
+                               ("zero.h5", {"scene": text, "steps_per_period": 0}, "steps_per_period = 0"),
+                               ("real.h5", {"scene": text, "steps_per_period": 1000.5}, "not a whole number")):
+        path = _file_with_a_checkpoint(tmp_path / name, attrs)
+        with pytest.raises(ResultsFileError, match=match):
+            read_ensemble(path)
+        assert len(read_ensemble(path, running_as_censored=False)["replicas"]["gamma"]) == 1
+
+
+def test_a_light_copy_reads_as_the_whole_file(tmp_path):
+    whole = _file_with_a_checkpoint(tmp_path / "whole.h5", {"scene": SMALL.read_text(), "steps_per_period": 1000})
+    light = tmp_path / "light.h5"
+    write_light_copy(whole, light, max_bytes=1 << 20)
+    a, b = read_ensemble(whole), read_ensemble(light)
+    for k in a["replicas"]:
+        assert a["replicas"][k].tobytes() == b["replicas"][k].tobytes(), k
+    assert a["arch_angles"].tobytes() == b["arch_angles"].tobytes()
+    assert a["series"].keys() == b["series"].keys()
+    for group in ("pool", "checkpoint"):
+        ra, rb = read_pool_rows(whole, group), read_pool_rows(light, group)
+        assert ra.keys() == rb.keys()
+        for k in ra:
+            same = ([x.tolist() for x in ra[k]] == [x.tolist() for x in rb[k]] if k.startswith("arch_") else
+                    ra[k].tobytes() == rb[k].tobytes())
+            assert same, (group, k)
+    assert read_pool_rows(light)["grain_count"].tolist() == [3, 4]
+    with h5py.File(light) as f:
+        assert "x" not in f["pool"] and f["pool"].attrs["left_out:x"] == "(7, 2) float64"
+    with pytest.raises(ResultsFileError, match="pool lacks"):  # the states are not whole
+        read_pool(light)
+    assert read_rejected(light)["seed"].tolist() == [7]
+
+
+def test_the_writer_answers_what_the_command_line_asks(tmp_path):
+    with ResultsWriter(tmp_path / "r.h5", attrs={"scene": "x"}) as w:
+        assert w.pool_states(4.2) == [] and w.rejected_seeds(4.2) == [] and w.summary() == []
+        w.add_pool([_state(1), _state(2)], [(5, 10), (6, 12)], outlet_width=4.2)
+        w.add_pool([_state(8, outlet_width=3.8)], [(9, 11)], outlet_width=3.8)
+        assert [(r, s.seed) for r, s in w.pool_states(4.2)] == [(0, 1), (1, 2)]
+        assert [(r, s.seed) for r, s in w.pool_states()] == [(0, 1), (1, 2), (2, 8)]
+        assert w.rejected_seeds(4.2) == [5, 6] and w.rejected_seeds(3.8) == [9]
+        w.add_replica(**_row(unclog_time=10.0))
+        w.add_replica(**_row(unclog_time=20.0, pool_state=1))
+        w.add_replica(**_row(unclog_time=np.nan, censored=True, gamma=2.8))
+        w.add_replica(**_row(unclog_time=np.nan, failed=True, gamma=2.8, pool_state=1))
+        rows = w.summary()
+    assert rows == [{"outlet_width": 4.2, "gamma": 2.8, "replicas": 2, "censored": 1, "failed": 1, "unclogged": 0,
+                     "mean_unclog_time": rows[0]["mean_unclog_time"]},
+                    {"outlet_width": 4.2, "gamma": 14.0, "replicas": 2, "censored": 0, "failed": 0, "unclogged": 2,
+                     "mean_unclog_time": 15.0}]
+    assert np.isnan(rows[0]["mean_unclog_time"])
+    assert replica_summary(read_results(tmp_path / "r.h5")["replicas"])[1] == rows[1]
+    rej = read_rejected(tmp_path / "r.h5")
+    assert rej["seed"].tolist() == [5, 6, 9] and rej["grains_left"].tolist() == [10, 12, 11]
+    assert rej["outlet_width"].tolist() == [4.2, 4.2, 3.8]
+
+
+def test_failures_read_with_the_columns_a_file_predates(tmp_path):
+    from warpgran.guards import Failure
+
+    path = tmp_path / "r.h5"
+    with ResultsWriter(path, attrs={"scene": "x"}) as w:
+        pass
+    empty = read_failures(path)
+    assert all(len(v) == 0 for v in empty.values()) and "cause" in empty
+    with ResultsWriter(path, resume=True) as w:
+        w.add_failure(Failure(world=0, step=10, quantity="overlap", value=0.7, suggested_dt=5e-5, limit=0.5,
+                              cause="too deep"), seed=3, stage="pool")
+    with h5py.File(path, "r+") as f:  # as written before a failure had a limit and a cause
+        del f["failures/limit"], f["failures/cause"]
+    got = read_failures(path)
+    assert got["stage"].tolist() == ["pool"] and got["quantity"].tolist() == ["overlap"]
+    assert (got["seed"][0], got["step"][0], got["value"][0]) == (3, 10, 0.7)
+    assert np.isnan(got["limit"][0]) and got["cause"].tolist() == [""]
+
+
+def test_resume_is_refused_for_another_file_scene_or_precision(tmp_path):
+    text = SMALL.read_text()
+    with ResultsWriter(tmp_path / "r.h5", attrs={"scene": text, "precision": "float64"}):
+        pass
+    with ResultsWriter(tmp_path / "old.h5", attrs={"scene": text}):  # before the precision attribute
+        pass
+    with h5py.File(tmp_path / "settle.h5", "w") as f:
+        f.create_group("settle")
+    ok = dict(scene_text=text, precision="float64", scene_name="small.toml")
+    check_resumable(tmp_path / "r.h5", **ok)
+    check_resumable(tmp_path / "old.h5", **ok)
+    for path, kw, match in (
+            ("settle.h5", ok, "settle.h5 is not a warpgran results file \\(no replicas group\\)"),
+            ("r.h5", dict(ok, scene_text="name = 'other'"), "r.h5 was written for another scene text than small.toml"),
+            ("r.h5", dict(ok, precision="float32"), "in precision float64, not float32 \\(pass --precision float64\\)"),
+            ("missing.h5", ok, "missing.h5: no such file")):
+        with pytest.raises(ConfigError, match=match) as e:
+            check_resumable(tmp_path / path, **kw)
+        assert str(e.value).startswith("--resume: ") or path == "missing.h5"
