@@ -93,3 +93,20 @@ def assert_forces_match_twin(model, state, control, precision):
     rtol, atol = (1e-12, 1e-12 * scale) if precision == "float64" else (2e-4, 2e-6 * scale)
     np.testing.assert_allclose(state.f.numpy(), f_ref[:, :2], rtol=rtol, atol=atol)
     np.testing.assert_allclose(state.torque.numpy(), tq_ref[:, 2], rtol=rtol, atol=atol)
+
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def tiny_scene(folder):
+    """scenes/hopper_small.toml with a shallower fill and a shorter settle (a pool in about 10 s on one core), written
+    to ``folder``/tiny.toml: the scene of the tests that run the whole command line (crash safety, merge, sweep)."""
+    text = (ROOT / "scenes" / "hopper_small.toml").read_text()
+    for old, new in (('name = "hopper_small"', 'name = "hopper_tiny"'), ("candidates = 4000", "candidates = 2500"),
+                     ("fill_height = [10.0, 60.0]", "fill_height = [10.0, 35.0]"),
+                     ("settle_time = 100.0", "settle_time = 12.0")):
+        assert old in text
+        text = text.replace(old, new)
+    path = folder / "tiny.toml"
+    path.write_text(text)
+    return path

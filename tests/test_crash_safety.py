@@ -21,22 +21,11 @@ import numpy as np
 import pytest
 
 from warpgran.io import read_results
+from conftest import tiny_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 ARGS = ["--replicas", "3", "--gamma", "5.6", "--t-max", "150", "--commit-every", "0", "--record-angles"]
 KEYS = ("seed", "gamma", "unclog_time", "censored", "grains_left", "arch_size", "t_max", "failed")
-
-
-def tiny_scene(folder: Path) -> Path:
-    text = (ROOT / "scenes" / "hopper_small.toml").read_text()
-    for old, new in (('name = "hopper_small"', 'name = "hopper_tiny"'), ("candidates = 4000", "candidates = 2500"),
-                     ("fill_height = [10.0, 60.0]", "fill_height = [10.0, 35.0]"),
-                     ("settle_time = 100.0", "settle_time = 12.0")):
-        assert old in text
-        text = text.replace(old, new)
-    path = folder / "tiny.toml"
-    path.write_text(text)
-    return path
 
 
 def command(scene, out, *extra):

@@ -1,6 +1,8 @@
 """Command line: ``warpgran run`` (the clog-unclog protocol of a scene; the README's main job), ``warpgran
-sweep`` (the same over Gamma x L), ``warpgran analyze`` (the paper's figures and numbers from a results file)
-and ``warpgran settle`` (a batched fill and settle of small hoppers).
+sweep`` (the same over Gamma x L; with ``--workers`` or ``--scheduler`` in shards on Dask workers,
+:mod:`warpgran.sweep`), ``warpgran analyze`` (the paper's figures and numbers from results files or folders of
+parts), ``warpgran merge`` (parts into one file), ``warpgran check`` (a scene's critical time step), ``warpgran
+render`` and ``warpgran settle`` (a batched fill and settle of small hoppers).
 
 Run ``warpgran --help`` or ``warpgran run --help``.
 
@@ -170,6 +172,18 @@ def _parser():
                        help="continue --out if it exists (same scene and precision; a run killed at any moment, even "
                             "by SIGKILL, is continued so): keep its pool and finished replicas, make "
                             "the missing states and run the missing replicas")
+        if sweep:
+            r.add_argument("--workers", type=_positive_int, nargs="?", const=0, default=None, metavar="N",
+                           help="run the sweep in shards on a local Dask cluster of N single-threaded worker "
+                                "processes (N omitted: one per CPU core, or with --device cuda one per visible GPU; "
+                                "more workers than GPUs share them); --out is then a folder of parts, one per "
+                                "shard (docs/scaling.md)")
+            r.add_argument("--scheduler", metavar="ADDRESS",
+                           help="run the shards on the workers of the Dask scheduler at ADDRESS (tcp://host:port, "
+                                "or a scheduler file), e.g. started by dask-jobqueue's SLURMCluster")
+            r.add_argument("--shard-seeds", type=_positive_int, default=None, metavar="K",
+                           help="fill seeds per shard (default: --slots on CUDA, so a shard's batch is full; 4 on "
+                                "the CPU, small shards to balance the workers)")
     c = sub.add_parser(
         "check", parents=[debug], help="validate a scene and estimate its critical time step",
         description="Load and validate SCENE, estimate the critical time step of its contacts (warpgran.timestep: "
@@ -224,6 +238,21 @@ def _parser():
     a.add_argument("--reference-batches", type=_positive_int, default=8,
                    help="twins of every arch simulated for the CTRW reference EB beside the data, built like the "
                         "data (default 8: its standard error from the spread over them)")
+    m = sub.add_parser(
+        "merge", parents=[debug, overwrite], help="write the parts of one ensemble (results files) into one file",
+        description="Write the results files PART.h5 ... (the parts of one ensemble: a sweep's shards, runs of "
+                    "disjoint fill seeds; a folder stands for every *.h5 in it, in name order) into one results "
+                    "file --out: every part's pool, rejected clogs, replicas, angle series and failures, the rows "
+                    "that name a pool state or a replica remapped (docs/results.md, 'An ensemble in parts'). Parts "
+                    "of another scene (hopper.outlet aside: a sweep over L is one ensemble), precision, dt or steps "
+                    "per period, and a fill seed in two parts, are refused before anything is written; --out "
+                    "appears whole at the end, or not at all. warpgran analyze reads the parts as they are.")
+    m.add_argument("parts", nargs="+", metavar="PART", help="results files or folders of them")
+    m.add_argument("--out", required=True, help="the merged HDF5 results file")
+    m.add_argument("--allow-running", action="store_true",
+                   help="merge parts whose run has not finished (a checkpoint of running replicas, a run still "
+                        "writing, a sweep's shard not marked complete): their finished replicas only (warpgran "
+                        "analyze counts the running ones as censored)")
     return ap
 
 
@@ -436,18 +465,35 @@ def analyze(args) -> int:
     """``warpgran analyze``."""
     from .analyze import analyze as run
     from .errors import ResultsFileError
-    from .io import read_ensemble
+    from .io import read_ensemble, result_paths
 
     if args.msd_range[0] >= args.msd_range[1]:
         raise ConfigError(f"--msd-range {args.msd_range[0]} {args.msd_range[1]}: FIRST must be below LAST")
+    paths = result_paths(args.results)  # a folder: every *.h5 in it, in name order
     out = _check_folder(args.out, overwrite=args.overwrite)
-    results = read_ensemble(args.results)  # every file readable and of the results layout, or one line
+    results = read_ensemble(paths)  # every file readable and of the results layout, or one line
     if len(results["replicas"]["gamma"]) == 0:
-        raise ResultsFileError(f"{', '.join(args.results)}: no replicas yet (nothing to analyse)")
-    res = run(args.results, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
+        raise ResultsFileError(f"{', '.join(map(str, paths))}: no replicas yet (nothing to analyse)")
+    res = run(paths, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
               lags=args.lags, msd_range=tuple(args.msd_range))
     print(res["table"], end="")
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
+    return 0
+
+
+def merge(args) -> int:
+    """``warpgran merge``."""
+    from .io import merge_results, read_results, replica_summary, result_paths
+
+    paths = result_paths(args.parts)
+    out = _check_output(args.out, overwrite=args.overwrite)
+    t0 = time.perf_counter()
+    n = merge_results(paths, out, overwrite=args.overwrite, allow_running=args.allow_running)
+    for line in _file_summary(replica_summary(read_results(out)["replicas"])):
+        print(line)
+    left = f"; {n['left_running']} running replicas left in their parts' checkpoints" if n["left_running"] else ""
+    print(f"wrote {out}: {n['replicas']} replicas, {n['states']} clogged states, {n['rejected']} rejected clogs and "
+          f"{n['failures']} failures of {n['parts']} parts{left} ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
@@ -510,12 +556,14 @@ def _file_summary(rows) -> list[str]:
 
 def run(args) -> int:
     """``warpgran run`` and ``warpgran sweep``."""
+    if getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
+        return _sweep_in_shards(args)
     if args.fill_seeds is None and args.replicas is None:
         args.replicas = 4
     scene, scenes, pool_from, resume = _plan_run(args)
     _warp()
     from .io import ResultsWriter
-    from .protocol import make_pool, replicas_for, run_vibration
+    from .sweep import run_outlet
 
     gammas = args.gamma or scene.vibration.gamma
     t0 = time.perf_counter()
@@ -532,58 +580,13 @@ def run(args) -> int:
                                interval=args.commit_every, pool_dtype="f4" if scene.numerics.precision == "float32" else "f8")
         with writer:
             for sc in scenes:
-                L = sc.hopper.outlet
-                have = writer.pool_states(L)
-                if args.fill_seeds is None:
-                    have = have[: args.replicas]
-                if pool_from is not None and not have:
-                    states = pool_from[: args.replicas]
-                    first = writer.add_pool(states)
-                    have = list(zip(range(first, first + len(states)), states))
-                    print(f"L = {L:g}: {len(states)} clogged states from {args.pool}", file=sys.stderr)
-                tried = [s.seed for _, s in have] + writer.rejected_seeds(L)
-                seed = max(tried) + 1 if tried else args.seed
-                if args.fill_seeds is not None:  # the seeds --seed .. --seed + K - 1 not tried yet
-                    size = {"seed_count": args.seed + args.fill_seeds - seed}
-                    what = f"filling {size['seed_count']} hoppers (seeds {seed} .. {args.seed + args.fill_seeds - 1})"
-                else:
-                    size = {"count": args.replicas - len(have)}
-                    what = f"making {size['count']} clogged states (fill seeds from {seed})"
-                if next(iter(size.values())) > 0:
-                    print(f"L = {L:g}: {what} of {sc.name} on {args.device}"
-                          + (f"; {len(have)} states already in {args.out}" if have else ""), file=sys.stderr)
-
-                    def save(got, rej, L=L):
-                        first = writer.add_pool(got, rej, outlet_width=L)
-                        have.extend(zip(range(first, first + len(got)), got))
-
-                    make_pool(sc, first_seed=seed, slots=args.slots, device=args.device,
-                              check_steps=args.check_steps, on_batch=save,
-                              on_failure=lambda seed, f: writer.add_failure(f, seed=seed, stage="pool"),
-                              should_stop=stop, interrupted=lambda: sig.signum is not None, **size)
-                    if sig.signum is not None:
-                        break
-                    print(f"L = {L:g}: pool of {len(have)} states, {len(writer.rejected_seeds(L))} clogs "
-                          f"rejected (fewer than {sc.protocol.min_grains} grains left)", file=sys.stderr)
-                pool_rows = [r for r, _ in have]
-                states = [s for _, s in have]
-                done = writer.done()
-                reps = [r for r in replicas_for(sc, len(states), gammas) if (pool_rows[r.state], r.gamma) not in done]
-                saved = writer.checkpoints()
-                resume_from = {k: saved[(pool_rows[r.state], r.gamma)] for k, r in enumerate(reps)
-                               if (pool_rows[r.state], r.gamma) in saved}
-                if resume_from:
-                    print(f"L = {L:g}: {len(resume_from)} replicas continue from the checkpoint", file=sys.stderr)
-                if len(reps) < len(states) * len(gammas):
-                    print(f"L = {L:g}: {len(states) * len(gammas) - len(reps)} replicas already in {args.out}",
-                          file=sys.stderr)
-                print(f"L = {L:g}: vibrating {len(reps)} replicas (Gamma = {', '.join(f'{g:g}' for g in gammas)}) "
-                      f"in {min(args.slots, max(1, len(reps)))} slots", file=sys.stderr)
-                run_vibration(
-                    sc, states, reps, slots=args.slots, device=args.device, writer=writer,
-                    record_angles=args.record_angles, pool_rows=pool_rows, resume_from=resume_from, should_stop=stop,
-                    on_checkpoint=lambda k, st, n, ser, reps=reps, rows_=pool_rows: pending.append(
-                        (rows_[reps[k].state], reps[k].gamma, st, n, ser)))
+                pending, abandoned = run_outlet(
+                    writer, sc, gammas=gammas, replicas=args.replicas, fill_seeds=args.fill_seeds, seed=args.seed,
+                    slots=args.slots, device=args.device, check_steps=args.check_steps,
+                    record_angles=args.record_angles, pool_from=pool_from, pool_name=getattr(args, "pool", ""),
+                    should_stop=stop, interrupted=lambda: sig.signum is not None, out_name=args.out)
+                if abandoned:
+                    break
                 # the checkpoint is replaced by the replicas running now: those of the last checkpoint have
                 # either finished or are among them
                 writer.save_checkpoints(pending)
@@ -602,6 +605,95 @@ def run(args) -> int:
     if pending:
         print(f"stopped after --time-limit {args.time_limit:g} s: {len(pending)} running replicas saved in "
               f"{args.out}; continue with --resume", file=sys.stderr)
+    return 0
+
+
+def _sweep_in_shards(args) -> int:
+    """``warpgran sweep`` with ``--workers`` or ``--scheduler``: the sweep cut into shards run by Dask workers
+    (warpgran.sweep), one part per shard in the folder ``--out``. Every check runs before a worker starts."""
+    import json
+
+    from .scene import load_scene, with_outlet
+    from .sweep import ShardJob, make_client, part_path, plan_shards, run_sweep, visible_gpus, gpu_workers
+
+    if args.workers is not None and args.scheduler is not None:
+        raise ConfigError("--workers starts a local cluster and --scheduler uses an existing one: give one of them")
+    if args.fill_seeds is None:
+        raise ConfigError("--workers / --scheduler: a sweep in shards takes --fill-seeds K (blocks of fill seeds; "
+                          "--replicas N, the first N accepted clogs, cannot be cut into independent shards)")
+    for flag, value in (("--time-limit", args.time_limit), ("--pool", getattr(args, "pool", None))):
+        if value is not None:
+            raise ConfigError(f"{flag}: not available for a sweep in shards (stop it with Ctrl-C; --resume continues)")
+    if args.resume and args.overwrite:
+        raise ConfigError("--resume continues --out and --overwrite replaces it: give one of them")
+    scene = load_scene(args.scene)
+    if args.t_max is not None:
+        scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(update={"t_max_periods": args.t_max})})
+    if args.precision is not None:
+        scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": args.precision})})
+    outlets = args.outlet or [scene.hopper.outlet]
+    for L in outlets:
+        _check_dt(with_outlet(scene, L))
+    _check_device(args.device)
+    cuda = args.device != "cpu"
+    gammas = tuple(args.gamma or scene.vibration.gamma)
+    shard_seeds = args.shard_seeds or (args.slots if cuda else 4)
+    shards = plan_shards(outlets, fill_seeds=args.fill_seeds, seed=args.seed, shard_seeds=shard_seeds)
+    out = Path("sweep" if args.out == "results.h5" else args.out)  # --out's default names a file; here a folder
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file; a sweep in shards writes a folder of parts (warpgran merge "
+                          "makes one file of them)")
+    plan = {"scene": scene.text, "t_max_periods": scene.protocol.t_max_periods, "precision": scene.numerics.precision,
+            "outlets": [float(L) for L in outlets], "gammas": list(gammas), "fill_seeds": args.fill_seeds,
+            "seed": args.seed, "shard_seeds": shard_seeds, "record_angles": bool(args.record_angles)}
+    manifest = out / "sweep.json"
+    if out.is_dir() and any(out.iterdir()):
+        if not (args.resume or args.overwrite):
+            raise ConfigError(f"--out {out}: the folder holds files; pass --resume to continue the sweep or "
+                              "--overwrite to run it again over them")
+        if args.resume:
+            try:
+                old = json.loads(manifest.read_text())
+            except (OSError, ValueError):
+                raise ConfigError(f"--resume: {out} holds no readable sweep.json (not a sweep folder)") from None
+            changed = sorted(k for k in plan if old.get(k) != plan[k])
+            if changed:
+                raise ConfigError(f"--resume: {out} is a sweep with other {', '.join(changed)}; continue it with its "
+                                  "own arguments, or write to another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    if args.overwrite:
+        for sh in shards:  # asked for: the plan's parts are made again (other files in the folder are left)
+            part_path(out, sh).unlink(missing_ok=True)
+    tmp = out / ".sweep.json.tmp"
+    tmp.write_text(json.dumps(plan, indent=1))
+    os.replace(tmp, manifest)
+    _warp()
+    job = ShardJob(scene=scene, gammas=gammas, slots=args.slots, device="cuda" if cuda else "cpu",
+                   check_steps=args.check_steps, record_angles=bool(args.record_angles), out_dir=str(out.resolve()),
+                   commit_every=args.commit_every)
+    t0 = time.perf_counter()
+    if args.scheduler is not None:
+        client, where = make_client(scheduler=args.scheduler), f"the scheduler at {args.scheduler}"
+    elif cuda:
+        gpus = gpu_workers(args.workers or None, visible_gpus())
+        client, where = make_client(gpus=gpus), f"{len(gpus)} workers on GPUs {','.join(gpus)}"
+    else:
+        n = args.workers or os.cpu_count() or 1
+        client, where = make_client(workers=n), f"{n} CPU workers"
+    print(f"sweep of {scene.name}: {len(shards)} shards of up to {shard_seeds} fill seeds (L = "
+          f"{', '.join(f'{L:g}' for L in outlets)}; Gamma = {', '.join(f'{g:g}' for g in gammas)}) on {where}; "
+          f"parts in {out}", file=sys.stderr)
+    with client:
+        counts = run_sweep(client, job, shards)
+    from .io import read_ensemble, replica_summary
+
+    parts = [part_path(out, sh) for sh in shards]
+    rep = read_ensemble(parts, running_as_censored=False)["replicas"]
+    for line in _file_summary(replica_summary(rep)):
+        print(line)
+    skipped = sum(c["skipped"] for c in counts)
+    print(f"wrote {len(shards) - skipped} parts to {out} ({skipped} were complete already; "
+          f"{time.perf_counter() - t0:.0f} s); read them with warpgran analyze {out}, or warpgran merge {out}")
     return 0
 
 
@@ -711,7 +803,8 @@ def render(args) -> int:
     return 0
 
 
-_COMMANDS = {"settle": settle, "run": run, "sweep": run, "analyze": analyze, "render": render, "check": check}
+_COMMANDS = {"settle": settle, "run": run, "sweep": run, "analyze": analyze, "merge": merge, "render": render,
+             "check": check}
 
 
 def _one_line(e: BaseException) -> str:

@@ -37,7 +37,7 @@ from .pool import ClogState
 __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
            "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
-           "write_light_copy"]
+           "write_light_copy", "part_status", "result_paths", "merge_results"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
@@ -394,18 +394,7 @@ class ResultsWriter:
             f.attrs["created"] = datetime.datetime.now().isoformat(timespec="seconds")
             for k, v in (attrs or {}).items():
                 f.attrs[k] = v
-            g = f.create_group("replicas")
-            for name, dt in RESULTS_FIELDS.items():
-                g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
-            g["unclog_time"].attrs["units"] = "vibration periods (NaN: censored at t_max)"
-            g.create_dataset("arch_angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
-                             chunks=(1024, max_angles), fillvalue=np.nan, **CHECKSUM)
-            g["arch_angles"].attrs["units"] = "degrees, measured on the outlet side, NaN-padded"
-            s = f.create_group("arch_series")
-            s.create_dataset("angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
-                             chunks=(4096, max_angles), fillvalue=np.nan, **CHECKSUM)
-            for name in ("replica", "start", "length"):
-                s.create_dataset(name, shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,), **CHECKSUM)
+            _create_replica_groups(f, max_angles)
         self.max_angles = max_angles
 
     @property
@@ -570,6 +559,14 @@ class ResultsWriter:
     def pool_size(self) -> int:
         return int(self.file["pool/seed"].shape[0]) if "pool/seed" in self.file else 0
 
+    def mark_complete(self, attrs: dict | None = None) -> None:
+        """Mark the file as a finished part of a sweep (root attribute ``complete`` = True, with ``attrs``) and
+        commit: :func:`part_status` then calls it complete, and a sweep never runs its shard again."""
+        with self._edit(force=True) as f:
+            for k, v in (attrs or {}).items():
+                f.attrs[k] = v
+            f.attrs["complete"] = True
+
     def close(self):
         """Commit what has come since the last commit (unless a change was cut off by an exception) and end."""
         self._snap.close(commit=not self._busy)
@@ -581,42 +578,70 @@ class ResultsWriter:
         self.close()
 
 
+def _create_replica_groups(f, max_angles: int) -> None:
+    """The empty ``replicas`` and ``arch_series`` groups of a new results file (``max_angles`` columns of angles)."""
+    g = f.create_group("replicas")
+    for name, dt in RESULTS_FIELDS.items():
+        g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
+    g["unclog_time"].attrs["units"] = "vibration periods (NaN: censored at t_max)"
+    g.create_dataset("arch_angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
+                     chunks=(1024, max_angles), fillvalue=np.nan, **CHECKSUM)
+    g["arch_angles"].attrs["units"] = "degrees, measured on the outlet side, NaN-padded"
+    s = f.create_group("arch_series")
+    s.create_dataset("angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
+                     chunks=(4096, max_angles), fillvalue=np.nan, **CHECKSUM)
+    for name in ("replica", "start", "length"):
+        s.create_dataset(name, shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,), **CHECKSUM)
+
+
 def read_results(path) -> dict:
     """A results file as numpy arrays: ``replicas`` (dict of columns), ``arch_angles`` (n, max_angles),
     ``series`` (dict replica row -> (frames, N_phi) angle array), ``attrs``. A file that is missing, not HDF5,
     damaged, or not of the layout of docs/results.md (a missing column, columns of unequal length, a series
     outside its table) is a :class:`~warpgran.errors.ResultsFileError` naming the file and the fault."""
     with _reading(path), open_results(path) as f:
-        if "replicas" not in f:
-            what = " (a warpgran settle file)" if "settle" in f else ""
-            raise ResultsFileError(f"{path}: not a warpgran results file{what}: no replicas group")
-        g = f["replicas"]
-        missing = [k for k in list(RESULTS_FIELDS) + ["arch_angles"] if k not in g and k not in ADDED_FIELDS]
-        if missing:
-            raise ResultsFileError(f"{path}: replicas lacks the column(s) {', '.join(missing)}")
-        out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS if k in g}, "arch_angles": g["arch_angles"][()],
-               "attrs": dict(f.attrs), "series": {}}
-        n = len(out["replicas"]["gamma"])
-        for k, missing_value in ADDED_FIELDS.items():
-            out["replicas"].setdefault(k, np.full(n, missing_value, dtype=RESULTS_FIELDS[k]))
-        for k, v in out["replicas"].items():
-            if v.shape != (n,) or v.dtype.kind != np.dtype(RESULTS_FIELDS[k]).kind:
-                raise ResultsFileError(f"{path}: replicas/{k} is {v.shape} {v.dtype}, expected ({n},) "
-                                       f"{np.dtype(RESULTS_FIELDS[k])}")
-        if out["arch_angles"].ndim != 2 or len(out["arch_angles"]) != n:
-            raise ResultsFileError(f"{path}: replicas/arch_angles is {out['arch_angles'].shape}, expected ({n}, k)")
-        s = f["arch_series"]
-        angles = s["angles"][()]
-        reps, starts, lengths = s["replica"][()], s["start"][()], s["length"][()]
-        if not (len(reps) == len(starts) == len(lengths)):
-            raise ResultsFileError(f"{path}: arch_series/replica, start and length differ in length")
+        out = _replicas_table(path, f)
+        reps, starts, lengths = out.pop("index")
+        angles = f["arch_series/angles"][()]
         for r, start, length in zip(reps, starts, lengths):
-            if not (0 <= r < n and 0 <= start and 0 <= length and start + length <= len(angles)):
-                raise ResultsFileError(f"{path}: arch_series entry (replica {r}, start {start}, length {length}) "
-                                       f"lies outside its tables ({n} replicas, {len(angles)} frames)")
             block = angles[start:start + length]
             keep = ~np.all(np.isnan(block), axis=0)
             out["series"][int(r)] = block[:, keep]
+    return out
+
+
+def _replicas_table(path, f) -> dict:
+    """The ``replicas`` table of an open results file, checked as :func:`read_results` documents: ``replicas``,
+    ``arch_angles``, ``attrs``, ``series`` (empty) and ``index``, the ``arch_series`` (replica, start, length)
+    columns, each entry checked to lie inside its tables (the frames themselves are not read)."""
+    if "replicas" not in f:
+        what = " (a warpgran settle file)" if "settle" in f else ""
+        raise ResultsFileError(f"{path}: not a warpgran results file{what}: no replicas group")
+    g = f["replicas"]
+    missing = [k for k in list(RESULTS_FIELDS) + ["arch_angles"] if k not in g and k not in ADDED_FIELDS]
+    if missing:
+        raise ResultsFileError(f"{path}: replicas lacks the column(s) {', '.join(missing)}")
+    out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS if k in g}, "arch_angles": g["arch_angles"][()],
+           "attrs": dict(f.attrs), "series": {}}
+    n = len(out["replicas"]["gamma"])
+    for k, missing_value in ADDED_FIELDS.items():
+        out["replicas"].setdefault(k, np.full(n, missing_value, dtype=RESULTS_FIELDS[k]))
+    for k, v in out["replicas"].items():
+        if v.shape != (n,) or v.dtype.kind != np.dtype(RESULTS_FIELDS[k]).kind:
+            raise ResultsFileError(f"{path}: replicas/{k} is {v.shape} {v.dtype}, expected ({n},) "
+                                   f"{np.dtype(RESULTS_FIELDS[k])}")
+    if out["arch_angles"].ndim != 2 or len(out["arch_angles"]) != n:
+        raise ResultsFileError(f"{path}: replicas/arch_angles is {out['arch_angles'].shape}, expected ({n}, k)")
+    s = f["arch_series"]
+    frames = len(s["angles"])
+    reps, starts, lengths = s["replica"][()], s["start"][()], s["length"][()]
+    if not (len(reps) == len(starts) == len(lengths)):
+        raise ResultsFileError(f"{path}: arch_series/replica, start and length differ in length")
+    for r, start, length in zip(reps, starts, lengths):
+        if not (0 <= r < n and 0 <= start and 0 <= length and start + length <= frames):
+            raise ResultsFileError(f"{path}: arch_series entry (replica {r}, start {start}, length {length}) "
+                                   f"lies outside its tables ({n} replicas, {frames} frames)")
+    out["index"] = (reps, starts, lengths)
     return out
 
 
@@ -889,6 +914,19 @@ def replica_summary(replicas: dict) -> list[dict]:
     return rows
 
 
+def part_status(path) -> dict:
+    """A sweep part's counts: ``complete`` (marked complete by its shard, its replicas readable with their
+    checksums, no checkpoint left), ``replicas``, ``censored``, ``failed``. A part that cannot be read is a
+    ResultsFileError (a sweep then refuses to go on rather than run its shard over a damaged file)."""
+    res = read_results(path)
+    rep = res["replicas"]
+    with _opened(path) as (_, f):
+        running = "checkpoint/pool_state" in f
+    return {"complete": bool(res["attrs"].get("complete", False)) and not running,
+            "replicas": int(len(rep["gamma"])), "censored": int(np.sum(rep["censored"])),
+            "failed": int(np.sum(rep["failed"]))}
+
+
 def check_resumable(path, *, scene_text: str, precision: str, scene_name: str) -> None:
     """Refuse to continue ``path`` (``warpgran run --resume``, checked before anything is written) unless it is a
     results file written for the very scene text ``scene_text`` (called ``scene_name`` in the message) in
@@ -941,7 +979,8 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     angles, series, row = [], {}, 0
     attrs = None
     paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
-    for path in paths:
+    origin = []  # the file of each row
+    for i, path in enumerate(paths):
         res = read_results(path)
         attrs = dict(res["attrs"]) if attrs is None else attrs
         rep = res["replicas"]
@@ -949,6 +988,7 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
         for k in RESULTS_FIELDS:
             cols[k].append(rep[k])
         cols["running"].append(np.zeros(n, dtype=bool))
+        origin.append(np.full(n, i))
         angles.append(res["arch_angles"])
         series.update({row + r: s for r, s in res["series"].items()})
         row += n
@@ -960,6 +1000,12 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
             ck = _checkpoint_rows(name, f)
             pool = _pool_rows(name, f, "pool")
             per_period = _steps_per_period(name, f.attrs)
+            # a checkpointed replica that finished later (a resumed run killed before it saved a new checkpoint)
+            # counts once, finished
+            finished = set(zip(rep["pool_state"].tolist(), rep["gamma"].tolist()))
+            keep = np.array([(int(p), float(g)) not in finished for p, g in zip(ck["pool_state"], ck["gamma"])],
+                            dtype=bool)
+            ck = {k: [v[j] for j in np.flatnonzero(keep)] if k == "series" else v[keep] for k, v in ck.items()}
             ps = ck["pool_state"]
             m = len(ps)
             init = np.full((m, res["arch_angles"].shape[1]), np.nan)
@@ -974,14 +1020,367 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
             for k in RESULTS_FIELDS:
                 cols[k].append(np.asarray(values[k]).astype(RESULTS_FIELDS[k]))
             cols["running"].append(np.ones(m, dtype=bool))
+            origin.append(np.full(m, i))
             angles.append(init)
             series.update({row + k: s for k, s in enumerate(ck["series"]) if len(s)})
             row += m
     width = max(a.shape[1] for a in angles)
     angles = [np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=np.nan) for a in angles]
     attrs["sources"] = [str(p) for p in paths]
-    return {"replicas": {k: np.concatenate(v) for k, v in cols.items()}, "arch_angles": np.concatenate(angles),
-            "attrs": attrs, "series": series}
+    replicas = {k: np.concatenate(v) for k, v in cols.items()}
+    _refuse_counted_twice(paths, np.concatenate(origin), replicas)
+    return {"replicas": replicas, "arch_angles": np.concatenate(angles), "attrs": attrs, "series": series}
+
+
+def _refuse_counted_twice(paths, origin, replicas) -> None:
+    """One replica (outlet width, fill seed, Gamma) in the ensemble twice -- a part read twice, or parts with
+    overlapping fill seeds -- would be counted twice by every estimator: a one-line ResultsFileError naming the
+    file(s). (The same states at other Gammas, ``--pool``, are other replicas and fine.) ``origin``: the index in
+    ``paths`` of each row."""
+    key = np.stack([replicas["outlet_width"], replicas["seed"].astype(np.float64), replicas["gamma"]], axis=1)
+    uniq, counts = np.unique(key, axis=0, return_counts=True)
+    if not (counts > 1).any():
+        return
+    dup = uniq[np.flatnonzero(counts > 1)[0]]
+    files = sorted({str(paths[k]) for k in origin[(key == dup).all(axis=1)]})
+    raise ResultsFileError(f"{' and '.join(files)}: the replica of L = {dup[0]:g}, fill seed {int(dup[1])}, Gamma "
+                           f"{dup[2]:g} is there twice (a file read twice, or parts with overlapping fill seeds), "
+                           "so it would be counted twice")
+
+
+# -- one ensemble in parts: folders of parts, and the parts merged into one file ----------------------------------
+def result_paths(items) -> list:
+    """The results files that ``items`` (paths of files and folders, or one of them) name, as :class:`Path`\\ s in
+    the order given: a file stands for itself (one that does not exist too: its reader says so), a folder for
+    every ``*.h5`` file in it in sorted name order (not recursive; hidden names, such as the ``.NAME.warpgran-work``
+    copies of a run, are left out). A folder without such a file, or a file named twice (a folder and a file in
+    it: its replicas would count twice), is a one-line :class:`~warpgran.errors.ConfigError`. What ``warpgran
+    analyze`` and ``warpgran merge`` read."""
+    from .errors import ConfigError
+
+    items = [items] if isinstance(items, (str, os.PathLike)) else list(items)
+    out, seen = [], {}
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted((c for c in p.iterdir() if c.suffix == ".h5" and not c.name.startswith(".") and c.is_file()),
+                           key=lambda c: c.name)
+            if not found:
+                raise ConfigError(f"{p}: a folder without results files (no *.h5 in it)")
+        else:
+            found = [p]
+        for c in found:
+            key = os.path.realpath(c)
+            if key in seen:
+                raise ConfigError(f"{c}: given twice (also as {seen[key]}): its replicas would count twice")
+            seen[key] = c
+            out.append(c)
+    return out
+
+
+def _being_written(path) -> bool:
+    """Whether a warpgran process holds the writer's lock of ``path`` (``.NAME.warpgran-lock``, :class:`SnapshotFile`):
+    a run still writing it. Tested with a shared lock taken and dropped at once, the lock file left as it is."""
+    import fcntl
+
+    lock = Path(path).parent / f".{Path(path).name}.warpgran-lock"
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)  # closing drops a lock taken
+    return False
+
+
+_MERGED_POOL = POOL_GRAIN_FIELDS + _POOL_ROWS + _POOL_CONTACTS
+"""The datasets of a ``pool`` group that a merge copies (every one of the schema)."""
+_OFFSETS = ("grain_offset", "contact_offset", "arch_offset", "angle_offset")
+
+
+def _part_info(path, f) -> dict:
+    """What :func:`merge_results` checks of one part, read from the open file ``f`` (the replicas table and the rows
+    of its pool, not its grain arrays); a ResultsFileError where its layout is not a results file's."""
+    info = _replicas_table(path, f)
+    info["path"] = path
+    info["frames"] = f["arch_series/angles"].shape
+    a = info["attrs"]
+    info["scene"] = a.get("scene")
+    info["precision"], info["dt"] = a.get("precision"), a.get("dt")
+    info["steps_per_period"] = _steps_per_period(path, a) if ("steps_per_period" in a or "scene" in a) else None
+    info["checkpoint"] = int(f["checkpoint/pool_state"].shape[0]) if "checkpoint/pool_state" in f else 0
+    info["writing"] = _being_written(path)
+    info["unfinished"] = "shard" in a and not bool(a.get("complete", False))  # a sweep's shard not marked complete
+    info["rejected"] = read_rejected(f)
+    info["pool"] = None
+    if "pool" in f:
+        g = f["pool"]
+        left = sorted(k[len("left_out:"):] for k in g.attrs if str(k).startswith("left_out:"))
+        if left:
+            raise ResultsFileError(f"{path}: a light copy (its pool lacks {', '.join(left)}): merge the whole files, or "
+                                   "analyse the light copies together (warpgran analyze A.h5 B.h5 ...)")
+        missing = sorted(set(_MERGED_POOL) - set(g))
+        if missing:
+            raise ResultsFileError(f"{path}: pool lacks {', '.join(missing)}")
+        data = {k: g[k][()] for k in _POOL_STATE_ROWS + ("contact_grain", "contact_partner")}
+        data.update({k: g[k] for k in _MERGED_POOL if k not in data})  # the large ones: checked by length, not read
+        _check_pool_layout(path, "pool", data)
+        info["pool"] = {"seed": data["seed"], "outlet_width": data["outlet_width"],
+                        "layout": {k: (g[k].shape[1:], g[k].dtype) for k in _MERGED_POOL}}
+    S = len(info["pool"]["seed"]) if info["pool"] else 0
+    ps = info["replicas"]["pool_state"]
+    if len(ps) and (ps.min() < 0 or ps.max() >= S):
+        raise ResultsFileError(f"{path}: replicas/pool_state names rows outside the pool's {S} states")
+    g = f["failures"] if "failures/replica" in f else None
+    n = g["replica"].shape[0] if g is not None else 0
+    info["failures"] = {}
+    for col, dt, _, missing_value in FAILURE_FIELDS:
+        v = g[col][()] if g is not None and col in g else np.full(n, missing_value, dtype=dt)
+        if v.shape != (n,):
+            raise ResultsFileError(f"{path}: failures/{col} is {v.shape}, expected ({n},)")
+        info["failures"][col] = v
+    r = info["failures"]["replica"]
+    if n and (r.min() < -1 or r.max() >= len(ps)):
+        raise ResultsFileError(f"{path}: failures/replica names rows outside the {len(ps)} replicas")
+    return info
+
+
+def _ensemble_scene(info):
+    """The scene values a part was run with, hopper.outlet aside (a dict; text and path left out): what the parts of
+    one ensemble share (:func:`merge_results`)."""
+    from .errors import ConfigError
+    from .scene import scene_from_text
+
+    if info["scene"] is None:
+        raise ConfigError(f"{info['path']}: no scene attribute: cannot tell which ensemble it belongs to")
+    values = scene_from_text(str(info["scene"]), path=f"{info['path']}:/scene").model_dump(exclude={"text", "path"})
+    values["hopper"].pop("outlet")
+    return values
+
+
+def _differences(a, b, prefix="") -> list:
+    """Dotted keys whose values differ between the nested dicts ``a`` and ``b``."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b), key=str)
+                for d in _differences(a.get(k), b.get(k), f"{prefix}.{k}" if prefix else str(k))]
+    return [] if a == b else [prefix]
+
+
+def _check_one_ensemble(info, first, first_scene, owner) -> None:
+    """Refuse (one-line ConfigError) a part that cannot be of one ensemble with the first (``first``, its scene values
+    ``first_scene``) and the earlier parts (``owner``: (outlet_width, seed) -> the part that holds the fill)."""
+    from .errors import ConfigError
+
+    path, ref = info["path"], first["path"]
+    if info is not first:
+        diff = _differences(_ensemble_scene(info), first_scene)
+        if diff:
+            raise ConfigError(f"{path}: another scene than {ref} ({', '.join(diff[:4])}"
+                              f"{', ...' if len(diff) > 4 else ''} differ): the parts of one ensemble share every "
+                              "scene value but hopper.outlet")
+        precision = info["precision"] or _part_precision(info)
+        ref_precision = first["precision"] or _part_precision(first)
+        if precision != ref_precision:
+            raise ConfigError(f"{path}: run in precision {precision}, {ref} in {ref_precision}: the parts of one "
+                              "ensemble run in one precision")
+        for key in ("dt", "steps_per_period"):
+            if info[key] is not None and first[key] is not None and info[key] != first[key]:
+                raise ConfigError(f"{path}: {key} = {info[key]:g}, {ref} has {key} = {first[key]:g}: the parts of one "
+                                  "ensemble share it")
+        if info["pool"] and first["pool"] and info["pool"]["layout"] != first["pool"]["layout"]:
+            raise ConfigError(f"{path}: its pool's datasets are of other shapes or types than those of {ref}'s")
+    if (info["checkpoint"] or info["writing"] or info["unfinished"]) and not info["allow_running"]:
+        why = ("a warpgran process is still writing it" if info["writing"] else
+               f"its checkpoint holds {info['checkpoint']} replicas still running" if info["checkpoint"] else
+               "a sweep's shard not marked complete (its run was stopped or killed)")
+        raise ConfigError(f"{path}: {why}: finish it (warpgran run ... --resume) first, or pass --allow-running to "
+                          "merge its finished replicas only (warpgran analyze reads the running ones as censored)")
+    keys = []
+    if info["pool"]:
+        keys += zip(info["pool"]["outlet_width"].tolist(), info["pool"]["seed"].tolist())
+    keys += zip(info["rejected"]["outlet_width"].tolist(), info["rejected"]["seed"].tolist())
+    twice = sorted({k for k in keys if k in owner})
+    if twice:
+        other = owner[twice[0]]
+        seeds = ", ".join(str(s) for _, s in twice[:5]) + (", ..." if len(twice) > 5 else "")
+        raise ConfigError(f"{path}: fill seed(s) {seeds} of L = {twice[0][0]:g} also in {other}: a fill seed twice "
+                          "is a clogged state counted twice; the parts of one ensemble have disjoint fill seeds")
+    owner.update({k: path for k in keys})
+
+
+def _part_precision(info):
+    """A part's precision: its ``precision`` attribute, or (a file written before it) its scene's."""
+    from .scene import scene_from_text
+
+    return scene_from_text(str(info["scene"]), path=f"{info['path']}:/scene").numerics.precision
+
+
+_PART_ONLY_ATTRS = ("shard", "complete", "host", "resumed")
+"""Root attributes of a part that describe the part alone (a sweep's shard, its being complete, where it ran, its
+last resume), not copied into a merged file."""
+
+_SLAB_BYTES = 64 << 20
+"""A merge copies the large datasets in slabs of at most about this many bytes."""
+
+
+def _append_rows(dst, src, *, name=None, shift=None, width=None) -> int:
+    """Append the rows of dataset (or array) ``src`` to the resizable dataset ``dst``, in slabs read under
+    :func:`_reading` of the part ``name`` (``shift`` added to each; ``width`` columns, the rest NaN, for an angle table
+    of fewer); returns the row ``dst`` had before."""
+    start = dst.shape[0]
+    n = src.shape[0]
+    dst.resize((start + n,) + dst.shape[1:])
+    row_bytes = max(1, int(np.prod(src.shape[1:], dtype=np.int64)) * src.dtype.itemsize)
+    step = max(1, _SLAB_BYTES // row_bytes)
+    for a in range(0, n, step):
+        with _reading(name) if name is not None else contextlib.nullcontext():
+            block = np.asarray(src[a:a + step])
+        if shift is not None:
+            block = block + shift
+        if width is not None and block.shape[1] < width:
+            block = np.pad(block, ((0, 0), (0, width - block.shape[1])), constant_values=np.nan)
+        dst[start + a:start + a + len(block)] = block
+    return start
+
+
+def _merge_part(out, f, info, *, width: int) -> None:
+    """Append one part (open file ``f``, checked as ``info``) to the merged work file ``out``: its pool (offsets
+    shifted), rejected clogs, replicas (``pool_state`` shifted to the merged pool's rows), their angle series (replica
+    rows and first frames shifted) and its failures (replica rows shifted; -1 stays)."""
+    name = info["path"]
+    pool0 = out["pool/seed"].shape[0] if "pool/seed" in out else 0
+    if info["pool"] is not None:
+        g, h = f["pool"], out["pool"]
+        for k in _MERGED_POOL:
+            if k in _OFFSETS:
+                with _reading(name):
+                    offsets = g[k][1:]
+                _append_rows(h[k], offsets, shift=h[k][-1])
+            else:
+                _append_rows(h[k], g[k], name=name)
+    rej = info["rejected"]
+    if len(rej["seed"]):
+        for k, _ in _REJECTED_FIELDS:
+            _append_rows(out["pool_rejected"][k], rej[k])
+    rep = info["replicas"]
+    g = out["replicas"]
+    r0 = g["gamma"].shape[0]
+    for k, dt in RESULTS_FIELDS.items():
+        _append_rows(g[k], (rep[k] + pool0 if k == "pool_state" else rep[k]).astype(dt))
+    _append_rows(g["arch_angles"], info["arch_angles"], width=width)
+    reps, starts, lengths = info["index"]
+    if len(reps):
+        s = out["arch_series"]
+        src = f["arch_series/angles"]
+        # the series' frames packed one after the other, in the order of their entries
+        new_start = s["angles"].shape[0] + np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        for a, n in zip(starts, lengths):
+            _append_rows(s["angles"], src[a:a + n] if n else src[0:0], name=name, width=width)
+        _append_rows(s["replica"], (reps + r0).astype(np.int64))
+        _append_rows(s["start"], new_start)
+        _append_rows(s["length"], lengths.astype(np.int64))
+    fail = info["failures"]
+    if len(fail["replica"]):
+        fg = out.require_group("failures")
+        for col, dt, chunk, _ in FAILURE_FIELDS:
+            if col not in fg:
+                fg.create_dataset(col, shape=(0,), maxshape=(None,), dtype=dt, chunks=(chunk,), **CHECKSUM)
+        for col, dt, _, _ in FAILURE_FIELDS:
+            v = fail[col]
+            if col == "replica":  # -1: a fill world of the pool, of no replica
+                v = np.where(v < 0, -1, v + r0)
+            _append_rows(fg[col], np.asarray(v).astype(dt))
+
+
+def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = False) -> dict:
+    """Write the results files ``paths`` (the parts of one ensemble, :func:`result_paths`: a sweep's shards, runs of
+    disjoint fill seeds) into ONE results file ``out``: every part's pool (states appended in part order), its
+    rejected clogs, its replicas (every column, the arch angles and angle series; ``pool_state`` names rows of the
+    merged pool) and its failures (``replica`` remapped to the merged rows, -1 kept); root attributes the first
+    part's (less those of the part alone, :data:`_PART_ONLY_ATTRS`), plus ``sources`` (the parts' paths) and
+    ``merged`` (ISO time). Returns counts: ``parts``, ``states``,
+    ``replicas``, ``rejected``, ``failures`` and ``left_running`` (replicas of checkpoints not merged).
+
+    Refused, before anything is written, with a one-line ConfigError (a ResultsFileError for a part that cannot be
+    read) naming the part: parts that cannot be one ensemble: another scene (compared as validated values, every
+    key but ``hopper.outlet``: parts of different L are a sweep over L, and comments or formatting do not count),
+    another precision, dt or steps_per_period; a fill seed of one L in two parts (a state counted twice), in their
+    pools or rejected clogs; a light copy (no grain arrays). A part with a ``checkpoint`` (stopped early), one that a
+    run still writes (its writer's lock held) or a sweep's shard not marked ``complete`` (its worker was killed) is
+    refused unless ``allow_running``, which merges its finished
+    replicas only (and every clogged state of its pool; its checkpoint is left out, to be finished by ``--resume``
+    and merged again): :func:`read_ensemble` is the way to analyse running replicas, as censored. ``out`` may not be
+    one of the parts; an existing ``out`` is replaced only with ``overwrite``.
+
+    The parts are opened once each (a part replaced by its writer meanwhile is read as it was when opened) and
+    copied one after the other, the large datasets in slabs, into a :class:`SnapshotFile`'s work copy that becomes
+    ``out`` by one rename at the end: a merge killed at any moment leaves no ``out`` (or the old one, with
+    ``overwrite``), never a part of the merged file."""
+    from .errors import ConfigError
+
+    paths = [Path(p) for p in ([paths] if isinstance(paths, (str, os.PathLike)) else paths)]
+    out = Path(out)
+    if not paths:
+        raise ConfigError("merge: no parts to merge")
+    for p in paths:
+        if os.path.realpath(p) == os.path.realpath(out):
+            raise ConfigError(f"--out {out}: is one of the parts; name another file")
+    _refuse_existing(out, overwrite)
+    with contextlib.ExitStack() as stack:
+        files, infos, owner = [], [], {}
+        for p in paths:
+            f = stack.enter_context(open_results(p))
+            with _reading(p):
+                info = _part_info(p, f)
+            info["allow_running"] = allow_running
+            if not infos:
+                first_scene = _ensemble_scene(info)
+            _check_one_ensemble(info, infos[0] if infos else info, first_scene, owner)
+            files.append(f)
+            infos.append(info)
+        width = max([i["arch_angles"].shape[1] for i in infos] + [i["frames"][1] for i in infos if len(i["frames"]) == 2])
+        template = next((f for f, i in zip(files, infos) if i["pool"] is not None), None)
+        snap = SnapshotFile(out, mode="new", interval=0.0)
+        counts = dict(parts=len(paths), states=0, replicas=0, rejected=0, failures=0, left_running=0)
+        try:
+            o = snap.file
+            o.attrs.update({k: v for k, v in infos[0]["attrs"].items() if k not in _PART_ONLY_ATTRS})
+            o.attrs["sources"] = [str(p) for p in paths]
+            o.attrs["merged"] = datetime.datetime.now().isoformat(timespec="seconds")
+            _create_replica_groups(o, width)
+            if template is not None:
+                g, h = template["pool"], o.create_group("pool")
+                h.attrs.update(dict(g.attrs))
+                for k in _MERGED_POOL:
+                    ds = g[k]
+                    opts = {"compression": ds.compression, "compression_opts": ds.compression_opts,
+                            "shuffle": ds.shuffle} if ds.compression else {}
+                    h.create_dataset(k, shape=(1 if k in _OFFSETS else 0,) + ds.shape[1:], maxshape=(None,) + ds.shape[1:],
+                                     dtype=ds.dtype, chunks=ds.chunks, **opts, **CHECKSUM)
+            if any(len(i["rejected"]["seed"]) for i in infos) or template is not None:
+                rg = o.create_group("pool_rejected")
+                for name, dt in _REJECTED_FIELDS:
+                    rg.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
+            for f, info in zip(files, infos):
+                n = len(info["replicas"]["gamma"])
+                _merge_part(o, f, info, width=width)
+                counts["states"] += len(info["pool"]["seed"]) if info["pool"] else 0
+                counts["replicas"] += n
+                counts["rejected"] += len(info["rejected"]["seed"])
+                counts["failures"] += len(info["failures"]["replica"])
+                counts["left_running"] += info["checkpoint"]
+            snap.changed()
+        except BaseException:
+            snap.close(commit=False)
+            raise
+        snap.close(commit=True)
+    return counts
 
 
 # -- a light copy: a results file without its large arrays ------------------------------------------------------

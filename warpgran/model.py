@@ -274,12 +274,29 @@ def _control_arrays_type():
     return ControlArrays
 
 
-def _struct_of(struct_type, owner, names):
-    """A ``struct_type`` instance whose fields are ``owner``'s arrays of the same ``names``."""
-    arrays = struct_type()
-    for name in names:
-        setattr(arrays, name, getattr(owner, name))
-    return arrays
+class _ArrayStruct:
+    """A holder of device arrays (its ``ARRAYS``) that kernels take as one ``wp.struct`` (``arrays``, of the type
+    :meth:`_struct_type` gives): made on first use, and made again after one of the attributes is replaced by
+    another array (assigning into an array keeps it: the struct holds the same array)."""
+
+    ARRAYS: tuple = ()
+
+    def _struct_type(self):
+        raise NotImplementedError
+
+    def __setattr__(self, key, value):
+        object.__setattr__(self, key, value)
+        if key in self.ARRAYS:
+            object.__setattr__(self, "_arrays", None)
+
+    @property
+    def arrays(self):
+        if getattr(self, "_arrays", None) is None:
+            arrays = self._struct_type()()
+            for name in self.ARRAYS:
+                setattr(arrays, name, getattr(self, name))
+            object.__setattr__(self, "_arrays", arrays)
+        return self._arrays
 
 
 class Model:
@@ -358,7 +375,7 @@ class Model:
         return Control(self)
 
 
-class State:
+class State(_ArrayStruct):
     """Time-varying grain data of all worlds (leapfrog storage, see :mod:`warpgran.integrate`).
 
     * ``x`` (N,) vec2 (position precision, :class:`Precision`), position at time t;
@@ -391,17 +408,8 @@ class State:
         self.f = wp.zeros(n, dtype=p.vec2, device=dev)
         self.torque = wp.zeros(n, dtype=p.scalar, device=dev)
 
-    def __setattr__(self, key, value):
-        object.__setattr__(self, key, value)
-        if key in self.ARRAYS:
-            object.__setattr__(self, "_arrays", None)
-
-    @property
-    def arrays(self):
-        if self._arrays is None:
-            object.__setattr__(self, "_arrays", _struct_of(state_arrays_type(self.model.features), self,
-                                                           self.ARRAYS))
-        return self._arrays
+    def _struct_type(self):
+        return state_arrays_type(self.model.features)
 
     def assign(self, other: "State") -> None:
         """Copy every array of ``other`` into this state (same model)."""
@@ -409,7 +417,7 @@ class State:
             wp.copy(getattr(self, name), getattr(other, name))
 
 
-class Control:
+class Control(_ArrayStruct):
     """Inputs that drive the worlds: which grains are active, and how the moving walls vibrate.
 
     * ``grain_active`` (N,) int32: 0 for a grain that has left (every kernel skips it, it is in no
@@ -445,17 +453,8 @@ class Control:
             self.vibration_frequency = None
             self.vibration_start_step = None
 
-    def __setattr__(self, key, value):
-        object.__setattr__(self, key, value)
-        if key in self.ARRAYS:
-            object.__setattr__(self, "_arrays", None)
-
-    @property
-    def arrays(self):
-        if self._arrays is None:
-            object.__setattr__(self, "_arrays", _struct_of(control_arrays_type(self.model.features), self,
-                                                           self.ARRAYS))
-        return self._arrays
+    def _struct_type(self):
+        return control_arrays_type(self.model.features)
 
     def set_vibration(self, amplitude, frequency, start_step=0) -> None:
         """Set per-world vibration: ``amplitude`` A, ``frequency`` f and ``start_step`` n0, the step index at which

@@ -137,7 +137,6 @@ def _kernels(features: Features):
     p_t = features.precision.position_scalar
     pvec2 = features.precision.position_vec2
     friction = features.friction
-    slot_major = features.slot_major
     half = features.half_list
 
     slot_of, partner_of, _ = list_funcs(features)

@@ -43,7 +43,6 @@ accepted nor rejected; a failed replica is a row with ``failed`` set, and its sl
 import dataclasses
 import enum
 import math
-import sys
 import time
 from collections import deque
 
@@ -95,7 +94,7 @@ def flow_arrested(prot, quiet: float, kinetic_energy: float) -> bool:
 
 
 def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, slots: int = 64, device="cpu",
-              check_steps=1000, exit_depth: float = 1.0, on_batch=None, progress=sys.stderr, pair_list=None,
+              check_steps=1000, exit_depth: float = 1.0, on_batch=None, progress="stderr", pair_list=None,
               max_seeds=None, on_failure=None, should_stop=None, seed_count: int | None = None, interrupted=None):
     """Clogged states of ``count`` accepted clogs (fill seeds ``first_seed``, ``first_seed`` + 1, ... in order,
     rejected ones skipped), in batches of at most ``slots`` worlds. Or, with ``seed_count`` instead of
@@ -285,7 +284,7 @@ def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps) -> Simu
 
 
 def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], *, slots: int = 64, device="cpu",
-                  writer=None, check_steps: int | None = None, record_angles: bool = False, progress=sys.stderr,
+                  writer=None, check_steps: int | None = None, record_angles: bool = False, progress="stderr",
                   pair_list=None, pool_rows=None, resume_from: dict | None = None, should_stop=None,
                   on_checkpoint=None) -> list[dict]:
     """Vibrate each replica's clogged state until it unclogs or is censored, ``slots`` worlds at a time with

@@ -23,6 +23,7 @@ the trajectory, so a run is reproduced by calling the same observers at the same
 import dataclasses
 import math
 import shutil
+import sys
 import time
 
 import numpy as np
@@ -219,15 +220,21 @@ class Progress(Observer):
     a terminal) one plain line when the counts change or every ``log_interval`` seconds, since tqdm's carriage
     returns would make a log one long line. ``status(loop)`` returns (key, done, total, text): the counts whose
     change makes a new log line, the count done (None: no count) of ``total`` (None: open-ended) and the line's
-    other figures; the line reads "WHAT: NOUN done/total  TEXT  ETA [wall time]".
+    other figures; the line reads "WHAT: NOUN done/total  TEXT  ETA [wall time]". ``stream`` None: silent; a
+    callable ``sink(what, key, done, total, text)`` (no ``write``): every line handed to it instead.
     ``stream`` None: silent."""
 
     def __init__(self, stream, what: str, status, every: int, *, noun: str = "", log_interval: float = 30.0,
                  t0: float | None = None):
         super().__init__(every)
+        if stream == "stderr":  # the process's stderr now (a default bound at import would outlive a redirection)
+            stream = sys.stderr
         self.stream, self.what, self.status = stream, what, status
         self.noun = f"{noun} " if noun else ""
-        self.tty = stream is not None and hasattr(stream, "isatty") and stream.isatty()
+        # a callable without write() is a sink: sink(what, key, done, total, text) takes every line (a sweep's
+        # workers send them to the client, warpgran.sweep)
+        self.sink = callable(stream) and not hasattr(stream, "write")
+        self.tty = not self.sink and stream is not None and hasattr(stream, "isatty") and stream.isatty()
         self.log_interval = float(log_interval)
         self.t0 = time.perf_counter() if t0 is None else t0  # perf_counter() at the work's start
         self._last, self._last_key = -math.inf, None
@@ -241,6 +248,9 @@ class Progress(Observer):
 
     def show(self, key, done: int, total: int | None, text: str) -> None:
         if self.stream is None:
+            return
+        if self.sink:
+            self.stream(self.what, key, done, total, text)
             return
         if self.tty:
             if self._bar is None:
@@ -270,7 +280,7 @@ class Progress(Observer):
 
     def note(self, text: str) -> None:
         """A line of its own (a failure), above a terminal's live bar."""
-        if self.stream is None:
+        if self.stream is None or self.sink:
             return
         if self._bar is not None:
             self._bar.write(text, file=self.stream)
