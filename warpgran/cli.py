@@ -33,6 +33,7 @@ import numpy as np
 
 from .errors import ConfigError, RunError
 from .precision import DEFAULT_PRECISION, PRECISIONS
+from .runtime import cuda_driver_loads, init_warp
 
 __all__ = ["main"]
 
@@ -257,34 +258,15 @@ def _parser():
 
 
 # -- checks made before any output is touched ------------------------------------------------------------------
-def _warp():
-    """warp, initialised quietly: on a machine without a CUDA driver Warp's native code prints a warning that the
-    GPU is unavailable, which says nothing to a CPU run; it is silenced (file descriptor 2 pointed at /dev/null
-    during ``wp.init()``) only there."""
-    import warp as wp
-
-    wp.config.log_level = wp.LOG_WARNING
-    if not _cuda_driver_loads():
-        saved = os.dup(2)
-        try:
-            with open(os.devnull, "w") as null:
-                os.dup2(null.fileno(), 2)
-                wp.init()
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-    return wp
-
-
 def _check_device(device: str) -> str:
     """``device`` if Warp can run on it here (cpu, cuda, cuda:N), else a ConfigError saying what is."""
     name = str(device).strip()
     if name == "cpu":
         return name
     if name == "cuda" or (name.startswith("cuda:") and name[5:].isdigit()):
-        if not _cuda_driver_loads():
+        if not cuda_driver_loads():
             raise ConfigError(f"--device {device}: no CUDA driver on this machine (use --device cpu)")
-        wp = _warp()
+        wp = init_warp()
         if not wp.is_cuda_available():
             raise ConfigError(f"--device {device}: no CUDA device on this machine (use --device cpu)")
         n = wp.get_cuda_device_count()
@@ -292,20 +274,6 @@ def _check_device(device: str) -> str:
             raise ConfigError(f"--device {device}: this machine has CUDA devices cuda:0 .. cuda:{n - 1}")
         return name
     raise ConfigError(f"--device {device!r}: must be cpu, cuda or cuda:N")
-
-
-def _cuda_driver_loads() -> bool:
-    """Whether the CUDA driver library loads (asked before Warp is, which prints warnings of its own when it
-    does not)."""
-    import ctypes
-
-    if sys.platform != "linux":
-        return True  # let Warp tell
-    try:
-        ctypes.CDLL("libcuda.so.1")
-    except OSError:
-        return False
-    return True
 
 
 def _check_output(path, *, overwrite: bool, resume: bool | None = None, what: str = "--out") -> Path:
@@ -397,7 +365,7 @@ def settle(args) -> int:
     """``warpgran settle``."""
     _check_device(args.device)
     _check_output(args.out, overwrite=args.overwrite)
-    _warp()
+    init_warp()
     from . import hopper as hp
     from .io import SettleWriter
     from .model import ModelBuilder
@@ -561,7 +529,7 @@ def run(args) -> int:
     if args.fill_seeds is None and args.replicas is None:
         args.replicas = 4
     scene, scenes, pool_from, resume = _plan_run(args)
-    _warp()
+    init_warp()
     from .io import ResultsWriter
     from .sweep import run_outlet
 
@@ -667,7 +635,7 @@ def _sweep_in_shards(args) -> int:
     tmp = out / ".sweep.json.tmp"
     tmp.write_text(json.dumps(plan, indent=1))
     os.replace(tmp, manifest)
-    _warp()
+    init_warp()
     job = ShardJob(scene=scene, gammas=gammas, slots=args.slots, device="cuda" if cuda else "cpu",
                    check_steps=args.check_steps, record_angles=bool(args.record_angles), out_dir=str(out.resolve()),
                    commit_every=args.commit_every)
@@ -764,7 +732,7 @@ def render(args) -> int:
     scene = with_outlet(scene_from_text(str(res["attrs"].get("scene", "")), path=f"{args.results}:/scene"),
                         float(rep["outlet_width"][k]))
     _check_device(args.device)
-    _warp()
+    init_warp()
     from .protocol import replay
     from .render import Frame, export_vtp, snapshot, timelapse
 

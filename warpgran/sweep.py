@@ -167,9 +167,9 @@ def run_shard(job: ShardJob, shard: Shard, *, progress=None, log=None) -> dict:
     from .io import ResultsWriter, check_resumable, part_status
     from .scene import with_outlet
 
-    from .cli import _warp
+    from .runtime import init_warp
 
-    _warp()  # on a worker too: warp initialised as the command line does it (its log quiet)
+    init_warp()  # on a worker too: warp started as the command line starts it (quietly)
     scene = with_outlet(job.scene, shard.outlet)
     part = part_path(job.out_dir, shard)
     if progress is None:
