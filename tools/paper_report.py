@@ -59,6 +59,35 @@ def read_run(d: Path) -> dict:
             "attrs": attrs, "wall": wall_times(log), "dir": str(d)}
 
 
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def refuse_mixed_runs(runs) -> None:
+    """Runs pool into one ensemble only if they ran one scene in one precision: parts made with another reading
+    (``--set readings.wall_mass=particle``, docs/paper_run.md), another dt or another precision are other
+    ensembles, to be reported apart. Exits with one line naming the first run that differs and the keys."""
+    def values(r):
+        v = _flat(r["scene"].model_dump(exclude={"text", "path"}))
+        v["precision"] = str(r["attrs"].get("precision", r["scene"].numerics.precision))
+        return v
+
+    ref = values(runs[0])
+    for r in runs[1:]:
+        v = values(r)
+        diff = sorted(k for k in set(ref) | set(v) if ref.get(k) != v.get(k))
+        if diff:
+            sys.exit(f"paper_report: {r['dir']} ran {', '.join(diff[:5])}{', ...' if len(diff) > 5 else ''} unlike "
+                     f"{runs[0]['dir']}: runs of other readings, dt or precision are other ensembles; report them "
+                     "apart")
+
+
 def _finite(obj):
     """NaN (an undefined quantile) as null, so the record is strict JSON."""
     if isinstance(obj, float) and obj != obj:
@@ -79,6 +108,7 @@ def main() -> int:
     ap.add_argument("--figure", default=str(ROOT / "docs" / "images" / "ccdf_paper_gamma14.png"))
     args = ap.parse_args()
     runs = [read_run(Path(d)) for d in args.runs]
+    refuse_mixed_runs(runs)
     times, cens, kinds, grains = [], [], [], []
     per_run = []
     for r in runs:
