@@ -116,18 +116,19 @@ def test_several_files_and_running_replicas_make_one_ensemble(results_file, tmp_
     scene = load_scene(Path(__file__).parents[1] / "scenes" / "hopper_small.toml")
     part = tmp_path / "part2.h5"
     with ResultsWriter(part, attrs={"scene": scene.text}) as w:
-        first = w.add_pool([_tiny_state(1), _tiny_state(2)])
+        # fill seeds of their own (a part of the same ensemble: the reader refuses a replica counted twice)
+        first = w.add_pool([_tiny_state(1001), _tiny_state(1002)])
         w.add_replica(gamma=14.0, outlet_width=4.2, unclog_time=12.0, censored=False, grains_left=3, arch_size=3,
-                      t_max=2000.0, seed=1, pool_state=first, failed=False, angles=np.array([170.0]), series=None)
+                      t_max=2000.0, seed=1001, pool_state=first, failed=False, angles=np.array([170.0]), series=None)
         # the second state was still running when the run stopped: 3 periods in
         steps = int(round(3.0 / (scene.vibration.frequency * scene.numerics.dt)))
-        w.save_checkpoints([(first + 1, 14.0, _tiny_state(2), steps, None)])
+        w.save_checkpoints([(first + 1, 14.0, _tiny_state(1002), steps, None)])
     one = read_results(results_file)
     both = read_ensemble([results_file, part])
     rep = both["replicas"]
     assert rep["gamma"].size == one["replicas"]["gamma"].size + 2
     assert rep["running"].sum() == 1 and rep["censored"][-1] and rep["t_max"][-1] == pytest.approx(3.0)
-    assert rep["seed"][-1] == 2 and rep["arch_size"][-1] == 3 and np.isnan(rep["unclog_time"][-1])
+    assert rep["seed"][-1] == 1002 and rep["arch_size"][-1] == 3 and np.isnan(rep["unclog_time"][-1])
     assert both["arch_angles"][-1, 0] == 170.0
     assert len(both["series"]) == len(one["series"])
     out = tmp_path / "analysis"
