@@ -165,9 +165,8 @@ def run_shard(job: ShardJob, shard: Shard, *, progress=None, log=None) -> dict:
     Dask worker, the sweep's event topic."""
     from . import __version__
     from .io import ResultsWriter, check_resumable, part_status
-    from .scene import with_outlet
-
     from .runtime import init_warp
+    from .scene import with_outlet
 
     init_warp()  # on a worker too: warp started as the command line starts it (quietly)
     scene = with_outlet(job.scene, shard.outlet)
