@@ -120,13 +120,16 @@ def test_a_killed_sweep_resumes_to_the_serial_replicas(serial, tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV,
                             cwd=tmp_path, start_new_session=True)
     deadline = time.monotonic() + 300
+    killed = False
     for line in proc.stderr:  # the first shard done: kill the sweep, its cluster and workers with it (SIGKILL)
         if "sweep: shards 1/4" in line or time.monotonic() > deadline:
             os.killpg(proc.pid, signal.SIGKILL)
+            killed = True
             break
     proc.wait(timeout=60)
     time.sleep(1.0)
-    assert 1 <= len([p for p in parts_of(out)]) <= 4
+    assert killed and proc.returncode == -signal.SIGKILL, "the sweep ended before it could be killed"
+    assert 1 <= len(parts_of(out)) <= 4
     assert main(["sweep", str(scene), *SWEEP, "--workers", "2", "--shard-seeds", "1", "--out", str(out),
                  "--resume"]) == 0
     assert table(parts_of(out)) == rows

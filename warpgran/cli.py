@@ -407,7 +407,7 @@ def settle(args) -> int:
     def status(loop):
         worst = float(energy.energy.max()) / args.grains
         # a log line when the worst world's energy falls by a decade
-        return ((math.floor(math.log10(worst)) if worst > 0 else None,), None, None,
+        return ((math.floor(math.log10(worst)) if math.isfinite(worst) and worst > 0 else None,), None, None,
                 f"t = {sim.time:6.1f}  max KE/grain = {worst:.2e}  "
                 f"({model.grain_count * sim.steps / max(bar.elapsed(), 1e-9):.2e} grain-steps/s)")
 
