@@ -110,10 +110,10 @@ def test_the_writer_answers_what_the_command_line_asks(tmp_path):
         w.add_replica(**_row(unclog_time=np.nan, censored=True, gamma=2.8))
         w.add_replica(**_row(unclog_time=np.nan, failed=True, gamma=2.8, pool_state=1))
         rows = w.summary()
-    assert rows == [{"outlet_width": 4.2, "gamma": 2.8, "replicas": 2, "censored": 1, "failed": 1, "unclogged": 0,
-                     "mean_unclog_time": rows[0]["mean_unclog_time"]},
-                    {"outlet_width": 4.2, "gamma": 14.0, "replicas": 2, "censored": 0, "failed": 0, "unclogged": 2,
-                     "mean_unclog_time": 15.0}]
+    assert rows == [{"outlet_width": 4.2, "gamma": 2.8, "waveform": -1, "replicas": 2, "censored": 1, "failed": 1,
+                     "unclogged": 0, "mean_unclog_time": rows[0]["mean_unclog_time"]},
+                    {"outlet_width": 4.2, "gamma": 14.0, "waveform": -1, "replicas": 2, "censored": 0, "failed": 0,
+                     "unclogged": 2, "mean_unclog_time": 15.0}]
     assert np.isnan(rows[0]["mean_unclog_time"])
     assert replica_summary(read_results(tmp_path / "r.h5")["replicas"])[1] == rows[1]
     rej = read_rejected(tmp_path / "r.h5")

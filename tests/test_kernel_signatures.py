@@ -251,6 +251,15 @@ def exercise():
         compute_forces(model, sim.state, sim.control, sim.neighbors, t=sim.time, dt=sim.dt, update_history=False)
         watch.stop([0])
         wg.Simulator(model, dt=1e-4, skin=0.05, graph=False).run(3)  # the recorded eager path
+    # a lab model: waveforms and the walls' cost accumulators (warpgran.walls)
+    from warpgran.waveforms import Waveform, WaveformKind
+
+    lab = random_batch(0, "float64", waveforms=("sine",))
+    sim = wg.Simulator(lab, dt=1e-4, skin=0.05, graph_steps=4)
+    sim.control.set_waveform(0, Waveform("s", WaveformKind.SINE, {"amplitude": 0.001, "frequency": 10.0}),
+                             start_step=0)
+    sim.run(7)
+    compute_forces(lab, sim.state, sim.control, sim.neighbors, t=sim.time, dt=sim.dt, update_history=False)
 
 
 @pytest.fixture(scope="module")
@@ -319,7 +328,7 @@ def test_the_step_kernel_writes_what_its_names_say(launched):
     step = signature_of(launched["integrate.step_kernel"][0][0].func)
     assert step.params == ["m", "control", "state_in", "wall_motion", "motion_row", "dt", "kicks", "update", "skin",
                            "neighbors_out", "state_out", "f_next", "torque_next", "world_rebuild_out",
-                           "rebuild_any_out"]
+                           "rebuild_any_out", "wall_work_out"]
     assert "state_in" not in step.written and "control" not in step.written
     assert step.written["f_next"] == {None} and step.written["state_out"] >= {"x", "v", "omega", "f", "torque"}
     assert step.written["neighbors_out"] >= {"index", "history", "deep_overlap", "pass_through"}
@@ -395,4 +404,5 @@ def test_the_checker_reads_the_package_kernels_as_written():
     sig = signature_of(make_contact_force_kernel(features).func)
     assert sig.written["neighbors_out"] >= {"index", "history", "plane_history", "plane_touch", "deep_overlap"}
     assert sig.written["f_out"] == {None} and sig.written["torque_out"] == {None}
-    assert sorted(sig.written) == ["f_out", "neighbors_out", "torque_out"]
+    assert sig.written["wall_work_out"] == {None}  # the walls' work (written only with Features.wall_costs)
+    assert sorted(sig.written) == ["f_out", "neighbors_out", "torque_out", "wall_work_out"]

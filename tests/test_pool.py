@@ -188,7 +188,7 @@ def test_checkpointed_replica_continues_bitwise(small_pool):
     saved = {}
     part = run_vibration(scene, states, [Replica(0, 2.8, 12.0)] + job, slots=2, record_angles=True, progress=None,
                          should_stop=lambda: next(checks) >= 3,
-                         on_checkpoint=lambda k, st, n, ser: saved.__setitem__(k, (st, n, ser)))
+                         on_checkpoint=lambda k, st, n, ser, cost: saved.__setitem__(k, (st, n, ser)))
     assert part == [None, None] and sorted(saved) == [0, 1] and saved[1][1] == 4000
     rest = run_vibration(scene, states, [Replica(0, 5.6, 3.0), job[0]], slots=1, record_angles=True,
                          progress=None, resume_from={1: saved[1]})[1]

@@ -85,10 +85,13 @@ class ReferenceSimulator:
 
     Built from a :class:`warpgran.model.Model` and its initial state; ``control`` supplies the active mask
     and vibration settings (host copies are taken). ``x``, ``v``, ``omega`` are (N, 3) arrays at the current
-    full step, ``f`` and ``torque`` the forces of that step.
+    full step, ``f`` and ``torque`` the forces of that step. ``waveforms`` {world: (waveform, start_step,
+    fill_seed)}: those worlds' walls follow a lab waveform instead, evaluated by its host closed form
+    (:meth:`warpgran.waveforms.Waveform.motion`). ``wall_work`` (R,): the walls' work on the grains, the sum over
+    every force evaluation (the setup's included) of F_wall,y v_wall dt, summed here in float64 pair by pair.
     """
 
-    def __init__(self, model, state, control, dt: float):
+    def __init__(self, model, state, control, dt: float, waveforms=None):
         self.m = model
         self.dt = dt
         n = model.grain_count
@@ -110,6 +113,8 @@ class ReferenceSimulator:
         self.params = model.pair_params_np
         self.nmat = model.material_count
         self.history: dict[tuple, np.ndarray] = {}
+        self.waveforms = waveforms or {}
+        self.wall_work = np.zeros(model.world_count)
         self.steps = 0
         self.f, self.torque = self._forces(update=False)
 
@@ -118,6 +123,12 @@ class ReferenceSimulator:
         vel = np.zeros(3)
         if self.m.features.moving_walls and self.m.wall_moving_np[b]:
             w = self.m.wall_world_np[b]
+            if w in self.waveforms:
+                wave, start, seed = self.waveforms[w]
+                y, v, _ = wave.motion((round(t / self.dt) - int(start)) * self.dt, fill_seed=seed)
+                pos[1] += float(y)
+                vel[1] = float(v)
+                return pos, vel
             a = self.amp[w % len(self.amp)]
             om = 2.0 * math.pi * self.freq[w % len(self.freq)]
             ph = om * ((round(t / self.dt) - int(self.start_step[w % len(self.start_step)])) * self.dt)
@@ -175,6 +186,7 @@ class ReferenceSimulator:
                 self.history[key] = s
                 f[i] += force
                 tq[i] -= self.radius[i] * tor
+                self.wall_work[world[i]] += force[1] * vel[1] * self.dt
             for k in range(m.plane_count):
                 nrm = np.array([*m.plane_normal_np[k], 0.0])
                 dist = float((self.x[i, :2] - m.plane_point_np[k]) @ m.plane_normal_np[k])

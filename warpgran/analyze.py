@@ -1045,20 +1045,20 @@ def _table(summary) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _json(v):
+def json_ready(v):
     """``v`` with numpy scalars and arrays as Python values and every NaN or inf as None (JSON null)."""
     if isinstance(v, dict):
-        return {k: _json(x) for k, x in v.items()}
+        return {k: json_ready(x) for k, x in v.items()}
     if isinstance(v, (list, tuple, np.ndarray)):
-        return [_json(x) for x in (v.tolist() if isinstance(v, np.ndarray) else v)]
+        return [json_ready(x) for x in (v.tolist() if isinstance(v, np.ndarray) else v)]
     if isinstance(v, (np.floating, np.integer, np.bool_)):
-        return _json(v.item())
+        return json_ready(v.item())
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
 
 
-def _write_text(path: Path, text: str) -> None:
+def write_whole(path: Path, text: str) -> None:
     """Write ``path`` whole or not at all (a temporary name beside it, renamed): a kill leaves no half file."""
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
@@ -1090,7 +1090,7 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
            "collapse_frame": "dropped: the frames of an unclogged replica's angle series at or after its "
                              "unclogging time (the last one, in which the collapse was detected) are no part of "
                              "the arch's series",
-           "groups": [_json(r) for r in summary],
+           "groups": [json_ready(r) for r in summary],
            "arch_sizes": {f"{L:g}": {str(k): v for k, v in c.items()} for L, c in sizes.items()},
            "arch_sizes_share_nphi_3_5": {f"{L:g}": sum(v for k, v in c.items()
                                                        if ARCH_SIZE_MAIN[0] <= k <= ARCH_SIZE_MAIN[1])
@@ -1100,15 +1100,15 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
            "figures": [], "figures_note": "not written yet: the numbers come first, the figures after them"}
     if size_notes or not sizes:
         doc["arch_sizes_note"] = "; ".join(size_notes) or "no clogged state"
-    doc = _json(doc)
+    doc = json_ready(doc)
 
     def write_summary():
         # allow_nan=False: strict JSON; _json has made every non-finite number null
-        _write_text(out / "summary.json", json.dumps(doc, indent=1, allow_nan=False))
+        write_whole(out / "summary.json", json.dumps(doc, indent=1, allow_nan=False))
 
     write_summary()
     table = _table(summary)
-    _write_text(out / "summary.txt", table)
+    write_whole(out / "summary.txt", table)
     figures, figure_notes = _figures(figdata, out, sizes, size_notes)
     del doc["figures_note"]
     doc.update(figures=figures, figure_notes=figure_notes)

@@ -2,7 +2,8 @@
 sweep`` (the same over Gamma x L; with ``--workers`` or ``--scheduler`` in shards on Dask workers,
 :mod:`warpgran.sweep`), ``warpgran analyze`` (the paper's figures and numbers from results files or folders of
 parts), ``warpgran merge`` (parts into one file), ``warpgran check`` (a scene's critical time step), ``warpgran
-render`` and ``warpgran settle`` (a batched fill and settle of small hoppers).
+render`` and ``warpgran settle`` (a batched fill and settle of small hoppers), ``warpgran lab`` (every state of a
+pool under every waveform of a lab file, docs/lab.md; ``warpgran analyze`` ranks them).
 
 Run ``warpgran --help`` or ``warpgran run --help``.
 
@@ -22,6 +23,7 @@ interrupted.
 """
 
 import argparse
+import dataclasses
 import math
 import os
 import signal
@@ -118,13 +120,21 @@ def _parser():
                    help="stop when every world's kinetic energy per grain is below this (default 1e-4)")
     s.add_argument("--max-time", type=_positive_float, default=40.0, help="time limit in sqrt(d1/g) (default 40)")
     s.add_argument("--out", default="settle.h5", help="HDF5 output file (default settle.h5)")
-    for name in ("run", "sweep"):
-        sweep = name == "sweep"
+    for name in ("run", "sweep", "lab"):
+        sweep, lab = name == "sweep", name == "lab"
         r = sub.add_parser(
             name, parents=[debug, overwrite],
             help=("the protocol over Gamma x outlet width L, one clogged-state pool per L" if sweep else
+                  "every clogged state of a pool under every waveform of a lab file (docs/lab.md)" if lab else
                   "the clog-unclog protocol for a batch of replicas of a scene"),
             description=(
+                "Vibrate every clogged state of --pool (or its first --replicas) under every waveform of "
+                "--waveforms (a lab file: sine, trapezoid, pulse, ramp, two_frequency, noise; docs/lab.md) until "
+                "it unclogs or the lab's (else the scene's) t_max_periods passes, --slots worlds at a time with "
+                "recycling; each replica's row has the walls' cost (work on the grains, RMS and peak "
+                "acceleration, peak velocity) up to its end. Appended to --out as they come, checkpoints and "
+                "--resume as for run; warpgran analyze LAB.h5 ranks the waveforms." if lab else
+
                 "Make a pool of REPLICAS clogged states of SCENE (fill seeds --seed, --seed + 1, ...; rejected "
                 "clogs are skipped and listed), then vibrate every state at every --gamma until it unclogs or "
                 "the scene's t_max_periods passes (censored), --slots worlds at a time: a finished slot takes "
@@ -136,28 +146,39 @@ def _parser():
                    " With --pool, the clogged states come from an earlier results file instead.")))
         r.add_argument("scene", help="scene file (scenes/*.toml)")
         r.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
-        size = r.add_mutually_exclusive_group()
-        size.add_argument("--replicas", type=_positive_int, default=None,
-                          help="accepted clogged states in the pool, each vibrated at every Gamma (default 4)")
-        size.add_argument("--fill-seeds", type=_positive_int, default=None,
-                          help="instead of --replicas: fill exactly this many hoppers (seeds --seed ...) and keep "
-                               "every accepted clog (the paper's way; with --fill-seeds <= --slots the pool is one "
-                               "batch)")
-        r.add_argument("--gamma", type=_positive_float, nargs="+", help="vibration strengths (default: the scene's)")
+        if lab:
+            r.add_argument("--pool", required=True, help="the clogged states: this results file's pool group")
+            r.add_argument("--waveforms", required=True, metavar="LAB.toml", help="the lab file (docs/lab.md)")
+            r.add_argument("--replicas", type=_positive_int, default=None,
+                           help="the first this many states of --pool (default all of the scene's L)")
+        else:
+            size = r.add_mutually_exclusive_group()
+            size.add_argument("--replicas", type=_positive_int, default=None,
+                              help="accepted clogged states in the pool, each vibrated at every Gamma (default 4)")
+            size.add_argument("--fill-seeds", type=_positive_int, default=None,
+                              help="instead of --replicas: fill exactly this many hoppers (seeds --seed ...) and keep "
+                                   "every accepted clog (the paper's way; with --fill-seeds <= --slots the pool is "
+                                   "one batch)")
+            r.add_argument("--gamma", type=_positive_float, nargs="+",
+                           help="vibration strengths (default: the scene's)")
         if sweep:
             r.add_argument("--outlet", type=_positive_float, nargs="+",
                            help="outlet widths L in d1 (default: the scene's)")
-        else:
+        elif not lab:
             r.add_argument("--pool", help="take the clogged states from this results file (its pool group)")
-        r.add_argument("--seed", type=_seed, default=1, help="fill seed of the first pool state (default 1)")
+        if not lab:
+            r.add_argument("--seed", type=_seed, default=1, help="fill seed of the first pool state (default 1)")
         r.add_argument("--slots", type=_positive_int, default=64,
                        help="worlds per batch, for the pool and for the vibration (default 64)")
         r.add_argument("--record-angles", action="store_true",
                        help="record the arch's opening angles once per vibration period (for TAMSD)")
-        r.add_argument("--check-steps", type=_positive_int, default=1000,
-                       help="steps between the host's looks at the worlds while making the pool (default 1000); "
-                            "the vibration is looked at once per period")
-        r.add_argument("--t-max", type=_positive_float, help="censoring time in periods (default: the scene's)")
+        if not lab:
+            r.add_argument("--check-steps", type=_positive_int, default=1000,
+                           help="steps between the host's looks at the worlds while making the pool (default 1000); "
+                                "the vibration is looked at once per period")
+        r.add_argument("--t-max", type=_positive_float,
+                       help="censoring time in periods (default: " + ("the lab file's, else " if lab else "")
+                            + "the scene's)")
         r.add_argument("--precision", choices=PRECISIONS,
                        help="real type of the run (default: the scene's numerics.precision; the one used is stored "
                             "in the results file's precision attribute)")
@@ -442,10 +463,34 @@ def analyze(args) -> int:
     results = read_ensemble(paths)  # every file readable and of the results layout, or one line
     if len(results["replicas"]["gamma"]) == 0:
         raise ResultsFileError(f"{', '.join(map(str, paths))}: no replicas yet (nothing to analyse)")
+    if "waveforms" in results["attrs"]:  # a lab's results (warpgran lab): the waveforms ranked
+        return _analyze_lab(results, out)
     res = run(paths, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
               lags=args.lags, msd_range=tuple(args.msd_range))
     print(res["table"], end="")
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
+    return 0
+
+
+def _analyze_lab(results, out) -> int:
+    """``warpgran analyze`` of a lab's results (:func:`warpgran.lab_analysis.analyze_lab`): the waveforms ranked
+    by median and restricted mean unclogging time and by the probability of unclogging within a budget of wall
+    work, paired tests on the same states, the efficiency frontier and the median against the acceleration."""
+    import json
+
+    from .lab_analysis import analyze_lab
+
+    waveforms = json.loads(results["attrs"]["waveforms"])
+    rep = results["replicas"]
+    # failed replicas are left out, as by the rest of warpgran analyze: their t_max is the censoring limit, not the
+    # time they ran, so they cannot be censored honestly (the failures group says when and why each stopped)
+    failed = rep["failed"].astype(bool)
+    res = analyze_lab({k: v[~failed] for k, v in rep.items()}, waveforms, out_dir=out)
+    print(res["text"], end="" if res["text"].endswith("\n") else "\n")
+    for j in np.unique(rep["waveform"][failed]):
+        print(f"waveform {waveforms[j]['name']}: {int(np.sum(rep['waveform'][failed] == j))} replicas FAILED "
+              "(numerically unstable, see the failures group) left out")
+    print(f"wrote {len(res['figures'])} figures, lab.json and lab.txt to {out}")
     return 0
 
 
@@ -504,18 +549,29 @@ def _plan_run(args):
         if args.replicas is not None and len(pool_from) < args.replicas:
             raise ConfigError(f"--replicas {args.replicas}: {args.pool} holds only {len(pool_from)} clogged states "
                               f"of L = {scene.hopper.outlet:g}")
+    lab = getattr(args, "lab", None)
+    if lab is not None:  # every wall excursion inside the skin (the wall particles are binned at rest)
+        from .protocol import check_excursions, lab_replicas
+
+        states = pool_from[:args.replicas]
+        check_excursions(scene, states, lab_replicas(len(states), lab.waveforms, 1.0), lab.waveforms)
     if resume:
-        check_resumable(args.out, scene_text=scene.text, precision=scene.numerics.precision, scene_name=args.scene)
+        check_resumable(args.out, scene_text=scene.text, precision=scene.numerics.precision, scene_name=args.scene,
+                        lab_text=lab.text if lab is not None else None)
     return scene, scenes, pool_from, resume
 
 
-def _file_summary(rows) -> list[str]:
-    """One line per (L, Gamma) of :func:`warpgran.io.replica_summary` rows (every replica in the results file: all
-    invocations of a resumed run)."""
+def _file_summary(rows, waveforms=None) -> list[str]:
+    """One line per (L, Gamma) -- per (L, waveform) in a lab, ``waveforms`` its names -- of
+    :func:`warpgran.io.replica_summary` rows (every replica in the results file: all invocations of a resumed
+    run)."""
     lines = []
     for r in rows:
         mean = f"{r['mean_unclog_time']:.4g}" if r["unclogged"] else "-"
-        lines.append(f"L = {r['outlet_width']:g}  Gamma = {r['gamma']:g}: {r['replicas']} replicas, {r['censored']} "
+        w = r.get("waveform", -1)
+        what = (f"waveform {waveforms[w] if waveforms and w < len(waveforms) else w}" if w >= 0 else
+                f"Gamma = {r['gamma']:g}")
+        lines.append(f"L = {r['outlet_width']:g}  {what}: {r['replicas']} replicas, {r['censored']} "
                      "censored"
                      + (f", {r['failed']} FAILED (numerically unstable, see the failures group)" if r["failed"] else "")
                      + f", mean unclogging time of the unclogged {mean} periods")
@@ -526,9 +582,21 @@ def run(args) -> int:
     """``warpgran run`` and ``warpgran sweep``."""
     if getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
         return _sweep_in_shards(args)
-    if args.fill_seeds is None and args.replicas is None:
+    lab = None
+    if args.command == "lab":
+        import json
+
+        from .waveforms import load_lab
+
+        lab = load_lab(args.waveforms)
+        if args.t_max is not None:  # --t-max overrides the lab file's, which overrides the scene's
+            lab = dataclasses.replace(lab, t_max_periods=args.t_max)
+        args.lab, args.fill_seeds, args.seed, args.check_steps, args.gamma = lab, None, 1, 1000, None
+    elif args.fill_seeds is None and args.replicas is None:
         args.replicas = 4
     scene, scenes, pool_from, resume = _plan_run(args)
+    if lab is not None and args.replicas is None:
+        args.replicas = len(pool_from)
     init_warp()
     from .io import ResultsWriter
     from .sweep import run_outlet
@@ -538,6 +606,9 @@ def run(args) -> int:
     attrs = {"scene": scene.text, "scene_path": scene.path, "device": args.device, "dt": scene.numerics.dt,
              "steps_per_period": scene.steps_per_period, "precision": scene.numerics.precision,
              "first_seed": args.seed, "command": " ".join(sys.argv)}
+    if lab is not None:
+        attrs.update(lab=lab.text, lab_path=str(args.waveforms), pool_source=str(args.pool),
+                     waveforms=json.dumps([w.describe() for w in lab.waveforms], allow_nan=True))
     limit = args.time_limit
     pending = []
     with _GracefulStop() as sig:
@@ -552,7 +623,7 @@ def run(args) -> int:
                     writer, sc, gammas=gammas, replicas=args.replicas, fill_seeds=args.fill_seeds, seed=args.seed,
                     slots=args.slots, device=args.device, check_steps=args.check_steps,
                     record_angles=args.record_angles, pool_from=pool_from, pool_name=getattr(args, "pool", ""),
-                    should_stop=stop, interrupted=lambda: sig.signum is not None, out_name=args.out)
+                    should_stop=stop, interrupted=lambda: sig.signum is not None, out_name=args.out, lab=lab)
                 if abandoned:
                     break
                 # the checkpoint is replaced by the replicas running now: those of the last checkpoint have
@@ -560,7 +631,7 @@ def run(args) -> int:
                 writer.save_checkpoints(pending)
                 if pending or sig.signum is not None:
                     break
-            summary = _file_summary(writer.summary())
+            summary = _file_summary(writer.summary(), [w.name for w in lab.waveforms] if lab else None)
     for line in summary:
         print(line)
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
@@ -771,7 +842,7 @@ def render(args) -> int:
     return 0
 
 
-_COMMANDS = {"settle": settle, "run": run, "sweep": run, "analyze": analyze, "merge": merge, "render": render,
+_COMMANDS = {"settle": settle, "run": run, "sweep": run, "lab": run, "analyze": analyze, "merge": merge, "render": render,
              "check": check}
 
 

@@ -42,6 +42,7 @@ import warp as wp
 from .model import (SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Model, State, WallMass,
                     control_arrays_type, model_arrays_type, state_arrays_type)
 from .neighbors import list_funcs, neighbor_arrays_type
+from .walls import WallCost, WallMotion, motion_type
 
 __all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
 
@@ -144,7 +145,7 @@ def make_grain_force(features: Features):
     """The neighbour loop: the total force and torque on grain ``i`` and its updated histories.
 
     ``grain_force(i, m, wall_motion, motion_offset, vibration_frequency, x, v, omega, f_prev, tau_prev, dt,
-    update, predict, neighbors_out, f_out, torque_out)`` (inputs first, outputs last: ``neighbors_out`` holds the
+    update, predict, neighbors_out, f_out, torque_out) -> (force, torque, wall power)`` (inputs first, outputs last: ``neighbors_out`` holds the
     histories and touching flags it updates in place and the watch's deepest-overlap record) loops the grain's
     neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g, and returns the
     total. With a half list it also subtracts each pair's force (and R_j-weighted torque) from the partner's
@@ -158,7 +159,10 @@ def make_grain_force(features: Features):
     against the normal at the midpoint separation d - v_rel dt_h/2; a new contact's first increment covers
     dt_h = delta / (closing speed), the time it has been in contact, when that is shorter than the step.
     A moving wall particle of world w sits at its rest position plus (0, wall_motion[motion_offset + w][0])
-    and moves with (0, wall_motion[motion_offset + w][1]) (:mod:`warpgran.walls` tabulates the motion law).
+    and moves with (0, wall_motion[motion_offset + w][1]) (:mod:`warpgran.walls` tabulates the motion law; with
+    waveforms the entry's third component is v(t - dt/2) for the second-order history increment).
+    The third return value is the walls' power on the grain, F_wall,y v_y (float64; 0 unless
+    ``Features.wall_costs``), F_wall,y the y force of its moving wall-particle contacts.
     Against a wall particle m_eff = m_i, or with :attr:`~warpgran.model.WallMass.PARTICLE` m_i m_w / (m_i + m_w)
     (m_w = ``wall_mass[b]``, LAMMPS's m_i m_j / (m_i + m_j), the same bits in either order).
     Sums follow LAMMPS's order where it matters: contacts, then flat walls, then gravity. A grain whose
@@ -181,12 +185,15 @@ def make_grain_force(features: Features):
     particle_mass = features.wall_mass is WallMass.PARTICLE
     inertia = SOLID_SPHERE_INERTIA
     two_pi = 2.0 * math.pi  # a closure constant keeps float64
+    mvec = motion_type(features)
+    waveforms = bool(features.waveforms)
+    costs = features.wall_costs
 
     @wp.func
     def grain_force(
         i: int,
         m: ModelArrays,
-        wall_motion: wp.array(dtype=pvec2),
+        wall_motion: wp.array(dtype=mvec),
         motion_offset: int,
         vibration_frequency: wp.array(dtype=wp.float64),
         x: wp.array(dtype=pvec2),
@@ -229,8 +236,12 @@ def make_grain_force(features: Features):
             wy = motion[0]
             vy = s_t(motion[1])
             if wp.static(second_order):
-                om = wp.float64(two_pi) * vibration_frequency[m.grain_world[i] % vibration_frequency.shape[0]]
-                vy_h = s_t(wp.float64(motion[1]) + om * om * wp.float64(motion[0]) * wp.float64(dtf))
+                if wp.static(waveforms):
+                    vy_h = s_t(motion[2])
+                else:
+                    om = wp.float64(two_pi) * vibration_frequency[m.grain_world[i] % vibration_frequency.shape[0]]
+                    vy_h = s_t(wp.float64(motion[1]) + om * om * wp.float64(motion[0]) * wp.float64(dtf))
+        wall_fy = s_t(0.0)  # wall_costs: the y force of the moving wall particles on the grain
         for k in range(neighbors_out.count[i]):
             slot = slot_of(i, k, n_grains, capacity)
             entry = neighbors_out.index[slot]
@@ -321,6 +332,10 @@ def make_grain_force(features: Features):
                 neighbors_out.history[slot] = s_new
             f = f + force
             tau = tau - ri * tor
+            if wp.static(costs):
+                if j >= n_grains:
+                    if m.wall_moving[j - n_grains] != 0:
+                        wall_fy = wall_fy + force[1]
             if wp.static(half):
                 if j < n_grains:  # the reaction on the partner (half list: it does not evaluate this pair)
                     wp.atomic_sub(f_out, j, force)
@@ -361,7 +376,10 @@ def make_grain_force(features: Features):
             if wp.static(friction):
                 if touch != touch_in:
                     neighbors_out.plane_touch[i] = touch
-        return f + m.gravity * mi, tau
+        power = wp.float64(0.0)
+        if wp.static(costs):
+            power = wp.float64(wall_fy) * wp.float64(vy)
+        return f + m.gravity * mi, tau, power
 
     return grain_force
 
@@ -369,12 +387,13 @@ def make_grain_force(features: Features):
 @functools.lru_cache(maxsize=None)
 def make_contact_force_kernel(features: Features):
     """Kernel ``contact_force_kernel(m, control, state_in, wall_motion, motion_row, dt, update, predict,
-    neighbors_out, f_out, torque_out)``: total force and torque on every active grain into ``f_out``,
-    ``torque_out`` (the histories in ``neighbors_out`` are updated in place). With a half list the outputs must be
+    neighbors_out, f_out, torque_out, wall_work_out)``: total force and torque on every active grain into ``f_out``,
+    ``torque_out`` (the histories in ``neighbors_out`` are updated in place); with ``Features.wall_costs`` each
+    grain's wall power times dt added to ``wall_work_out`` (:class:`warpgran.walls.WallCost`). With a half list the outputs must be
     zero on entry: they accumulate the partners' reactions. ``state_in.f``, ``state_in.torque``: the previous
     step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`)."""
     half = features.half_list
-    pvec2 = features.precision.position_vec2
+    mvec = motion_type(features)
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
     ModelArrays = model_arrays_type(features)
@@ -382,19 +401,23 @@ def make_contact_force_kernel(features: Features):
     StateArrays = state_arrays_type(features)
     NeighborArrays = neighbor_arrays_type(features)
     grain_force = make_grain_force(features)
+    costs = features.wall_costs
 
     @wp.kernel(module="unique", enable_backward=False)
     def contact_force_kernel(
-        m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=pvec2),
+        m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
         motion_row: int, dt: s_t, update: int, predict: int,
         neighbors_out: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
+        wall_work_out: wp.array(dtype=wp.float64),
     ):
         i = wp.tid()
         if control.grain_active[i] == 0:
             return
-        f, tau = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x, state_in.v,
+        f, tau, power = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x, state_in.v,
                              state_in.omega, state_in.f, state_in.torque, dt, update, predict, neighbors_out, f_out,
                              torque_out)
+        if wp.static(costs):
+            wall_work_out[i] = wall_work_out[i] + power * wp.float64(dt)
         if wp.static(half):
             # lower-index partners have already added their reactions (CPU threads run in order)
             f_out[i] = f_out[i] + f
@@ -415,15 +438,14 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     as they are (no extrapolation, whatever the model's contact scheme: ``predict`` = 0, so the kernel never
     reads ``state_in.f``, ``state_in.torque``, which are here the very arrays it writes as ``f_out``,
     ``torque_out``)."""
-    from .walls import WallMotion
-
     p = model.precision
     motion = WallMotion(model, steps=1)
     motion.tabulate(control, t0=t, dt=dt)
     kernel = make_contact_force_kernel(model.features)
     state.f.zero_()
     state.torque.zero_()
+    work = WallCost(model).grain_work  # the walls' work of this one evaluation is not kept
     wp.launch(kernel, dim=model.grain_count, device=model.device,
               inputs=[model.arrays, control.arrays, state.arrays, motion.table, 0, p.scalar(dt),
                       1 if update_history else 0, 0],
-              outputs=[neighbors.arrays, state.f, state.torque])
+              outputs=[neighbors.arrays, state.f, state.torque, work])

@@ -41,7 +41,7 @@ from .errors import ConfigError
 from .model import Features, Model, control_arrays_type, model_arrays_type, state_arrays_type
 from .neighbors import list_funcs, neighbor_arrays_type
 from .timestep import STRICT_FACTOR
-from .walls import WallMotion
+from .walls import WallMotion, motion_type
 
 __all__ = ["WorldWatch", "Failure", "diagnose", "NONFINITE", "OVERLAP", "ENERGY", "PASS_THROUGH", "CAPACITY"]
 
@@ -137,7 +137,6 @@ def diagnose(quantity: int, value: float, *, dt: float, dt_crit: float | None, s
 @functools.lru_cache(maxsize=None)
 def _kernels(features: Features):
     vec2 = features.precision.vec2
-    pvec2 = features.precision.position_vec2
     slot_of, partner_of, _ = list_funcs(features)
     moving = features.moving_walls
     has_walls = features.wall_particles
@@ -146,10 +145,11 @@ def _kernels(features: Features):
     ControlArrays = control_arrays_type(features)
     StateArrays = state_arrays_type(features)
     NeighborArrays = neighbor_arrays_type(features)
+    mvec = motion_type(features)
 
     @wp.kernel(module="unique", enable_backward=False)
     def grain_health(m: ModelArrays, control: ControlArrays, state_in: StateArrays, neighbors_in: NeighborArrays,
-                     wall_motion: wp.array(dtype=pvec2),
+                     wall_motion: wp.array(dtype=mvec),
                      bad_out: wp.array(dtype=wp.int32), overlap_out: wp.array(dtype=wp.float64)):
         i = wp.tid()
         bad_out[i] = 0

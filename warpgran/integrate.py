@@ -30,6 +30,7 @@ from .contact import make_contact_force_kernel, make_grain_force
 from .model import (SOLID_SPHERE_INERTIA, Control, Features, Model, State, control_arrays_type,
                     model_arrays_type, state_arrays_type)
 from .neighbors import neighbor_arrays_type
+from .walls import motion_type
 
 __all__ = ["make_kick_drift", "make_step_kernel", "step", "full_step"]
 
@@ -105,7 +106,7 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     spills; docs/performance.md has the measurements).
 
     ``step_kernel(m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
-    state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out)``: inputs first, outputs last
+    state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out, wall_work_out)``: inputs first, outputs last
     (tests/test_kernel_signatures.py checks it), ``state_in`` only read. ``neighbors_out``: the lists, whose
     histories and touching flags the force evaluation updates in place, and the watch's records.
 
@@ -119,7 +120,6 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     extrapolates nothing: its velocities are the initial full-step ones."""
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
-    pvec2 = features.precision.position_vec2
     ModelArrays = model_arrays_type(features)
     ControlArrays = control_arrays_type(features)
     StateArrays = state_arrays_type(features)
@@ -127,14 +127,16 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     grain_force = make_grain_force(features)
     kick_drift = make_kick_drift(features)
     half = features.half_list
+    mvec = motion_type(features)
+    costs = features.wall_costs
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
     def step_kernel(
-        m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=pvec2),
+        m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
         motion_row: int, dt: s_t, kicks: int, update: int, skin: s_t,
         neighbors_out: NeighborArrays, state_out: StateArrays, f_next: wp.array(dtype=vec2),
         torque_next: wp.array(dtype=s_t), world_rebuild_out: wp.array(dtype=wp.int32),
-        rebuild_any_out: wp.array(dtype=wp.int32),
+        rebuild_any_out: wp.array(dtype=wp.int32), wall_work_out: wp.array(dtype=wp.float64),
     ):
         i = wp.tid()
         if wp.static(half):
@@ -151,9 +153,11 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
             f = state_out.f[i]
             tau = state_out.torque[i]
         else:
-            f, tau = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x, state_in.v,
-                                 state_in.omega, state_in.f, state_in.torque, dt, update, update, neighbors_out,
-                                 state_out.f, state_out.torque)
+            f, tau, power = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x,
+                                        state_in.v, state_in.omega, state_in.f, state_in.torque, dt, update, update,
+                                        neighbors_out, state_out.f, state_out.torque)
+            if wp.static(costs):
+                wall_work_out[i] = wall_work_out[i] + power * wp.float64(dt)
             state_out.f[i] = f
             state_out.torque[i] = tau
         kick_drift(i, f, tau, m, control, state_in, neighbors_out.x_ref, dt, kicks, skin, state_out,
@@ -163,7 +167,7 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
 
 
 def step(model: Model, state_in: State, state_out: State, control: Control, neighbors, *, wall_motion,
-         substep: int, dt: float, setup: bool = False, record: bool = False, block_dim: int = 256,
+         wall_work, substep: int, dt: float, setup: bool = False, record: bool = False, block_dim: int = 256,
          max_registers: int | None = None):
     """Launch one fused step from ``state_in`` to ``state_out`` (see module docstring).
 
@@ -173,6 +177,7 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
     The caller must rebuild ``neighbors`` when the kernel raises ``neighbors.rebuild_any``. With ``record``
     the launches are not run but returned as a list of ``wp.Launch`` to replay (set ``motion_row`` =
     substep * R by name). With a half list (CPU) a step is two launches, forces then kick-drift.
+    ``wall_work``: the grains' wall-work accumulators (:attr:`warpgran.walls.WallCost.grain_work`).
     """
     p = model.precision
     launches = []
@@ -183,7 +188,7 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
             make_contact_force_kernel(model.features), dim=model.grain_count, device=model.device,
             inputs=[model.arrays, control.arrays, state_in.arrays, wall_motion.table,
                     int(substep) * model.world_count, p.scalar(dt), 0 if setup else 1, 0 if setup else 1],
-            outputs=[neighbors.arrays, state_out.f, state_out.torque],
+            outputs=[neighbors.arrays, state_out.f, state_out.torque, wall_work],
             record_cmd=record))
     launches.append(wp.launch(
         make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
@@ -192,7 +197,7 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
                 p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],
         # state_in.f / state_in.torque as f_next / torque_next: zeroed (half list) for the next step's accumulation
         outputs=[neighbors.arrays, state_out.arrays, state_in.f, state_in.torque, neighbors.world_rebuild,
-                 neighbors.rebuild_any],
+                 neighbors.rebuild_any, wall_work],
         record_cmd=record))
     return launches if record else None
 

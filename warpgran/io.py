@@ -330,12 +330,19 @@ def read_settle(path) -> dict:
 RESULTS_FIELDS = {
     "gamma": "f8", "outlet_width": "f8", "unclog_time": "f8", "censored": "?", "grains_left": "i4",
     "arch_size": "i4", "t_max": "f8", "seed": "i8", "pool_state": "i8", "failed": "?", "unclog_gap": "f8",
+    "waveform": "i4", "wall_work": "f8", "rms_acceleration": "f8", "peak_acceleration": "f8", "peak_velocity": "f8",
 }
 """Per-replica columns of ``replicas`` (see docs/results.md): unclog_time in vibration periods, NaN if censored;
 unclog_gap the arch's largest chain gap at the unclogging (d1, :func:`warpgran.arches.chain_gap`), NaN if not
-unclogged."""
+unclogged. The lab's (``warpgran lab``, docs/lab.md): ``waveform`` the row of the file's ``waveforms``
+attribute the walls followed (-1: the scene's sine at ``gamma``, every row of a ``warpgran run``), and the
+walls' cost up to the replica's end: ``wall_work`` (m1 g d1), ``rms_acceleration`` and ``peak_acceleration`` (g),
+``peak_velocity`` (sqrt(g d1)); NaN outside a lab. In a lab ``gamma`` is the waveform's nominal RMS
+acceleration (NaN for a ramp), kept for the record: a replica is named by (pool_state, waveform) there
+(:func:`replica_key`)."""
 
-ADDED_FIELDS = {"unclog_gap": np.nan}
+ADDED_FIELDS = {"unclog_gap": np.nan, "waveform": -1, "wall_work": np.nan, "rms_acceleration": np.nan,
+                "peak_acceleration": np.nan, "peak_velocity": np.nan}
 """Columns added to ``replicas`` after files were first written, with the value that says "not recorded" in a
 file without them (NaN, never a value that could be a measurement): such a file reads with that value, and a
 run resuming it adds the column with that value for its earlier rows."""
@@ -350,6 +357,13 @@ FAILURE_FIELDS = (("replica", "i8", 256, -1), ("seed", "i8", 256, -1), ("step", 
                   ("cause", f"S{FAILURE_CAUSE_BYTES}", 16, b""))
 """The columns of ``failures`` (docs/results.md): name, dtype, chunk rows, and the value of a row written before
 the column existed (``limit`` and ``cause`` came later; the others are there in every file with the group)."""
+
+
+def replica_key(pool_state, gamma, waveform=-1) -> tuple:
+    """What names a replica within a file: (pool_state, gamma) for the scene's sine, (pool_state, "waveform", w)
+    for waveform w of a lab (whose ``gamma`` may be NaN, which equals nothing)."""
+    w = int(waveform)
+    return (int(pool_state), "waveform", w) if w >= 0 else (int(pool_state), float(gamma))
 
 
 class ResultsWriter:
@@ -494,7 +508,8 @@ class ResultsWriter:
 
     def save_checkpoints(self, items) -> None:
         """Replace the file's ``checkpoint`` group by the replicas still running when a run stopped early:
-        ``items`` of (pool_state row, gamma, current ClogState, elapsed steps, angle series or None)."""
+        ``items`` of (pool_state row, gamma, current ClogState, elapsed steps, angle series or None[, waveform,
+        walls' cost row or None])."""
         with self._edit(force=True):
             self._save_checkpoints(list(items))
 
@@ -508,6 +523,9 @@ class ResultsWriter:
         g.create_dataset("pool_state", data=np.array([it[0] for it in items], dtype=np.int64))
         g.create_dataset("gamma", data=np.array([it[1] for it in items], dtype=np.float64))
         g.create_dataset("elapsed_steps", data=np.array([it[3] for it in items], dtype=np.int64))
+        g.create_dataset("waveform", data=np.array([it[5] if len(it) > 5 else -1 for it in items], dtype=np.int32))
+        g.create_dataset("wall_cost", data=np.array(
+            [it[6] if len(it) > 6 and it[6] is not None else np.full(4, np.nan) for it in items], dtype=np.float64))
         frames = [np.zeros((0, self.max_angles)) if it[4] is None else np.asarray(it[4], dtype=np.float64).reshape(len(it[4]), -1)
                   for it in items]
         g.create_dataset("series_offset", data=np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64))
@@ -522,15 +540,16 @@ class ResultsWriter:
                            "elapsed steps and angle series; warpgran run --resume continues them")
 
     def checkpoints(self) -> dict:
-        """{(pool_state row, gamma): (ClogState, elapsed steps, list of angle frames)} from ``checkpoint``."""
+        """{:func:`replica_key`: (ClogState, elapsed steps, list of angle frames, walls' cost row or None)} from
+        ``checkpoint``."""
         if "checkpoint" not in self.file:
             return {}
         with _opened(self.file) as (name, f):
             rows = _checkpoint_rows(name, f)
         states = read_pool(self.file, group="checkpoint")
-        return {(int(p), float(g)): (st, int(n), list(frames))
-                for p, g, n, st, frames in zip(rows["pool_state"], rows["gamma"], rows["elapsed_steps"], states,
-                                               rows["series"])}
+        return {replica_key(p, g, w): (st, int(n), list(frames), None if np.isnan(c).any() else tuple(c))
+                for p, g, w, c, n, st, frames in zip(rows["pool_state"], rows["gamma"], rows["waveform"],
+                                                     rows["wall_cost"], rows["elapsed_steps"], states, rows["series"])}
 
     def pool_states(self, outlet_width: float | None = None) -> list:
         """(pool row, :class:`~warpgran.pool.ClogState`) of every state of the file's pool (of outlet width L
@@ -546,14 +565,19 @@ class ResultsWriter:
     def summary(self) -> list[dict]:
         """:func:`replica_summary` of every replica in the file (every invocation of a resumed run)."""
         g = self.file["replicas"]
-        return replica_summary({k: g[k][()] for k in ("outlet_width", "gamma", "unclog_time", "censored", "failed")})
+        cols = {k: g[k][()] for k in ("outlet_width", "gamma", "unclog_time", "censored", "failed")}
+        if "waveform" in g:
+            cols["waveform"] = g["waveform"][()]
+        return replica_summary(cols)
 
     def done(self) -> set:
-        """(pool_state, gamma) of every replica already in the file."""
+        """:func:`replica_key` of every replica already in the file."""
         g = self.file["replicas"]
         if "pool_state" not in g:
             return set()
-        return set(zip(g["pool_state"][()].tolist(), g["gamma"][()].tolist()))
+        w = g["waveform"][()] if "waveform" in g else np.full(g["gamma"].shape[0], -1)
+        return {replica_key(p, gam, k) for p, gam, k in zip(g["pool_state"][()].tolist(), g["gamma"][()].tolist(),
+                                                            w.tolist())}
 
     @property
     def pool_size(self) -> int:
@@ -680,7 +704,7 @@ _POOL_STATE_ROWS = ("seed", "outlet_width", "time", "half_list", "grain_offset",
 what :func:`read_pool_rows` reads and a light copy keeps whatever its size (:func:`write_light_copy`)."""
 _POOL_ROWS = _POOL_STATE_ROWS + ("plane_history",)
 _POOL_CONTACTS = ("contact_grain", "contact_partner", "contact_history")
-_CHECKPOINT_ROWS = ("pool_state", "gamma", "elapsed_steps", "series", "series_offset")
+_CHECKPOINT_ROWS = ("pool_state", "gamma", "elapsed_steps", "series", "series_offset", "waveform", "wall_cost")
 """What a checkpoint group adds to the pool layout: a row per running replica (its angle series, a row per frame)."""
 
 
@@ -846,9 +870,14 @@ def _checkpoint_rows(name, f) -> dict:
     g = f["checkpoint"]
     m = len(held["seed"])
     rows = {k: g[k][()] for k in ("pool_state", "gamma", "elapsed_steps")}
+    # the lab's columns came later: a checkpoint without them held scene-sine replicas only
+    rows["waveform"] = g["waveform"][()] if "waveform" in g else np.full(m, -1, dtype=np.int32)
     for k, v in rows.items():
         if v.shape != (m,):
             raise ResultsFileError(f"{name}: checkpoint/{k} is {v.shape}, expected ({m},), a row per held state")
+    rows["wall_cost"] = g["wall_cost"][()] if "wall_cost" in g else np.full((m, 4), np.nan)
+    if rows["wall_cost"].shape != (m, 4):
+        raise ResultsFileError(f"{name}: checkpoint/wall_cost is {rows['wall_cost'].shape}, expected ({m}, 4)")
     off = g["series_offset"][()]
     if off.ndim != 1 or len(off) != m + 1 or off[0] != 0 or (np.diff(off) < 0).any() or off[-1] != len(g["series"]):
         raise ResultsFileError(f"{name}: checkpoint/series_offset is not an offset table of {m} series")
@@ -901,14 +930,18 @@ def read_failures(path_or_file) -> dict:
 def replica_summary(replicas: dict) -> list[dict]:
     """One row per (L, Gamma), in increasing order, of the replica columns ``replicas`` (as :func:`read_results`
     gives them): ``outlet_width``, ``gamma``, the counts ``replicas``, ``censored``, ``failed`` and ``unclogged``
-    (neither), and ``mean_unclog_time``, periods, over the unclogged (NaN where none is)."""
+    (neither), and ``mean_unclog_time``, periods, over the unclogged (NaN where none is). With a ``waveform``
+    column (a lab) one row per (L, waveform), ``waveform`` in the row (-1: the scene's sine at gamma)."""
     L, gam = np.asarray(replicas["outlet_width"]), np.asarray(replicas["gamma"])
     t, cens, failed = (np.asarray(replicas[k]) for k in ("unclog_time", "censored", "failed"))
+    wave = np.asarray(replicas.get("waveform", np.full(len(L), -1)))
+    gam_key = np.where(wave >= 0, -1.0, gam)  # a lab row is named by its waveform (its gamma may be NaN)
     rows = []
-    for key in sorted(set(zip(L.tolist(), gam.tolist()))):
-        sel = (L == key[0]) & (gam == key[1])
+    for key in sorted(set(zip(L.tolist(), wave.tolist(), gam_key.tolist()))):
+        sel = (L == key[0]) & (wave == key[1]) & (gam_key == key[2])
         ok = sel & ~cens & ~failed
-        rows.append({"outlet_width": key[0], "gamma": key[1], "replicas": int(sel.sum()),
+        g0 = float(gam[np.flatnonzero(sel)[0]])
+        rows.append({"outlet_width": key[0], "gamma": g0, "waveform": int(key[1]), "replicas": int(sel.sum()),
                      "censored": int(cens[sel].sum()), "failed": int(failed[sel].sum()), "unclogged": int(ok.sum()),
                      "mean_unclog_time": float(np.mean(t[ok])) if ok.any() else math.nan})
     return rows
@@ -927,7 +960,7 @@ def part_status(path) -> dict:
             "failed": int(np.sum(rep["failed"]))}
 
 
-def check_resumable(path, *, scene_text: str, precision: str, scene_name: str) -> None:
+def check_resumable(path, *, scene_text: str, precision: str, scene_name: str, lab_text: str | None = None) -> None:
     """Refuse to continue ``path`` (``warpgran run --resume``, checked before anything is written) unless it is a
     results file written for the very scene text ``scene_text`` (called ``scene_name`` in the message) in
     ``precision``: a one-line ConfigError, or a ResultsFileError where the file cannot be read. A file without a
@@ -937,10 +970,15 @@ def check_resumable(path, *, scene_text: str, precision: str, scene_name: str) -
     with _opened(path) as (_, f):  # the ConfigErrors are raised outside: _reading would rename them
         results = "replicas/arch_angles" in f
         scene, prec = (f.attrs.get("scene"), f.attrs.get("precision", precision)) if results else (None, None)
+        lab = f.attrs.get("lab") if results else None
     if not results:
         raise ConfigError(f"--resume: {path} is not a warpgran results file (no replicas group)")
     if scene != scene_text:
         raise ConfigError(f"--resume: {path} was written for another scene text than {scene_name}")
+    if (None if lab is None else str(lab)) != lab_text:
+        raise ConfigError(f"--resume: {path} was written " + ("by warpgran lab with another lab file" if lab is not None
+                          and lab_text is not None else "by warpgran lab" if lab is not None else
+                          "by warpgran run, not by warpgran lab"))
     if prec != precision:
         raise ConfigError(f"--resume: {path} was written in precision {prec}, not {precision} (pass --precision "
                           f"{prec})")
@@ -983,6 +1021,9 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     for i, path in enumerate(paths):
         res = read_results(path)
         attrs = dict(res["attrs"]) if attrs is None else attrs
+        if res["attrs"].get("lab") != attrs.get("lab"):  # the waveform ids of two labs mean other waveforms
+            raise ResultsFileError(f"{path} and {paths[0]}: not of one lab (other lab files, or a lab and a run): "
+                                   "their replicas are of other wall motions and cannot be pooled")
         rep = res["replicas"]
         n = len(rep["gamma"])
         for k in RESULTS_FIELDS:
@@ -1002,9 +1043,10 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
             per_period = _steps_per_period(name, f.attrs)
             # a checkpointed replica that finished later (a resumed run killed before it saved a new checkpoint)
             # counts once, finished
-            finished = set(zip(rep["pool_state"].tolist(), rep["gamma"].tolist()))
-            keep = np.array([(int(p), float(g)) not in finished for p, g in zip(ck["pool_state"], ck["gamma"])],
-                            dtype=bool)
+            finished = {replica_key(p, g, w) for p, g, w in zip(rep["pool_state"].tolist(), rep["gamma"].tolist(),
+                                                                rep["waveform"].tolist())}
+            keep = np.array([replica_key(p, g, w) not in finished
+                             for p, g, w in zip(ck["pool_state"], ck["gamma"], ck["waveform"])], dtype=bool)
             ck = {k: [v[j] for j in np.flatnonzero(keep)] if k == "series" else v[keep] for k, v in ck.items()}
             ps = ck["pool_state"]
             m = len(ps)
@@ -1016,7 +1058,11 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
                       "censored": np.ones(m, bool), "grains_left": ck["grain_count"].astype(np.int32),
                       "arch_size": pool["arch_size"][ps].astype(np.int32), "t_max": ck["elapsed_steps"] / per_period,
                       "seed": pool["seed"][ps], "pool_state": ps, "failed": np.zeros(m, bool),
-                      "unclog_gap": np.full(m, np.nan)}
+                      "unclog_gap": np.full(m, np.nan), "waveform": ck["waveform"]}
+            cost = ck["wall_cost"]  # (work, sum a^2, max |a|, max |v|) so far; NaN outside a lab
+            steps = np.maximum(ck["elapsed_steps"], 1)
+            values.update(wall_work=cost[:, 0], rms_acceleration=np.sqrt(cost[:, 1] / steps),
+                          peak_acceleration=cost[:, 2], peak_velocity=cost[:, 3])
             for k in RESULTS_FIELDS:
                 cols[k].append(np.asarray(values[k]).astype(RESULTS_FIELDS[k]))
             cols["running"].append(np.ones(m, dtype=bool))
@@ -1037,14 +1083,17 @@ def _refuse_counted_twice(paths, origin, replicas) -> None:
     overlapping fill seeds -- would be counted twice by every estimator: a one-line ResultsFileError naming the
     file(s). (The same states at other Gammas, ``--pool``, are other replicas and fine.) ``origin``: the index in
     ``paths`` of each row."""
-    key = np.stack([replicas["outlet_width"], replicas["seed"].astype(np.float64), replicas["gamma"]], axis=1)
+    wave = replicas["waveform"].astype(np.float64)
+    gam = np.where(wave >= 0, -1.0, replicas["gamma"])  # a lab's replica is named by its waveform
+    key = np.stack([replicas["outlet_width"], replicas["seed"].astype(np.float64), gam, wave], axis=1)
     uniq, counts = np.unique(key, axis=0, return_counts=True)
     if not (counts > 1).any():
         return
     dup = uniq[np.flatnonzero(counts > 1)[0]]
     files = sorted({str(paths[k]) for k in origin[(key == dup).all(axis=1)]})
-    raise ResultsFileError(f"{' and '.join(files)}: the replica of L = {dup[0]:g}, fill seed {int(dup[1])}, Gamma "
-                           f"{dup[2]:g} is there twice (a file read twice, or parts with overlapping fill seeds), "
+    what = f"waveform {int(dup[3])}" if dup[3] >= 0 else f"Gamma {dup[2]:g}"
+    raise ResultsFileError(f"{' and '.join(files)}: the replica of L = {dup[0]:g}, fill seed {int(dup[1])}, {what} "
+                           f"is there twice (a file read twice, or parts with overlapping fill seeds), "
                            "so it would be counted twice")
 
 
@@ -1113,6 +1162,7 @@ def _part_info(path, f) -> dict:
     a = info["attrs"]
     info["scene"] = a.get("scene")
     info["precision"], info["dt"] = a.get("precision"), a.get("dt")
+    info["lab"] = str(a["lab"]) if "lab" in a else None
     info["steps_per_period"] = _steps_per_period(path, a) if ("steps_per_period" in a or "scene" in a) else None
     info["checkpoint"] = int(f["checkpoint/pool_state"].shape[0]) if "checkpoint/pool_state" in f else 0
     info["writing"] = _being_written(path)
@@ -1193,6 +1243,10 @@ def _check_one_ensemble(info, first, first_scene, owner) -> None:
             if info[key] is not None and first[key] is not None and info[key] != first[key]:
                 raise ConfigError(f"{path}: {key} = {info[key]:g}, {ref} has {key} = {first[key]:g}: the parts of one "
                                   "ensemble share it")
+        if info["lab"] != first["lab"]:
+            what = "a lab of other waveforms" if info["lab"] and first["lab"] else "a lab" if info["lab"] else "no lab"
+            raise ConfigError(f"{path}: {what} than {ref}: the parts of one ensemble ran the same waveforms (the "
+                              "same lab file, or none)")
         if info["pool"] and first["pool"] and info["pool"]["layout"] != first["pool"]["layout"]:
             raise ConfigError(f"{path}: its pool's datasets are of other shapes or types than those of {ref}'s")
     if (info["checkpoint"] or info["writing"] or info["unfinished"]) and not info["allow_running"]:

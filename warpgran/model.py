@@ -178,7 +178,10 @@ class Features:
     law's velocity terms sit in time (:class:`ContactScheme`); ``SECOND_ORDER`` only where the scene has a
     dashpot or friction (the default compiles none of it). ``wall_mass``: the m_eff of a grain-wall-particle
     contact (:class:`WallMass`); ``PARTICLE`` only where the model has wall particles (the default compiles the
-    grain's mass, as before the option).
+    grain's mass, as before the option). ``waveforms``: the kinds of wall motion the model's worlds may follow
+    (:mod:`warpgran.waveforms`, the protocol lab), sorted; empty (the default) is the scene's sine alone, through
+    ``Control.set_vibration``, compiled as before waveforms existed. ``wall_costs``: accumulate the walls' work
+    on the grains and their motion's acceleration and speed per world (:class:`warpgran.walls.WallCost`).
     """
 
     precision: Precision
@@ -191,6 +194,8 @@ class Features:
     half_list: bool = False
     contact_scheme: ContactScheme = ContactScheme.LAMMPS
     wall_mass: WallMass = WallMass.FROZEN
+    waveforms: tuple = ()
+    wall_costs: bool = False
 
 
 @functools.lru_cache(maxsize=None)
@@ -270,6 +275,9 @@ def _control_arrays_type():
         vibration_amplitude: wp.array(dtype=wp.float64)
         vibration_frequency: wp.array(dtype=wp.float64)
         vibration_start_step: wp.array(dtype=wp.int64)
+        waveform_kind: wp.array(dtype=wp.int32)
+        waveform_params: wp.array(dtype=wp.float64)
+        waveform_modes: wp.array(dtype=wp.vec3d)
 
     return ControlArrays
 
@@ -329,7 +337,7 @@ class Model:
               "plane_material", "pair_params", "grain_radius_np", "grain_mass_np", "grain_world_np",
               "grain_material_np", "wall_position_np", "wall_radius_np", "wall_world_np", "wall_material_np",
               "wall_moving_np", "wall_mass_np", "plane_point_np", "plane_normal_np", "plane_material_np",
-              "pair_params_np", "arrays", "_initial", "_vibration")
+              "pair_params_np", "arrays", "_initial", "_vibration", "waveform_mode_capacity")
     """Every attribute a Model has (the docstring above says what each holds); the builder gives all of them."""
 
     def __init__(self, **fields):
@@ -437,7 +445,8 @@ class Control(_ArrayStruct):
     :meth:`deactivate` assign into the arrays and keep it).
     """
 
-    ARRAYS = ("grain_active", "wall_active", "vibration_amplitude", "vibration_frequency", "vibration_start_step")
+    ARRAYS = ("grain_active", "wall_active", "vibration_amplitude", "vibration_frequency", "vibration_start_step",
+              "waveform_kind", "waveform_params", "waveform_modes")
 
     def __init__(self, model: Model):
         self.model = model
@@ -445,6 +454,8 @@ class Control(_ArrayStruct):
         self.wall_active = wp.ones(max(1, model.wall_particle_count), dtype=wp.int32, device=model.device)
         if model.features.moving_walls:
             vib = model._vibration
+            if model.features.waveforms:  # set_waveform sets each world's bound and start: one entry per world
+                vib = {k: np.broadcast_to(v, (model.world_count,)).copy() for k, v in vib.items()}
             self.vibration_amplitude = wp.array(vib["amplitude"], dtype=wp.float64, device=model.device)
             self.vibration_frequency = wp.array(vib["frequency"], dtype=wp.float64, device=model.device)
             self.vibration_start_step = wp.array(vib["start_step"], dtype=wp.int64, device=model.device)
@@ -452,6 +463,14 @@ class Control(_ArrayStruct):
             self.vibration_amplitude = None
             self.vibration_frequency = None
             self.vibration_start_step = None
+        # waveforms (the lab): every world at rest until set_waveform; one-entry dummies without waveforms
+        from .waveforms import PARAM_COUNT
+
+        lab = bool(model.features.waveforms)
+        r = model.world_count if lab else 1
+        self.waveform_kind = wp.zeros(r, dtype=wp.int32, device=model.device)
+        self.waveform_params = wp.zeros(r * PARAM_COUNT, dtype=wp.float64, device=model.device)
+        self.waveform_modes = wp.zeros(max(1, r * model.waveform_mode_capacity), dtype=wp.vec3d, device=model.device)
 
     def _struct_type(self):
         return control_arrays_type(self.model.features)
@@ -462,10 +481,47 @@ class Control(_ArrayStruct):
         array of length 1 or ``world_count``."""
         if not self.model.features.moving_walls:
             raise ConfigError("set_vibration: this model has no moving wall particles (add them with moving=True)")
+        if self.model.features.waveforms:
+            raise ConfigError("set_vibration: this model's walls follow waveforms: use set_waveform")
         vib = _vibration_arrays(self.model.world_count, amplitude, frequency, start_step)
         self.vibration_amplitude.assign(vib["amplitude"])
         self.vibration_frequency.assign(vib["frequency"])
         self.vibration_start_step.assign(vib["start_step"])
+
+    def set_waveform(self, world: int, waveform, *, start_step: int, fill_seed: int = 0) -> None:
+        """World ``world``'s walls follow ``waveform`` (:class:`~warpgran.waveforms.Waveform`, its kind compiled
+        into the model: ``Features.waveforms``) from step ``start_step`` on (t = 0 there); ``fill_seed`` picks
+        the noise realisation; ``waveform`` None stops the walls (amplitude 0). ``vibration_amplitude`` becomes
+        the world's bound on |y| (:meth:`~warpgran.waveforms.Waveform.excursion`), which the neighbour check
+        uses."""
+        from .waveforms import PARAM_COUNT, WaveformKind
+
+        kinds = self.model.features.waveforms
+        if not kinds:
+            raise ConfigError("set_waveform: this model was built without waveforms (finalize(waveforms=...))")
+        w = int(world)
+        if not 0 <= w < self.model.world_count:
+            raise ConfigError(f"set_waveform: world = {w}: allowed range is 0 .. {self.model.world_count - 1}")
+        if waveform is None:  # kind -1: no compiled branch matches, the walls rest at y = 0
+            params, kind, excursion, modes = np.zeros(PARAM_COUNT), -1, 0.0, None
+        else:
+            if waveform.kind.value not in kinds:
+                raise ConfigError(f"set_waveform: kind {waveform.kind.value!r} is not compiled into this model "
+                                  f"(it has {', '.join(kinds)})")
+            params, kind = waveform.device_params(), waveform.kind.code
+            excursion = waveform.excursion(fill_seed)
+            modes = waveform.noise_modes(fill_seed) if waveform.kind is WaveformKind.NOISE else None
+        cap = self.model.waveform_mode_capacity
+        if modes is not None:
+            if len(modes) > cap:
+                raise ConfigError(f"set_waveform: {len(modes)} noise modes; the model holds {cap} per world")
+            self.waveform_modes[w * cap: w * cap + len(modes)].assign(
+                np.ascontiguousarray(modes, dtype=np.float64).reshape(-1, 3))
+        start = _vibration_arrays(1, 0.0, 0.0, start_step)["start_step"]
+        self.waveform_params[w * len(params): (w + 1) * len(params)].assign(params)
+        self.waveform_kind[w: w + 1].fill_(int(kind))
+        self.vibration_amplitude[w: w + 1].fill_(float(excursion))
+        self.vibration_start_step[w: w + 1].fill_(int(start[0]))
 
     def deactivate(self, grains) -> None:
         """Mark grains (indices) as gone before a run starts; during a run use
@@ -626,7 +682,8 @@ class ModelBuilder:
 
     def finalize(self, device=None, *, precision=DEFAULT_PRECISION, domain=None, pair_list=None,
                  slot_major: bool | None = None, contact_scheme=DEFAULT_CONTACT_SCHEME,
-                 wall_mass=DEFAULT_WALL_MASS) -> Model:
+                 wall_mass=DEFAULT_WALL_MASS, waveforms=(), wall_costs: bool = False,
+                 waveform_modes: int = 0) -> Model:
         """Check everything and make the :class:`Model` on ``device`` (``"cpu"``, ``"cuda"``, or None for
         Warp's default). ``domain`` = (xmin, ymin, xmax, ymax) of the neighbour grid of each world; by default
         the bounding box of all grains and wall particles (grains that later leave it are still found, but
@@ -636,7 +693,10 @@ class ModelBuilder:
         ``precision``: a :class:`Precision` or its value, by default the package's one default
         (:data:`warpgran.precision.DEFAULT_PRECISION`, float64, which says why). ``contact_scheme``: a
         :class:`ContactScheme` or its value (default LAMMPS's). ``wall_mass``: a :class:`WallMass` or its value,
-        the m_eff of a grain-wall-particle contact (default ``"frozen"``, m_eff = m_grain)."""
+        the m_eff of a grain-wall-particle contact (default ``"frozen"``, m_eff = m_grain). ``waveforms``: the
+        wall-motion kinds to compile (names of :class:`~warpgran.waveforms.WaveformKind`; the lab), with room for
+        ``waveform_modes`` noise modes per world; ``wall_costs``: accumulate the walls' cost (see
+        :class:`Features`). Both need moving wall particles."""
         prec = Precision.parse(precision)
         scheme = ContactScheme.parse(contact_scheme)
         wall_reading = WallMass.parse(wall_mass)
@@ -659,6 +719,19 @@ class ModelBuilder:
             raise ConfigError("the model has no grains: add some with add_grains before finalize")
         table = self.materials.as_array()
         moving = bool(w["moving"].any())
+        from .waveforms import MAX_MODES, WaveformKind
+
+        allowed = [k.value for k in WaveformKind]
+        bad = [k for k in waveforms if k not in allowed]
+        if bad:
+            raise ConfigError(f"waveforms = {bad[0]!r}: allowed kinds are {', '.join(allowed)}")
+        kinds = tuple(sorted(set(waveforms)))
+        if (kinds or wall_costs) and not moving:
+            raise ConfigError("waveforms and wall_costs need moving wall particles (add them with moving=True)")
+        if wall_costs and not kinds:
+            raise ConfigError("wall_costs: needs waveforms (the lab's models); the scene's sine has its cost in closed form")
+        if not (isinstance(waveform_modes, (int, np.integer)) and 0 <= waveform_modes <= MAX_MODES):
+            raise ConfigError(f"waveform_modes = {waveform_modes!r}: allowed range is 0 .. {MAX_MODES}")
         if moving and self._vibration is None:
             self._vibration = _vibration_arrays(self.world_count, 0.0, 0.0, 0)
         self._check_wall_overlaps(g, w)
@@ -682,6 +755,8 @@ class ModelBuilder:
             half_list=pair_list == "half",
             contact_scheme=scheme,
             wall_mass=wall_reading,
+            waveforms=kinds,
+            wall_costs=bool(wall_costs),
         )
         if domain is None:
             lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
@@ -734,6 +809,7 @@ class ModelBuilder:
             pair_params_np=table,
             _initial=dict(x=g["x"], v=g["v"], omega=g["omega"]),
             _vibration=self._vibration,
+            waveform_mode_capacity=int(waveform_modes) if kinds else 0,
         )
         arrays = model_arrays_type(features)()
         for name in ("grain_radius", "grain_mass", "grain_material", "grain_world", "wall_position", "wall_radius",

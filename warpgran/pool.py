@@ -245,10 +245,13 @@ def slot_domain(scene) -> tuple[float, float, float, float]:
     return (0.0, -2.0, float(scene.hopper.width), float(scene.grains.fill_height[1]) + 2.0)
 
 
-def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=None, slot_major=None):
+def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=None, slot_major=None, waveforms=(),
+                waveform_modes: int = 0):
     """The model of a vibration batch: ``slots`` worlds of the scene's hopper (no lid, inclined walls that
     vibrate) with room for ``capacity`` grains each, all inactive until :func:`load_state` fills them. The
-    placeholder grains have the scene's largest diameter (so the neighbour cells fit every grain)."""
+    placeholder grains have the scene's largest diameter (so the neighbour cells fit every grain).
+    ``waveforms``: the lab's wall-motion kinds (:mod:`warpgran.waveforms`), compiled with the walls' cost
+    accumulators, and room for ``waveform_modes`` noise modes per slot; empty: the scene's sine."""
     from . import hopper as hp
     from .model import ModelBuilder
     from .scene import _materials, geometry_of
@@ -268,5 +271,6 @@ def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=Non
     b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency, start_step=np.zeros(int(slots)))
     return b.finalize(device, precision=scene.numerics.precision, domain=slot_domain(scene), pair_list=pair_list,
                       slot_major=slot_major,
-                      contact_scheme=scene.numerics.contact_scheme, wall_mass=scene.readings.wall_mass)
+                      contact_scheme=scene.numerics.contact_scheme, wall_mass=scene.readings.wall_mass,
+                      waveforms=tuple(waveforms), wall_costs=bool(waveforms), waveform_modes=int(waveform_modes))
 

@@ -59,7 +59,8 @@ from .runloop import Observer, Progress, Rebuild, RunLoop, Slots, Watch
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
 
-__all__ = ["Stage", "Replica", "make_pool", "run_vibration", "replicas_for", "replay"]
+__all__ = ["Stage", "Replica", "make_pool", "run_vibration", "replicas_for", "lab_replicas", "check_excursions",
+           "replay"]
 
 
 class Stage(enum.IntEnum):
@@ -73,11 +74,21 @@ class Stage(enum.IntEnum):
 @dataclasses.dataclass(frozen=True)
 class Replica:
     """One unclogging run: pool state ``state`` (index into the pool list) vibrated at ``gamma`` until it
-    unclogs or ``t_max_periods`` periods have passed."""
+    unclogs or ``t_max_periods`` periods have passed; in a lab (:func:`run_vibration` with ``waveforms``) its
+    walls follow waveform ``waveform`` of the lab instead, and ``gamma`` is that waveform's nominal RMS
+    acceleration (NaN for a ramp), for the record only."""
 
     state: int
     gamma: float
     t_max_periods: float
+    waveform: int = -1
+
+
+def lab_replicas(pool_size: int, waveforms, t_max_periods: float) -> list[Replica]:
+    """Every pool state under every waveform of a lab, waveform-major (the same states for all: paired
+    comparisons), censored at ``t_max_periods``."""
+    return [Replica(k, float(w.rms_acceleration), float(t_max_periods), j) for j, w in enumerate(waveforms)
+            for k in range(pool_size)]
 
 
 def replicas_for(scene: Scene, pool_size: int, gammas) -> list[Replica]:
@@ -272,11 +283,17 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_be
     return [fill.accepted[w] for w in order], rejected
 
 
-def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps) -> Simulator:
+def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps, waveforms=None) -> Simulator:
     """A running simulation of empty vibration slots (:func:`~warpgran.pool.build_slots`), its setup step
-    done, so that every replica is loaded into it the same way, whenever it comes."""
+    done, so that every replica is loaded into it the same way, whenever it comes. ``waveforms``: a lab's
+    (their kinds compiled in, with the walls' cost accumulators)."""
     num = scene.numerics
-    model = build_slots(scene, slots=slots, capacity=capacity, device=device, pair_list=pair_list)
+    kinds, modes = (), 0
+    if waveforms:
+        kinds = sorted({w.kind.value for w in waveforms})
+        modes = max([int(w.params.get("modes", 0)) for w in waveforms] + [0])
+    model = build_slots(scene, slots=slots, capacity=capacity, device=device, pair_list=pair_list, waveforms=kinds,
+                        waveform_modes=modes)
     sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=graph_steps)
     sim.control.grain_active.zero_()
     sim.setup()
@@ -286,7 +303,7 @@ def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps) -> Simu
 def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], *, slots: int = 64, device="cpu",
                   writer=None, check_steps: int | None = None, record_angles: bool = False, progress="stderr",
                   pair_list=None, pool_rows=None, resume_from: dict | None = None, should_stop=None,
-                  on_checkpoint=None) -> list[dict]:
+                  on_checkpoint=None, waveforms=None) -> list[dict]:
     """Vibrate each replica's clogged state until it unclogs or is censored, ``slots`` worlds at a time with
     recycling. Returns one dict per replica (in order) and appends each to ``writer`` as it finishes
     (``pool_state``: ``pool_rows[state]``, the state's row in the file's pool; default the index itself).
@@ -296,9 +313,15 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
 
     Every world's neighbour lists are rebuilt at every check, so that a replica's trajectory is a function of
     its state at the checks: ``should_stop()`` (called after each check) ends the run early, and every
-    running replica is handed to ``on_checkpoint(k, state, elapsed_steps, series)`` (its current
-    :class:`~warpgran.pool.ClogState`); ``resume_from`` {replica index: (state, elapsed_steps, series)}
-    continues such replicas, bitwise as if never stopped. Unfinished replicas are None in the returned list."""
+    running replica is handed to ``on_checkpoint(k, state, elapsed_steps, series, cost)`` (its current
+    :class:`~warpgran.pool.ClogState`; ``cost`` its walls' cost so far, :class:`~warpgran.walls.WallCost`'s row,
+    or None outside a lab); ``resume_from`` {replica index: (state, elapsed_steps, series[, cost])}
+    continues such replicas, bitwise as if never stopped. Unfinished replicas are None in the returned list.
+
+    **The lab** (``waveforms``, a list of :class:`~warpgran.waveforms.Waveform`): each replica's walls follow
+    ``waveforms[replica.waveform]`` from its start (the noise realised from the state's fill seed), and its row
+    gets the walls' cost up to its end: ``wall_work`` (m1 g d1), ``rms_acceleration``, ``peak_acceleration`` (g)
+    and ``peak_velocity`` (sqrt(g d1)) of the wall motion over its steps (:mod:`warpgran.walls`)."""
     spp = scene.steps_per_period  # whole and even (validated on load)
     if record_angles and check_steps not in (None, spp):
         raise ConfigError(f"check_steps = {check_steps}: with record_angles it must be one period ({spp})")
@@ -308,19 +331,30 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     for r in replicas:
         if not (0 <= r.state < len(pool)):
             raise ConfigError(f"replica state = {r.state}: must index the pool (0 .. {len(pool) - 1})")
-        if not (r.gamma >= 0 and r.t_max_periods > 0):
-            raise ConfigError(f"replica gamma = {r.gamma}, t_max_periods = {r.t_max_periods}: need >= 0 and > 0")
+        if waveforms is not None:
+            if not (0 <= r.waveform < len(waveforms) and r.t_max_periods > 0):
+                raise ConfigError(f"replica waveform = {r.waveform}, t_max_periods = {r.t_max_periods}: need 0 .. "
+                                  f"{len(waveforms) - 1} and > 0")
+        elif not (r.gamma >= 0 and r.t_max_periods > 0 and r.waveform < 0):
+            raise ConfigError(f"replica gamma = {r.gamma}, t_max_periods = {r.t_max_periods}: need >= 0 and > 0"
+                              + (" (a waveform needs the lab's waveforms)" if r.waveform >= 0 else ""))
     if not replicas:
         return []
     S = int(min(slots, len(replicas)))
     capacity = max(pool[r.state].grain_count for r in replicas)
-    sim = _empty_batch(scene, S, capacity, device, pair_list, check_steps)
+    if waveforms is not None:
+        check_excursions(scene, pool, replicas, waveforms)
+    sim = _empty_batch(scene, S, capacity, device, pair_list, check_steps, waveforms)
     # from a clog the fastest contact is a vibrating wall's (2 pi f A): the limit is the floor
-    wall_speed = max(2.0 * math.pi * scene.vibration.frequency * scene.vibration.amplitude(r.gamma) for r in replicas)
+    if waveforms is None:
+        wall_speed = max(2.0 * math.pi * scene.vibration.frequency * scene.vibration.amplitude(r.gamma) for r in replicas)
+    else:
+        wall_speed = max(waveforms[r.waveform].peak_velocity_bound(pool[r.state].seed) for r in replicas)
     watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene, wall_speed))
     slots = Slots.empty(S)
     unclogging = _Unclogging(scene, sim, watch, pool, replicas, slots, check_steps, writer=writer,
-                             record_angles=record_angles, pool_rows=pool_rows, resume_from=resume_from)
+                             record_angles=record_angles, pool_rows=pool_rows, resume_from=resume_from,
+                             waveforms=waveforms)
 
     def status(loop):
         u, wall = unclogging, max(bar.elapsed(), 1e-9)
@@ -345,8 +379,9 @@ class _Unclogging(Observer):
     loop stops when every slot is empty. ``results`` one dict per replica, None while unfinished."""
 
     def __init__(self, scene, sim, watch, pool, replicas, slots, every, *, writer=None, record_angles=False,
-                 pool_rows=None, resume_from=None):
+                 pool_rows=None, resume_from=None, waveforms=None):
         super().__init__(every)
+        self.waveforms = waveforms
         self.scene, self.sim, self.watch, self.pool, self.replicas, self.slots = scene, sim, watch, pool, replicas, slots
         self.writer, self.record_angles, self.pool_rows = writer, record_angles, pool_rows
         self.resume_from = resume_from or {}
@@ -367,8 +402,10 @@ class _Unclogging(Observer):
         self._set_vibration()
 
     def _set_vibration(self) -> None:
-        # each slot's walls vibrate from the step its replica began (warpgran.walls: the phase counts whole steps)
-        self.sim.control.set_vibration(self.amplitude, self.scene.vibration.frequency, self.slots.start)
+        # each slot's walls vibrate from the step its replica began (warpgran.walls: the phase counts whole steps);
+        # a lab's slots are set one by one as they start (start_next)
+        if self.waveforms is None:
+            self.sim.control.set_vibration(self.amplitude, self.scene.vibration.frequency, self.slots.start)
 
     def start_next(self, w: int) -> None:
         """Slot ``w`` takes the next replica in the queue (a checkpointed one goes on from where it stopped), or
@@ -379,13 +416,18 @@ class _Unclogging(Observer):
             slots.series[w] = None
             clear_slot(sim, w)
             self.amplitude[w] = 0.0
+            if self.waveforms is not None:
+                sim.control.set_waveform(w, None, start_step=sim.steps)
             return
         k = self.queue.popleft()
         r = self.replicas[k]
         st = self.pool[r.state]
         elapsed_steps = 0
+        cost = (0.0, 0.0, 0.0, 0.0)
         if k in self.resume_from:
-            current, elapsed_steps, saved = self.resume_from[k]
+            current, elapsed_steps, saved, *rest = self.resume_from[k]
+            if rest and rest[0] is not None:
+                cost = tuple(rest[0])
             load_state(sim, w, current)
             slots.series[w] = [np.asarray(f) for f in saved] if self.record_angles else None
         else:
@@ -393,7 +435,11 @@ class _Unclogging(Observer):
             slots.series[w] = [opening_angles(st.x[st.arch_grains])] if self.record_angles else None
         self.watch.reset(w)
         slots.job[w], slots.start[w] = k, sim.steps - int(elapsed_steps)
-        self.amplitude[w] = self.scene.vibration.amplitude(r.gamma)
+        if self.waveforms is None:
+            self.amplitude[w] = self.scene.vibration.amplitude(r.gamma)
+        else:
+            sim.control.set_waveform(w, self.waveforms[r.waveform], start_step=int(slots.start[w]), fill_seed=st.seed)
+            sim.wall_cost.reset(w, cost)
 
     def __call__(self, loop):
         sim, slots, g0 = self.sim, self.slots, self.g0
@@ -431,6 +477,9 @@ class _Unclogging(Observer):
                    censored=not unclogged and fail is None, failed=fail is not None,
                    grains_left=st.grain_count, arch_size=len(st.arch_grains), t_max=r.t_max_periods, seed=st.seed,
                    pool_state=int(self.pool_rows[r.state]) if self.pool_rows is not None else r.state, unclog_gap=gap)
+        if self.waveforms is not None:
+            row.update(waveform=r.waveform, **wall_cost_fields(self.sim.wall_cost.read()[w],
+                                                             self.slots.elapsed(w, self.sim.steps)))
         angles = np.asarray(self.slots.series[w]) if self.record_angles else None
         if self.writer is not None:
             written = self.writer.add_replica(angles=st.arch_angles, series=angles, **row)
@@ -462,8 +511,30 @@ class _Checkpoint(Observer):
             now_state = capture_state(u.sim, w, seed=st.seed, outlet_width=st.outlet_width,
                                       arch_grains=st.arch_grains, arch_angles=st.arch_angles)
             if self.on_checkpoint is not None:
-                self.on_checkpoint(k, now_state, slots.elapsed(w, u.sim.steps), slots.series[w])
+                cost = u.sim.wall_cost.read()[w] if u.waveforms is not None else None
+                self.on_checkpoint(k, now_state, slots.elapsed(w, u.sim.steps), slots.series[w], cost)
         loop.stop(now=True)
+
+
+def wall_cost_fields(cost, steps: int) -> dict:
+    """A replica's row fields from its walls' cost accumulators (:class:`~warpgran.walls.WallCost`: work, sum of
+    a^2, max |a|, max |v| over ``steps`` steps): ``wall_work``, ``rms_acceleration`` = sqrt(sum a^2 / steps) and
+    ``peak_acceleration`` in g (g = 1 in warpgran's units), ``peak_velocity``."""
+    work, square, a_peak, v_peak = (float(c) for c in cost)
+    rms = math.sqrt(square / steps) if steps > 0 else math.nan
+    return {"wall_work": work, "rms_acceleration": rms, "peak_acceleration": a_peak, "peak_velocity": v_peak}
+
+
+def check_excursions(scene, pool, replicas, waveforms) -> None:
+    """Every lab replica's wall excursion inside the neighbour skin (the wall particles are binned at rest),
+    refused before anything runs in one line naming the waveform."""
+    skin = scene.numerics.skin
+    for r in replicas:
+        wf = waveforms[r.waveform]
+        a = wf.excursion(pool[r.state].seed)
+        if not a < skin:
+            raise ConfigError(f"waveform {wf.name!r}: its walls move up to {a:.4g} d1 (fill seed {pool[r.state].seed}), "
+                              f"not inside numerics.skin = {skin:g}: lower its level or raise the skin")
 
 
 def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu"):

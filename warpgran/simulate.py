@@ -29,7 +29,7 @@ from .errors import ConfigError
 from .integrate import step
 from .model import Control, Model, State
 from .neighbors import NeighborList
-from .walls import WallMotion
+from .walls import WallCost, WallMotion
 
 __all__ = ["Simulator"]
 
@@ -74,6 +74,7 @@ class Simulator:
             # it; the chunking does not change the arithmetic of any step
             graph_steps = max(d for d in range(2, min(graph_steps, 50) + 1, 2) if graph_steps % d == 0)
         self.wall_motion = WallMotion(model, steps=graph_steps)
+        self.wall_cost = WallCost(model)  # the walls' work and motion per world (Features.wall_costs; else dummies)
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
         self._launch = {"block_dim": int(block_dim), "max_registers": max_registers}
@@ -96,15 +97,15 @@ class Simulator:
     def _step(self, substep: int, setup: bool = False):
         if setup or self._use_graph:
             step(self.model, self.state, self._spare, self.control, self.neighbors, wall_motion=self.wall_motion,
-                 substep=substep, dt=self.dt, setup=setup, **self._launch)
+                 wall_work=self.wall_cost.grain_work, substep=substep, dt=self.dt, setup=setup, **self._launch)
         else:
             # eager path: replay recorded launches (packing the kernel arguments anew each step would cost as
             # much as the step itself for a small world on the CPU)
             key = id(self.state)
             if key not in self._recorded:
                 self._recorded[key] = step(self.model, self.state, self._spare, self.control, self.neighbors,
-                                           wall_motion=self.wall_motion, substep=substep, dt=self.dt, record=True,
-                                           **self._launch)
+                                           wall_motion=self.wall_motion, wall_work=self.wall_cost.grain_work,
+                                           substep=substep, dt=self.dt, record=True, **self._launch)
             for cmd in self._recorded[key]:
                 cmd.set_param_by_name("motion_row", substep * self.model.world_count)
                 cmd.launch()
@@ -126,6 +127,7 @@ class Simulator:
         self._rebuild()
         self.wall_motion.tabulate(self.control, dt=self.dt, steps=1, clock=self.clock)
         self._step(0, setup=True)
+        self.wall_cost.fold(self.wall_motion, 1)
         wp.launch(_advance_clock, dim=1, inputs=[1], outputs=[self.clock], device=self.model.device)
         self.steps = 1
 
@@ -174,6 +176,7 @@ class Simulator:
                 self.wall_motion.tabulate(self.control, dt=self.dt, steps=chunk, clock=self.clock)
                 for k in range(chunk):
                     self._step(k)
+                self.wall_cost.fold(self.wall_motion, chunk)
                 wp.launch(_advance_clock, dim=1, inputs=[chunk], outputs=[self.clock], device=dev)
             self.steps += chunk
             steps -= chunk
@@ -204,6 +207,7 @@ class Simulator:
             self.wall_motion.tabulate(self.control, dt=self.dt, clock=self.clock)
             for k in range(self.graph_steps):
                 self._step(k)
+            self.wall_cost.fold(self.wall_motion, self.graph_steps)
             wp.launch(_advance_clock, dim=1, inputs=[self.graph_steps], outputs=[self.clock], device=self.model.device)
         assert self.state is first
         return capture.graph

@@ -41,15 +41,17 @@ PROGRESS_TOPIC = "warpgran-progress"
 def run_outlet(writer, scene, *, gammas, replicas=None, fill_seeds=None, seed: int = 1, slots: int = 64,
                device="cpu", check_steps: int = 1000, record_angles: bool = False, pool_from=None,
                pool_name: str = "", should_stop=None, interrupted=None, log="stderr", progress="stderr",
-               out_name: str = ""):
+               out_name: str = "", lab=None):
     """The protocol for the scene's outlet width L into ``writer``: the pool (``replicas`` accepted clogs, or every
     accepted clog of the ``fill_seeds`` seeds from ``seed``; ``pool_from`` states instead, named ``pool_name``),
-    then every missing replica of every Gamma (a checkpointed one continued). ``should_stop()`` ends the run
+    then every missing replica of every Gamma (a checkpointed one continued); with ``lab``
+    (:class:`~warpgran.waveforms.Lab`) every missing replica of every state under every waveform instead. ``should_stop()`` ends the run
     early at a check (the running replicas are returned as checkpoint items), ``interrupted()`` abandons a pool
     batch at once. Returns (pending checkpoint items, abandoned): the caller saves the items with
     :meth:`~warpgran.io.ResultsWriter.save_checkpoints` unless ``abandoned`` (the pool was interrupted: the
     file's checkpoint stands as it was)."""
-    from .protocol import make_pool, replicas_for, run_vibration
+    from .io import replica_key
+    from .protocol import lab_replicas, make_pool, replicas_for, run_vibration
 
     L = scene.hopper.outlet
     have = writer.pool_states(L)
@@ -86,21 +88,31 @@ def run_outlet(writer, scene, *, gammas, replicas=None, fill_seeds=None, seed: i
     pool_rows = [r for r, _ in have]
     states = [s for _, s in have]
     done = writer.done()
-    reps = [r for r in replicas_for(scene, len(states), gammas) if (pool_rows[r.state], r.gamma) not in done]
+    if lab is None:
+        every = replicas_for(scene, len(states), gammas)
+        treatments = f"Gamma = {', '.join(f'{g:g}' for g in gammas)}"
+    else:
+        t_max = lab.t_max_periods if lab.t_max_periods is not None else scene.protocol.t_max_periods
+        every = lab_replicas(len(states), lab.waveforms, t_max)
+        treatments = f"{len(lab.waveforms)} waveforms: {', '.join(w.name for w in lab.waveforms)}"
+
+    def key(r):
+        return replica_key(pool_rows[r.state], r.gamma, r.waveform)
+
+    reps = [r for r in every if key(r) not in done]
     saved = writer.checkpoints()
-    resume_from = {k: saved[(pool_rows[r.state], r.gamma)] for k, r in enumerate(reps)
-                   if (pool_rows[r.state], r.gamma) in saved}
+    resume_from = {k: saved[key(r)] for k, r in enumerate(reps) if key(r) in saved}
     if resume_from:
         _say(log, f"L = {L:g}: {len(resume_from)} replicas continue from the checkpoint")
-    if len(reps) < len(states) * len(gammas):
-        _say(log, f"L = {L:g}: {len(states) * len(gammas) - len(reps)} replicas already in {out_name}")
-    _say(log, f"L = {L:g}: vibrating {len(reps)} replicas (Gamma = {', '.join(f'{g:g}' for g in gammas)}) "
-         f"in {min(slots, max(1, len(reps)))} slots")
+    if len(reps) < len(every):
+        _say(log, f"L = {L:g}: {len(every) - len(reps)} replicas already in {out_name}")
+    _say(log, f"L = {L:g}: vibrating {len(reps)} replicas ({treatments}) in {min(slots, max(1, len(reps)))} slots")
     pending = []
     run_vibration(scene, states, reps, slots=slots, device=device, writer=writer, record_angles=record_angles,
                   pool_rows=pool_rows, resume_from=resume_from, should_stop=should_stop, progress=progress,
-                  on_checkpoint=lambda k, st, n, ser: pending.append(
-                      (pool_rows[reps[k].state], reps[k].gamma, st, n, ser)))
+                  waveforms=None if lab is None else lab.waveforms,
+                  on_checkpoint=lambda k, st, n, ser, cost: pending.append(
+                      (pool_rows[reps[k].state], reps[k].gamma, st, n, ser, reps[k].waveform, cost)))
     return pending, False
 
 

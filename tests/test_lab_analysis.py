@@ -1,0 +1,410 @@
+"""warpgran.lab_analysis on synthetic labs with known answers, against independent references (lifelines, scipy,
+hand-computed Kaplan-Meier and Holm values) and warpgran.stats on each waveform's rows alone."""
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from warpgran import stats
+from warpgran.errors import ConfigError
+from warpgran.lab_analysis import (
+    DEFAULT_BUDGET_QUANTILES,
+    analyze_lab,
+    binomial_two_sided_p,
+    common_horizon,
+    holm,
+    paired_sign_test,
+    stratified_logrank,
+)
+
+KINDS = ("sine", "pulse", "noise", "trapezoid", "two_frequency", "ramp")
+
+
+def synthetic_lab(rng, rates, powers, *, states=60, t_max=8.0, sigma=0.5, failed=0.0, running=0.0):
+    """A lab with known answers: per pool state s a frailty z_s ~ lognormal(0, sigma), per waveform w a rate
+    lambda_w; the unclogging time of (s, w) is exponential of rate z_s lambda_w, censored at t_max; a fraction
+    ``failed`` (``running``) of the replicas is stopped at a uniform time in [0, t_max) by the numerical watch
+    (left running), censored there unless it unclogged before. Wall work = time x power_w (the walls' power,
+    constant per waveform), so the work to unclog under w is exponential of rate z_s lambda_w / power_w."""
+    rates, powers = np.asarray(rates, dtype=float), np.asarray(powers, dtype=float)
+    z = rng.lognormal(0.0, sigma, states)
+    wf = np.repeat(np.arange(rates.size), states)
+    st = np.tile(np.arange(states), rates.size)
+    t = rng.exponential(1.0 / (z[st] * rates[wf]))
+    stop = np.full(t.size, t_max)
+    u = rng.random(t.size)
+    is_failed, is_running = u < failed, (u >= failed) & (u < failed + running)
+    stop[is_failed | is_running] = rng.uniform(0.0, t_max, int((is_failed | is_running).sum()))
+    unclogged = t <= stop
+    is_failed &= ~unclogged
+    is_running &= ~unclogged
+    observed = np.where(unclogged, t, stop)
+    return {"waveform": wf, "pool_state": st, "unclog_time": np.where(unclogged, t, np.nan),
+            "censored": ~unclogged & ~is_failed & ~is_running, "failed": is_failed, "running": is_running,
+            "t_max": stop, "wall_work": observed * powers[wf], "rms_acceleration": np.full(t.size, 2.0),
+            "peak_acceleration": np.full(t.size, 3.0), "peak_velocity": np.full(t.size, 0.5)}
+
+
+def waveform_list(names, rms=None, peak=None):
+    rms = rms if rms is not None else [2.0] * len(names)
+    peak = peak if peak is not None else [3.0] * len(names)
+    return [{"name": n, "kind": KINDS[i % len(KINDS)], "rms_acceleration": r, "peak_acceleration": p}
+            for i, (n, r, p) in enumerate(zip(names, rms, peak))]
+
+
+# the known lab: pulse is fastest (rate 2) and cheapest (power 0.8); two_freq is second fastest but costs 10 times
+# the power, so that it ranks behind sine on the work scale; noise and trapezoid are the same; ramp never unclogs
+# within t_max (S(8) ~ exp(-0.08) > 1/2: its median is not reached)
+NAMES = ["sine", "pulse", "noise", "trapezoid", "two_freq", "ramp"]
+RATES = [0.3, 2.0, 0.6, 0.6, 1.0, 0.01]
+POWERS = [1.0, 0.8, 1.0, 1.0, 10.0, 1.0]
+
+
+@pytest.fixture(scope="module")
+def known():
+    rep = synthetic_lab(np.random.default_rng(11), RATES, POWERS, failed=0.05, running=0.05)
+    wfs = waveform_list(NAMES, rms=[2.0, 2.5, 3.0, 2.2, 1.5, math.nan], peak=[2.8, 6.0, math.nan, 3.1, 2.5, None])
+    return rep, wfs, analyze_lab(rep, wfs)
+
+
+def pair(result, a, b):
+    (p,) = [p for p in result["pairs"] if {p["a"], p["b"]} == {a, b}]
+    return p
+
+
+def test_the_known_best_waveform_ranks_first_and_its_difference_is_resolved(known):
+    _, _, res = known
+    r = res["ranking"]
+    assert r["median_time"][0] == r["rmst"][0] == r["p_within_median_budget"][0] == "pulse"
+    # the work scale sees the power: two_freq is ahead of sine in time, behind it in the budget
+    assert r["median_time"].index("two_freq") < r["median_time"].index("sine")
+    assert r["rmst"].index("two_freq") < r["rmst"].index("sine")
+    assert r["p_within_median_budget"].index("two_freq") > r["p_within_median_budget"].index("sine")
+    # the median not reached is a lower bound, ranked last
+    assert r["median_time_lower_bounds"] == ["ramp"] and r["median_time"][-1] == "ramp"
+    ramp = res["waveforms"][NAMES.index("ramp")]
+    assert not ramp["median_time_reached"] and math.isnan(ramp["median_time"])
+    assert ramp["median_time_lower_bound"] == ramp["largest_observed_time"]
+
+    best_worst = pair(res, "pulse", "ramp")
+    assert best_worst["resolved"] and best_worst["logrank_p_holm"] < 1e-6 and best_worst["faster"] == "pulse"
+    assert pair(res, "pulse", "sine")["resolved"] and pair(res, "pulse", "sine")["faster"] == "pulse"
+    same = pair(res, "noise", "trapezoid")
+    assert not same["resolved"] and same["logrank_p_holm"] > 0.05
+    assert all(b == "pulse" for b in res["best_at_budget"])
+    assert len(res["pairs"]) == len(NAMES) * (len(NAMES) - 1) // 2
+
+
+def test_the_stratified_logrank_holds_its_level_under_the_null():
+    """300 seeded labs of two waveforms with the same rate (frailty, censoring, failed and running rows): the
+    fraction with p < 0.05 must be within a binomial tolerance of 0.05 (sd 0.013 at 300 labs; the paired test
+    is discrete), and the exact sign test may not exceed its level by more."""
+    rng = np.random.default_rng(0)
+    wfs = waveform_list(["a", "b"])
+    logrank, sign = [], []
+    for _ in range(300):
+        res = analyze_lab(synthetic_lab(rng, [0.5, 0.5], [1.0, 1.0], states=50, t_max=4.0, failed=0.05,
+                                        running=0.05), wfs)
+        logrank.append(res["pairs"][0]["logrank_p"])
+        sign.append(res["pairs"][0]["sign_p"])
+    assert 0.02 <= np.mean(np.array(logrank) < 0.05) <= 0.09
+    assert np.mean(np.array(sign) < 0.05) <= 0.09
+
+
+def test_one_stratum_is_lifelines_logrank_test_exactly():
+    """With one stratum the statistic is the ordinary log-rank test, and lifelines' logrank_test uses the same
+    hypergeometric variance with the (n - d) / (n - 1) correction for tied events: equal to round-off, ties
+    included (the times here are rounded to thirds)."""
+    from lifelines.statistics import logrank_test
+
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        n = 80
+        g = rng.random(n) < 0.4
+        t = np.round(3 * rng.exponential(1.0 / np.where(g, 1.5, 1.0)), 0) / 3
+        e = rng.random(n) < 0.75
+        ours = stratified_logrank(t, e, g)
+        ref = logrank_test(t[g], t[~g], e[g], e[~g])
+        assert ours.strata == 1
+        assert ours.statistic == pytest.approx(ref.test_statistic, rel=1e-10)
+        assert ours.p_value == pytest.approx(ref.p_value, rel=1e-9)
+        assert ours.observed_a + ours.observed_b == e.sum()
+
+
+def test_several_strata_are_lifelines_stratified_cox_score_test_exactly():
+    """The stratified log-rank test is the score test of beta = 0 in the stratified Cox model h_s(t) exp(beta x),
+    x = 1 in arm a (with distinct event times; Klein & Moeschberger §8.3): the scores are the same sum of d_aj - d_j n_aj / n_j, and without tied events
+    the information at beta = 0 is sum n_aj / n_j (1 - n_aj / n_j), the hypergeometric variance with d_j = 1
+    (with ties the Breslow and Efron informations lack the (n - d) / (n - 1) factor, so the times here are
+    continuous). lifelines' CoxPHFitter(strata=...) has no score test, but its Newton-Raphson gives it exactly:
+    one step (max_steps=1) stops at beta = 0 with variance I(0)^-1, two steps of size 1 reach
+    beta_1 = I(0)^-1 U(0), and U I^-1 U = beta_1^2 / var_0."""
+    import pandas as pd
+    from lifelines import CoxPHFitter
+
+    rng = np.random.default_rng(7)
+    n = 120
+    strata = rng.integers(0, 5, n)
+    g = rng.random(n) < 0.5
+    t = rng.exponential(1.0 / (np.exp(0.5 * g) * (1.0 + strata)))
+    c = rng.exponential(1.0, n)
+    obs, ev = np.minimum(t, c), t <= c
+    assert np.unique(obs).size == n
+    df = pd.DataFrame({"t": obs, "e": ev, "x": g.astype(float), "s": strata})
+
+    def newton(steps):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # lifelines warns that two steps did not converge
+            return CoxPHFitter().fit(df, "t", "e", strata=["s"], fit_options={"max_steps": steps, "step_size": 1.0})
+
+    at_zero, one_step = newton(1), newton(2)
+    assert at_zero.params_["x"] == 0.0
+    score = one_step.params_["x"] ** 2 / at_zero.variance_matrix_.loc["x", "x"]
+    ours = stratified_logrank(obs, ev, g, strata)
+    assert ours.strata == 5
+    assert ours.statistic == pytest.approx(score, rel=1e-9)
+    # ... and not the unstratified test: the strata matter here
+    assert abs(stratified_logrank(obs, ev, g).statistic - ours.statistic) > 0.1
+
+
+def test_the_paired_logrank_is_mcnemar_on_the_sign_test_counts(known):
+    """With one replica per arm per stratum, each determined pair adds +-1/2 to O - E and 1/4 to V:
+    X^2 = (A - B)^2 / (A + B)."""
+    _, _, res = known
+    for p in res["pairs"]:
+        a, b = p["sign_a_first"], p["sign_b_first"]
+        assert p["logrank_statistic"] == pytest.approx((a - b) ** 2 / (a + b), rel=1e-12)
+        assert p["logrank_observed_minus_expected_a"] == pytest.approx((a - b) / 2, abs=1e-12)
+        assert p["logrank_variance"] == pytest.approx((a + b) / 4, rel=1e-12)
+        assert a + b + p["sign_ties"] + p["sign_undetermined"] == p["n_states"]
+
+
+def test_sign_test_counts_by_hand_and_p_against_scipy():
+    from scipy.stats import binomtest
+
+    #                a: time, event     b: time, event   ->
+    pairs = [((1.0, True), (2.0, True)),    # a first
+             ((1.0, False), (2.0, True)),   # a censored before b: undetermined
+             ((2.0, True), (2.0, False)),   # a unclogged, b censored at the same time (at risk): a first
+             ((2.0, True), (2.0, True)),    # tie
+             ((3.0, True), (1.0, False)),   # b censored first: undetermined
+             ((5.0, False), (1.0, True))]   # b first
+    (ta, ea), (tb, eb) = (zip(*[p[k] for p in pairs]) for k in (0, 1))
+    st = paired_sign_test(ta, ea, tb, eb)
+    assert (st.a_first, st.b_first, st.ties, st.undetermined) == (2, 1, 1, 2)
+    assert st.p_value == pytest.approx(binomtest(2, 3).pvalue, rel=1e-12)
+    for n in list(range(1, 41)) + [99, 250]:
+        for k in sorted({0, 1, n // 3, n // 2, (n + 1) // 2, n - 1, n}):
+            assert binomial_two_sided_p(k, n) == pytest.approx(binomtest(k, n).pvalue, rel=1e-9), (k, n)
+    assert math.isnan(binomial_two_sided_p(0, 0))
+
+
+def test_holm_against_a_hand_computed_example():
+    # sorted: 0.005 x 4 = 0.02; 0.01 x 3 = 0.03; 0.03 x 2 = 0.06; 0.04 x 1 = 0.04 -> max(0.06, 0.04) = 0.06
+    np.testing.assert_allclose(holm([0.01, 0.04, 0.03, 0.005]), [0.03, 0.06, 0.06, 0.02], rtol=1e-12)
+    # a test that could not be made (NaN) is no member of the family: m = 2, and it stays NaN
+    out = holm([0.02, math.nan, 0.6])
+    np.testing.assert_allclose(out[[0, 2]], [0.04, 0.6], rtol=1e-12)
+    assert math.isnan(out[1])
+    np.testing.assert_allclose(holm([0.5, 0.7]), [1.0, 1.0])  # capped at 1
+    assert holm([]).size == 0
+
+
+def test_each_waveform_is_warpgran_stats_on_its_rows_alone(known):
+    rep, _, res = known
+    unclogged = ~(rep["censored"] | rep["failed"] | rep["running"])
+    assert rep["failed"].any() and rep["running"].any() and rep["censored"].any()
+    last = []
+    for w, row in enumerate(res["waveforms"]):
+        rows = rep["waveform"] == w
+        times = np.where(unclogged, rep["unclog_time"], rep["t_max"])[rows]
+        km = stats.kaplan_meier(times, ~unclogged[rows])
+        last.append(km.last_time if km.survival[-1] > 0 else math.inf)
+        m = km.median()
+        if math.isfinite(m):
+            assert row["median_time"] == m
+        else:
+            assert math.isnan(row["median_time"]) and row["median_time_lower_bound"] == km.last_time
+        np.testing.assert_array_equal(row["median_time_ci"], km.median_ci())
+        rmst, se = stats.restricted_mean(km, res["rmst_horizon"])
+        assert row["rmst"] == rmst and (row["rmst_se"] == se or math.isnan(se) and math.isnan(row["rmst_se"]))
+        work = rep["wall_work"][rows]
+        kmw = stats.kaplan_meier(work, ~unclogged[rows])
+        assert row["median_work"] == kmw.median() or not row["median_work_reached"]
+        assert row["n_unclogged"] == unclogged[rows].sum() and row["n"] == rows.sum()
+        assert row["n_failed"] == rep["failed"][rows].sum() and row["n_running"] == rep["running"][rows].sum()
+        assert row["n_censored"] == rep["censored"][rows].sum()
+        p = 1.0 - kmw(np.asarray(res["work_budgets"]))
+        beyond = np.asarray(res["work_budgets"]) > kmw.last_time
+        np.testing.assert_allclose(np.where(beyond, np.nan, row["p_within_budget"]), np.where(beyond, np.nan, p))
+    assert res["rmst_horizon"] == min(last)
+    pooled = rep["wall_work"][unclogged]
+    np.testing.assert_allclose(res["work_budgets"], np.quantile(pooled, DEFAULT_BUDGET_QUANTILES))
+    assert res["median_budget"] == np.median(pooled)
+
+
+def hand_lab():
+    """Two waveforms on pool states 0..4. Waveform 0 ("slow"): state 0 unclogs at 1, state 1 at 3, state 2 fails
+    at 2 (wall work NaN), state 3 is censored at t_max = 5, state 4 left running at 4. Waveform 1 ("fast"):
+    state s unclogs at s + 1. Wall work 10 t (slow) and 2 t (fast)."""
+    nan = math.nan
+    return {"waveform": np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 1]),
+            "pool_state": np.array([0, 1, 2, 3, 4, 0, 1, 2, 3, 4]),
+            "unclog_time": np.array([1.0, 3.0, nan, nan, nan, 1.0, 2.0, 3.0, 4.0, 5.0]),
+            "censored": np.array([0, 0, 0, 1, 0, 0, 0, 0, 0, 0], dtype=bool),
+            "failed": np.array([0, 0, 1, 0, 0, 0, 0, 0, 0, 0], dtype=bool),
+            "running": np.array([0, 0, 0, 0, 1, 0, 0, 0, 0, 0], dtype=bool),
+            "t_max": np.array([5.0, 5.0, 2.0, 5.0, 4.0, 5.0, 5.0, 5.0, 5.0, 5.0]),
+            "wall_work": np.array([10.0, 30.0, nan, 50.0, 40.0, 2.0, 4.0, 6.0, 8.0, 10.0]),
+            "rms_acceleration": np.full(10, 2.0), "peak_acceleration": np.full(10, 2.8),
+            "peak_velocity": np.full(10, 0.4)}
+
+
+def test_censored_failed_and_running_rows_by_hand():
+    res = analyze_lab(hand_lab(), waveform_list(["slow", "fast"]), work_budgets=[20.0, 30.0, 60.0])
+    slow, fast = res["waveforms"]
+    assert (slow["n"], slow["n_unclogged"], slow["n_censored"], slow["n_failed"], slow["n_running"]) == (5, 2, 1, 1, 1)
+    # times 1 (event), 2 (failed: censored), 3 (event), 4 (running: censored), 5 (censored):
+    # S(1) = 4/5, S(3) = 4/5 x 2/3 = 8/15 > 1/2 -> median not reached, > 5
+    assert not slow["median_time_reached"] and slow["median_time_lower_bound"] == 5.0
+    # fast falls to 0 at 5 and sets no limit: tau = 5, the slow waveform's largest time
+    assert res["rmst_horizon"] == 5.0
+    assert slow["rmst"] == pytest.approx(1.0 + 0.8 * 2 + 8 / 15 * 2, rel=1e-12)
+    assert fast["rmst"] == pytest.approx(3.0, rel=1e-12) and fast["median_time"] == 3.0
+    # work scale: the failed row has no work and is left out: events 10, 30; censored 40, 50:
+    # S(10) = 3/4, S(30) = 3/4 x 2/3 = 1/2: the median work is reached at 30 (while the median time is not)
+    assert slow["n_work_left_out"] == 1
+    assert slow["median_work_reached"] and slow["median_work"] == 30.0
+    np.testing.assert_allclose(slow["p_within_budget"][:2], [0.25, 0.5])
+    # 60 lies beyond the largest observed work, 50, with S = 1/2 there: not estimated, at least 1/2
+    assert math.isnan(slow["p_within_budget"][2]) and slow["p_within_budget_at_least"][2] == pytest.approx(0.5)
+    assert fast["p_within_budget"] == [1.0, 1.0, 1.0]
+    # the pair: state 0 tie (both at 1); 1: fast first (2 < 3); 2: slow censored at 2 first: undetermined;
+    # 3: fast first (4 < censored 5); 4: slow censored at 4 first: undetermined
+    (p,) = res["pairs"]
+    assert (p["sign_a_first"], p["sign_b_first"], p["sign_ties"], p["sign_undetermined"]) == (0, 2, 1, 2)
+    assert p["logrank_statistic"] == pytest.approx(2.0) and p["faster"] == "fast"
+    assert p["sign_p"] == 0.5 and not p["resolved"]
+    assert res["ranking"]["median_time"] == ["fast", "slow"] and res["ranking"]["rmst"] == ["fast", "slow"]
+
+
+def test_the_common_horizon_is_the_smallest_follow_up_of_the_curves_still_open():
+    open_5 = stats.kaplan_meier([1.0, 5.0], [False, True])   # ends censored at 5, S = 1/2
+    open_3 = stats.kaplan_meier([2.0, 3.0], [False, True])   # ends censored at 3
+    closed_10 = stats.kaplan_meier([4.0, 10.0])              # falls to 0 at 10: sets no limit
+    closed_2 = stats.kaplan_meier([1.0, 2.0])
+    assert common_horizon([open_5, open_3, closed_10])[0] == 3.0
+    assert common_horizon([open_5, closed_10])[0] == 5.0
+    assert common_horizon([closed_2, closed_10])[0] == 10.0  # every curve at 0: the whole means
+    assert math.isnan(common_horizon([])[0])
+    # in a lab: the slow waveform's last replica is censored at 4 instead of 5 -> tau = 4 for both
+    rep = hand_lab()
+    rep["t_max"][3] = 4.0
+    res = analyze_lab(rep, waveform_list(["slow", "fast"]))
+    assert res["rmst_horizon"] == 4.0
+    assert res["waveforms"][1]["rmst"] == pytest.approx(1.0 + 0.8 + 0.6 + 0.4, rel=1e-12)
+
+
+def test_figures_json_and_text_are_written(known, tmp_path):
+    rep, wfs, _ = known
+    res = analyze_lab(rep, wfs, out_dir=tmp_path)
+    for name in ("lab_frontier.png", "lab_median_vs_acceleration.png", "lab.json", "lab.txt"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert res["figures"] == ["lab_frontier.png", "lab_median_vs_acceleration.png"]
+    # the median not reached is drawn as a lower-bound marker, and only it
+    assert res["figure_lower_bounds"] == res["ranking"]["median_time_lower_bounds"] == ["ramp"]
+
+    def no_nan(token):
+        raise AssertionError(f"lab.json holds {token}: not strict JSON")
+
+    doc = json.loads((tmp_path / "lab.json").read_text(), parse_constant=no_nan)
+    ramp = doc["waveforms"][NAMES.index("ramp")]
+    assert ramp["median_time"] is None and ramp["median_time_lower_bound"] == res["waveforms"][5]["largest_observed_time"]
+    assert doc["figures"] == res["figures"] and doc["ranking"] == res["ranking"]
+    assert doc["pairs"][0]["logrank_p"] == pytest.approx(res["pairs"][0]["logrank_p"])
+    text = res["text"]
+    assert text == (tmp_path / "lab.txt").read_text()
+    for n in NAMES:
+        assert any(line.startswith(n + " ") for line in text.splitlines()), n
+    assert ">" + format(ramp["median_time_lower_bound"], ".4g") in text
+    assert "by median time:" in text and "resolved" in text
+    assert sum(line.rstrip().endswith("yes  pulse") for line in text.splitlines()) >= 1
+
+
+def test_inputs_are_not_mutated(known):
+    rep, wfs, _ = known
+    copies = {k: v.copy() for k, v in rep.items()}
+    wf_copies = [dict(w) for w in wfs]
+    analyze_lab(rep, wfs, work_budgets=[1.0])
+    for k, v in rep.items():
+        np.testing.assert_array_equal(v, copies[k])
+    assert [dict(w) for w in wfs] == wf_copies
+
+
+def _drop(col):
+    def change(rep, wfs):
+        del rep[col]
+    return change
+
+
+def _set(col, row, value):
+    def change(rep, wfs):
+        rep[col] = rep[col].astype(float) if isinstance(value, float) and rep[col].dtype != float else rep[col]
+        rep[col][row] = value
+    return change
+
+
+@pytest.mark.parametrize("change, names", [
+    (_drop("wall_work"), "'wall_work'"),
+    (_drop("pool_state"), "'pool_state'"),
+    (lambda rep, wfs: rep.update(t_max=rep["t_max"][:-1]), "'t_max'"),
+    (lambda rep, wfs: rep.update(censored=np.zeros((10, 1), dtype=bool)), "'censored'"),
+    (_set("waveform", 3, 2), "'waveform'"),
+    (_set("waveform", 3, -1), "'waveform'"),
+    (_set("pool_state", 1, 0), "'pool_state'"),
+    (_set("unclog_time", 0, math.nan), "'unclog_time'"),
+    (_set("unclog_time", 3, 4.0), "'unclog_time'"),
+    (_set("t_max", 3, math.nan), "'t_max'"),
+    (_set("wall_work", 0, math.inf), "'wall_work'"),
+    (_set("wall_work", 5, math.nan), "'wall_work'"),
+    (lambda rep, wfs: rep.update(failed=np.full(10, 2)), "'failed'"),
+    (lambda rep, wfs: rep.update(waveform=rep["waveform"] + 0.5), "'waveform'"),
+    (lambda rep, wfs: wfs[1].pop("kind"), "'kind'"),
+    (lambda rep, wfs: wfs[1].update(name="slow"), "'name'"),
+    (lambda rep, wfs: wfs[0].update(rms_acceleration="high"), "'rms_acceleration'"),
+])
+def test_bad_input_is_refused_in_one_line_naming_the_column(change, names):
+    rep, wfs = hand_lab(), waveform_list(["slow", "fast"])
+    change(rep, wfs)
+    with pytest.raises(ConfigError) as err:
+        analyze_lab(rep, wfs)
+    message = str(err.value)
+    assert names in message and "\n" not in message, message
+
+
+def test_negative_net_work_counts_as_no_work():
+    """Walls that took energy from the grains before an early unclogging: spent nothing (work 0 on the work scale)."""
+    rep, wfs = hand_lab(), waveform_list(["slow", "fast"])
+    unclogged = np.flatnonzero(~rep["censored"] & ~rep["failed"])
+    rep["wall_work"] = rep["wall_work"].astype(float)
+    zero = dict(rep, wall_work=rep["wall_work"].copy())
+    rep["wall_work"][unclogged[0]] = -0.5
+    zero["wall_work"][unclogged[0]] = 0.0
+    a, b = analyze_lab(rep, wfs), analyze_lab(zero, wfs)
+    assert [w["median_work"] for w in a["waveforms"]] == [w["median_work"] for w in b["waveforms"]]
+    assert [w["p_within_budget"] for w in a["waveforms"]] == [w["p_within_budget"] for w in b["waveforms"]]
+
+
+def test_a_failed_row_without_work_is_accepted_and_bad_options_are_refused():
+    analyze_lab(hand_lab(), waveform_list(["slow", "fast"]))  # row 2: failed, wall work NaN
+    for kwargs, word in (({"confidence": 1.0}, "confidence"), ({"alpha": 0.0}, "alpha"),
+                         ({"work_budgets": [1.0, -2.0]}, "work_budgets"), ({"work_budgets": []}, "work_budgets")):
+        with pytest.raises(ConfigError, match=word):
+            analyze_lab(hand_lab(), waveform_list(["slow", "fast"]), **kwargs)
+    with pytest.raises(ConfigError, match="waveforms"):
+        analyze_lab(hand_lab(), [])
+    with pytest.raises(ConfigError, match="replicas"):
+        analyze_lab({k: v[:0] for k, v in hand_lab().items()}, waveform_list(["slow", "fast"]))
