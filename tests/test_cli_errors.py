@@ -104,6 +104,8 @@ CASES = {
     "analyze-missing-column": (["analyze", "nocolumn.h5", "--out", "an"], 2, "arch_size", ["nocolumn.h5"]),
     "analyze-wrong-type": (["analyze", "badtype.h5", "--out", "an"], 2, "replicas/gamma", ["badtype.h5"]),
     "analyze-missing-file": (["analyze", "nothere.h5", "--out", "an"], 2, "nothere.h5: no such file", []),
+    "analyze-one-reference-batch": (["analyze", "small.h5", "--out", "an", "--reference-batches", "1"], 2,
+                                    "an integer >= 2", ["small.h5"]),
     "render-missing-folder": (["render", "small.h5", "--out", "nofolder/snap.png"], 2, "does not exist", []),
     "render-existing-png": (["render", "small.h5", "--out", "picture.png"], 2, "the file exists", ["picture.png"]),
     "render-replica-out-of-range": (["render", "small.h5", "--replica", "7", "--out", "new.png"], 2,

@@ -219,6 +219,7 @@ def _piles_on_walls(worlds: int, pair_list: str, seed: int = 3):
                       waveforms=KINDS, wall_costs=True, waveform_modes=16)
 
 
+@pytest.mark.slow  # measured 4-12 s
 @pytest.mark.parametrize("pair_list", ["half", "full"])
 def test_wall_work_is_the_host_sum_of_force_times_wall_velocity(pair_list):
     """The walls' work per world, summed on the device grain by grain and folded per chunk, against the reference

@@ -140,6 +140,7 @@ def test_what_a_lab_refuses_before_writing(lab, capsys):
              "--waveforms")
 
 
+@pytest.mark.slow  # measured 4-12 s
 def test_analyze_finds_the_best_waveform_of_a_synthetic_lab_file(tmp_path, capsys):
     """A lab file written by warpgran.io's writer with known answers: 60 states whose unclogging times under
     waveform w are exponential with rate z_s lambda_w (a frailty z_s per state), censored at 50 periods, and

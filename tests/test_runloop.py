@@ -5,7 +5,6 @@ with the engine."""
 
 import io
 
-import numpy as np
 import pytest
 
 from warpgran.runloop import Observer, Periodic, Progress, RunLoop, Slots

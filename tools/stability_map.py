@@ -64,7 +64,6 @@ import numpy as np
 import warp as wp
 
 import warpgran as wg
-from warpgran import hopper as hp
 from warpgran.integrate import full_step
 from warpgran.materials import ContactParameters, MaterialTable
 from warpgran.scene import load_scene

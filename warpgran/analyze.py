@@ -570,9 +570,11 @@ def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
 
 
 def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, rng=None, msd_range=MSD_RANGE,
-              lags=()):
+              lags=(), waiting_times: bool = False):
     """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
-    ``msd_range``: frames of the alpha_msd fit.
+    ``msd_range``: frames of the alpha_msd fit; ``waiting_times``: also the waits between the arches'
+    reconfigurations, measured directly (:func:`warpgran.waiting_times.measure`, key ``waiting_times`` of each
+    N_phi's numbers).
 
     A group of failed replicas only is a row with n = 0 and a note (and no figure data); replicas with no
     finite time are left out (``n_invalid``). The collapse frame (the last of an unclogged replica's series)
@@ -640,6 +642,11 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                 rows = rows[kept]
                 life = np.where(censored[rows], rep["t_max"][rows], rep["unclog_time"][rows])
                 numbers, data = _arch_analysis(series, life, margin, rng, reference_batches, msd_range, lags, n_phi)
+                if waiting_times:
+                    from .waiting_times import measure
+
+                    numbers["waiting_times"] = data["waiting_times"] = measure(
+                        series, alpha_reference={"tamsd": numbers.get("alpha_tamsd"), "msd": numbers.get("alpha_msd")})
                 if notes:
                     numbers["series_note"] = "; ".join(notes)
                 if data["note"] is not None:
@@ -869,6 +876,14 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
     for fd in figdata:
         for n_phi, d in fd["arches"].items():
             tag = f"gamma{fd['gamma']:g}_L{fd['L']:g}_nphi{n_phi}"
+            if d.get("waiting_times"):
+                from .waiting_times import figure as waiting_time_figure
+
+                name = f"waiting_times_{tag}.png"
+                if waiting_time_figure(d["waiting_times"], out / name,
+                                       title=f"waits between reconfigurations, Γ={fd['gamma']:g}, L={fd['L']:g}, "
+                                             f"N_φ={n_phi}"):
+                    written.append(name)
             ens = d["ens"]
             labels = dict(xlabel="Δ (periods)", ylabel="δ²(Δ,T)")
 
@@ -1066,13 +1081,14 @@ def write_whole(path: Path, text: str) -> None:
 
 
 def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, seed: int = 0, results=None,
-            msd_range=MSD_RANGE, lags=()) -> dict:
+            msd_range=MSD_RANGE, lags=(), waiting_times: bool = False) -> dict:
     """Write summary.json and summary.txt, then the figures, for a results file, or for several (one ensemble
     made in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at
     its ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``; ``results``:
     the ensemble already read from ``path``; ``lags``: Delta (periods) at which <delta^2>(T) is reported
     (``tamsd_at_lags``); ``msd_range``: frames (periods) of the alpha_msd fit, the
-    paper's T = 1500-50000 by default (each ensemble states the range it used in ``msd_fit_range``).
+    paper's T = 1500-50000 by default (each ensemble states the range it used in ``msd_fit_range``);
+    ``waiting_times``: the waits between reconfigurations too (:func:`summarize`), a figure per ensemble.
 
     summary.json is written twice: first with the numbers (``figures`` empty, ``figures_note`` saying they
     are to come), so that no figure can cost them, then with the figures written and the notes drawn in them
@@ -1082,7 +1098,7 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
     results = read_ensemble(path) if results is None else results
     summary, figdata = summarize(results, margin=margin, reference_batches=reference_batches,
                                  rng=np.random.default_rng(seed),
-                                 msd_range=msd_range, lags=lags)
+                                 msd_range=msd_range, lags=lags, waiting_times=waiting_times)
     sizes, size_notes = arch_size_histogram(results["replicas"])
     doc = {"source": ", ".join(results["attrs"]["sources"]), "margin_periods": margin,
            "eb_ratio_range": list(EB_RATIOS), "eb_ratio_edges": EB_RATIO_EDGES,

@@ -54,6 +54,10 @@ def _positive_int(text):
     return _number(text, int, lambda v: v >= 1, "an integer >= 1")
 
 
+def _batches(text):
+    return _number(text, int, lambda v: v >= 2, "an integer >= 2 (a standard error needs a spread over two)")
+
+
 def _seed(text):
     return _number(text, int, lambda v: v >= 0, "an integer >= 0 (a seed of numpy's generator)")
 
@@ -257,9 +261,13 @@ def _parser():
                    help="lags Delta (periods) at which <delta^2>(T) is reported in summary.json (tamsd_at_lags)")
     a.add_argument("--msd-range", type=_positive_int, nargs=2, default=(1500, 50000), metavar=("FIRST", "LAST"),
                    help="periods of the fit of the MSD exponent (default the paper's 1500 50000)")
-    a.add_argument("--reference-batches", type=_positive_int, default=8,
+    a.add_argument("--waiting-times", action="store_true",
+                   help="also measure the waits between each arch's reconfigurations directly (change points of "
+                        "its angle series; their Kaplan-Meier survival, the Pareto tail alpha beside alpha_TAMSD "
+                        "and alpha_MSD, the EB of the event counts; docs/statistics.md; needs ruptures)")
+    a.add_argument("--reference-batches", type=_batches, default=8,
                    help="twins of every arch simulated for the CTRW reference EB beside the data, built like the "
-                        "data (default 8: its standard error from the spread over them)")
+                        "data (default 8, at least 2: its standard error is the spread over them)")
     m = sub.add_parser(
         "merge", parents=[debug, overwrite], help="write the parts of one ensemble (results files) into one file",
         description="Write the results files PART.h5 ... (the parts of one ensemble: a sweep's shards, runs of "
@@ -458,6 +466,11 @@ def analyze(args) -> int:
 
     if args.msd_range[0] >= args.msd_range[1]:
         raise ConfigError(f"--msd-range {args.msd_range[0]} {args.msd_range[1]}: FIRST must be below LAST")
+    if args.waiting_times:
+        try:
+            import ruptures  # noqa: F401  (the change points of warpgran.waiting_times)
+        except ImportError:
+            raise ConfigError('--waiting-times needs the ruptures library: pip install -e ".[analysis]"') from None
     paths = result_paths(args.results)  # a folder: every *.h5 in it, in name order
     out = _check_folder(args.out, overwrite=args.overwrite)
     results = read_ensemble(paths)  # every file readable and of the results layout, or one line
@@ -466,10 +479,33 @@ def analyze(args) -> int:
     if "waveforms" in results["attrs"]:  # a lab's results (warpgran lab): the waveforms ranked
         return _analyze_lab(results, out)
     res = run(paths, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
-              lags=args.lags, msd_range=tuple(args.msd_range))
+              lags=args.lags, msd_range=tuple(args.msd_range), waiting_times=args.waiting_times)
     print(res["table"], end="")
+    if args.waiting_times:
+        for line in _waiting_time_lines(res["summary"]["groups"]):
+            print(line)
     print(f"wrote {len(res['summary']['figures'])} figures, summary.json and summary.txt to {args.out}")
     return 0
+
+
+def _waiting_time_lines(groups) -> list[str]:
+    """One line per (Gamma, L, N_phi) of the directly measured waits (summary.json's ``waiting_times``)."""
+    def num(v, spec=".3g"):
+        return "-" if v is None else format(v, spec)
+
+    lines = []
+    for g in groups:
+        for n_phi, a in g.get("arches", {}).items():
+            w = a.get("waiting_times")
+            if not w:
+                continue
+            lo, hi = w["alpha_wait_ci"]
+            lines.append(f"Gamma = {g['gamma']:g}  L = {g['outlet_width']:g}  N_phi = {n_phi}: {w['waits']} waits "
+                         f"({w['censored']} censored) in {w['series_used']} of {w['series']} arches; alpha_wait = "
+                         f"{num(w['alpha_wait'])} [{num(lo)}, {num(hi)}] above {w['t_min']:g} periods (alpha_TAMSD "
+                         f"{num(a.get('alpha_tamsd'))}, alpha_MSD {num(a.get('alpha_msd'))}); jitter / jump "
+                         f"{num(w['jitter_over_jump'])}" + (f"; {w['note']}" if w.get("note") else ""))
+    return lines
 
 
 def _analyze_lab(results, out) -> int:
