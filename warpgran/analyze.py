@@ -770,29 +770,40 @@ def _panel_T(ens) -> tuple:
     return ()
 
 
-def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
-    """Every figure into ``out`` (``arch_sizes``: :func:`arch_size_histogram`'s counts); returns (names
-    written, {name: notes drawn in its axes})."""
-    import matplotlib
+class FigureFolder:
+    """The figures of one analysis, written into ``out``: ``with folder(name, ncols, size) as (axes, said)`` draws
+    one (matplotlib, Agg) and saves it as ``out / name`` at ``dpi``; ``said`` collects the notes drawn into its
+    axes. ``written`` lists the names written, ``notes`` {name: its notes, once each}. A figure whose drawing
+    raises is closed and not listed."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def __init__(self, out, *, dpi: int = FIGURE_DPI):
+        import matplotlib
 
-    written, figure_notes = [], {}
+        matplotlib.use("Agg")
+        self.out, self.dpi, self.written, self.notes = Path(out), dpi, [], {}
 
     @contextlib.contextmanager
-    def figure(name, ncols=1, size=(5, 4)):
+    def __call__(self, name: str, ncols: int = 1, size=(5, 4)):
+        import matplotlib.pyplot as plt
+
         fig, axes = plt.subplots(1, ncols, figsize=size)
         said = []
         try:
             yield axes, said
             fig.tight_layout()
-            fig.savefig(out / name, dpi=FIGURE_DPI)
+            fig.savefig(self.out / name, dpi=self.dpi)
         finally:
             plt.close(fig)  # also when drawing failed: no figure left open behind an error
-        written.append(name)
+        self.written.append(name)
         if said:
-            figure_notes[name] = list(dict.fromkeys(said))  # once each, though several panels may draw it
+            self.notes[name] = list(dict.fromkeys(said))  # once each, though several panels may draw it
+
+
+def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
+    """Every figure into ``out`` (``arch_sizes``: :func:`arch_size_histogram`'s counts); returns (names
+    written, {name: notes drawn in its axes})."""
+    figure = FigureFolder(out)
+    written, figure_notes = figure.written, figure.notes
 
     with figure("ccdf.png", size=(7, 4.5)) as (ax, said):
         # a log axis starts above 0: at half the smallest positive observed time, S = 1 before any event

@@ -30,7 +30,6 @@ Pure numpy: no function reads a file or modifies its inputs; :func:`analyze_lab`
 and imports matplotlib (Agg) only to draw there.
 """
 
-import contextlib
 import dataclasses
 import json
 import math
@@ -41,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from . import stats
-from .analyze import json_ready, write_whole  # summary.json's conventions: NaN as null, whole files
+from .analyze import FigureFolder, json_ready, write_whole  # analyze's conventions: null NaN, whole files
 from .errors import ConfigError
 
 __all__ = [
@@ -811,29 +810,16 @@ def _finish(ax, drawn: bool, said: list, notes=(), *, xlog=False, ylog=False, **
 def _figures(out: Path, result: dict, kms_w, cols, unclogged, present):
     """lab_frontier.png and lab_median_vs_acceleration.png into ``out``; returns (names written, names of the
     waveforms drawn with a lower-bound marker, {figure: notes drawn in it})."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    folder = FigureFolder(out, dpi=FIGURE_DPI)
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
-    written, notes_by_fig, lower_bounds = [], {}, []
+    written, notes_by_fig, lower_bounds = folder.written, folder.notes, []
     per = result["waveforms"]
     colors = plt.get_cmap("tab10")
 
-    @contextlib.contextmanager
     def figure(name, ncols=1, size=(6.5, 4.5)):
-        fig, axes = plt.subplots(1, ncols, figsize=size)
-        said = []
-        try:
-            yield axes, said
-            fig.tight_layout()
-            fig.savefig(out / name, dpi=FIGURE_DPI)
-        finally:
-            plt.close(fig)  # also when drawing failed
-        written.append(name)
-        if said:
-            notes_by_fig[name] = list(dict.fromkeys(said))
+        return folder(name, ncols, size)
 
     with figure("lab_frontier.png", size=(7.5, 4.8)) as (ax, said):
         work = cols["wall_work"]
