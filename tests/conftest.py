@@ -24,7 +24,7 @@ def random_pile(rng, grains: int):
 
 def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12, friction: bool = True,
                  gamma_t: float = 0.0, moving: bool = True, planes: bool = True, shared_vibration: bool = False,
-                 pair_list: str | None = None, waveforms=(), waveform_modes: int = 0):
+                 pair_list: str | None = None, waveforms=(), waveform_modes: int = 0, contact_scheme="lammps"):
     """A small random batch: per world, bidisperse grains in a 6 x 6 box with overlaps up to 3 % of the
     radius sum, random velocities and spins, a line of wall particles along y = 0 and side planes x = 0, x = 6."""
     rng = np.random.default_rng(seed)
@@ -48,7 +48,8 @@ def random_batch(seed: int, precision: str, *, worlds: int = 3, grains: int = 12
         amp = rng.uniform(0.001, 0.01, 1 if shared_vibration else worlds)
         b.set_vibration(amplitude=amp, frequency=10.0)
     return b.finalize("cpu", precision=precision, domain=(0.0, -1.0, 6.0, 6.5), pair_list=pair_list,
-                      waveforms=waveforms, wall_costs=bool(waveforms), waveform_modes=waveform_modes)
+                      waveforms=waveforms, wall_costs=bool(waveforms), waveform_modes=waveform_modes,
+                      contact_scheme=contact_scheme)
 
 
 @pytest.fixture(params=["float32", "float64", "mixed"])

@@ -148,11 +148,13 @@ def test_the_excursion_bounds_every_displacement():
         assert np.abs(v).max() <= wf.peak_velocity_bound(11) * (1 + 1e-12), wf.name
 
 
-def test_the_device_tabulates_the_closed_forms():
+@pytest.mark.parametrize("scheme", ["lammps", "second_order"])
+def test_the_device_tabulates_the_closed_forms(scheme):
     """warpgran.walls' kernel against warpgran.waveforms' numpy closed forms, every kind in one batch: y, v and
-    v half a step earlier (the second-order scheme's), from each world's own start step."""
+    (second-order scheme) v half a step earlier, from each world's own start step; the LAMMPS scheme, which does
+    not read the third entry, gets v there (it is not evaluated)."""
     waves = six()
-    model = random_batch(0, "float64", worlds=6, waveforms=KINDS, waveform_modes=16)
+    model = random_batch(0, "float64", worlds=6, waveforms=KINDS, waveform_modes=16, contact_scheme=scheme)
     control = model.control()
     starts = [5, 0, 17, 3, 9, 1]
     for w, wf in enumerate(waves):
@@ -164,7 +166,7 @@ def test_the_device_tabulates_the_closed_forms():
     for w, wf in enumerate(waves):
         t = (20 - starts[w] + np.arange(steps)) * dt
         y, v, _ = wf.motion(t, fill_seed=7)
-        vh = wf.motion(t - dt / 2, fill_seed=7)[1]
+        vh = wf.motion(t - dt / 2, fill_seed=7)[1] if scheme == "second_order" else v
         scale_y, scale_v = np.abs(y).max(), np.abs(v).max()
         assert np.abs(table[:, w, 0] - y).max() < 1e-12 * scale_y, wf.name
         assert np.abs(table[:, w, 1] - v).max() < 1e-12 * scale_v, wf.name
@@ -311,3 +313,23 @@ def test_every_lab_file_loads_and_fits_both_scenes(path):
         skin = load_scene(path.parents[1] / f"{scene}.toml").numerics.skin
         for wf in lab.waveforms:
             assert max(wf.excursion(seed) for seed in range(1, 300)) < skin, (scene, wf.name)
+
+
+@pytest.mark.slow  # two second-order kernels to compile
+def test_second_order_waveform_sine_is_the_scene_sine_to_its_expansion():
+    """With the second-order contact scheme a lab's sine gives the history increment the exact v(t - dt/2), the
+    scene's sine its expansion v(t) + dt/2 w^2 y(t) (O(dt^2) apart): the trajectories of the two models agree to
+    far below the step's own error over 300 steps."""
+    scene = random_batch(5, "float64", contact_scheme="second_order")
+    amp = scene.control().vibration_amplitude.numpy()
+    lab = random_batch(5, "float64", contact_scheme="second_order", waveforms=("sine",))
+    a = wg.Simulator(scene, dt=1e-4, skin=0.05, graph_steps=8)
+    b = wg.Simulator(lab, dt=1e-4, skin=0.05, graph_steps=8)
+    for w in range(lab.world_count):
+        b.control.set_waveform(w, Waveform("s", WaveformKind.SINE, {"amplitude": float(amp[w]), "frequency": 10.0}),
+                               start_step=0)
+    a.run(300)
+    b.run(300)
+    xa, xb = a.state.x.numpy(), b.state.x.numpy()
+    assert not np.array_equal(xa, xb)  # the third table entry is read: the two differ
+    assert np.abs(xa - xb).max() < 1e-9

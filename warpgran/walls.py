@@ -19,7 +19,8 @@ so that the phase keeps its precision over 2e6 vibration periods -- into a table
 (offset, velocity), for a whole chunk of steps in one launch before the chunk. The force kernel reads its row:
 no transcendental functions (and none of their registers) in the hot loop. Wall particles are never
 integrated: their positions and velocities come from the table at the time of each force evaluation. With
-waveforms the entries are (offset, velocity, velocity half a step earlier), the third for the second-order
+waveforms the entries are (offset, velocity, velocity half a step earlier; with the LAMMPS scheme, which never
+reads it, the velocity again), the third for the second-order
 contact scheme's history increment (the sine's is its O(dt^2) expansion, :mod:`warpgran.contact`).
 
 **The walls' cost** (``Features.wall_costs``, :class:`WallCost`): per world, the work done by the walls on the
@@ -38,7 +39,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .model import Control, Features, Model, control_arrays_type
+from .model import ContactScheme, Control, Features, Model, control_arrays_type
 from .waveforms import WaveformKind
 
 __all__ = ["WallMotion", "WallCost", "motion_type"]
@@ -46,7 +47,7 @@ __all__ = ["WallMotion", "WallCost", "motion_type"]
 
 def motion_type(features: Features):
     """The dtype of a motion table entry: (y offset, v_y) in the position precision, and with waveforms also
-    v_y half a step earlier (module docstring)."""
+    v_y half a step earlier under the second-order scheme (module docstring)."""
     p_t = features.precision.position_scalar
     return wp.types.vector(3, p_t) if features.waveforms else features.precision.position_vec2
 
@@ -179,6 +180,7 @@ def _waveform_kernel(features: Features):
     ControlArrays = control_arrays_type(features)
     motion = make_waveform_motion(features)
     costs = features.wall_costs
+    second_order = features.contact_scheme is ContactScheme.SECOND_ORDER
 
     @wp.kernel(module="unique", enable_backward=False)
     def tabulate_waveforms(
@@ -192,9 +194,11 @@ def _waveform_kernel(features: Features):
         base = w * PARAM_COUNT
         stride = control.waveform_modes.shape[0] // world_count
         now = motion(kind, control.waveform_params, base, control.waveform_modes, w * stride, since * dt)
-        half = motion(kind, control.waveform_params, base, control.waveform_modes, w * stride,
-                      (since - wp.float64(0.5)) * dt)
-        table_out[k * world_count + w] = mvec(p_t(now[0]), p_t(now[1]), p_t(half[1]))
+        v_half = now[1]  # read only by the second-order scheme's history increment: evaluated only for it
+        if wp.static(second_order):
+            v_half = motion(kind, control.waveform_params, base, control.waveform_modes, w * stride,
+                            (since - wp.float64(0.5)) * dt)[1]
+        table_out[k * world_count + w] = mvec(p_t(now[0]), p_t(now[1]), p_t(v_half))
         if wp.static(costs):
             accel_out[k * world_count + w] = now[2]
 
