@@ -10,8 +10,9 @@ import pytest
 
 from warpgran.cli import main
 from warpgran.errors import ConfigError, ResultsFileError
-from warpgran.io import (ResultsWriter, check_resumable, read_ensemble, read_failures, read_pool, read_pool_rows,
-                         read_rejected, read_results, replica_summary, write_light_copy)
+from warpgran.io import (ResultsWriter, SettleWriter, check_resumable, merge_results, read_attrs, read_ensemble,
+                         read_failures, read_pool, read_pool_rows, read_rejected, read_results, replica_summary,
+                         write_light_copy)
 from warpgran.pool import ClogState
 from warpgran.scene import load_scene
 
@@ -91,7 +92,7 @@ def test_a_light_copy_reads_as_the_whole_file(tmp_path):
             assert same, (group, k)
     assert read_pool_rows(light)["grain_count"].tolist() == [3, 4]
     with h5py.File(light) as f:
-        assert "x" not in f["pool"] and f["pool"].attrs["left_out:x"] == "(7, 2) float64"
+        assert "x" not in f["pool"] and read_attrs(f["pool"])["left_out:x"] == "(7, 2) float64"
     with pytest.raises(ResultsFileError, match="pool lacks"):  # the states are not whole
         read_pool(light)
     assert read_rejected(light)["seed"].tolist() == [7]
@@ -159,3 +160,57 @@ def test_resume_is_refused_for_another_file_scene_or_precision(tmp_path):
         with pytest.raises(ConfigError, match=match) as e:
             check_resumable(tmp_path / path, **kw)
         assert str(e.value).startswith("--resume: ") or path == "missing.h5"
+
+
+def _variable_length_strings(path) -> list[str]:
+    """Every attribute of the file at ``path`` whose strings live in the global heap (variable length)."""
+    found = []
+
+    def visit(name, obj):
+        for k in obj.attrs:
+            info = h5py.check_string_dtype(obj.attrs.get_id(k).dtype)
+            if info is not None and info.length is None:
+                found.append(f"{name}:{k}")
+
+    with h5py.File(path) as f:
+        visit("/", f)
+        f.visititems(visit)
+    return found
+
+
+def test_every_string_attribute_warpgran_writes_has_a_fixed_length(tmp_path):
+    """HDF5 loops forever on a damaged global heap, where variable-length strings live (io.put_attrs): no file
+    warpgran writes holds one, and the strings read back as str (lists of str) whatever their characters."""
+    from types import SimpleNamespace
+
+    text = SMALL.read_text() + "# d\u2081 = 1, \u0393 = 14\n"
+    whole = _file_with_a_checkpoint(tmp_path / "whole.h5", {"scene": text, "steps_per_period": 1000, "empty": ""})
+    write_light_copy(whole, tmp_path / "light.h5", max_bytes=1 << 10)
+    with ResultsWriter(tmp_path / "b.h5", attrs={"scene": text, "steps_per_period": 1000}) as w:
+        w.add_pool([_state(5)], [], outlet_width=4.2)
+        w.add_replica(angles=[170.0], series=np.full((4, 1), 170.0), **_row(seed=5))
+        w.mark_complete({"shard": "0/2"})
+    merge_results([tmp_path / "b.h5"], tmp_path / "merged.h5")
+    model = SimpleNamespace(device="cpu", precision=SimpleNamespace(value="float64"), world_count=1,
+                            grain_world_np=np.zeros(2, np.int32), grain_radius_np=np.full(2, 0.5))
+    with SettleWriter(tmp_path / "settle.h5", model=model, dt=1e-4, command="warpgran settle \u0393") as s:
+        s.append(0.0, np.zeros(1))
+        s.finish(np.zeros((2, 2)))
+    for name in ("whole.h5", "light.h5", "b.h5", "merged.h5", "settle.h5"):
+        assert _variable_length_strings(tmp_path / name) == [], name
+    a = read_results(tmp_path / "light.h5")["attrs"]
+    assert a["scene"] == text and a["empty"] == "" and isinstance(a["warpgran_version"], str)
+    assert read_results(tmp_path / "merged.h5")["attrs"]["sources"] == [str(tmp_path / "b.h5")]
+    with h5py.File(tmp_path / "settle.h5") as f:
+        assert read_attrs(f)["command"] == "warpgran settle \u0393"
+
+
+def test_files_with_variable_length_strings_still_read(tmp_path):
+    """Files written before io.put_attrs hold h5py's default variable-length strings: they read as before."""
+    path = _file_with_a_checkpoint(tmp_path / "old.h5", {"steps_per_period": 1000})
+    with h5py.File(path, "r+") as f:
+        f.attrs["scene"] = SMALL.read_text()
+        f.attrs["sources"] = ["a.h5", "b.h5"]
+    assert _variable_length_strings(path)
+    a = read_results(path)["attrs"]
+    assert a["scene"] == SMALL.read_text() and a["sources"] == ["a.h5", "b.h5"]

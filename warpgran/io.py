@@ -37,12 +37,50 @@ from .pool import ClogState
 __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
            "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
-           "write_light_copy", "part_status", "result_paths", "merge_results"]
+           "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
 corrupted file fails to read (h5py raises, :func:`read_results` turns it into a ResultsFileError) instead of
 returning wrong numbers."""
+
+
+# -- attributes: strings of fixed length -----------------------------------------------------------------------
+def put_attrs(obj, mapping: dict) -> None:
+    """Set the attributes ``mapping`` on the HDF5 group or dataset ``obj``: a str as a fixed-length UTF-8 string,
+    a list of str as an array of them, anything else as h5py stores it.
+
+    Why fixed length: h5py's default for a str is a variable-length string, whose bytes live in the file's global
+    heap, and HDF5 (2.0) loops forever deserialising a damaged global-heap collection (found by the damaged-file
+    fuzz test: every string attribute of such a file hung in ``H5HG__cache_heap_deserialize``). A fixed-length
+    string lives in the attribute message itself, so a damaged one reads as wrong bytes (or fails) instead.
+    Files written before hold variable-length strings; :func:`read_attrs` reads both."""
+    import h5py
+
+    for k, v in mapping.items():
+        if isinstance(v, (list, tuple)) and v and all(isinstance(x, str) for x in v):
+            data = np.array([x.encode("utf-8") for x in v])
+            obj.attrs.create(k, data=data, dtype=h5py.string_dtype("utf-8", max(data.dtype.itemsize, 1)))
+        elif isinstance(v, str):
+            b = v.encode("utf-8")
+            obj.attrs.create(k, data=np.array(b), dtype=h5py.string_dtype("utf-8", max(len(b), 1)))
+        else:
+            obj.attrs[k] = v
+
+
+def _attr_value(v):
+    if isinstance(v, bytes):  # np.bytes_ included: a fixed-length string
+        return v.decode("utf-8", errors="replace")
+    if isinstance(v, np.ndarray) and v.dtype.kind in "SO" and v.ndim == 1:
+        return [_attr_value(x) for x in v.tolist()]
+    return v
+
+
+def read_attrs(obj) -> dict:
+    """The attributes of an HDF5 group or dataset, strings as str (fixed-length ones, :func:`put_attrs`, decoded
+    from UTF-8) and arrays of strings as lists of str."""
+    return {k: _attr_value(obj.attrs[k]) for k in obj.attrs}
+
 
 # -- files that are always whole: a snapshot per commit ------------------------------------------------------
 class SnapshotFile:
@@ -261,22 +299,18 @@ class SettleWriter:
 
         _refuse_existing(path, overwrite)
         self._snap = SnapshotFile(path, mode="new", interval=interval)
-        a = self.file.attrs
-        a["warpgran_version"] = __version__
-        a["warp_version"] = _warp_version()
-        a["device"] = str(model.device)
-        a["precision"] = model.precision.value
-        a["dt"] = dt
-        a["created"] = datetime.datetime.now().isoformat(timespec="seconds")
-        a["command"] = command or " ".join(sys.argv)
+        put_attrs(self.file, {"warpgran_version": __version__, "warp_version": _warp_version(),
+                              "device": str(model.device), "precision": model.precision.value, "dt": dt,
+                              "created": datetime.datetime.now().isoformat(timespec="seconds"),
+                              "command": command or " ".join(sys.argv)})
         g = self.file.create_group("settle")
         g.create_dataset("grain_world", data=model.grain_world_np)
         g.create_dataset("radius", data=model.grain_radius_np)
         g.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(256,), **CHECKSUM)
         g.create_dataset("kinetic_energy", shape=(0, model.world_count), maxshape=(None, model.world_count),
                          dtype="f8", chunks=(256, model.world_count), **CHECKSUM)
-        g["time"].attrs["units"] = "sqrt(d1/g)"
-        g["kinetic_energy"].attrs["units"] = "M g d1"
+        put_attrs(g["time"], {"units": "sqrt(d1/g)"})
+        put_attrs(g["kinetic_energy"], {"units": "M g d1"})
         self._snap.commit()
 
     @property
@@ -322,7 +356,7 @@ def read_settle(path) -> dict:
         if "settle" not in f:
             raise ResultsFileError(f"{path}: not a warpgran settle file (no settle group)")
         out = {k: f["settle"][k][()] for k in f["settle"]}
-        out["attrs"] = dict(f.attrs)
+        out["attrs"] = read_attrs(f)
     return out
 
 
@@ -392,7 +426,7 @@ class ResultsWriter:
                 raise ResultsFileError(f"{path}: not a warpgran results file (no replicas group); cannot resume")
             self.max_angles = int(self.file["replicas/arch_angles"].shape[1])
             with self._edit(force=False) as f:
-                f.attrs["resumed"] = datetime.datetime.now().isoformat(timespec="seconds")
+                put_attrs(f, {"resumed": datetime.datetime.now().isoformat(timespec="seconds")})
                 g = f["replicas"]
                 for name, missing in ADDED_FIELDS.items():
                     if name not in g:
@@ -403,11 +437,8 @@ class ResultsWriter:
         _refuse_existing(path, overwrite)
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         with self._edit(force=True) as f:
-            f.attrs["warpgran_version"] = __version__
-            f.attrs["warp_version"] = _warp_version()
-            f.attrs["created"] = datetime.datetime.now().isoformat(timespec="seconds")
-            for k, v in (attrs or {}).items():
-                f.attrs[k] = v
+            put_attrs(f, {"warpgran_version": __version__, "warp_version": _warp_version(),
+                          "created": datetime.datetime.now().isoformat(timespec="seconds"), **(attrs or {})})
             _create_replica_groups(f, max_angles)
         self.max_angles = max_angles
 
@@ -536,8 +567,8 @@ class ResultsWriter:
             block[row:row + len(f), : f.shape[1]] = f
             row += len(f)
         g.create_dataset("series", data=block)
-        g.attrs["what"] = ("replicas running when the run stopped early: their state at that check (pool layout), "
-                           "elapsed steps and angle series; warpgran run --resume continues them")
+        put_attrs(g, {"what": "replicas running when the run stopped early: their state at that check (pool "
+                              "layout), elapsed steps and angle series; warpgran run --resume continues them"})
 
     def checkpoints(self) -> dict:
         """{:func:`replica_key`: (ClogState, elapsed steps, list of angle frames, walls' cost row or None)} from
@@ -587,9 +618,7 @@ class ResultsWriter:
         """Mark the file as a finished part of a sweep (root attribute ``complete`` = True, with ``attrs``) and
         commit: :func:`part_status` then calls it complete, and a sweep never runs its shard again."""
         with self._edit(force=True) as f:
-            for k, v in (attrs or {}).items():
-                f.attrs[k] = v
-            f.attrs["complete"] = True
+            put_attrs(f, {**(attrs or {}), "complete": True})
 
     def close(self):
         """Commit what has come since the last commit (unless a change was cut off by an exception) and end."""
@@ -607,10 +636,10 @@ def _create_replica_groups(f, max_angles: int) -> None:
     g = f.create_group("replicas")
     for name, dt in RESULTS_FIELDS.items():
         g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
-    g["unclog_time"].attrs["units"] = "vibration periods (NaN: censored at t_max)"
+    put_attrs(g["unclog_time"], {"units": "vibration periods (NaN: censored at t_max)"})
     g.create_dataset("arch_angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
                      chunks=(1024, max_angles), fillvalue=np.nan, **CHECKSUM)
-    g["arch_angles"].attrs["units"] = "degrees, measured on the outlet side, NaN-padded"
+    put_attrs(g["arch_angles"], {"units": "degrees, measured on the outlet side, NaN-padded"})
     s = f.create_group("arch_series")
     s.create_dataset("angles", shape=(0, max_angles), maxshape=(None, max_angles), dtype="f8",
                      chunks=(4096, max_angles), fillvalue=np.nan, **CHECKSUM)
@@ -646,7 +675,7 @@ def _replicas_table(path, f) -> dict:
     if missing:
         raise ResultsFileError(f"{path}: replicas lacks the column(s) {', '.join(missing)}")
     out = {"replicas": {k: g[k][()] for k in RESULTS_FIELDS if k in g}, "arch_angles": g["arch_angles"][()],
-           "attrs": dict(f.attrs), "series": {}}
+           "attrs": read_attrs(f), "series": {}}
     n = len(out["replicas"]["gamma"])
     for k, missing_value in ADDED_FIELDS.items():
         out["replicas"].setdefault(k, np.full(n, missing_value, dtype=RESULTS_FIELDS[k]))
@@ -735,7 +764,7 @@ def write_pool(file, states, *, dtype: str = "f8", group: str = "pool") -> None:
                          **packed)
         g.create_dataset("arch_grains", shape=(0,), maxshape=(None,), dtype="i8", chunks=(1024,), **CHECKSUM)
         g.create_dataset("arch_angles", shape=(0,), maxshape=(None,), dtype="f8", chunks=(1024,), **CHECKSUM)
-        g.attrs["units"] = "lengths d1, times sqrt(d1/g), masses m1; v, omega at t - dt/2, f, torque at t - dt"
+        put_attrs(g, {"units": "lengths d1, times sqrt(d1/g), masses m1; v, omega at t - dt/2, f, torque at t - dt"})
 
     def append(name, values):
         ds = g[name]
@@ -969,8 +998,8 @@ def check_resumable(path, *, scene_text: str, precision: str, scene_name: str, l
 
     with _opened(path) as (_, f):  # the ConfigErrors are raised outside: _reading would rename them
         results = "replicas/arch_angles" in f
-        scene, prec = (f.attrs.get("scene"), f.attrs.get("precision", precision)) if results else (None, None)
-        lab = f.attrs.get("lab") if results else None
+        a = read_attrs(f) if results else {}
+        scene, prec, lab = a.get("scene"), a.get("precision", precision), a.get("lab")
     if not results:
         raise ConfigError(f"--resume: {path} is not a warpgran results file (no replicas group)")
     if scene != scene_text:
@@ -1040,7 +1069,7 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
                 continue
             ck = _checkpoint_rows(name, f)
             pool = _pool_rows(name, f, "pool")
-            per_period = _steps_per_period(name, f.attrs)
+            per_period = _steps_per_period(name, read_attrs(f))
             # a checkpointed replica that finished later (a resumed run killed before it saved a new checkpoint)
             # counts once, finished
             finished = {replica_key(p, g, w) for p, g, w in zip(rep["pool_state"].tolist(), rep["gamma"].tolist(),
@@ -1404,13 +1433,13 @@ def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = 
         counts = dict(parts=len(paths), states=0, replicas=0, rejected=0, failures=0, left_running=0)
         try:
             o = snap.file
-            o.attrs.update({k: v for k, v in infos[0]["attrs"].items() if k not in _PART_ONLY_ATTRS})
-            o.attrs["sources"] = [str(p) for p in paths]
-            o.attrs["merged"] = datetime.datetime.now().isoformat(timespec="seconds")
+            put_attrs(o, {k: v for k, v in infos[0]["attrs"].items() if k not in _PART_ONLY_ATTRS})
+            put_attrs(o, {"sources": [str(p) for p in paths],
+                          "merged": datetime.datetime.now().isoformat(timespec="seconds")})
             _create_replica_groups(o, width)
             if template is not None:
                 g, h = template["pool"], o.create_group("pool")
-                h.attrs.update(dict(g.attrs))
+                put_attrs(h, read_attrs(g))
                 for k in _MERGED_POOL:
                     ds = g[k]
                     opts = {"compression": ds.compression, "compression_opts": ds.compression_opts,
@@ -1453,18 +1482,18 @@ def write_light_copy(src, dst, *, max_bytes: int = LIGHT_BYTES) -> None:
     import h5py
 
     rows = set(_POOL_STATE_ROWS) | set(_CHECKPOINT_ROWS)
-    with open_results(src) as fi, h5py.File(dst, "w") as fo:
-        fo.attrs.update(dict(fi.attrs))
+    with open_results(src) as fi, h5py.File(dst, "w", libver=("v110", "latest")) as fo:
+        put_attrs(fo, read_attrs(fi))
 
         def visit(name, obj):
             top, _, leaf = name.partition("/")
             if isinstance(obj, h5py.Group):
-                fo.require_group(name).attrs.update(dict(obj.attrs))
+                put_attrs(fo.require_group(name), read_attrs(obj))
             elif (leaf in rows if top in ("pool", "checkpoint") else obj.size * obj.dtype.itemsize < max_bytes):
                 fo.create_dataset(name, data=obj[()])
-                fo[name].attrs.update(dict(obj.attrs))
+                put_attrs(fo[name], read_attrs(obj))
             else:
-                fo.require_group(os.path.dirname(name) or "/").attrs[f"left_out:{os.path.basename(name)}"] = \
-                    f"{obj.shape} {obj.dtype}"
+                put_attrs(fo.require_group(os.path.dirname(name) or "/"),
+                          {f"left_out:{os.path.basename(name)}": f"{obj.shape} {obj.dtype}"})
 
         fi.visititems(visit)
