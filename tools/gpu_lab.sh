@@ -8,7 +8,9 @@
 #   periods, stopping itself after LAB_LIMIT s with its running replicas checkpointed;
 #   $OUT/lab_light.h5 (the lab without its states), $OUT/lab-analysis (warpgran analyze), $OUT/gpu_lab.json
 set -u
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+# the device has no package registry: pure-Python and cp312 dependencies (pydantic, tqdm) travel in .dev/pyd
+# (tools/gpu_pydeps.sh builds it; carry it once per machine beside a warp half)
+export PYTHONPATH=/tmp/site:$PWD/.dev/pyd:$PWD PYTHONUNBUFFERED=1
 : "${POOL:=.dev/paper/paper.h5}" "${T_MAX:=200}" "${LAB_LIMIT:=240}" "${SLOTS:=2048}"
 : "${LAB:=scenes/labs/rms14.toml}"
 mkdir -p .dev/lab

@@ -18,7 +18,9 @@
 # Later commands continue with: python tools/paper_run.py wait --dir .dev/paper --seconds S --export $OUT/paper
 # (or --dir .dev/paper-PREC --export $OUT/paper-PREC for each PREC of a side-by-side pair)
 set -u
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+# the device has no package registry: pure-Python and cp312 dependencies (pydantic, tqdm) travel in .dev/pyd
+# (tools/gpu_pydeps.sh builds it; carry it once per machine beside a warp half)
+export PYTHONPATH=/tmp/site:$PWD/.dev/pyd:$PWD PYTHONUNBUFFERED=1
 : "${SET:=}" "${PREC:=}" "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 t0=$(date +%s)
