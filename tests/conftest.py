@@ -1,3 +1,7 @@
+import faulthandler
+import os
+import sys
+
 import numpy as np
 import pytest
 import warp as wp
@@ -7,6 +11,30 @@ wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
 import warpgran as wg  # noqa: E402
+
+TEST_TIMEOUT_S = float(os.environ.get("WARPGRAN_TEST_TIMEOUT", "600"))
+"""A test (setup, call and teardown) still running after this many seconds ends its process with every thread's
+stack on stderr; under pytest-xdist the run reports that test as crashed and goes on with a fresh worker. The
+longest test takes ~100 s on 2 cores. Why faulthandler and not a timer thread: its watchdog is C and needs no GIL,
+and HDF5 once looped forever inside a call that holds the GIL (a damaged global heap, warpgran.io.put_attrs),
+where a Python-level timeout never fires."""
+
+
+_STDERR = None  # the terminal's stderr, saved before pytest captures fd 2 for a test
+
+
+def pytest_configure(config):
+    global _STDERR
+    _STDERR = os.fdopen(os.dup(sys.__stderr__.fileno()), "w")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    faulthandler.dump_traceback_later(TEST_TIMEOUT_S, exit=True, file=_STDERR)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
 
 
 def random_pile(rng, grains: int):
