@@ -9,7 +9,7 @@
 Both engines run the same state for the same steps (dt = 1e-4, skin 0.2, one thread: warpgran's CPU kernels are
 single-threaded, LAMMPS runs one MPI rank with OMP_NUM_THREADS=1). The runs alternate, warpgran then LAMMPS,
 ``--pairs`` times per packing and precision, so that a shared machine's slow spells fall on both; each pair gives a
-ratio, and the record keeps every run's seconds with the medians. warpgran times ``Simulator.run`` after a 200-step
+ratio, and the record keeps every run's seconds with the medians. warpgran times ``Simulator.run`` after a 201-step
 warm-up (compiled, recorded); LAMMPS's time is the "Loop time" of its timed run after a 200-step setup run.
 
     python tools/bench_cpu_lammps.py [--packings hopper pile] [--precision float64 float32] [--pairs 3]
@@ -93,15 +93,8 @@ def lammps_pile_seconds(packing, steps):
              "Atoms # sphere", ""]
     for k, ((px, py), rad) in enumerate(zip(x, r), start=1):
         lines.append(f"{k} {1 if rad < 0.55 else 2} {2 * rad:.17g} {6.0 / math.pi:.17g} {px:.17g} {py:.17g} 0.0")
-    kn, kt = 2.0e5, 2.0 * 2.0e5 / 7.0
-    script = f"""
-units lj
-dimension 2
-boundary f f p
-atom_style sphere
-atom_modify map array
-comm_modify vel yes
-newton on
+    kn, kt = bench_engine.LAMMPS_KN, bench_engine.LAMMPS_KT
+    script = bench_engine.LAMMPS_HEADER + f"""
 read_data data.pile
 set type 1 mass 1.0
 set type 2 mass 1.728
@@ -150,7 +143,9 @@ def warpgran_sim(name, packing, precision):
     model = (build_pile(packing, "cpu", precision) if name == "pile"
              else bench_engine.build(packing, 1, "cpu", precision))
     sim = wg.Simulator(model, dt=DT, skin=SKIN, neighbor_capacity=32, graph_steps=100)
-    sim.run(200)  # compile, record, first rebuild
+    # compile, record, first rebuild: the setup step and four chunks of 50, so that the timed runs start from the
+    # buffer the chunk's graph was recorded for (an odd warm-up would record the other one inside the first run)
+    sim.run(201)
     return sim
 
 

@@ -174,6 +174,20 @@ def check_against_cpu(packing, device, out):
     return diff
 
 
+LAMMPS_HEADER = """
+units lj
+dimension 2
+boundary f f p
+atom_style sphere
+atom_modify map array
+comm_modify vel yes
+newton on
+"""
+"""The first lines of every LAMMPS benchmark input: a quasi-2D granular system of spheres (LJ units, d1 = m1 = g = 1),
+one rank, Newton's third law on (LAMMPS's half list, as warpgran's CPU path)."""
+LAMMPS_KN, LAMMPS_KT = 2.0e5, 2.0 * 2.0e5 / 7.0  # the paper's k_n and k_t = 2/7 k_n (SPEC)
+
+
 def lammps_run(packing, steps):
     """The same single-world packing in LAMMPS (1 MPI rank): seconds per step, after a setup run."""
     lmp = shutil.which("lmp")
@@ -198,15 +212,8 @@ def lammps_run(packing, steps):
             lines.append(f"{k} {t} 1.0 {6.0 / math.pi:.17g} {px:.17g} {py:.17g} 0.0")
             k += 1
         Path(tmp, "data.pack").write_text("\n".join(lines) + "\n")
-        kn, kt = 2.0e5, 2.0 * 2.0e5 / 7.0
-        script = f"""
-units lj
-dimension 2
-boundary f f p
-atom_style sphere
-atom_modify map array
-comm_modify vel yes
-newton on
+        kn, kt = LAMMPS_KN, LAMMPS_KT
+        script = LAMMPS_HEADER + f"""
 read_data data.pack
 set type 1 mass 1.0
 set type 2 mass 1.728
