@@ -300,7 +300,9 @@ def main():
         sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100,
                            block_dim=block_dim, max_registers=max_registers or None)
         steps = min(args.max_steps, max(200, int(round(args.grain_steps / (worlds * n_grains) / 100.0)) * 100))
-        sim.run(200)  # compile, capture, first rebuild
+        # compile, capture, first rebuild: the setup step and whole chunks (100 on CUDA, 50 on the CPU), so that the
+        # timed runs replay the graph recorded here (an odd count would record the other buffer's in the first run)
+        sim.run(201)
         median, times = time_run(sim, steps, args.repeats)
         per, slots = traffic_model(sim, contacts)
         rate = worlds * n_grains * steps / median
