@@ -887,14 +887,12 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
     for fd in figdata:
         for n_phi, d in fd["arches"].items():
             tag = f"gamma{fd['gamma']:g}_L{fd['L']:g}_nphi{n_phi}"
-            if d.get("waiting_times"):
-                from .waiting_times import figure as waiting_time_figure
+            if d.get("waiting_times") and d["waiting_times"].get("psi"):  # no waits: the numbers say why
+                from .waiting_times import draw as draw_waits
 
-                name = f"waiting_times_{tag}.png"
-                if waiting_time_figure(d["waiting_times"], out / name,
-                                       title=f"waits between reconfigurations, Γ={fd['gamma']:g}, L={fd['L']:g}, "
-                                             f"N_φ={n_phi}"):
-                    written.append(name)
+                with figure(f"waiting_times_{tag}.png", ncols=2, size=(10.0, 4.2)) as (axes, said):
+                    said += draw_waits(d["waiting_times"], axes, title=f"waits between reconfigurations, "
+                                       f"Γ={fd['gamma']:g}, L={fd['L']:g}, N_φ={n_phi}")
             ens = d["ens"]
             labels = dict(xlabel="Δ (periods)", ylabel="δ²(Δ,T)")
 

@@ -18,7 +18,9 @@ periods.
 * :func:`synthetic_series` -- angle series of a Pareto CTRW with jitter, with the true jump frames;
 * :func:`jitter_of`, :func:`jump_size_of` -- the within-configuration jitter and the typical jump of real
   series, so that the synthetic checks (``tools/waiting_time_validation.py``) use the noise the data have;
-* :func:`match_jumps` -- recall and precision of detected against true jump frames.
+* :func:`match_jumps` -- recall and precision of detected against true jump frames;
+* :func:`measure` -- all of it for one ensemble's series (``warpgran analyze --waiting-times``), and :func:`draw`
+  its figure into two axes.
 
 No function modifies its inputs. Bad arguments raise a one-line :class:`warpgran.errors.ConfigError` naming the
 argument.
@@ -49,6 +51,8 @@ __all__ = [
     "jitter_of",
     "jump_size_of",
     "match_jumps",
+    "measure",
+    "draw",
 ]
 
 MAD_TO_SIGMA = 1.0 / statistics.NormalDist().inv_cdf(0.75)
@@ -578,18 +582,14 @@ def _residual_lag1(series_list, jumps_list) -> float:
     return num / den if den > 0 else math.nan
 
 
-def figure(result: dict, path, *, title: str = "") -> bool:
-    """``path`` (PNG): the waits' survival P(wait > t) on log-log axes with the fitted tail t^(-alpha) above t_min,
-    and the EB of the event counts n(T) against T beside the renewal limits. Returns False (and draws nothing)
-    when there are no waits."""
-    if not result.get("psi"):
-        return False
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10.0, 4.2))
+def draw(result: dict, axes, *, title: str = "") -> list[str]:
+    """Draw :func:`measure`'s ``result`` into two matplotlib axes (``warpgran analyze`` saves them,
+    :class:`warpgran.analyze.FigureFolder`): the waits' Kaplan-Meier survival P(wait > t) on log-log axes with the
+    fitted tail t^(-alpha) above t_min, and the EB of the event counts n(T) against T beside the renewal limits.
+    Returns the notes drawn (a panel without data says so); the caller draws only a result with waits
+    (``result["psi"]``)."""
+    a1, a2 = axes
+    said = []
     t, s = np.asarray(result["psi"]["t"]), np.asarray(result["psi"]["survival"])
     keep = (t > 0) & (s > 0)
     a1.step(t[keep], s[keep], where="post", label=f"Kaplan-Meier of {result['waits']} waits "
@@ -620,11 +620,9 @@ def figure(result: dict, path, *, title: str = "") -> bool:
         a2.set_xscale("log")
         a2.legend(fontsize=7)
     else:
-        a2.text(0.5, 0.5, "no event counts (no arch lasted the shortest T)", ha="center", transform=a2.transAxes)
+        said.append("no event counts (no arch lasted the shortest T)")
+        a2.text(0.5, 0.5, said[-1], ha="center", transform=a2.transAxes)
     a2.set_xlabel("T (periods)")
     a2.set_ylabel("EB_n = Var n(T) / <n(T)>^2")
-    fig.suptitle(title or "waiting times between arch reconfigurations, measured directly", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
+    a1.figure.suptitle(title or "waiting times between arch reconfigurations, measured directly", fontsize=10)
+    return said
