@@ -9,7 +9,8 @@ periods.
 * :func:`detect_jumps` -- the frames where a new arch configuration starts: the optimal segmentation of the
   series into constant pieces under white Gaussian jitter (PELT on the least-squares cost) with a BIC penalty
   measured on the series' own noise (:data:`PENALTY_RULE`);
-* :func:`waiting_times` -- the waits between consecutive jumps, the first and the last right-censored;
+* :func:`waiting_times` -- the waits between consecutive jumps, the last right-censored, the first censored,
+  complete or dropped (:func:`measure` drops it: a forward recurrence time, ``first``);
 * :func:`pareto_tail_mle` -- alpha of a Pareto tail above t_min with right-censoring (the censored-Pareto /
   exponential-on-log-scale MLE), a whole-period continuity correction and the exact gamma interval;
 * :func:`wait_distribution` -- the Kaplan-Meier survival of the waits (the psi(t) figure);
