@@ -22,8 +22,8 @@ list entry (per grain and flat wall, by a bit of ``plane_touch``); j stores its 
 every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are gathered per grain from its
 own neighbour list (each pair is evaluated by both partners), so the full list (the CUDA path) has no float
 atomics and a run is bitwise reproducible. The half list (the CPU path) evaluates each pair once and subtracts
-the reaction from the partner's accumulator with ``atomic_sub``; CPU threads run in order, so that sum is in a
-fixed order and reproducible too. A wall particle partner has m_eff = m_grain (LAMMPS ``fix freeze``), or with
+the reaction from the partner's accumulator with ``atomic_sub``; its kernel is one task that loops the grains in
+index order (below), so that sum is in a fixed order and reproducible too. A wall particle partner has m_eff = m_grain (LAMMPS ``fix freeze``), or with
 :attr:`~warpgran.model.WallMass.PARTICLE` m_eff = m_grain m_w / (m_grain + m_w), m_w its own mass (LAMMPS ``fix
 move`` without ``fix freeze``); a flat wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
 
@@ -44,7 +44,7 @@ from .model import (SOLID_SPHERE_INERTIA, ContactScheme, Control, Features, Mode
 from .neighbors import list_funcs, neighbor_arrays_type
 from .walls import WallCost, WallMotion, motion_type
 
-__all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "compute_forces"]
+__all__ = ["make_contact_law", "make_grain_force", "make_contact_force_kernel", "grain_launch_dim", "compute_forces"]
 
 
 @functools.lru_cache(maxsize=None)
@@ -189,7 +189,9 @@ def make_grain_force(features: Features):
     waveforms = bool(features.waveforms)
     costs = features.wall_costs
 
-    @wp.func
+    # Inlined on the CPU path: left to itself the CPU compiler kept this function out of line and passed the
+    # model's and the lists' array structs (about 1.4 kB) by value, a copy per grain; nvcc decides on CUDA.
+    @wp.func(inline=half or None)
     def grain_force(
         i: int,
         m: ModelArrays,
@@ -391,7 +393,8 @@ def make_contact_force_kernel(features: Features):
     ``torque_out`` (the histories in ``neighbors_out`` are updated in place); with ``Features.wall_costs`` each
     grain's wall power times dt added to ``wall_work_out`` (:class:`warpgran.walls.WallCost`). With a half list the outputs must be
     zero on entry: they accumulate the partners' reactions. ``state_in.f``, ``state_in.torque``: the previous
-    step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`)."""
+    step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`).
+    Launch it with :func:`grain_launch_dim` threads: with a half list one task loops the grains in index order."""
     half = features.half_list
     mvec = motion_type(features)
     s_t = features.precision.scalar
@@ -403,6 +406,28 @@ def make_contact_force_kernel(features: Features):
     grain_force = make_grain_force(features)
     costs = features.wall_costs
 
+    @wp.func(inline=half or None)  # as grain_force
+    def one_grain(
+        i: int, m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
+        motion_row: int, dt: s_t, update: int, predict: int,
+        neighbors_out: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
+        wall_work_out: wp.array(dtype=wp.float64),
+    ):
+        # grain i's forces (the kernel's arguments after i)
+        if control.grain_active[i] != 0:
+            f, tau, power = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x,
+                                        state_in.v, state_in.omega, state_in.f, state_in.torque, dt, update,
+                                        predict, neighbors_out, f_out, torque_out)
+            if wp.static(costs):
+                wall_work_out[i] = wall_work_out[i] + power * wp.float64(dt)
+            if wp.static(half):
+                # lower-index partners have already added their reactions (the grains run in index order)
+                f_out[i] = f_out[i] + f
+                torque_out[i] = torque_out[i] + tau
+            else:
+                f_out[i] = f
+                torque_out[i] = tau
+
     @wp.kernel(module="unique", enable_backward=False)
     def contact_force_kernel(
         m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
@@ -410,23 +435,25 @@ def make_contact_force_kernel(features: Features):
         neighbors_out: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
         wall_work_out: wp.array(dtype=wp.float64),
     ):
-        i = wp.tid()
-        if control.grain_active[i] == 0:
-            return
-        f, tau, power = grain_force(i, m, wall_motion, motion_row, control.vibration_frequency, state_in.x, state_in.v,
-                             state_in.omega, state_in.f, state_in.torque, dt, update, predict, neighbors_out, f_out,
-                             torque_out)
-        if wp.static(costs):
-            wall_work_out[i] = wall_work_out[i] + power * wp.float64(dt)
-        if wp.static(half):
-            # lower-index partners have already added their reactions (CPU threads run in order)
-            f_out[i] = f_out[i] + f
-            torque_out[i] = torque_out[i] + tau
+        if wp.static(half):  # one task loops the grains in index order (grain_launch_dim)
+            for i in range(m.grain_radius.shape[0]):
+                one_grain(i, m, control, state_in, wall_motion, motion_row, dt, update, predict, neighbors_out, f_out,
+                          torque_out, wall_work_out)
         else:
-            f_out[i] = f
-            torque_out[i] = tau
+            one_grain(wp.tid(), m, control, state_in, wall_motion, motion_row, dt, update, predict, neighbors_out,
+                      f_out, torque_out, wall_work_out)
 
     return contact_force_kernel
+
+
+def grain_launch_dim(model: Model) -> int:
+    """The launch size of a per-grain kernel (this module's and :mod:`warpgran.integrate`'s): one thread per grain,
+    or with a half list (the CPU path) a single task whose loop runs the grains in index order. The half list
+    needs that order (each grain adds its own force after its lower-index partners' reactions), and on the CPU one
+    task is also the faster launch: Warp's CPU launch runs a task per thread in turn, each one copying the
+    kernel's arguments and reloading every array's pointer and strides, about a sixth of the contact kernel's
+    time in a sampled profile (docs/performance.md, CPU section), where one task loads them once per step."""
+    return 1 if model.features.half_list else model.grain_count
 
 
 def compute_forces(model: Model, state: State, control: Control, neighbors, *, t: float, dt: float,
@@ -445,7 +472,7 @@ def compute_forces(model: Model, state: State, control: Control, neighbors, *, t
     state.f.zero_()
     state.torque.zero_()
     work = WallCost(model).grain_work  # the walls' work of this one evaluation is not kept
-    wp.launch(kernel, dim=model.grain_count, device=model.device,
+    wp.launch(kernel, dim=grain_launch_dim(model), device=model.device,
               inputs=[model.arrays, control.arrays, state.arrays, motion.table, 0, p.scalar(dt),
                       1 if update_history else 0, 0],
               outputs=[neighbors.arrays, state.f, state.torque, work])

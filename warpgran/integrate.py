@@ -26,7 +26,7 @@ import functools
 import numpy as np
 import warp as wp
 
-from .contact import make_contact_force_kernel, make_grain_force
+from .contact import grain_launch_dim, make_contact_force_kernel, make_grain_force
 from .model import (SOLID_SPHERE_INERTIA, Control, Features, Model, State, control_arrays_type,
                     model_arrays_type, state_arrays_type)
 from .neighbors import neighbor_arrays_type
@@ -130,15 +130,16 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     mvec = motion_type(features)
     costs = features.wall_costs
 
-    @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
-    def step_kernel(
+    @wp.func(inline=half or None)  # the CPU compiler is told (contact.make_grain_force); nvcc decides on CUDA
+    def one_grain(
+        i: int,
         m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
         motion_row: int, dt: s_t, kicks: int, update: int, skin: s_t,
         neighbors_out: NeighborArrays, state_out: StateArrays, f_next: wp.array(dtype=vec2),
         torque_next: wp.array(dtype=s_t), world_rebuild_out: wp.array(dtype=wp.int32),
         rebuild_any_out: wp.array(dtype=wp.int32), wall_work_out: wp.array(dtype=wp.float64),
     ):
-        i = wp.tid()
+        # grain i's step (the kernel's arguments after i)
         if wp.static(half):
             f_next[i] = vec2(s_t(0.0), s_t(0.0))
             torque_next[i] = s_t(0.0)
@@ -163,6 +164,22 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
         kick_drift(i, f, tau, m, control, state_in, neighbors_out.x_ref, dt, kicks, skin, state_out,
                    world_rebuild_out, rebuild_any_out, neighbors_out.pass_through, neighbors_out.pass_speed)
 
+    @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers)
+    def step_kernel(
+        m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
+        motion_row: int, dt: s_t, kicks: int, update: int, skin: s_t,
+        neighbors_out: NeighborArrays, state_out: StateArrays, f_next: wp.array(dtype=vec2),
+        torque_next: wp.array(dtype=s_t), world_rebuild_out: wp.array(dtype=wp.int32),
+        rebuild_any_out: wp.array(dtype=wp.int32), wall_work_out: wp.array(dtype=wp.float64),
+    ):
+        if wp.static(half):  # one task loops the grains (contact.grain_launch_dim)
+            for i in range(m.grain_radius.shape[0]):
+                one_grain(i, m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
+                          state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out, wall_work_out)
+        else:
+            one_grain(wp.tid(), m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
+                      state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out, wall_work_out)
+
     return step_kernel
 
 
@@ -185,13 +202,13 @@ def step(model: Model, state_in: State, state_out: State, control: Control, neig
         # forces first, accumulated into state_out.f / state_out.torque (zeroed by the previous step); state_in.f
         # and state_in.torque still hold the previous step's (the second-order scheme's dashpots read them)
         launches.append(wp.launch(
-            make_contact_force_kernel(model.features), dim=model.grain_count, device=model.device,
+            make_contact_force_kernel(model.features), dim=grain_launch_dim(model), device=model.device,
             inputs=[model.arrays, control.arrays, state_in.arrays, wall_motion.table,
                     int(substep) * model.world_count, p.scalar(dt), 0 if setup else 1, 0 if setup else 1],
             outputs=[neighbors.arrays, state_out.f, state_out.torque, wall_work],
             record_cmd=record))
     launches.append(wp.launch(
-        make_step_kernel(model.features, max_registers), dim=model.grain_count, device=model.device,
+        make_step_kernel(model.features, max_registers), dim=grain_launch_dim(model), device=model.device,
         block_dim=block_dim,
         inputs=[model.arrays, control.arrays, state_in.arrays, wall_motion.table, int(substep) * model.world_count,
                 p.scalar(dt), 1 if setup else 2, 0 if setup else 1, p.scalar(neighbors.skin)],

@@ -172,8 +172,8 @@ class Features:
     the per-slot neighbour arrays: slot k of grain i at ``k * N + i`` on CUDA (consecutive threads read
     consecutive words) and at ``i * K + k`` on the CPU (one grain's slots share cache lines). ``half_list``:
     each pair is listed once, by its lower grain index, evaluated once and its reaction scattered to the partner
-    (LAMMPS ``newton_pair on``; the CPU default, half the pair work, and still deterministic since CPU kernels
-    run their threads in order); otherwise every grain lists all its partners and gathers its own force
+    (LAMMPS ``newton_pair on``; the CPU default, half the pair work, and still deterministic since its kernels
+    are one task that loops the grains in index order); otherwise every grain lists all its partners and gathers its own force
     without atomics (the CUDA path, bitwise reproducible in parallel). ``contact_scheme``: where the contact
     law's velocity terms sit in time (:class:`ContactScheme`); ``SECOND_ORDER`` only where the scene has a
     dashpot or friction (the default compiles none of it). ``wall_mass``: the m_eff of a grain-wall-particle
