@@ -9,7 +9,8 @@
 Both engines run the same state for the same steps (dt = 1e-4, skin 0.2, one thread: warpgran's CPU kernels are
 single-threaded, LAMMPS runs one MPI rank with OMP_NUM_THREADS=1). The runs alternate, warpgran then LAMMPS,
 ``--pairs`` times per packing and precision, so that a shared machine's slow spells fall on both; each pair gives a
-ratio, and the record keeps every run's seconds with the medians. warpgran times ``Simulator.run`` after a 201-step
+ratio, and the record keeps every run's seconds with the medians and the ratio of the two engines' fastest runs
+(slow spells only ever add time, so the fastest runs are the least disturbed). warpgran times ``Simulator.run`` after a 201-step
 warm-up (compiled, recorded); LAMMPS's time is the "Loop time" of its timed run after a 200-step setup run.
 
     python tools/bench_cpu_lammps.py [--packings hopper pile] [--precision float64 float32] [--pairs 3]
@@ -200,6 +201,8 @@ def main():
     machine = f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores; 1 thread each)"
     version = subprocess.run(["lmp", "-h"], capture_output=True, text=True).stdout.splitlines()
     lammps = next((ln.strip() for ln in version if ln.startswith("Large-scale")), "LAMMPS")
+    commit = subprocess.run(["git", "describe", "--always", "--dirty=+changes"], cwd=ROOT, capture_output=True,
+                            text=True).stdout.strip()
     rows = []
     for name in args.packings:
         packing = np.load(PILE if name == "pile" else bench_engine.PACKING)
@@ -221,6 +224,7 @@ def main():
                    "lammps_grain_steps_per_s": grains * args.steps / statistics.median(theirs),
                    "ratio_per_pair": [t / o for o, t in zip(ours, theirs)],
                    "ratio_of_medians": statistics.median(theirs) / statistics.median(ours),
+                   "ratio_of_fastest": min(theirs) / min(ours), "commit": commit,
                    "rebuilds": int(sim.neighbors.rebuild_count), **kernel_split(sim)}
             if sections[0] is not None:  # LAMMPS's own timers, ns per grain-step (medians over the pairs)
                 rec["lammps_ns_per_grain"] = {k: statistics.median(s[k] for s in sections) / (grains * args.steps) * 1e9
@@ -231,14 +235,14 @@ def main():
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(json.dumps(records, indent=1))
     print(f"\n{machine}, {args.steps} steps, {args.pairs} alternating pairs (speed-up = LAMMPS time / warpgran time)")
-    print("packing  grains precision  warpgran gs/s   LAMMPS gs/s  speed-up (median; per pair)   ns/grain: "
+    print("packing  grains precision  warpgran gs/s   LAMMPS gs/s  speed-up (median; fastest; per pair)   ns/grain: "
           "warpgran step [contact kernel, kick-drift kernel]; LAMMPS [Pair, Modify]")
     for r in rows:
         per = ", ".join(f"{x:.2f}" for x in r["ratio_per_pair"])
         lmp = r.get("lammps_ns_per_grain")
         theirs = f"[{lmp['Pair']:.0f}, {lmp['Modify']:.0f}]" if lmp else ""
         print(f"{r['packing']:7s} {r['grains']:6d} {r['precision']:9s} {r['warpgran_grain_steps_per_s']:12.3e} "
-              f"{r['lammps_grain_steps_per_s']:12.3e}  {r['ratio_of_medians']:.2f} ({per})   "
+              f"{r['lammps_grain_steps_per_s']:12.3e}  {r['ratio_of_medians']:.2f}; {r['ratio_of_fastest']:.2f} ({per})   "
               f"{r['warpgran_ns_per_grain']:.0f} [{r['contact_force_ns_per_grain']:.0f}, "
               f"{r['kick_drift_ns_per_grain']:.0f}]; {theirs}")
 
