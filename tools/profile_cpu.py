@@ -1,0 +1,139 @@
+"""A sampled profile of the CPU step's kernels, instruction by instruction (docs/performance.md, CPU section).
+
+Warp compiles each CPU kernel into an object file in its kernel cache and links it into memory, where a profiler
+sees anonymous code. This tool runs the step under ``perf record -e cpu-clock`` (a software clock: no hardware
+counters needed), records where the contact-force and step kernels' entry points were loaded, and maps every
+sample inside them back onto ``objdump``'s disassembly of their object files. It prints each kernel's share of
+the run's samples and its hottest instructions; ``--listing`` writes the whole annotated disassembly.
+
+A sample lands on the instruction that was waiting to retire, usually the one after a long-latency load, square
+root or division, so read a hot instruction together with the few before it.
+
+    python tools/profile_cpu.py [--packing pile] [--precision float64] [--steps 5000] [--top 25] [--listing FILE]
+
+Needs ``perf`` (linux-tools) and ``objdump`` (binutils); a kernel_cache compiled on this machine.
+"""
+
+import argparse
+import collections
+import ctypes
+import json
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child(packing_name, precision, steps, addresses):
+    """Run ``steps`` steps of the packing after the benchmark's warm-up; write the kernels' load addresses and
+    object files to ``addresses`` first."""
+    sys.path[:0] = [str(ROOT), str(ROOT / "tools")]
+    import numpy as np
+    import warp as wp
+
+    wp.config.quiet = True
+    import bench_cpu_lammps as bench
+    import bench_engine
+    from warpgran.contact import make_contact_force_kernel
+    from warpgran.integrate import make_step_kernel
+
+    packing = np.load(bench.PILE if packing_name == "pile" else bench_engine.PACKING)
+    sim = bench.warpgran_sim(packing_name, packing, precision)
+    device = sim.model.device
+    kernels = {"contact_force": make_contact_force_kernel(sim.model.features),
+               "step": make_step_kernel(sim.model.features)}
+    out = {}
+    for tag, kernel in kernels.items():
+        module_exec = next(e for key, e in kernel.module.execs.items() if key[0] == device.context)
+        hooks = module_exec.get_kernel_hooks(kernel)
+        objects = sorted(Path(wp.config.kernel_cache_dir).glob(f"wp_{kernel.module.name}*/*.o"),
+                         key=lambda p: p.stat().st_mtime)
+        out[tag] = {"address": ctypes.cast(hooks.forward, ctypes.c_void_p).value,
+                    "objects": [str(p) for p in objects]}
+    Path(addresses).write_text(json.dumps(out))
+    sim.run(steps)
+    wp.synchronize_device(device)
+
+
+def disassembly(obj):
+    """{offset: instruction text} of the object file's ``*_cpu_forward`` function, and its start offset."""
+    text = subprocess.run(["objdump", "-d", "--no-show-raw-insn", obj], capture_output=True, text=True,
+                          check=True).stdout
+    lines, start, inside = {}, None, False
+    for line in text.splitlines():
+        head = re.match(r"^([0-9a-f]+) <(.*)>:", line)
+        if head:
+            inside = head.group(2).endswith("_cpu_forward")
+            if inside:
+                start = int(head.group(1), 16)
+            continue
+        ins = re.match(r"^\s+([0-9a-f]+):\s+(.*)", line)
+        if ins and inside:
+            lines[int(ins.group(1), 16)] = ins.group(2)
+    return lines, start
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--packing", default="pile", choices=["pile", "hopper"])
+    ap.add_argument("--precision", default="float64", choices=["float64", "float32"])
+    ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--frequency", type=int, default=4000, help="samples per second (default 4000)")
+    ap.add_argument("--top", type=int, default=25, help="hottest instructions to print per kernel")
+    ap.add_argument("--listing", help="write the annotated disassembly of both kernels to this file")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        child(args.packing, args.precision, args.steps, args.child)
+        return
+    if args.steps < 1:
+        sys.exit(f"profile_cpu: --steps = {args.steps}; it must be at least 1")
+    for tool in ("perf", "objdump"):
+        if shutil.which(tool) is None:
+            sys.exit(f"profile_cpu: no {tool} on PATH")
+
+    with tempfile.TemporaryDirectory(prefix="warpgran-profile-") as tmp:
+        data, addresses = Path(tmp, "perf.data"), Path(tmp, "kernels.json")
+        cmd = ["perf", "record", "-q", "-e", "cpu-clock", "-F", str(args.frequency), "-o", str(data), "--",
+               sys.executable, str(Path(__file__).resolve()), "--packing", args.packing, "--precision",
+               args.precision, "--steps", str(args.steps), "--child", str(addresses)]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            sys.exit(f"profile_cpu: the profiled run failed:\n{proc.stderr[-2000:]}")
+        ips = [int(w, 16) for w in subprocess.run(["perf", "script", "-i", str(data), "-F", "ip"],
+                                                  capture_output=True, text=True, check=True).stdout.split()]
+        kernels = json.loads(addresses.read_text())
+
+    print(f"{args.packing}, {args.precision}, {args.steps} steps: {len(ips)} samples in the whole run "
+          "(start-up and warm-up included)")
+    listing = []
+    for tag, info in kernels.items():
+        # the kernel's object file: of those in its cache folder (one per CPU feature set it was compiled for),
+        # the one on whose instruction boundaries the samples fall
+        best = None
+        for obj in info["objects"]:
+            lines, start = disassembly(obj)
+            base = info["address"] - start
+            end = max(lines) + 16
+            hist = collections.Counter(ip - base for ip in ips if 0 <= ip - base < end)
+            fit = sum(c for off, c in hist.items() if off in lines) - sum(c for off, c in hist.items() if off not in lines)
+            if best is None or fit > best[0]:
+                best = (fit, obj, lines, hist)
+        _, obj, lines, hist = best
+        n = sum(hist.values())
+        print(f"\n== {tag} kernel: {n} samples, {100 * n / max(len(ips), 1):.1f} % of the run")
+        for off, count in sorted(hist.items(), key=lambda kv: -kv[1])[:args.top]:
+            print(f"{count:6d} {100 * count / max(n, 1):5.1f} %  {off:6x}: {lines.get(off, '?')}")
+        listing.append(f"== {tag} kernel ({obj})")
+        listing += [f"{hist.get(off, 0):6d} {off:6x}: {ins}" for off, ins in sorted(lines.items())]
+    if args.listing:
+        Path(args.listing).write_text("\n".join(listing) + "\n")
+        print(f"\nwrote {args.listing}")
+
+
+if __name__ == "__main__":
+    main()
