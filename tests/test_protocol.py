@@ -238,3 +238,28 @@ def test_a_ringing_clog_is_accepted_after_clog_time_max():
     assert ke > prot.clog_kinetic_energy
     assert ringing[0].grain_count == quiet[0].grain_count
     assert np.array_equal(ringing[0].arch_grains, quiet[0].arch_grains)
+
+
+@pytest.mark.slow
+def test_counters_add_up_each_batchs_work(tmp_path):
+    """``counters``: a one-world pool batch runs exactly until its clog (its steps are the clog's time over dt),
+    a vibration batch censored at 2 periods is the setup step plus two periods, and a second batch adds to the
+    same dict."""
+    from conftest import tiny_scene
+
+    scene = load_scene(tiny_scene(tmp_path))
+    pool_work, vib_work = {}, {}
+    states, _ = make_pool(scene, seed_count=1, slots=1, progress=None, counters=pool_work)
+    assert len(states) == 1
+    assert pool_work["batches"] == 1 and pool_work["worlds"] == 1
+    assert pool_work["steps"] == round(states[0].time / scene.numerics.dt)
+    launched = pool_work["grain_steps"] // pool_work["steps"]
+    assert launched * pool_work["steps"] == pool_work["grain_steps"] and launched >= states[0].grain_count
+    assert pool_work["rebuilds"] >= 1
+    for k in (1, 2):
+        res = run_vibration(scene, states, [Replica(0, 14.0, 2.0)], slots=1, progress=None, counters=vib_work)
+        assert res[0]["censored"]
+        assert vib_work["batches"] == k
+        assert vib_work["steps"] == k * (1 + 2 * scene.steps_per_period)
+        assert vib_work["grain_steps"] == vib_work["steps"] * states[0].grain_count
+        assert vib_work["rebuilds"] >= 2 * k  # the setup's and at least one at each check

@@ -59,8 +59,8 @@ from .runloop import Observer, Progress, Rebuild, RunLoop, Slots, Watch
 from .scene import Scene, build_fill, geometry_of
 from .simulate import Simulator
 
-__all__ = ["Stage", "Replica", "make_pool", "run_vibration", "replicas_for", "lab_replicas", "check_excursions",
-           "replay"]
+__all__ = ["Stage", "Replica", "make_pool", "run_vibration", "count_work", "replicas_for", "lab_replicas",
+           "check_excursions", "replay"]
 
 
 class Stage(enum.IntEnum):
@@ -104,9 +104,22 @@ def flow_arrested(prot, quiet: float, kinetic_energy: float) -> bool:
     return quiet > prot.clog_time and (kinetic_energy < prot.clog_kinetic_energy or quiet > prot.clog_time_max)
 
 
+def count_work(counters: dict | None, sim) -> None:
+    """Add a finished batch's work to ``counters`` (nothing when None): ``batches``, ``steps`` (its steps, the
+    setup step included), ``grain_steps`` (steps times the grains launched, inactive ones included: the measure
+    of the engine benchmarks), ``rebuilds`` (neighbour-list rebuilds, the setup's included), ``worlds``."""
+    if counters is None:
+        return
+    work = {"batches": 1, "steps": sim.steps, "grain_steps": sim.steps * sim.model.grain_count,
+            "rebuilds": sim.neighbors.rebuild_count, "worlds": sim.model.world_count}
+    for key, value in work.items():
+        counters[key] = counters.get(key, 0) + int(value)
+
+
 def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, slots: int = 64, device="cpu",
               check_steps=1000, exit_depth: float = 1.0, on_batch=None, progress="stderr", pair_list=None,
-              max_seeds=None, on_failure=None, should_stop=None, seed_count: int | None = None, interrupted=None):
+              max_seeds=None, on_failure=None, should_stop=None, seed_count: int | None = None, interrupted=None,
+              counters: dict | None = None):
     """Clogged states of ``count`` accepted clogs (fill seeds ``first_seed``, ``first_seed`` + 1, ... in order,
     rejected ones skipped), in batches of at most ``slots`` worlds. Or, with ``seed_count`` instead of
     ``count``, the accepted clogs of exactly the seeds ``first_seed`` .. ``first_seed + seed_count - 1`` (the
@@ -118,7 +131,8 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
     neither accepted nor rejected). ``max_seeds`` (default 10 count + 10) bounds the seeds tried;
     ``should_stop()``, asked before each batch, ends the pool early (the states so far are returned);
     ``interrupted()``, asked at every check, abandons the batch in hand at once (none of its seeds counts as
-    tried, so a resumed run fills them again: a signal need not wait for a batch that may take an hour)."""
+    tried, so a resumed run fills them again: a signal need not wait for a batch that may take an hour).
+    ``counters`` (a dict) gets each batch's work added, an abandoned one's included (:func:`count_work`)."""
     if (count is None) == (seed_count is None):
         raise ConfigError("make_pool: give exactly one of count (accepted clogs) and seed_count (fill seeds)")
     size, name = (count, "count") if count is not None else (seed_count, "seed_count")
@@ -146,7 +160,7 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
         seeds = list(range(seed, seed + batch))
         seed += batch
         made = _clog_batch(scene, seeds, device, check_steps, exit_depth, (progress, t0), len(states), count, pair_list,
-                           need=need, on_failure=on_failure, interrupted=interrupted)
+                           need=need, on_failure=on_failure, interrupted=interrupted, counters=counters)
         if made is None:
             break
         got, rej = made
@@ -243,7 +257,7 @@ class _Interrupted(Observer):
 
 
 def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_before, target, pair_list, need=None,
-                on_failure=None, interrupted=None):
+                on_failure=None, interrupted=None, counters=None):
     """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected
     (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
     order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the batch is dropped: the
@@ -273,6 +287,7 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_be
     stop = _Interrupted(interrupted or (lambda: False), check_steps)
     loop = RunLoop(sim, [stop, Watch(watch, check_steps, on_failure=fill.failed), fill, bar], slots=slots)
     loop.run()
+    count_work(counters, sim)
     if stop.hit:
         return None
     order = sorted(fill.accepted)
@@ -303,7 +318,7 @@ def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps, wavefor
 def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], *, slots: int = 64, device="cpu",
                   writer=None, check_steps: int | None = None, record_angles: bool = False, progress="stderr",
                   pair_list=None, pool_rows=None, resume_from: dict | None = None, should_stop=None,
-                  on_checkpoint=None, waveforms=None) -> list[dict]:
+                  on_checkpoint=None, waveforms=None, counters: dict | None = None) -> list[dict]:
     """Vibrate each replica's clogged state until it unclogs or is censored, ``slots`` worlds at a time with
     recycling. Returns one dict per replica (in order) and appends each to ``writer`` as it finishes
     (``pool_state``: ``pool_rows[state]``, the state's row in the file's pool; default the index itself).
@@ -321,7 +336,9 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     **The lab** (``waveforms``, a list of :class:`~warpgran.waveforms.Waveform`): each replica's walls follow
     ``waveforms[replica.waveform]`` from its start (the noise realised from the state's fill seed), and its row
     gets the walls' cost up to its end: ``wall_work`` (m1 g d1), ``rms_acceleration``, ``peak_acceleration`` (g)
-    and ``peak_velocity`` (sqrt(g d1)) of the wall motion over its steps (:mod:`warpgran.walls`)."""
+    and ``peak_velocity`` (sqrt(g d1)) of the wall motion over its steps (:mod:`warpgran.walls`).
+
+    ``counters`` (a dict) gets the batch's work added (:func:`count_work`)."""
     spp = scene.steps_per_period  # whole and even (validated on load)
     if record_angles and check_steps not in (None, spp):
         raise ConfigError(f"check_steps = {check_steps}: with record_angles it must be one period ({spp})")
@@ -369,6 +386,7 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     loop = RunLoop(sim, observers, slots=slots)
     unclogging.fill_slots()
     loop.run()
+    count_work(counters, sim)
     return unclogging.results
 
 
