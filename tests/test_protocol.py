@@ -255,7 +255,7 @@ def test_counters_add_up_each_batchs_work(tmp_path):
     assert pool_work["steps"] == round(states[0].time / scene.numerics.dt)
     launched = pool_work["grain_steps"] // pool_work["steps"]
     assert launched * pool_work["steps"] == pool_work["grain_steps"] and launched >= states[0].grain_count
-    assert pool_work["rebuilds"] >= 1
+    assert pool_work["rebuilds"] >= 1 and pool_work["build_seconds"] > 0
     for k in (1, 2):
         res = run_vibration(scene, states, [Replica(0, 14.0, 2.0)], slots=1, progress=None, counters=vib_work)
         assert res[0]["censored"]
@@ -263,3 +263,4 @@ def test_counters_add_up_each_batchs_work(tmp_path):
         assert vib_work["steps"] == k * (1 + 2 * scene.steps_per_period)
         assert vib_work["grain_steps"] == vib_work["steps"] * states[0].grain_count
         assert vib_work["rebuilds"] >= 2 * k  # the setup's and at least one at each check
+        assert vib_work["build_seconds"] > 0

@@ -15,7 +15,9 @@ the engine benchmark's measure) beside the step alone on the same R:
    (tools/data/hopper_settled_1600.npz, tools/bench_engine.py) at the same precision.
 
 Each phase's time includes what the protocol does around the step (building the batch, recording its graphs,
-the host's checks), since that is what a user's run pays; the kernels are compiled before timing.
+the host's checks), since that is what a user's run pays, and the host's building of the batches is also given
+apart (``build_seconds``; the fill's random drops are most of it, about 0.5 s per paper hopper on one core, in
+threads); the kernels are compiled before timing.
 
     python tools/bench_protocol.py --device cuda --worlds 1000 [--precision float64] [--pool-seconds 120]
     python tools/bench_protocol.py --scene scenes/hopper_small.toml --worlds 4 --pool-seconds 20   # CPU check
@@ -60,9 +62,13 @@ def timed(fn, **kw):
 
 
 def phase(name, seconds, counters, **extra):
+    """A phase's record: its counters (warpgran.protocol.count_work), its grain-steps per second over the whole
+    phase and over the phase less the host's building of its batches (``stepping``)."""
     rate = counters.get("grain_steps", 0) / seconds if seconds > 0 else float("nan")
+    stepping = seconds - counters.get("build_seconds", 0.0)
     per_k = 1000.0 * counters.get("rebuilds", 0) / max(counters.get("steps", 0), 1)
     return {"phase": name, "seconds": seconds, **counters, "grain_steps_per_s": rate,
+            "stepping_grain_steps_per_s": counters.get("grain_steps", 0) / stepping if stepping > 0 else float("nan"),
             "rebuilds_per_1000_steps": per_k, **extra}
 
 
@@ -134,11 +140,12 @@ def main():
     _, times = bench_engine.time_run(sim, args.step_steps, 3)
     steps = sim.steps - steps0
     step_counts = {"batches": 1, "steps": steps, "grain_steps": sim.model.grain_count * steps,
-                   "rebuilds": sim.neighbors.rebuild_count - rebuilds0, "worlds": R}
+                   "rebuilds": sim.neighbors.rebuild_count - rebuilds0, "worlds": R, "build_seconds": 0.0}
     rows.append(phase("step alone (settled hopper)", sum(times), step_counts, note="3 runs"))
     step_rate = rows[-1]["grain_steps_per_s"]
     for r in rows:
         r["of_step_alone"] = r["grain_steps_per_s"] / step_rate
+        r["stepping_of_step_alone"] = r["stepping_grain_steps_per_s"] / step_rate
 
     rec = {"date": datetime.date.today().isoformat(), "device": device.name, "device_alias": str(device),
            "scene": scene.name, "precision": prec, "worlds": R, "dt": scene.numerics.dt, "phases": rows}
@@ -148,10 +155,12 @@ def main():
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(records, indent=1))
     print(f"\n{scene.name}, {device.name}, {prec}, R = {R} (grain-steps: grains launched x steps)")
-    print(f"{'phase':40s} {'seconds':>8s} {'steps':>9s} {'rebuilds/1k':>11s} {'grain-steps/s':>14s} {'of step':>8s}")
+    print(f"{'phase':40s} {'seconds':>8s} {'build s':>8s} {'steps':>9s} {'rebuilds/1k':>11s} {'grain-steps/s':>14s} "
+          f"{'of step':>8s} {'less build':>10s}")
     for r in rows:
-        print(f"{r['phase']:40s} {r['seconds']:8.1f} {r['steps']:9d} {r['rebuilds_per_1000_steps']:11.2f} "
-              f"{r['grain_steps_per_s']:14.3e} {r['of_step_alone']:8.2f}")
+        print(f"{r['phase']:40s} {r['seconds']:8.1f} {r['build_seconds']:8.1f} {r['steps']:9d} "
+              f"{r['rebuilds_per_1000_steps']:11.2f} {r['grain_steps_per_s']:14.3e} {r['of_step_alone']:8.2f} "
+              f"{r['stepping_of_step_alone']:10.2f}")
 
 
 if __name__ == "__main__":
