@@ -128,8 +128,8 @@ def step_only_graph_rate(sim, steps=20000, repeats=3):
     with wp.ScopedCapture(device=sim.model.device, force_module_load=True) as cap:
         a, b = sim.state, sim._spare
         for j in range(k):
-            step(sim.model, a, b, sim.control, sim.neighbors, wall_motion=sim.wall_motion, substep=j, dt=sim.dt,
-                 **sim._launch)
+            step(sim.model, a, b, sim.control, sim.neighbors, wall_motion=sim.wall_motion,
+                 wall_work=sim.wall_cost.grain_work, substep=j, dt=sim.dt, **sim._launch)
             a, b = b, a
     times = []
     for _ in range(repeats):
