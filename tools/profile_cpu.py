@@ -120,7 +120,7 @@ def main():
             base = info["address"] - start
             end = max(lines) + 16
             hist = collections.Counter(ip - base for ip in ips if 0 <= ip - base < end)
-            fit = sum(c for off, c in hist.items() if off in lines) - sum(c for off, c in hist.items() if off not in lines)
+            fit = sum(c if off in lines else -c for off, c in hist.items())
             if best is None or fit > best[0]:
                 best = (fit, obj, lines, hist)
         _, obj, lines, hist = best

@@ -23,9 +23,10 @@ every operation above is odd under (d, v_rel, s) -> -(d, v_rel, s). Forces are g
 own neighbour list (each pair is evaluated by both partners), so the full list (the CUDA path) has no float
 atomics and a run is bitwise reproducible. The half list (the CPU path) evaluates each pair once and subtracts
 the reaction from the partner's accumulator with ``atomic_sub``; its kernel is one task that loops the grains in
-index order (below), so that sum is in a fixed order and reproducible too. A wall particle partner has m_eff = m_grain (LAMMPS ``fix freeze``), or with
-:attr:`~warpgran.model.WallMass.PARTICLE` m_eff = m_grain m_w / (m_grain + m_w), m_w its own mass (LAMMPS ``fix
-move`` without ``fix freeze``); a flat wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
+index order (:func:`grain_launch_dim`), so that sum is in a fixed order and reproducible too. A wall particle
+partner has m_eff = m_grain (LAMMPS ``fix freeze``), or with :attr:`~warpgran.model.WallMass.PARTICLE`
+m_eff = m_grain m_w / (m_grain + m_w), m_w its own mass (LAMMPS ``fix move`` without ``fix freeze``); a flat
+wall has R_eff = R_grain and m_eff = m_grain (LAMMPS ``fix wall/gran``).
 
 The velocity terms (the gamma_n and gamma_t dashpots, the history increment v_slip dt) see the velocities as
 LAMMPS hands them over (:attr:`warpgran.model.ContactScheme.LAMMPS`); with ``SECOND_ORDER`` each sees the
@@ -407,7 +408,7 @@ def make_contact_force_kernel(features: Features):
     costs = features.wall_costs
 
     @wp.func(inline=half or None)  # as grain_force
-    def one_grain(
+    def forces_on_grain(
         i: int, m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
         motion_row: int, dt: s_t, update: int, predict: int,
         neighbors_out: NeighborArrays, f_out: wp.array(dtype=vec2), torque_out: wp.array(dtype=s_t),
@@ -437,11 +438,11 @@ def make_contact_force_kernel(features: Features):
     ):
         if wp.static(half):  # one task loops the grains in index order (grain_launch_dim)
             for i in range(m.grain_radius.shape[0]):
-                one_grain(i, m, control, state_in, wall_motion, motion_row, dt, update, predict, neighbors_out, f_out,
-                          torque_out, wall_work_out)
+                forces_on_grain(i, m, control, state_in, wall_motion, motion_row, dt, update, predict,
+                                neighbors_out, f_out, torque_out, wall_work_out)
         else:
-            one_grain(wp.tid(), m, control, state_in, wall_motion, motion_row, dt, update, predict, neighbors_out,
-                      f_out, torque_out, wall_work_out)
+            forces_on_grain(wp.tid(), m, control, state_in, wall_motion, motion_row, dt, update, predict,
+                            neighbors_out, f_out, torque_out, wall_work_out)
 
     return contact_force_kernel
 

@@ -131,7 +131,7 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     costs = features.wall_costs
 
     @wp.func(inline=half or None)  # the CPU compiler is told (contact.make_grain_force); nvcc decides on CUDA
-    def one_grain(
+    def step_grain(
         i: int,
         m: ModelArrays, control: ControlArrays, state_in: StateArrays, wall_motion: wp.array(dtype=mvec),
         motion_row: int, dt: s_t, kicks: int, update: int, skin: s_t,
@@ -174,11 +174,11 @@ def make_step_kernel(features: Features, max_registers: int | None = None):
     ):
         if wp.static(half):  # one task loops the grains (contact.grain_launch_dim)
             for i in range(m.grain_radius.shape[0]):
-                one_grain(i, m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
-                          state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out, wall_work_out)
+                step_grain(i, m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
+                           state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out, wall_work_out)
         else:
-            one_grain(wp.tid(), m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
-                      state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out, wall_work_out)
+            step_grain(wp.tid(), m, control, state_in, wall_motion, motion_row, dt, kicks, update, skin, neighbors_out,
+                       state_out, f_next, torque_next, world_rebuild_out, rebuild_any_out, wall_work_out)
 
     return step_kernel
 
