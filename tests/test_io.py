@@ -2,6 +2,7 @@
 from the stored scene for files written before), the readers of the pool's rows, the rejected clogs and the
 failures, the writer's views the command line reads, the resume check, and the light copy."""
 
+import json
 from pathlib import Path
 
 import h5py
@@ -214,3 +215,43 @@ def test_files_with_variable_length_strings_still_read(tmp_path):
     assert _variable_length_strings(path)
     a = read_results(path)["attrs"]
     assert a["scene"] == SMALL.read_text() and a["sources"] == ["a.h5", "b.h5"]
+
+
+def test_write_whole_leaves_the_old_file_when_it_fails(tmp_path, monkeypatch):
+    """A text file is replaced whole or not at all: a failure before the rename (a kill, a full disk) leaves the
+    old contents and no temporary file."""
+    import os
+
+    from warpgran.io import write_whole
+
+    path = tmp_path / "summary.json"
+    write_whole(path, "old")
+    assert path.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+    def fail(src, dst):
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="no space"):
+        write_whole(path, "new")
+    assert path.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+    monkeypatch.undo()
+    write_whole(path, "new")
+    assert path.read_text() == "new"
+
+
+def test_benchmark_records_are_appended_and_a_foreign_file_is_refused(tmp_path):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from records import append_records
+
+    path = tmp_path / "bench" / "engine.json"
+    append_records(path, {"a": 1})
+    assert append_records(path, {"b": 2}, {"c": 3}) == [{"a": 1}, {"b": 2}, {"c": 3}]
+    assert json.loads(path.read_text()) == [{"a": 1}, {"b": 2}, {"c": 3}]
+    other = tmp_path / "other.json"
+    other.write_text('{"not": "a list"}')
+    with pytest.raises(SystemExit, match="not a list of benchmark records"):
+        append_records(other, {"a": 1})
+    assert json.loads(other.read_text()) == {"not": "a list"}

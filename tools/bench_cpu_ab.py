@@ -95,8 +95,6 @@ def main():
         finally:
             git("worktree", "remove", "--force", str(tree))
 
-    out = Path(args.out)
-    records = json.loads(out.read_text()) if out.exists() else []
     machine = f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores; 1 thread)"
     rows = []
     for name in args.packings:
@@ -108,10 +106,11 @@ def main():
                    "base_fastest": min(b), "head_fastest": min(h),
                    "base_median": statistics.median(b), "head_median": statistics.median(h),
                    "ratio_of_fastest": min(b) / min(h), "ratio_of_medians": statistics.median(b) / statistics.median(h)}
-            records.append(rec)
             rows.append(rec)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(records, indent=1))
+    sys.path.insert(0, str(ROOT))
+    from records import append_records
+
+    append_records(args.out, *rows)
     print(f"\n{machine}: {base} (base) against {head} (head), {args.rounds} alternating rounds of "
           f"{args.repeats} runs of {args.steps} steps; speed-up = base time / head time")
     print("packing precision   ns/grain-step fastest: base  head  speed-up   medians: base  head  speed-up")

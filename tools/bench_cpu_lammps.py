@@ -10,8 +10,8 @@ Both engines run the same state for the same steps (dt = 1e-4, skin 0.2, one thr
 single-threaded, LAMMPS runs one MPI rank with OMP_NUM_THREADS=1). The runs alternate, warpgran then LAMMPS,
 ``--pairs`` times per packing and precision, so that a shared machine's slow spells fall on both; each pair gives a
 ratio, and the record keeps every run's seconds with the medians and the ratio of the two engines' fastest runs
-(slow spells only ever add time, so the fastest runs are the least disturbed). warpgran times ``Simulator.run`` after a 201-step
-warm-up (compiled, recorded); LAMMPS's time is the "Loop time" of its timed run after a 200-step setup run.
+(slow spells only ever add time, so the fastest runs are the least disturbed). warpgran times ``Simulator.run``
+after a 201-step warm-up (compiled, recorded); LAMMPS's time is the "Loop time" of its timed run after a 200-step setup run.
 
     python tools/bench_cpu_lammps.py [--packings hopper pile] [--precision float64 float32] [--pairs 3]
     python tools/bench_cpu_lammps.py --make-pile     # regenerate tools/data/pile_settled_2000.npz
@@ -21,7 +21,6 @@ Results are appended to --out (default docs/benchmarks/cpu_lammps.json); the las
 
 import argparse
 import datetime
-import json
 import math
 import os
 import platform
@@ -40,6 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 import bench_engine  # noqa: E402
+from records import append_records  # noqa: E402
 import warpgran as wg  # noqa: E402
 from warpgran import hopper as hp  # noqa: E402
 
@@ -196,8 +196,6 @@ def main():
         return
     if shutil.which("lmp") is None:
         sys.exit("bench_cpu_lammps: no lmp on PATH (apt-get install -y lammps)")
-    out = Path(args.out)
-    records = json.loads(out.read_text()) if out.exists() else []
     machine = f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores; 1 thread each)"
     version = subprocess.run(["lmp", "-h"], capture_output=True, text=True).stdout.splitlines()
     lammps = next((ln.strip() for ln in version if ln.startswith("Large-scale")), "LAMMPS")
@@ -230,10 +228,8 @@ def main():
                 rec["lammps_ns_per_grain"] = {k: statistics.median(s[k] for s in sections) / (grains * args.steps) * 1e9
                                               for k in sections[0]}
             rec["warpgran_ns_per_grain"] = statistics.median(ours) / (grains * args.steps) * 1e9
-            records.append(rec)
             rows.append(rec)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(json.dumps(records, indent=1))
+            append_records(args.out, rec)  # each as it comes
     print(f"\n{machine}, {args.steps} steps, {args.pairs} alternating pairs (speed-up = LAMMPS time / warpgran time)")
     print("packing  grains precision  warpgran gs/s   LAMMPS gs/s  speed-up (median; fastest; per pair)   ns/grain: "
           "warpgran step [contact kernel, kick-drift kernel]; LAMMPS [Pair, Modify]")
@@ -242,7 +238,8 @@ def main():
         lmp = r.get("lammps_ns_per_grain")
         theirs = f"[{lmp['Pair']:.0f}, {lmp['Modify']:.0f}]" if lmp else ""
         print(f"{r['packing']:7s} {r['grains']:6d} {r['precision']:9s} {r['warpgran_grain_steps_per_s']:12.3e} "
-              f"{r['lammps_grain_steps_per_s']:12.3e}  {r['ratio_of_medians']:.2f}; {r['ratio_of_fastest']:.2f} ({per})   "
+              f"{r['lammps_grain_steps_per_s']:12.3e}  {r['ratio_of_medians']:.2f}; {r['ratio_of_fastest']:.2f} "
+              f"({per})   "
               f"{r['warpgran_ns_per_grain']:.0f} [{r['contact_force_ns_per_grain']:.0f}, "
               f"{r['kick_drift_ns_per_grain']:.0f}]; {theirs}")
 

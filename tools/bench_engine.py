@@ -16,7 +16,6 @@ CPU result of the same small batch.
 
 import argparse
 import datetime
-import json
 import math
 import os
 import platform
@@ -35,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import warpgran as wg  # noqa: E402
 from warpgran import hopper as hp  # noqa: E402
+from records import append_records  # noqa: E402
 
 PACKING = ROOT / "tools" / "data" / "hopper_settled_1600.npz"
 GAMMA, FREQ = 14.0, 10.0
@@ -282,8 +282,6 @@ def main():
     n_grains = len(packing["radius"])
     dev = wp.get_device(args.device)
     name = dev.name if dev.is_cuda else f"CPU ({platform.processor() or platform.machine()}, 1 thread)"
-    out_path = Path(args.out)
-    records = json.loads(out_path.read_text()) if out_path.exists() else []
     date = datetime.date.today().isoformat()
     meta = {}
     if dev.is_cuda:
@@ -324,9 +322,7 @@ def main():
               f"{rate:.3e} grain-steps/s ({rec['fraction_of_floor']:.2f} of floor "
               f"{rec['floor_grain_steps_per_s']:.2e}, {per:.0f} B/grain-step)", flush=True)
         if record:
-            records.append(rec)
-            out_path.parent.mkdir(parents=True, exist_ok=True)
-            out_path.write_text(json.dumps(records, indent=1))
+            append_records(args.out, rec)  # each as it comes: a lease taken back keeps what was measured
         return rec
 
     for prec in args.precision:
@@ -349,8 +345,7 @@ def main():
                    "grain_steps_per_s": res["grain_steps_per_s"], "seconds_median": res["seconds"],
                    "seconds_all": [r["seconds"] for r in runs],
                    "bytes_per_grain_step": None, "copy_bandwidth_GBps": bw, "date": date}
-            records.append(rec)
-            out_path.write_text(json.dumps(records, indent=1))
+            append_records(args.out, rec)
             print(f"LAMMPS   R=    1 steps={res['steps']:6d} {res['grain_steps_per_s']:.3e} grain-steps/s", flush=True)
     print("\nprecision  worlds  grain-steps/s  fraction-of-floor")
     for r in rows:

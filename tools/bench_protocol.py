@@ -27,7 +27,6 @@ Results are appended to --out (default docs/benchmarks/protocol.json); the last 
 
 import argparse
 import datetime
-import json
 import sys
 import time
 from pathlib import Path
@@ -39,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 import bench_engine  # noqa: E402
+from records import append_records  # noqa: E402
 import warpgran as wg  # noqa: E402
 from warpgran.precision import PRECISIONS  # noqa: E402
 from warpgran.protocol import Replica, make_pool, run_vibration  # noqa: E402
@@ -149,11 +149,7 @@ def main():
 
     rec = {"date": datetime.date.today().isoformat(), "device": device.name, "device_alias": str(device),
            "scene": scene.name, "precision": prec, "worlds": R, "dt": scene.numerics.dt, "phases": rows}
-    out = Path(args.out)
-    records = json.loads(out.read_text()) if out.exists() else []
-    records.append(rec)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(records, indent=1))
+    append_records(args.out, rec)
     print(f"\n{scene.name}, {device.name}, {prec}, R = {R} (grain-steps: grains launched x steps)")
     print(f"{'phase':40s} {'seconds':>8s} {'build s':>8s} {'steps':>9s} {'rebuilds/1k':>11s} {'grain-steps/s':>14s} "
           f"{'of step':>8s} {'less build':>10s}")

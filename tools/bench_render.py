@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from warpgran import hopper as hp
+from warpgran.io import write_whole
 from warpgran.render import Frame, offscreen_backend, snapshot
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +55,7 @@ def main():
            "grains": int(len(pack["radius"])), "wall_particles": int(len(walls)), "repeats": args.repeats,
            "styles": rows, "date": datetime.date.today().isoformat(),
            "what": "snapshot() to a PNG file: build the meshes, render offscreen, read back, write"}
-    Path(args.out).write_text(json.dumps(rec, indent=1))
+    write_whole(args.out, json.dumps(rec, indent=1))
     print(f"{rec['grains']} grains at {size[0]}x{size[1]} ({backend}):")
     for r in rows:
         print(f"  {r['style']:24s} {r['seconds_median']:.3f} s per frame (median of {args.repeats})")

@@ -11,7 +11,6 @@ twin from timing it on a few arches. Appends a record to docs/benchmarks/stats.j
 
 import argparse
 import datetime
-import json
 import platform
 import resource
 import sys
@@ -23,6 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from warpgran import stats  # noqa: E402
+from records import append_records  # noqa: E402
 
 PAPER_LAGS = [24, 44, 81, 149, 272, 496, 904, 1649, 3007, 5484]
 
@@ -66,11 +66,7 @@ def main():
            "eb_s": t_eb, "direct_twin_extrapolated_s": t_direct, "peak_rss_GB": peak_gb,
            "series_GB": args.arches * args.frames * args.angles * 8 / 1e9,
            "eb_at_ratio": {f"{c:.3g}": (None if not np.isfinite(e) else float(e)) for c, e in zip(centres, eb)}}
-    out = Path(args.out)
-    records = json.loads(out.read_text()) if out.exists() else []
-    records.append(rec)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(records, indent=1))
+    append_records(args.out, rec)
     print(f"{args.arches} arches x {args.frames} frames x {args.angles} angles, {len(pairs)} (lag, T) pairs")
     print(f"  TAMSD grid {t_grid:.1f} s, EB {t_eb:.2f} s, peak memory {peak_gb:.1f} GB "
           f"(series {rec['series_GB']:.1f} GB), direct twin extrapolated {t_direct:.0f} s")

@@ -12,7 +12,6 @@ cores, the device, the sizes and the date, and appends to ``--out`` (a JSON list
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import shutil
@@ -75,10 +74,10 @@ def main(argv=None):
               "best_replicas_per_hour": {str(k): v for k, v in best.items()},
               "speedup_vs_first": {str(w): best[w] / best[args.workers[0]] for w in args.workers}}
     out = Path(args.out)
-    records = json.loads(out.read_text()) if out.exists() else []
-    records.append(record)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(records, indent=1) + "\n")
+    sys.path.insert(0, str(ROOT))
+    from records import append_records
+
+    append_records(out, record)
     print("\nworkers  replicas/h  speedup")
     for w in args.workers:
         print(f"{w:7d}  {best[w]:10.0f}  {record['speedup_vs_first'][str(w)]:7.2f}")

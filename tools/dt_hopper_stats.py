@@ -30,6 +30,7 @@ import numpy as np
 import warp as wp
 from scipy import stats
 
+from warpgran.io import write_whole
 from warpgran.materials import CONTACT_SCHEMES
 from warpgran.protocol import Replica, make_pool, run_vibration
 from warpgran.scene import load_scene
@@ -121,7 +122,7 @@ def main():
            "date": datetime.date.today().isoformat(),
            "gamma": args.gamma, "t_max_periods": args.t_max, "count": args.count, "runs": runs, "comparison": rows}
     path = Path(args.out) if args.out else ROOT / "docs" / "benchmarks" / f"dt_hopper_{Path(args.scene).stem}.json"
-    path.write_text(json.dumps(out, indent=1))
+    write_whole(path, json.dumps(out, indent=1))
     print(f"{'dt':>8} {'precision':>9} {'scheme':>12} {'quantity':>12} {'mean':>8} {'ref':>8} {'KS D':>6} "
           f"{'noise D':>8} {'p':>6}")
     for r in rows:

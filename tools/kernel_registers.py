@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 import bench_engine as be  # noqa: E402
 
 from warpgran.integrate import make_step_kernel  # noqa: E402
+from warpgran.io import write_whole  # noqa: E402
 
 SM_REGISTERS = 65536  # per SM on sm_90
 ALLOCATION_UNIT = 8  # registers are allocated per thread in multiples of 8
@@ -100,7 +101,7 @@ def main():
                    "Warp NVRTC PTX -> ptxas -v",
            "warp_version": wp.config.version, "ptxas": ".".join(map(str, ptxas_version(args.ptxas) or ())),
            "arch": f"sm_{args.arch}", "date": datetime.date.today().isoformat(), "records": records}
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    write_whole(args.out, json.dumps(out, indent=1))
     print(f"wrote {args.out}")
 
 

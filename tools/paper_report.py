@@ -26,7 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from warpgran.io import read_ensemble, read_failures, read_pool_rows, read_rejected  # noqa: E402
+from warpgran.io import read_ensemble, read_failures, read_pool_rows, read_rejected, write_whole  # noqa: E402
 from warpgran.scene import scene_from_text  # noqa: E402
 from warpgran.stats import kaplan_meier, restricted_mean  # noqa: E402
 
@@ -165,7 +165,7 @@ def main() -> int:
                  "upper": np.concatenate([[1.0], km.upper])[:-1].tolist()},
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(_finite(rec), indent=1))
+    write_whole(args.out, json.dumps(_finite(rec), indent=1))
     import matplotlib
 
     matplotlib.use("Agg")

@@ -38,7 +38,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # warpgran's scene loader and file formats (no Warp)
 
-from warpgran.io import write_light_copy  # noqa: E402  (the light copy is a format of warpgran.io's)
+from warpgran.io import write_light_copy, write_whole  # noqa: E402  (the light copy is a format of warpgran.io's)
 
 
 def _toml_value(text: str):
@@ -114,7 +114,7 @@ def start(args) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "warpgran.cli", "run", *args.run_args]
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env, start_new_session=True)
-    (d / "status.json").write_text(json.dumps({"pid": proc.pid, "command": cmd, "started": time.time()}))
+    write_whole(d / "status.json", json.dumps({"pid": proc.pid, "command": cmd, "started": time.time()}))
     print(f"started pid {proc.pid}: {' '.join(cmd)}", flush=True)
     return 0
 
@@ -155,7 +155,7 @@ def wait(args) -> int:
         write_light_copy(results, out / "results_light.h5")
     status = {"running": running, "wall_s_since_start": time.time() - st["started"], "pid": st["pid"],
               "command": cmd, "results_bytes": results.stat().st_size if results.exists() else 0}
-    (out / "status.json").write_text(json.dumps(status, indent=1))
+    write_whole(out / "status.json", json.dumps(status, indent=1))
     print(json.dumps(status), flush=True)
     return 0
 

@@ -17,6 +17,7 @@ import numpy as np
 import warp as wp
 
 from warpgran.events import WorldIndex, world_kinetic_energy
+from warpgran.io import write_whole
 from warpgran.scene import build_fill, load_scene
 from warpgran.simulate import Simulator
 
@@ -64,7 +65,7 @@ def main():
                    what="total kinetic energy (M g d1, translation + rotation) of one world after each time unit; "
                         "fill, lid closed, no vibration")
         records.append(rec)
-        Path(args.out).write_text(json.dumps(records, indent=1))
+        write_whole(Path(args.out), json.dumps(records, indent=1))  # each precision's as it comes
     print(f"{'t':>6} " + " ".join(f"{r['precision']:>12}" for r in records))
     for k in range(9, len(records[0]["time"]), 10):
         print(f"{records[0]['time'][k]:6.1f} " + " ".join(f"{r['kinetic_energy'][k]:12.3e}" for r in records))

@@ -65,6 +65,7 @@ import warp as wp
 
 import warpgran as wg
 from warpgran.integrate import full_step
+from warpgran.io import write_whole
 from warpgran.materials import ContactParameters, MaterialTable
 from warpgran.scene import load_scene
 from warpgran.timestep import (Contact, contact_duration, critical_time_step, impact_overlap_of, load_overlap,
@@ -423,7 +424,7 @@ def main():
         parts = [json.loads(Path(f).read_text()) for f in args.merge]
         rec = dict(parts[0], seconds=sum(p["seconds"] for p in parts), parts=len(parts),
                    cases=[dict(c, rows=[compact(r) for r in c["rows"]]) for p in parts for c in p["cases"]])
-        Path(args.out).write_text(json.dumps(rec, separators=(",", ":")))
+        write_whole(args.out, json.dumps(rec, separators=(",", ":")))
         summarize(rec)
         return
     wp.config.quiet = True
@@ -453,7 +454,7 @@ def main():
     rec = {"date": datetime.date.today().isoformat(), "device": "CPU (1 thread)", "factors": args.factors,
            "variants": VARIANTS, "criteria": {"strict": STRICT, "loose": LOOSE},
            "seconds": time.perf_counter() - t0, "cases": cases}
-    Path(args.out).write_text(json.dumps(rec, separators=(",", ":")))
+    write_whole(args.out, json.dumps(rec, separators=(",", ":")))
     summarize(rec)
 
 

@@ -36,6 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from warpgran import waiting_times as wt
+from warpgran.io import write_whole
 
 ISOLATED = 10
 """A true jump is "isolated" when both waits around it are at least this many frames long."""
@@ -187,7 +188,7 @@ def main():
             "rows": rows, "pure_jitter": noise,
         }
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        Path(out).write_text(json.dumps(finite_or_none(record), indent=1, allow_nan=False) + "\n")
+        write_whole(out, json.dumps(finite_or_none(record), indent=1, allow_nan=False) + "\n")
         print(f"wrote {out}")
 
 

@@ -40,6 +40,7 @@ import warp as wp
 
 import warpgran as wg
 from warpgran import hopper as hp
+from warpgran.io import write_whole
 from warpgran._reference import contact_ode
 from warpgran.timestep import contact_step
 
@@ -295,7 +296,7 @@ def main():
                     print(f"v={v:5.1f} {scheme:12s} {prec} dt={dt:.0e}: COR err rms {rec['cor_rel_error']:.2e} max "
                           f"{rec['cor_rel_error_max']:.2e} mean {rec['cor_rel_error_mean']:+.2e}, t_c err rms "
                           f"{rec['contact_time_rel_error']:.2e}, {sec:.2e} s/collision", flush=True)
-                    path.write_text(json.dumps(out, indent=1))
+                    write_whole(path, json.dumps(out, indent=1))
     if not args.skip_hopper:
         ref, ref_s = hopper_run(T_END / 40000, "float64", args.device, HOPPER_REFERENCE_SCHEME)
         check, check_s = hopper_run(T_END / 40000, "float64", args.device, "lammps")
@@ -317,9 +318,9 @@ def main():
                     out["hopper"].append(rec)
                     print(f"hopper {scheme:12s} {prec} dt={dt:.1e}: max |dx| {rec['max_position_error']:.2e}, rms "
                           f"{rec['rms_position_error']:.2e}, {sec:.2f} s", flush=True)
-                    path.write_text(json.dumps(out, indent=1))
+                    write_whole(path, json.dumps(out, indent=1))
         out["cost_per_step"] = cost_records(args)
-        path.write_text(json.dumps(out, indent=1))
+        write_whole(path, json.dumps(out, indent=1))
     elif args.cost_only:
         out["cost_per_step"] = cost_records(args)
     if not (args.skip_hopper or args.skip_energy):
@@ -332,8 +333,8 @@ def main():
                 out["energy"].append(rec)
                 print(f"energy {prec} dt={dt:.1e}: max |E - E0| {err:.2e} ({err / ke:.1e} of the final KE "
                       f"{ke:.0f}), {sec:.2f} s", flush=True)
-                path.write_text(json.dumps(out, indent=1))
-    path.write_text(json.dumps(out, indent=1))
+                write_whole(path, json.dumps(out, indent=1))
+    write_whole(path, json.dumps(out, indent=1))
     plot(out, ROOT / "docs" / "images" / f"work_precision_{tag}.png")
     print(f"wrote {path}")
 

@@ -26,14 +26,13 @@ axes (the notes drawn are listed in summary.json's ``figure_notes``).
 import contextlib
 import json
 import math
-import os
 import textwrap
 from pathlib import Path
 
 import numpy as np
 
 from . import stats
-from .io import read_ensemble
+from .io import read_ensemble, write_whole
 
 __all__ = ["analyze", "summarize", "ccdf_curve", "arch_size_histogram"]
 
@@ -1080,13 +1079,6 @@ def json_ready(v):
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
-
-
-def write_whole(path: Path, text: str) -> None:
-    """Write ``path`` whole or not at all (a temporary name beside it, renamed): a kill leaves no half file."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, seed: int = 0, results=None,

@@ -688,6 +688,7 @@ def _sweep_in_shards(args) -> int:
     (warpgran.sweep), one part per shard in the folder ``--out``. Every check runs before a worker starts."""
     import json
 
+    from .io import write_whole
     from .scene import load_scene, with_outlet
     from .sweep import ShardJob, make_client, part_path, plan_shards, run_sweep, visible_gpus, gpu_workers
 
@@ -739,9 +740,7 @@ def _sweep_in_shards(args) -> int:
     if args.overwrite:
         for sh in shards:  # asked for: the plan's parts are made again (other files in the folder are left)
             part_path(out, sh).unlink(missing_ok=True)
-    tmp = out / ".sweep.json.tmp"
-    tmp.write_text(json.dumps(plan, indent=1))
-    os.replace(tmp, manifest)
+    write_whole(manifest, json.dumps(plan, indent=1))
     init_warp()
     job = ShardJob(scene=scene, gammas=gammas, slots=args.slots, device="cuda" if cuda else "cpu",
                    check_steps=args.check_steps, record_angles=bool(args.record_angles), out_dir=str(out.resolve()),

@@ -37,7 +37,8 @@ from .pool import ClogState
 __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
            "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
-           "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs"]
+           "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs",
+           "write_whole"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
@@ -179,6 +180,23 @@ class SnapshotFile:
         if self._lock is not None:
             _unlock(self._lock)
             self._lock = None
+
+
+def write_whole(path, text: str) -> None:
+    """Write the text file ``path`` whole or not at all: a temporary name beside it, synced, then renamed over it
+    (atomic), so a kill at any moment leaves the old file or the new one, never half of either."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
 
 
 def _fsync_dir(folder: Path) -> None:

@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from . import stats
-from .analyze import FigureFolder, json_ready, write_whole  # analyze's conventions: null NaN, whole files
+from .analyze import FigureFolder, json_ready  # analyze's conventions: null NaN
+from .io import write_whole
 from .errors import ConfigError
 
 __all__ = [

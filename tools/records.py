@@ -1,0 +1,20 @@
+"""The benchmark record files (docs/benchmarks/*.json), owned here: a JSON list of records, one per measurement,
+which every run of a benchmark appends to. The file is written whole or not at all (warpgran.io.write_whole), so
+a benchmark killed at any moment keeps every record already there."""
+
+import json
+from pathlib import Path
+
+from warpgran.io import write_whole
+
+
+def append_records(path, *records: dict) -> list:
+    """Append ``records`` to the list in ``path`` (made, with its folder, if absent); returns the whole list."""
+    path = Path(path)
+    existing = json.loads(path.read_text()) if path.exists() else []
+    if not isinstance(existing, list):
+        raise SystemExit(f"{path}: not a list of benchmark records; give another --out")
+    existing.extend(records)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_whole(path, json.dumps(existing, indent=1) + "\n")
+    return existing
