@@ -264,12 +264,12 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_be
     (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
     order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the batch is dropped: the
     pool is the first ``need`` accepted seeds). ``progress`` is (stream, perf_counter() at the pool's start)."""
-    built = time.perf_counter()
+    build_start = time.perf_counter()
     model, lid_walls = build_fill(scene, seeds=seeds, device=device, pair_list=pair_list)
     num = scene.numerics
     check_steps = max(2, (int(check_steps) // 2) * 2)
     sim = Simulator(model, dt=num.dt, skin=num.skin, neighbor_capacity=num.neighbor_capacity, graph_steps=check_steps)
-    built = time.perf_counter() - built
+    build_seconds = time.perf_counter() - build_start
     lid = np.zeros(model.wall_particle_count, dtype=bool)
     lid[lid_walls] = True
     # the fill's grains land at free-fall speed: the overlap limit allows the deepest impact such a fall makes
@@ -291,7 +291,7 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_be
     stop = _Interrupted(interrupted or (lambda: False), check_steps)
     loop = RunLoop(sim, [stop, Watch(watch, check_steps, on_failure=fill.failed), fill, bar], slots=slots)
     loop.run()
-    count_work(counters, sim, built)
+    count_work(counters, sim, build_seconds)
     if stop.hit:
         return None
     order = sorted(fill.accepted)
@@ -365,9 +365,9 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     capacity = max(pool[r.state].grain_count for r in replicas)
     if waveforms is not None:
         check_excursions(scene, pool, replicas, waveforms)
-    built = time.perf_counter()
+    build_start = time.perf_counter()
     sim = _empty_batch(scene, S, capacity, device, pair_list, check_steps, waveforms)
-    built = time.perf_counter() - built
+    build_seconds = time.perf_counter() - build_start
     # from a clog the fastest contact is a vibrating wall's (2 pi f A): the limit is the floor
     if waveforms is None:
         wall_speed = max(2.0 * math.pi * scene.vibration.frequency * scene.vibration.amplitude(r.gamma) for r in replicas)
@@ -392,7 +392,7 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     loop = RunLoop(sim, observers, slots=slots)
     unclogging.fill_slots()
     loop.run()
-    count_work(counters, sim, built)
+    count_work(counters, sim, build_seconds)
     return unclogging.results
 
 
