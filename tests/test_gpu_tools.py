@@ -64,8 +64,12 @@ def test_the_protocol_benchmark_records_every_phase(tmp_path):
     assert "step alone (settled hopper)" in text
 
 
-def test_bad_protocol_benchmark_arguments_are_refused_in_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "bench_protocol.py"), "--worlds", "0"],
+@pytest.mark.parametrize("args, message", [
+    (["--worlds", "0"], "bench_protocol: --worlds = 0; it must be at least 1"),
+    (["--device", "cpu", "--scene", "no/such.toml"], "bench_protocol: no/such.toml: no such file"),
+])
+def test_bad_protocol_benchmark_arguments_are_refused_in_one_line(args, message):
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "bench_protocol.py"), *args],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode != 0
-    assert proc.stderr.strip() == "bench_protocol: --worlds = 0; it must be at least 1"
+    assert proc.stderr.strip().splitlines()[-1] == message

@@ -255,3 +255,8 @@ def test_benchmark_records_are_appended_and_a_foreign_file_is_refused(tmp_path):
     with pytest.raises(SystemExit, match="not a list of benchmark records"):
         append_records(other, {"a": 1})
     assert json.loads(other.read_text()) == {"not": "a list"}
+    broken = tmp_path / "broken.json"
+    broken.write_text('[{"a": 1}, {"b"')
+    with pytest.raises(SystemExit, match="not a readable JSON file"):
+        append_records(broken, {"a": 1})
+    assert broken.read_text() == '[{"a": 1}, {"b"'

@@ -49,7 +49,10 @@ def worker(root, packings, precisions, steps, repeats):
 
 
 def git(*args, cwd=ROOT):
-    return subprocess.run(["git", *args], cwd=cwd, check=True, capture_output=True, text=True).stdout.strip()
+    proc = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True)
+    if proc.returncode != 0:  # e.g. a --base that names no commit
+        sys.exit(f"bench_cpu_ab: git {' '.join(args)}: {proc.stderr.strip().splitlines()[-1]}")
+    return proc.stdout.strip()
 
 
 def main():

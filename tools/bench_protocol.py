@@ -94,8 +94,11 @@ def main():
             sys.exit(f"bench_protocol: --{key.replace('_', '-')} = {getattr(args, key)}; it must be > 0")
 
     wp.init()
-    device = wp.get_device(args.device)
-    scene = load_scene(args.scene)
+    try:
+        device = wp.get_device(args.device)
+        scene = load_scene(args.scene)
+    except (ValueError, RuntimeError, wg.ConfigError) as err:  # a device Warp does not have, a bad scene file
+        sys.exit(f"bench_protocol: {err}")
     if args.precision is not None:
         scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": args.precision})})
     prec = scene.numerics.precision

@@ -11,7 +11,10 @@ from warpgran.io import write_whole
 def append_records(path, *records: dict) -> list:
     """Append ``records`` to the list in ``path`` (made, with its folder, if absent); returns the whole list."""
     path = Path(path)
-    existing = json.loads(path.read_text()) if path.exists() else []
+    try:
+        existing = json.loads(path.read_text()) if path.exists() else []
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise SystemExit(f"{path}: not a readable JSON file ({err}); give another --out") from None
     if not isinstance(existing, list):
         raise SystemExit(f"{path}: not a list of benchmark records; give another --out")
     existing.extend(records)
