@@ -42,6 +42,7 @@ import bench_engine  # noqa: E402
 from records import append_records  # noqa: E402
 import warpgran as wg  # noqa: E402
 from warpgran import hopper as hp  # noqa: E402
+from warpgran.precision import PRECISIONS  # noqa: E402
 
 PILE = ROOT / "tools" / "data" / "pile_settled_2000.npz"
 PILE_WIDTH = 40.0
@@ -153,7 +154,8 @@ def warpgran_sim(name, packing, precision):
 def kernel_split(sim, launches=50, repeats=20):
     """ns per grain of each of a step's two CPU kernels alone (contact forces, then kick-drift with the rebuild
     check), each timed as a recorded graph of ``launches`` launches on the same buffers (a timing, not a
-    simulation: the state does not advance), median of ``repeats`` replays."""
+    simulation: the positions do not advance but the histories and force accumulators do, so ``sim`` is not to be
+    run on afterwards), median of ``repeats`` replays."""
     from warpgran.integrate import step
 
     out = {}
@@ -183,12 +185,15 @@ def warpgran_seconds(sim, steps):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--packings", nargs="+", default=["hopper", "pile"], choices=["hopper", "pile"])
-    ap.add_argument("--precision", nargs="+", default=["float64", "float32"])
+    ap.add_argument("--precision", nargs="+", default=["float64", "float32"], choices=PRECISIONS)
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--steps", type=int, default=10000)
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "cpu_lammps.json"))
     ap.add_argument("--make-pile", action="store_true", help="settle and store the pile, then exit")
     args = ap.parse_args()
+    for key in ("pairs", "steps"):
+        if getattr(args, key) < 1:
+            sys.exit(f"bench_cpu_lammps: --{key} = {getattr(args, key)}; it must be at least 1")
     wp.config.quiet = True
     wp.init()
     if args.make_pile:

@@ -34,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import warpgran as wg  # noqa: E402
 from warpgran import hopper as hp  # noqa: E402
+from warpgran.precision import PRECISIONS  # noqa: E402
 from records import append_records  # noqa: E402
 
 PACKING = ROOT / "tools" / "data" / "hopper_settled_1600.npz"
@@ -258,7 +259,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 10, 100, 1000, 4000])
-    ap.add_argument("--precision", nargs="+", default=["float32", "float64"])
+    ap.add_argument("--precision", nargs="+", default=["float32", "float64"], choices=PRECISIONS)
     ap.add_argument("--grain-steps", type=float, default=4e9, help="work per timed run (sets steps per R)")
     ap.add_argument("--max-steps", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=3)
