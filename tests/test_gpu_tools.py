@@ -61,6 +61,7 @@ def test_the_protocol_benchmark_records_every_phase(tmp_path):
     for p in rec["phases"]:
         assert p["steps"] > 0 and p["grain_steps"] > 0 and p["grain_steps_per_s"] > 0
     assert rec["phases"][3]["of_step_alone"] == 1.0
+    assert rec["phases"][0]["finished"] is False  # the tiny pool takes ~3 s: cut at 1 s
     assert "step alone (settled hopper)" in text
 
 

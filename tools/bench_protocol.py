@@ -45,10 +45,16 @@ from warpgran.protocol import Replica, make_pool, run_vibration  # noqa: E402
 from warpgran.scene import load_scene  # noqa: E402
 
 
-def deadline(seconds):
-    """A callable that turns true ``seconds`` after this call."""
-    end = time.perf_counter() + seconds
-    return lambda: time.perf_counter() > end
+class Deadline:
+    """A callable that turns true ``seconds`` after it is made; ``hit`` says whether it ever answered true (the
+    phase was cut short rather than finished)."""
+
+    def __init__(self, seconds):
+        self.end, self.hit = time.perf_counter() + seconds, False
+
+    def __call__(self):
+        self.hit = self.hit or time.perf_counter() > self.end
+        return self.hit
 
 
 def timed(fn, **kw):
@@ -106,7 +112,7 @@ def main():
     print(f"{scene.name} on {device} ({device.name}), {prec}, R = {R}", flush=True)
 
     # compile every kernel of both phases (one check of a one-world fill, one period of a one-world vibration)
-    make_pool(scene, seed_count=1, slots=1, device=args.device, progress=None, interrupted=deadline(0.0))
+    make_pool(scene, seed_count=1, slots=1, device=args.device, progress=None, interrupted=Deadline(0.0))
 
     # 2a. the clogs the vibration starts from (made first: the pool phase below is abandoned unfinished)
     (states, rejected), pool_small_s, pool_small = timed(
@@ -118,21 +124,23 @@ def main():
     run_vibration(scene, states[:1], [Replica(0, args.gamma, 1.0)], slots=1, device=args.device, progress=None)
 
     # 1. the pool phase on R worlds, bounded
+    cut = Deadline(args.pool_seconds)
     (made, _), pool_s, pool = timed(
         make_pool, scene=scene, seed_count=R, slots=R, first_seed=args.seed + args.vib_states, device=args.device,
-        progress="stderr", interrupted=deadline(args.pool_seconds))
-    rows = [phase("pool (fill, settle, open, clog)", pool_s, pool, finished=len(made) > 0,
+        progress="stderr", interrupted=cut)
+    rows = [phase("pool (fill, settle, open, clog)", pool_s, pool, finished=not cut.hit, clogs=len(made),
                   limit_seconds=args.pool_seconds),
             phase(f"pool of the vibration's {args.vib_states} seeds", pool_small_s, pool_small, finished=True,
                   clogs=len(states))]
 
     # 2b. the vibration phase on R replicas, bounded
     replicas = [Replica(k % len(states), args.gamma, 1e9) for k in range(R)]
+    cut = Deadline(args.vib_seconds)
     results, vib_s, vib = timed(run_vibration, scene=scene, pool=states, replicas=replicas, slots=R,
-                                device=args.device, progress="stderr", should_stop=deadline(args.vib_seconds))
+                                device=args.device, progress="stderr", should_stop=cut)
     unclogged = sum(1 for r in results if r is not None and not r.get("censored", True))
-    rows.append(phase(f"vibration (Gamma = {args.gamma:g})", vib_s, vib, unclogged=unclogged,
-                      limit_seconds=args.vib_seconds))
+    rows.append(phase(f"vibration (Gamma = {args.gamma:g})", vib_s, vib, finished=not cut.hit,
+                      unclogged=unclogged, limit_seconds=args.vib_seconds))
 
     # 3. the step alone on R worlds of the settled paper hopper
     packing = np.load(bench_engine.PACKING)
