@@ -326,6 +326,30 @@ def test_groups_where_every_replica_failed_or_is_censored(tmp_path):
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
+def test_a_failed_replica_is_censored_at_its_last_sound_look(tmp_path):
+    """Events at 1 and 3, a replica the watch stopped after its sound look at 2 (planned t_max 5), one censored at
+    5: the failed one is at risk up to 2, so S = 3/4 after 1 and 3/8 after 3, and the restricted mean up to tau = 5
+    is 1 + 2 (3/4) + 2 (3/8) = 3.25 (3.0 with it left out, 3.5 with it censored at its planned 5). The same rows in
+    a file without the follow-up column leave it out, said in a note."""
+    replicas = [dict(unclog_time=1.0, t_max=5.0), dict(unclog_time=3.0, t_max=5.0),
+                dict(failed=True, healthy_until=2.0, t_max=5.0), dict(censored=True, t_max=5.0)]
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    doc, table, _ = _analyze(tmp_path / "a", replicas)
+    (g,) = doc["groups"]
+    assert (g["n"], g["n_censored"], g["n_failed"], g["n_failed_censored"]) == (4, 2, 1, 1)
+    assert g["restricted_mean_tmax"] == 5.0 and g["restricted_mean_unclog_time"] == pytest.approx(3.25, rel=1e-12)
+    assert g["median_unclog_time"] == 3.0 and "n_failed_left_out" not in g
+    header, row = (line.split() for line in table.splitlines()[:2])
+    assert row[header.index("failed")] == "1" and row[header.index("cens")] == "2"
+
+    old = [dict(r, healthy_until=np.nan) if r.get("failed") else r for r in replicas]
+    doc, _, _ = _analyze(tmp_path / "b", old)
+    (g,) = doc["groups"]
+    assert (g["n"], g["n_failed"], g["n_failed_left_out"]) == (3, 1, 1) and "healthy_until" in g["n_failed_left_out_note"]
+    assert g["restricted_mean_unclog_time"] == pytest.approx(3.0, rel=1e-12)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning", "error::UserWarning")
 def test_only_censored_replicas_draw_notes_on_the_unclogging_figures(tmp_path):
     doc, _, _ = _analyze(tmp_path, [dict(censored=True, t_max=50.0) for _ in range(2)])
     # drawn all the same: S = 1 up to t_max is information (nothing unclogged before it)

@@ -398,6 +398,25 @@ def test_negative_net_work_counts_as_no_work():
     assert [w["p_within_budget"] for w in a["waveforms"]] == [w["p_within_budget"] for w in b["waveforms"]]
 
 
+def test_a_results_files_failed_row_is_followed_to_its_last_sound_look():
+    """A results file's rows: the failed one carries its planned t_max (5) and healthy_until = 2, and reads as the
+    hand lab's row censored at 2; with healthy_until NaN (a file before the column) it is left out and said."""
+    wfs = waveform_list(["slow", "fast"])
+    hand = analyze_lab(hand_lab(), wfs)
+    rows = dict(hand_lab(), t_max=np.array([5.0, 5.0, 5.0, 5.0, 4.0, 5.0, 5.0, 5.0, 5.0, 5.0]),
+                healthy_until=np.array([math.nan, math.nan, 2.0] + [math.nan] * 7))
+    filed = analyze_lab(rows, wfs)
+    for a, b in zip(hand["waveforms"], filed["waveforms"]):
+        assert (a["rmst"], a["median_time_lower_bound"], a["n_failed"]) == (b["rmst"], b["median_time_lower_bound"],
+                                                                            b["n_failed"])
+        assert b["n_failed_left_out"] == 0
+    rows["healthy_until"][2] = math.nan
+    slow = analyze_lab(rows, wfs)["waveforms"][0]
+    assert (slow["n"], slow["n_failed_left_out"]) == (4, 1) and any("healthy_until" in n for n in slow["notes"])
+    # times 1 (event), 3 (event), 4 (running), 5 (censored): S = 3/4 after 1, 3/4 x 2/3 = 1/2 after 3
+    assert slow["rmst"] == pytest.approx(1.0 + 0.75 * 2 + 0.5 * 2, rel=1e-12)
+
+
 def test_a_failed_row_without_work_is_accepted_and_bad_options_are_refused():
     analyze_lab(hand_lab(), waveform_list(["slow", "fast"]))  # row 2: failed, wall work NaN
     for kwargs, word in (({"confidence": 1.0}, "confidence"), ({"alpha": 0.0}, "alpha"),

@@ -169,12 +169,42 @@ def test_a_failing_replica_is_reported_and_its_neighbours_run_on(small_pool, tmp
     alone = run_vibration(scene, pool, jobs[:1], slots=1, record_angles=True, progress=None)[0]
     assert both[1]["failed"] and both[1]["failure"].quantity == "overlap" and not both[1]["censored"]
     assert not both[0]["failed"] and np.array_equal(both[0]["series"], alone["series"])
+    # it failed at its first look: the last look at which it was sound is its start, so it is censored at 0
+    assert both[1]["healthy_until"] == 0.0 and np.isnan(both[0]["healthy_until"])
     res = read_results(tmp_path / "r.h5")
     assert res["replicas"]["failed"].tolist() == [False, True] or res["replicas"]["failed"].tolist() == [True, False]
+    rows = res["replicas"]
+    assert rows["healthy_until"][rows["failed"]].tolist() == [0.0] and np.isnan(rows["healthy_until"][~rows["failed"]]).all()
     import h5py
 
     with h5py.File(tmp_path / "r.h5") as f:
         assert f["failures/quantity"][0] == b"overlap" and f["failures/stage"][0] == b"vibrate"
+
+
+@pytest.mark.slow
+def test_a_failed_replica_is_followed_up_to_its_last_sound_look(small_pool, monkeypatch):
+    """The watch stops a replica at its fourth look (one period apart): it was sound and clogged at the third, so
+    its row says healthy_until = 3 periods, the time an analysis censors it at; its neighbour runs on unchanged."""
+    from warpgran.guards import Failure, WorldWatch
+
+    scene, states, _ = small_pool
+    jobs = [Replica(0, 2.8, 6.0), Replica(1, 2.8, 6.0)]
+    alone = run_vibration(scene, states, jobs[:1], slots=1, record_angles=True, progress=None)[0]
+    real_check, looks = WorldWatch.check, []
+
+    def check(self):
+        found = real_check(self)
+        looks.append(self.sim.steps)
+        if len(looks) == 4:  # world 1 retired at its fourth look, as the watch would on a bad value
+            found = found + [Failure(world=1, step=self.sim.steps, quantity="overlap", value=0.9, suggested_dt=1e-5)]
+        return found
+
+    monkeypatch.setattr(WorldWatch, "check", check)
+    both = run_vibration(scene, states, jobs, slots=2, record_angles=True, progress=None)
+    assert both[1]["failed"] and not both[1]["censored"] and np.isnan(both[1]["unclog_time"])
+    assert both[1]["healthy_until"] == 3.0 and both[1]["t_max"] == 6.0
+    assert len(both[1]["series"]) == 1 + 3  # the start and the three sound looks; none at the failing one
+    assert np.isnan(both[0]["healthy_until"]) and np.array_equal(both[0]["series"], alone["series"])
 
 
 @pytest.mark.slow

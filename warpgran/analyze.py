@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from . import stats
-from .io import read_ensemble, write_whole
+from .io import observations, read_ensemble, write_whole
 
 __all__ = ["analyze", "summarize", "ccdf_curve", "arch_size_histogram"]
 
@@ -575,31 +575,41 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
     reconfigurations, measured directly (:func:`warpgran.waiting_times.measure`, key ``waiting_times`` of each
     N_phi's numbers).
 
-    A group of failed replicas only is a row with n = 0 and a note (and no figure data); replicas with no
-    finite time are left out (``n_invalid``). The collapse frame (the last of an unclogged replica's series)
+    Every row is an observation as :func:`warpgran.io.observations` reads it: a replica stopped by the numerical
+    watch is censored at its last sound look, and enters no angle analysis; one of an older file without that
+    follow-up is left out (``n_failed_left_out``), and a group of such replicas only is a row with n = 0 and a note
+    (and no figure data); replicas with no finite time are left out (``n_invalid``). The collapse frame (the last of an unclogged replica's series)
     is dropped from the angle series."""
     rng = np.random.default_rng(0) if rng is None else rng
     rep = results["replicas"]
     summary, figdata = [], []
     failed_all = rep["failed"].astype(bool) if "failed" in rep else np.zeros(len(rep["gamma"]), dtype=bool)
     running_all = rep["running"].astype(bool) if "running" in rep else np.zeros(len(rep["gamma"]), dtype=bool)
+    obs = observations(rep)  # failed replicas censored at their last sound look (io.observations)
+    censored = ~obs["event"]
     for gamma, L, idx in _groups(rep):
-        # replicas stopped by the numerical watch are no observation (neither unclogged nor censored)
         n_failed = int(failed_all[idx].sum())
-        idx = idx[~failed_all[idx]]
-        censored = rep["censored"].astype(bool)
-        observed = np.where(censored[idx], rep["t_max"][idx], rep["unclog_time"][idx])
-        valid = np.isfinite(observed) & (observed >= 0)
+        n_failed_left_out = int(obs["failed_left_out"][idx].sum())
+        idx = idx[~obs["failed_left_out"][idx]]
+        valid = obs["usable"][idx]
         n_invalid = int((~valid).sum())
         idx = idx[valid]
         row = {"gamma": gamma, "outlet_width": L, "n": int(idx.size), "n_censored": int(censored[idx].sum()),
-               "n_failed": n_failed, "n_running": int(running_all[idx].sum())}
+               "n_failed": n_failed, "n_failed_censored": int(failed_all[idx].sum()),
+               "n_running": int(running_all[idx].sum())}
+        if n_failed:
+            row["n_failed_note"] = ("failed replicas (stopped by the numerical watch) are censored at their last sound "
+                                    "look (replicas/healthy_until), counted in n and n_censored")
+        if n_failed_left_out:
+            row["n_failed_left_out"] = n_failed_left_out
+            row["n_failed_left_out_note"] = ("failed replicas of a file written before replicas/healthy_until: how long "
+                                             "they were followed is not recorded, so they are left out")
         if n_invalid:
             row["n_invalid"] = n_invalid
             row["n_invalid_note"] = "left out: neither a finite unclogging time nor a finite t_max"
         if idx.size == 0:
-            why = ("every replica failed (stopped by the numerical watch): no observation" if n_failed
-                   else "no replica with a finite time")
+            why = ("every replica failed (stopped by the numerical watch) in a file without their follow-up: no "
+                   "observation" if n_failed_left_out else "no replica with a finite time")
             row["note"] = why
             for key in _UNCLOG_KEYS:
                 _null(row, key, why)
@@ -609,14 +619,16 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
             summary.append(row)
             continue
         cens = censored[idx]
-        times = np.where(cens, rep["t_max"][idx], rep["unclog_time"][idx])
+        times = obs["time"][idx]
         km = _unclogging_numbers(row, times, cens, rep["t_max"][idx], running_all[idx])
         _unclog_modes(row, rep["unclog_gap"][idx] if "unclog_gap" in rep else np.full(idx.size, np.nan), cens)
         row["arch_geometry_hazard"] = arch_geometry_hazard(times, ~cens, results["arch_angles"][idx],
                                                            rep["arch_size"][idx] - 2)
         row["arches"] = {}
-        fd = {"gamma": gamma, "L": L, "times": times, "censored": cens, "km": km, "arches": {}}
-        with_series = [i for i in idx if int(i) in results["series"]]
+        fd = {"gamma": gamma, "L": L, "times": times, "censored": cens, "km": km, "arches": {},
+              "n_failed": n_failed}
+        # a failed replica's series ends in its numerical trouble: it enters no angle analysis
+        with_series = [i for i in idx if int(i) in results["series"] and not failed_all[i]]
         sizes = sorted({int(rep["arch_size"][i]) - 2 for i in with_series})
         for n_phi in sizes:
             rows = np.array([i for i in with_series if int(rep["arch_size"][i]) - 2 == n_phi], dtype=np.int64)
@@ -811,12 +823,13 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
         drawn, why, lowest = False, [], 1.0
         for fd in figdata:
             km, name = fd["km"], f"Γ={fd['gamma']:g}, L={fd['L']:g}"
+            failed = f" ({fd['n_failed']} failed)" if fd.get("n_failed") else ""
             t, s, lo, hi = _positive_steps(*ccdf_curve(km, start))
             if not t.size:
                 why.append(f"{name}: every replica unclogged at t <= {start:g}: nothing on a log axis")
                 continue
             (line,) = ax.plot(t, s, drawstyle="steps-post", lw=1.2,
-                              label=f"{name}: N = {km.n}, {km.n_censored} censored")
+                              label=f"{name}: N = {km.n}, {km.n_censored} censored{failed}")
             drawn = True
             lowest = min(lowest, float(s.min()))
             band = (lo > 0) & (hi > lo)
@@ -1043,9 +1056,10 @@ def _fmt(v, spec: str) -> str:
 
 
 def _table(summary) -> str:
-    """summary.txt: a row per (group, N_phi); whitespace-separated columns with no blank inside one (median
+    """summary.txt: a row per (group, N_phi); whitespace-separated columns with no blank inside one (``cens``
+    every censored observation, the ``failed`` ones among them or left out, see :func:`summarize`; median
     and its interval, RMST +- se up to tau, the plain mean of the unclogged), "-" where there is no number."""
-    lines = [f"{'Gamma':>6} {'L':>5} {'n':>6} {'cens':>5} {'median_t':>9} {'median_95%CI':>17} {'RMST±se':>17} "
+    lines = [f"{'Gamma':>6} {'L':>5} {'n':>6} {'cens':>5} {'failed':>6} {'median_t':>9} {'median_95%CI':>17} {'RMST±se':>17} "
              f"{'tau':>8} {'mean_uncl':>10} {'N_phi':>5} {'alpha_TAMSD':>14} {'alpha_MSD':>14} {'EB(0.1-0.4)':>11}"]
     for row in summary:
         ci = row.get("median_ci") or [None, None]
@@ -1060,6 +1074,7 @@ def _table(summary) -> str:
                 return f"{v:.3f}±{_fmt(a.get(key + '_err'), '.3f')}" if _fmt(v, ".3f") != "-" else "-"
 
             lines.append(f"{row['gamma']:6g} {row['outlet_width']:5g} {row['n']:6d} {row['n_censored']:5d} "
+                         f"{row.get('n_failed', 0):6d} "
                          f"{_fmt(row['median_unclog_time'], '.4g'):>9} {ci_text:>17} {rmst_text:>17} "
                          f"{_fmt(row.get('restricted_mean_tmax'), '.4g'):>8} "
                          f"{_fmt(row.get('mean_unclogged'), '.4g'):>10} "

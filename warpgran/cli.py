@@ -517,15 +517,15 @@ def _analyze_lab(results, out) -> int:
     from .lab_analysis import analyze_lab
 
     waveforms = json.loads(results["attrs"]["waveforms"])
-    rep = results["replicas"]
-    # failed replicas are left out, as by the rest of warpgran analyze: their t_max is the censoring limit, not the
-    # time they ran, so they cannot be censored honestly (the failures group says when and why each stopped)
-    failed = rep["failed"].astype(bool)
-    res = analyze_lab({k: v[~failed] for k, v in rep.items()}, waveforms, out_dir=out)
+    # failed replicas are censored at their last sound look (replicas/healthy_until), or left out where an older
+    # file lacks it (warpgran.lab_analysis; the failures group says when and why each stopped)
+    res = analyze_lab(results["replicas"], waveforms, out_dir=out)
     print(res["text"], end="" if res["text"].endswith("\n") else "\n")
-    for j in np.unique(rep["waveform"][failed]):
-        print(f"waveform {waveforms[j]['name']}: {int(np.sum(rep['waveform'][failed] == j))} replicas FAILED "
-              "(numerically unstable, see the failures group) left out")
+    for w in res["waveforms"]:
+        if w["n_failed"] or w["n_failed_left_out"]:
+            print(f"waveform {w['name']}: {w['n_failed']} replicas FAILED (numerically unstable, see the failures "
+                  f"group), censored at their last sound look" + (f"; {w['n_failed_left_out']} more left out (no "
+                  "follow-up recorded)" if w["n_failed_left_out"] else ""))
     print(f"wrote {len(res['figures'])} figures, lab.json and lab.txt to {out}")
     return 0
 

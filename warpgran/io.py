@@ -38,7 +38,7 @@ __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "Res
            "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
            "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs",
-           "write_whole"]
+           "write_whole", "wall_cost_fields", "observations"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
@@ -383,18 +383,35 @@ RESULTS_FIELDS = {
     "gamma": "f8", "outlet_width": "f8", "unclog_time": "f8", "censored": "?", "grains_left": "i4",
     "arch_size": "i4", "t_max": "f8", "seed": "i8", "pool_state": "i8", "failed": "?", "unclog_gap": "f8",
     "waveform": "i4", "wall_work": "f8", "rms_acceleration": "f8", "peak_acceleration": "f8", "peak_velocity": "f8",
+    "healthy_until": "f8",
 }
 """Per-replica columns of ``replicas`` (see docs/results.md): unclog_time in vibration periods, NaN if censored;
 unclog_gap the arch's largest chain gap at the unclogging (d1, :func:`warpgran.arches.chain_gap`), NaN if not
 unclogged. The lab's (``warpgran lab``, docs/lab.md): ``waveform`` the row of the file's ``waveforms``
 attribute the walls followed (-1: the scene's sine at ``gamma``, every row of a ``warpgran run``), and the
 walls' cost up to the replica's end: ``wall_work`` (m1 g d1), ``rms_acceleration`` and ``peak_acceleration`` (g),
-``peak_velocity`` (sqrt(g d1)); NaN outside a lab. In a lab ``gamma`` is the waveform's nominal RMS
+``peak_velocity`` (sqrt(g d1)); NaN outside a lab (a failed replica's: up to its ``healthy_until``).
+``healthy_until``: a failed replica's follow-up, the periods it had run at the last look at which the numerical watch
+found it sound and it was still clogged (the analysis censors it there); NaN for every other row. In a lab ``gamma`` is the waveform's nominal RMS
 acceleration (NaN for a ramp), kept for the record: a replica is named by (pool_state, waveform) there
 (:func:`replica_key`)."""
 
+def wall_cost_fields(cost, steps) -> dict:
+    """Replica columns from the walls' cost accumulators (``cost`` (..., 4): work, sum of a^2, max |a|, max |v| over
+    ``steps`` steps, the columns of :meth:`warpgran.walls.WallCost.read` and of ``checkpoint/wall_cost``):
+    ``wall_work`` (m1 g d1), ``rms_acceleration`` = sqrt(sum a^2 / steps) (NaN after 0 steps) and
+    ``peak_acceleration`` in g (g = 1 in warpgran's units), ``peak_velocity`` (sqrt(g d1)). The one decoder of the
+    four columns, for finished rows (:mod:`warpgran.protocol`) and checkpointed ones (:func:`read_ensemble`)."""
+    cost = np.asarray(cost, dtype=np.float64)
+    steps = np.asarray(steps, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rms = np.where(steps > 0, np.sqrt(cost[..., 1] / np.where(steps > 0, steps, 1.0)), np.nan)
+    return {"wall_work": cost[..., 0], "rms_acceleration": rms, "peak_acceleration": cost[..., 2],
+            "peak_velocity": cost[..., 3]}
+
+
 ADDED_FIELDS = {"unclog_gap": np.nan, "waveform": -1, "wall_work": np.nan, "rms_acceleration": np.nan,
-                "peak_acceleration": np.nan, "peak_velocity": np.nan}
+                "peak_acceleration": np.nan, "peak_velocity": np.nan, "healthy_until": np.nan}
 """Columns added to ``replicas`` after files were first written, with the value that says "not recorded" in a
 file without them (NaN, never a value that could be a measurement): such a file reads with that value, and a
 run resuming it adds the column with that value for its earlier rows."""
@@ -1106,10 +1123,7 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
                       "arch_size": pool["arch_size"][ps].astype(np.int32), "t_max": ck["elapsed_steps"] / per_period,
                       "seed": pool["seed"][ps], "pool_state": ps, "failed": np.zeros(m, bool),
                       "unclog_gap": np.full(m, np.nan), "waveform": ck["waveform"]}
-            cost = ck["wall_cost"]  # (work, sum a^2, max |a|, max |v|) so far; NaN outside a lab
-            steps = np.maximum(ck["elapsed_steps"], 1)
-            values.update(wall_work=cost[:, 0], rms_acceleration=np.sqrt(cost[:, 1] / steps),
-                          peak_acceleration=cost[:, 2], peak_velocity=cost[:, 3])
+            values.update(wall_cost_fields(ck["wall_cost"], ck["elapsed_steps"]), healthy_until=np.full(m, np.nan))
             for k in RESULTS_FIELDS:
                 cols[k].append(np.asarray(values[k]).astype(RESULTS_FIELDS[k]))
             cols["running"].append(np.ones(m, dtype=bool))
@@ -1123,6 +1137,32 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     replicas = {k: np.concatenate(v) for k, v in cols.items()}
     _refuse_counted_twice(paths, np.concatenate(origin), replicas)
     return {"replicas": replicas, "arch_angles": np.concatenate(angles), "attrs": attrs, "series": series}
+
+
+def observations(replicas: dict) -> dict:
+    """The rows of a replicas table (:func:`read_results`, :func:`read_ensemble`) as survival observations, the one
+    reading of the flags that every estimate uses: ``time`` (periods) and ``event`` (it unclogged there) of each row,
+    arrays of shape (n,):
+
+    * unclogged (no flag): an event at ``unclog_time``;
+    * ``censored`` (ran to its t_max, or left running: :func:`read_ensemble` sets its t_max to the periods it had
+      run) and ``running``: right-censored at ``t_max``;
+    * ``failed`` (stopped by the numerical watch): right-censored at ``healthy_until``, the last look at which it was
+      sound and still clogged (censoring assumes that going numerically bad says nothing of when the arch would
+      have broken). A failed row without it (a file written before the column) has no follow-up that can be told,
+      and is marked in ``failed_left_out``: no estimate may use it.
+
+    Also ``failed_left_out`` (n,) bool and ``usable`` (n,) bool: a finite time >= 0 and not ``failed_left_out``."""
+    n = len(replicas["gamma"])
+    flag = {k: np.asarray(replicas[k], dtype=bool) if k in replicas else np.zeros(n, dtype=bool)
+            for k in ("censored", "failed", "running")}
+    healthy = np.asarray(replicas.get("healthy_until", np.full(n, np.nan)), dtype=np.float64)
+    event = ~(flag["censored"] | flag["failed"] | flag["running"])
+    time = np.where(event, np.asarray(replicas["unclog_time"], dtype=np.float64),
+                    np.where(flag["failed"], healthy, np.asarray(replicas["t_max"], dtype=np.float64)))
+    left_out = flag["failed"] & ~np.isfinite(healthy)
+    return {"time": time, "event": event, "failed_left_out": left_out,
+            "usable": np.isfinite(time) & (time >= 0) & ~left_out}
 
 
 def _refuse_counted_twice(paths, origin, replicas) -> None:

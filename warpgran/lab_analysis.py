@@ -13,8 +13,8 @@ Every replica is an observation, right-censored unless it unclogged:
 
 * unclogged (none of the flags below): an event at ``unclog_time``;
 * ``censored`` (ran to its protocol's t_max without unclogging), ``failed`` (stopped by the numerical watch;
-  ``t_max`` is the time it had run) and ``running`` (still running when the run stopped; ``t_max`` the time it
-  had run): censored at ``t_max``. The counts are disjoint, failed before running before censored (a row with
+  followed up to its last sound look, ``healthy_until``, or without that column ``t_max``: OPTIONAL_COLUMNS) and
+  ``running`` (still running when the run stopped; ``t_max`` the time it had run): censored there. The counts are disjoint, failed before running before censored (a row with
   two flags counts once, under the first); all three are censored alike in every estimate.
 
 Per waveform (:func:`analyze_lab`): the Kaplan-Meier median unclogging time with its confidence interval (a median
@@ -70,8 +70,12 @@ the waveforms), ``pool_state`` (int), ``unclog_time`` (periods, NaN unless unclo
 (m1 g d1, done by the walls on the grains up to the unclogging or censoring), ``rms_acceleration`` and
 ``peak_acceleration`` (g) and ``peak_velocity`` (sqrt(g d1)) of the wall motion up to then (NaN allowed)."""
 
-OPTIONAL_COLUMNS = ("running",)
-"""Columns of ``replicas`` that may be missing: ``running`` (bool; all False when missing)."""
+OPTIONAL_COLUMNS = ("running", "healthy_until")
+"""Columns of ``replicas`` that may be missing: ``running`` (bool; all False when missing) and ``healthy_until``
+(periods, a results file's: a failed replica's last sound look, :func:`warpgran.io.observations`). With
+``healthy_until`` a failed row is followed up to it (its ``t_max``, the planned limit in a results file, is not
+read), and one where it is NaN (a file written before the column) is left out, counted in ``n_failed_left_out``;
+without the column a failed row's ``t_max`` is the time it was followed."""
 
 WAVEFORM_KEYS = ("name", "kind", "rms_acceleration", "peak_acceleration")
 """Keys every waveform dict needs: ``name`` (str, unique), ``kind`` (str: sine, trapezoid, pulse, ramp,
@@ -411,6 +415,11 @@ def _validate(replicas, waveforms) -> tuple[dict, list[dict]]:
         cols[c] = _bools(raw[c], c) if c in raw else np.zeros(n, dtype=bool)
     for c in ("unclog_time", "t_max", "wall_work", "rms_acceleration", "peak_acceleration", "peak_velocity"):
         cols[c] = _floats(raw[c], c)
+    cols["follow_up_unknown"] = np.zeros(n, dtype=bool)
+    if "healthy_until" in raw:  # a failed row is followed to its last sound look (OPTIONAL_COLUMNS)
+        healthy = _floats(raw["healthy_until"], "healthy_until")
+        cols["follow_up_unknown"] = cols["failed"] & ~np.isfinite(healthy)
+        cols["t_max"] = np.where(cols["failed"] & np.isfinite(healthy), healthy, cols["t_max"])
 
     wf = cols["waveform"]
     bad = np.flatnonzero((wf < 0) | (wf >= len(wfs)))
@@ -435,7 +444,7 @@ def _validate(replicas, waveforms) -> tuple[dict, list[dict]]:
     if bad.size:
         raise ConfigError(f"replicas['unclog_time']: row {bad[0]} is {ut[bad[0]]:g} but the row is flagged censored, "
                           "failed or running: a replica that did not unclog has NaN")
-    bad = np.flatnonzero(flagged & ~(np.isfinite(tm) & (tm >= 0)))
+    bad = np.flatnonzero(flagged & ~cols["follow_up_unknown"] & ~(np.isfinite(tm) & (tm >= 0)))
     if bad.size:
         raise ConfigError(f"replicas['t_max']: row {bad[0]} is {tm[bad[0]]:g}: a replica that did not unclog "
                           "(censored, failed or running) needs the finite time >= 0 it was followed")
@@ -600,6 +609,12 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
     lab.json again with the figures listed (a figure that fails cannot cost the numbers)."""
     budgets_given = _options(confidence, alpha, work_budgets)
     cols, wfs = _validate(replicas, waveforms)
+    unknown = cols.pop("follow_up_unknown")  # failed rows of a file without their follow-up: no observation
+    left_out = cols["waveform"][unknown]
+    if unknown.all():
+        raise ConfigError(f"replicas: every one of the {unknown.size} replicas failed in a file that does not say how "
+                          "long they were followed (no replicas/healthy_until): nothing to analyse")
+    cols = {k: v[~unknown] for k, v in cols.items()}
     confidence, alpha = float(confidence), float(alpha)
     unclogged = ~(cols["censored"] | cols["failed"] | cols["running"])
     observed = np.where(unclogged, cols["unclog_time"], cols["t_max"])
@@ -608,6 +623,10 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
     for wf in wfs:
         row, km_t, km_w = _waveform_numbers(wf, np.flatnonzero(cols["waveform"] == wf["id"]), cols, unclogged,
                                             observed, confidence)
+        row["n_failed_left_out"] = int((left_out == wf["id"]).sum())
+        if row["n_failed_left_out"]:
+            row["notes"].append(f"{row['n_failed_left_out']} failed replica(s) left out: a file written before "
+                                "replicas/healthy_until does not say how long they were followed")
         per.append(row)
         kms_t.append(km_t)
         kms_w.append(km_w)
@@ -684,7 +703,8 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
         "ranking": ranking,
         "pairs": pairs,
         "methods": {
-            "censoring": "censored, failed and running replicas are right-censored at t_max (the time they ran)",
+            "censoring": ("censored and running replicas are right-censored at t_max (the time they ran), failed "
+                          "ones at their last sound look (healthy_until; left out where a file lacks it)"),
             "median": "Kaplan-Meier median; not reached: a lower bound (the largest observed value), no number; "
                       f"{confidence:.0%} interval from the Greenwood log(-log) band (Brookmeyer-Crowley reading)",
             "rmst": "area under the Kaplan-Meier curve up to rmst_horizon, Greenwood-type standard error (Klein & "

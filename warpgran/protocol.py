@@ -53,6 +53,7 @@ from .arches import chain_gap, find_arch, opening_angles
 from .errors import ConfigError, RunError
 from .events import count_below, remove_below
 from .guards import WorldWatch
+from .io import wall_cost_fields
 from .timestep import check_time_step, overlap_limit
 from .pool import ClogState, build_slots, capture_state, clear_slot, load_state, slot_starts
 from .runloop import Observer, Progress, Rebuild, RunLoop, Slots, Watch
@@ -414,6 +415,10 @@ class _Unclogging(Observer):
         self.g0 = slot_starts(model)
         self.below = wp.zeros(len(slots), dtype=wp.int32, device=model.device)
         self.amplitude = np.zeros(len(slots))
+        # each slot's last sound look: the steps its replica had run when the watch last found it sound and it was
+        # still clogged, and (a lab) its walls' cost then; a failed replica is censored there (healthy_until)
+        self.sound_steps = np.zeros(len(slots), dtype=np.int64)
+        self.sound_cost = np.zeros((len(slots), 4))
         self.queue = deque(range(len(replicas)))
         self.results: list = [None] * len(replicas)
         self.done = self.censored = 0
@@ -459,6 +464,7 @@ class _Unclogging(Observer):
             slots.series[w] = [opening_angles(st.x[st.arch_grains])] if self.record_angles else None
         self.watch.reset(w)
         slots.job[w], slots.start[w] = k, sim.steps - int(elapsed_steps)
+        self.sound_steps[w], self.sound_cost[w] = int(elapsed_steps), cost  # a pool or checkpoint state is sound
         if self.waveforms is None:
             self.amplitude[w] = self.scene.vibration.amplitude(r.gamma)
         else:
@@ -470,6 +476,7 @@ class _Unclogging(Observer):
         count_below(sim.model, sim.state, sim.control, y_line=0.0, count=self.below)
         below = self.below.numpy() > 0
         x = sim.state.x.numpy().astype(np.float64) if self.record_angles else None
+        cost = sim.wall_cost.read() if self.waveforms is not None else None
         changed = False
         for w in slots.busy():
             k = int(slots.job[w])
@@ -480,16 +487,22 @@ class _Unclogging(Observer):
             if self.record_angles and fail is None:
                 slots.series[w].append(opening_angles(x[g0[w] + st.arch_grains]))
             if fail is not None or below[w] or elapsed >= r.t_max_periods - 1e-9:
-                self._finish(w, k, elapsed, unclogged=bool(below[w]) and fail is None, fail=fail, x=x)
+                self._finish(w, k, elapsed, unclogged=bool(below[w]) and fail is None, fail=fail, x=x, cost=cost)
                 self.start_next(w)
                 changed = True
+            else:
+                self.sound_steps[w] = slots.elapsed(w, sim.steps)
+                if cost is not None:
+                    self.sound_cost[w] = cost[w]
         if changed:
             self._set_vibration()
         if not slots.busy().size:
             loop.stop()
 
-    def _finish(self, w, k, elapsed, *, unclogged, fail, x) -> None:
-        """Write replica ``k`` (in slot ``w``) and keep its row in ``results``."""
+    def _finish(self, w, k, elapsed, *, unclogged, fail, x, cost=None) -> None:
+        """Write replica ``k`` (in slot ``w``) and keep its row in ``results``. A failed replica's row says how long
+        it was followed: ``healthy_until``, the periods at the look before the one at which the watch stopped it (it
+        was sound and clogged then, and the failure came after), with the walls' cost up to that look in a lab."""
         r = self.replicas[k]
         st = self.pool[r.state]
         gap = math.nan
@@ -500,10 +513,15 @@ class _Unclogging(Observer):
         row = dict(gamma=r.gamma, outlet_width=st.outlet_width, unclog_time=elapsed if unclogged else math.nan,
                    censored=not unclogged and fail is None, failed=fail is not None,
                    grains_left=st.grain_count, arch_size=len(st.arch_grains), t_max=r.t_max_periods, seed=st.seed,
-                   pool_state=int(self.pool_rows[r.state]) if self.pool_rows is not None else r.state, unclog_gap=gap)
+                   pool_state=int(self.pool_rows[r.state]) if self.pool_rows is not None else r.state, unclog_gap=gap,
+                   healthy_until=self.sound_steps[w] / self.spp if fail is not None else math.nan)
         if self.waveforms is not None:
-            row.update(waveform=r.waveform, **wall_cost_fields(self.sim.wall_cost.read()[w],
-                                                             self.slots.elapsed(w, self.sim.steps)))
+            if fail is not None:
+                steps, cost_w = int(self.sound_steps[w]), self.sound_cost[w]
+            else:
+                steps = self.slots.elapsed(w, self.sim.steps)
+                cost_w = cost[w] if cost is not None else self.sim.wall_cost.read()[w]
+            row.update(waveform=r.waveform, **{k: float(v) for k, v in wall_cost_fields(cost_w, steps).items()})
         angles = np.asarray(self.slots.series[w]) if self.record_angles else None
         if self.writer is not None:
             written = self.writer.add_replica(angles=st.arch_angles, series=angles, **row)
@@ -538,15 +556,6 @@ class _Checkpoint(Observer):
                 cost = u.sim.wall_cost.read()[w] if u.waveforms is not None else None
                 self.on_checkpoint(k, now_state, slots.elapsed(w, u.sim.steps), slots.series[w], cost)
         loop.stop(now=True)
-
-
-def wall_cost_fields(cost, steps: int) -> dict:
-    """A replica's row fields from its walls' cost accumulators (:class:`~warpgran.walls.WallCost`: work, sum of
-    a^2, max |a|, max |v| over ``steps`` steps): ``wall_work``, ``rms_acceleration`` = sqrt(sum a^2 / steps) and
-    ``peak_acceleration`` in g (g = 1 in warpgran's units), ``peak_velocity``."""
-    work, square, a_peak, v_peak = (float(c) for c in cost)
-    rms = math.sqrt(square / steps) if steps > 0 else math.nan
-    return {"wall_work": work, "rms_acceleration": rms, "peak_acceleration": a_peak, "peak_velocity": v_peak}
 
 
 def check_excursions(scene, pool, replicas, waveforms) -> None:
