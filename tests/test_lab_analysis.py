@@ -408,3 +408,130 @@ def test_a_failed_row_without_work_is_accepted_and_bad_options_are_refused():
         analyze_lab(hand_lab(), [])
     with pytest.raises(ConfigError, match="replicas"):
         analyze_lab({k: v[:0] for k, v in hand_lab().items()}, waveform_list(["slow", "fast"]))
+
+
+# -- bounds against estimates in the rankings, the best at a budget and the frontier ------------------------------
+
+def bounded_lab(spec):
+    """A lab from ``spec``: per waveform a list of (time, unclogged) per pool state 0, 1, ...; the wall work equals
+    the time (so the work scale is the time scale), a censored row's t_max its time, an unclogged row's t_max
+    the largest time of its waveform."""
+    cols = {k: [] for k in ("waveform", "pool_state", "unclog_time", "censored", "failed", "t_max", "wall_work")}
+    for w, rows in enumerate(spec):
+        last = max(t for t, _ in rows)
+        for s, (t, unclogged) in enumerate(rows):
+            for k, v in (("waveform", w), ("pool_state", s), ("unclog_time", t if unclogged else math.nan),
+                         ("censored", not unclogged), ("failed", False), ("t_max", last if unclogged else t),
+                         ("wall_work", t)):
+                cols[k].append(v)
+    rep = {k: np.array(v) for k, v in cols.items()}
+    n = rep["waveform"].size
+    rep.update(rms_acceleration=np.full(n, 2.0), peak_acceleration=np.full(n, 3.0), peak_velocity=np.full(n, 0.5))
+    return rep
+
+
+def test_a_lower_bound_above_an_estimate_ranks_ahead_and_is_the_best_and_the_frontier_rises():
+    """The audit's lab: A unclogs 6 of 10 states at work 1..6, the other 4 are censored at work 8; B unclogs all
+    10 at work 10, 20, ..., 100. Pooled unclogging work 1..6, 10..100: W50 = (20 + 30) / 2 = 25. B: P(W <= 25)
+    = 2/10. A's curve ends at 8 with S = 4/10: P(W <= 25) is not estimated, but at least 0.6 > 0.2, so A ranks
+    ahead of B (determined), and is the best at 25."""
+    a = [(float(w), True) for w in range(1, 7)] + [(8.0, False)] * 4
+    b = [(10.0 * (s + 1), True) for s in range(10)]
+    res = analyze_lab(bounded_lab([a, b]), waveform_list(["A", "B"]), work_budgets=[5.0, 9.0, 25.0, 60.0, 70.0])
+    A, B = res["waveforms"]
+    assert res["median_budget"] == 25.0
+    assert math.isnan(A["p_within_median_budget"]) and A["p_within_median_budget_at_least"] == pytest.approx(0.6)
+    assert B["p_within_median_budget"] == pytest.approx(0.2)
+    r = res["ranking"]
+    assert r["p_within_median_budget"] == ["A", "B"]
+    assert r["p_within_median_budget_not_estimated"] == ["A"]
+    assert r["p_within_median_budget_undetermined"] == [] and r["p_within_median_budget_groups"] == [["A"], ["B"]]
+    # budgets 5, 9, 25, 60, 70: A 0.5 (estimated), then >= 0.6; B 0, 0, 0.2, 0.6, 0.7. At 60 A's bound equals
+    # B's estimate (A is at least as good); at 70 B's 0.7 is the best, A's bound 0.6 below it: undetermined
+    assert res["best_at_budget"] == ["A", "A", "A", "A", "B"]
+    np.testing.assert_allclose(res["best_at_budget_p"], [0.5, 0.6, 0.6, 0.6, 0.7])
+    assert res["best_at_budget_is_bound"] == [False, True, True, True, False]
+    assert res["best_at_budget_undetermined"] == [[], [], [], [], ["A"]]
+    # the frontier at every vertex (A's events 1..6 and its end 8; B's events 10..100): nondecreasing, a bound
+    # (A's 0.6) from 10 to 60, B's estimate from 70
+    f = res["frontier"]
+    assert f["work"] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0] + [10.0 * k for k in range(1, 11)]
+    np.testing.assert_allclose(f["p"], [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.6] + [0.6] * 6 + [0.7, 0.8, 0.9, 1.0])
+    assert f["is_bound"] == [False] * 7 + [True] * 6 + [False] * 4
+    assert f["best"] == ["A"] * 13 + ["B"] * 4
+    assert np.all(np.diff(f["p"]) >= 0)
+    assert "by P(W<=25): A (>=bound) > B" in res["text"]
+    assert "W = 25: A (P >= 0.600)" in res["text"]
+
+
+def test_a_lower_bound_below_an_estimate_is_undetermined():
+    """A unclogs 3 of 10 states at 1, 2, 3 and the other 7 are censored at 4 (P >= 0.3 beyond 4, median time not
+    reached, > 4); C unclogs all at 5..14; D all at 20..29. Pooled unclogging work 1, 2, 3, 5..14, 20..29 (23
+    values): W50 = the 12th, 13. P(W <= 13): C 9/10, A >= 0.3, D 0. A's bound passes D's 0 (A ahead of D) but
+    not C's 0.9 (undetermined). Medians: C 9, D 24, A > 4: below both, so undetermined against both."""
+    a = [(1.0, True), (2.0, True), (3.0, True)] + [(4.0, False)] * 7
+    c = [(float(t), True) for t in range(5, 15)]
+    d = [(float(t), True) for t in range(20, 30)]
+    res = analyze_lab(bounded_lab([a, c, d]), waveform_list(["A", "C", "D"]), work_budgets=[13.0, 30.0])
+    A, C, D = res["waveforms"]
+    assert res["median_budget"] == 13.0
+    assert A["p_within_median_budget_at_least"] == pytest.approx(0.3) and math.isnan(A["p_within_median_budget"])
+    assert C["p_within_median_budget"] == pytest.approx(0.9) and D["p_within_median_budget"] == 0.0
+    r = res["ranking"]
+    assert r["p_within_median_budget"] == ["C", "A", "D"]
+    assert r["p_within_median_budget_undetermined"] == [["C", "A"]]
+    assert r["p_within_median_budget_groups"] == [["C", "A"], ["D"]]
+    # at 13 C is the best, but A's bound lies below it: undetermined; at 30 C and D are at 1, A >= 0.3: C (the
+    # first of the two at 1) is the best, determined (no P exceeds 1)
+    assert res["best_at_budget"] == ["C", "C"] and res["best_at_budget_is_bound"] == [False, False]
+    assert res["best_at_budget_undetermined"] == [["A"], []]
+    np.testing.assert_allclose(res["best_at_budget_p"], [0.9, 1.0])
+    assert (C["median_time"], D["median_time"]) == (9.0, 24.0)
+    assert not A["median_time_reached"] and A["median_time_lower_bound"] == 4.0
+    assert r["median_time"] == ["C", "D", "A"]
+    assert r["median_time_undetermined"] == [["C", "A"], ["D", "A"]]
+    assert r["median_time_groups"] == [["C", "D", "A"]]
+    text = res["text"]
+    assert "by P(W<=13): C ? A (>=bound) > D" in text
+    assert "by median time:      C < D ? A (>bound)" in text
+    assert "C ? A, D ? A" in text and "W = 13: C (P = 0.900; undetermined against A)" in text
+
+
+def test_medians_not_reached_under_different_follow_ups():
+    """X unclogs all 10 at 1..10 (median 5); W all 10 at 25..34 (median 29); Y and Z unclog 2 of 10 at 1 and 2,
+    the others censored at 3 (Y) and at 20 (Z): medians not reached, > 3 and > 20. Z is slower than X (20 >= 5)
+    but undetermined against W (20 < 29); Y (> 3) is undetermined against both, and the two bounds against each
+    other. The old rule put both bounds after both medians as if determined."""
+    x = [(float(t), True) for t in range(1, 11)]
+    w = [(float(t), True) for t in range(25, 35)]
+    y = [(1.0, True), (2.0, True)] + [(3.0, False)] * 8
+    z = [(1.0, True), (2.0, True)] + [(20.0, False)] * 8
+    res = analyze_lab(bounded_lab([x, w, y, z]), waveform_list(["X", "W", "Y", "Z"]))
+    X, W, Y, Z = res["waveforms"]
+    assert (X["median_time"], W["median_time"]) == (5.0, 29.0)
+    assert (Y["median_time_lower_bound"], Z["median_time_lower_bound"]) == (3.0, 20.0)
+    r = res["ranking"]
+    assert r["median_time"] == ["X", "W", "Y", "Z"] and r["median_time_lower_bounds"] == ["Y", "Z"]
+    assert r["median_time_undetermined"] == [["X", "Y"], ["W", "Y"], ["W", "Z"], ["Y", "Z"]]
+    assert r["median_time_groups"] == [["X", "W", "Y", "Z"]]
+    # with one follow-up for all (Y censored at 40 too, beyond W's 34) every bound is determined slower
+    y40 = [(1.0, True), (2.0, True)] + [(40.0, False)] * 8
+    z40 = [(1.0, True), (2.0, True)] + [(40.0, False)] * 8
+    r = analyze_lab(bounded_lab([x, w, y40, z40]), waveform_list(["X", "W", "Y", "Z"]))["ranking"]
+    assert r["median_time"] == ["X", "W", "Y", "Z"]
+    assert r["median_time_undetermined"] == [["Y", "Z"]]
+    assert r["median_time_groups"] == [["X"], ["W"], ["Y", "Z"]]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_frontier_is_nondecreasing_and_no_waveform_beats_the_best(seed):
+    """Synthetic labs with heavy censoring (curves that end above 0 at different works): the frontier never
+    falls, and at every budget the best's value is at least every waveform's P or bound."""
+    rng = np.random.default_rng(100 + seed)
+    rep = synthetic_lab(rng, [0.05, 0.3, 1.0], [0.2, 1.0, 5.0], states=30, t_max=3.0)
+    res = analyze_lab(rep, waveform_list(["a", "b", "c"]), work_budgets=[0.1, 0.5, 1.0, 3.0, 10.0, 30.0])
+    assert np.all(np.diff(res["frontier"]["p"]) >= 0)
+    assert np.all(np.diff(res["best_at_budget_p"]) >= 0)
+    for k, best in enumerate(res["best_at_budget_p"]):
+        for row in res["waveforms"]:
+            assert best >= row["p_within_budget_at_least"][k]

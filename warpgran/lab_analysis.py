@@ -21,10 +21,12 @@ Per waveform (:func:`analyze_lab`): the Kaplan-Meier median unclogging time with
 not reached is a lower bound, never a number); the restricted mean RMST up to one horizon tau common to every
 waveform (:func:`common_horizon`); the median wall work to unclog from the Kaplan-Meier estimate on the work
 scale; the probability of unclogging within a budget of wall work (:func:`probability_within`). Then a ranking
-of the waveforms by each of the three, and for every pair of waveforms a stratified log-rank test
-(:func:`stratified_logrank`) and a paired sign test (:func:`paired_sign_test`), their p-values adjusted over
-the pairs by Holm's method (:func:`holm`). Figures: the efficiency frontier (probability of unclogging against
-wall work) and the median time against the RMS and peak acceleration of the waveforms.
+of the waveforms by each of the three (a median not reached and a probability not estimated are bounds, ordered
+against an estimate only where they pass it and marked undetermined where they do not), and for every pair of
+waveforms a stratified log-rank test (:func:`stratified_logrank`) and a paired sign test
+(:func:`paired_sign_test`), their p-values adjusted over the pairs by Holm's method (:func:`holm`). Figures: the
+efficiency frontier (probability of unclogging against wall work) and the median time against the RMS and peak
+acceleration of the waveforms.
 
 Pure numpy: no function reads a file or modifies its inputs; :func:`analyze_lab` writes only into ``out_dir``,
 and imports matplotlib (Agg) only to draw there.
@@ -531,6 +533,67 @@ def _rank(ids, value, key_first, reverse=False):
     return sorted(ids, key=lambda i: (not key_first(i), sign * value(i), i))
 
 
+def _rank_bounded(ids, interval, tiebreak=lambda i: 0.0):
+    """Rank ``ids`` by a score, higher better, that is estimated for some and only bounded for others.
+    ``interval(i)`` = (lo, hi), the values the score of i can have: lo = hi for an estimate; (b, 1) for a
+    probability known only to be at least b; (-inf, -L) for a median time not reached, scored as -median (the
+    median lies beyond L). i is *determined* at least as good as j when
+
+        lo_i >= hi_j   (whatever the unknown values are),
+
+    and a pair for which neither is determined is *undetermined* (a bound that does not pass the other's
+    estimate, or two bounds). Returns (order, undetermined, groups): ``order``, the ids sorted by lo descending
+    (each at its worst case; ties by hi descending, then ``tiebreak`` ascending, then id), an order that agrees
+    with every determined comparison (lo_i >= hi_j gives lo_i >= lo_j, and at equal lo either both are
+    estimates of one value, a tie, or i has the larger hi); ``undetermined``, the pairs (a, b) with a before b
+    in ``order`` and neither determined; ``groups``, the finest split of ``order`` into consecutive runs such
+    that every member of a run is determined at least as good as every member of every later run (a run of more
+    than one holds an undetermined pair or a tie)."""
+    iv = {i: tuple(float(v) for v in interval(i)) for i in ids}
+    order = sorted(ids, key=lambda i: (-iv[i][0], -iv[i][1], tiebreak(i), i))
+
+    def ahead(a, b):
+        return iv[a][0] >= iv[b][1]
+
+    undetermined = [(a, b) for k, a in enumerate(order) for b in order[k + 1:] if not ahead(a, b)]
+    groups, run = [], []
+    for k, i in enumerate(order):
+        run.append(i)
+        if all(ahead(a, b) for a in order[:k + 1] for b in order[k + 1:]):
+            groups.append(run)
+            run = []
+    return order, undetermined, groups
+
+
+def _p_interval(p: float, at_least: float) -> tuple[float, float]:
+    """The values a probability can have: (p, p) where estimated, (at_least, 1) where only bounded."""
+    return (p, p) if math.isfinite(p) else (at_least, 1.0)
+
+
+def _best_within(within: Mapping[int, WithinBudget], budgets: int):
+    """The best waveform at each of ``budgets`` budgets, from ``within`` (waveform id -> :class:`WithinBudget`
+    at those budgets): the highest P, a waveform whose P is not estimated there counting by its lower bound
+    ``at_least`` (P is nondecreasing in the budget; :func:`_rank_bounded`, a bound equal to an estimate
+    ahead of it). Returns (best id or None, its P or bound, whether that is a bound, the ids of the other
+    waveforms whose bound lies below it: the best is undetermined against them), one per budget. The value,
+    max over waveforms of ``at_least``, is nondecreasing in the budget (each ``at_least`` is)."""
+    ids, values, bounds, open_ids = [], np.full(budgets, np.nan), np.zeros(budgets, dtype=bool), []
+    for k in range(budgets):
+        cand = [i for i, wb in within.items() if math.isfinite(wb.at_least[k])]
+        if not cand:
+            ids.append(None)
+            open_ids.append([])
+            continue
+        order, open_pairs, _ = _rank_bounded(cand, lambda i: _p_interval(within[i].probability[k],
+                                                                         within[i].at_least[k]))
+        best = order[0]
+        ids.append(best)
+        values[k] = within[best].at_least[k]
+        bounds[k] = not math.isfinite(within[best].probability[k])
+        open_ids.append([b for a, b in open_pairs if a == best])
+    return ids, values, bounds, open_ids
+
+
 def _pairs(cols, observed, unclogged, wfs, present, alpha):
     """Every pair (a, b), a < b, of the waveforms with replicas: the stratified log-rank test on the pool states
     that both ran, the sign test, and the Holm-adjusted p-values of both over the pairs."""
@@ -583,9 +646,20 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
     ``n_work_left_out``); P(unclogged within W) at each budget and at the median budget
     (:func:`probability_within`); the medians of the measured wall-motion levels.
 
-    ``ranking``: waveform names, fastest first, by the median time (medians not reached after the others, in
-    the order of their RMST), by RMST (ascending), and by P(unclogged within the median budget) (descending;
-    waveforms for which it is not estimated after the others, by their lower bound). ``pairs``: per pair of
+    ``ranking``: waveform names, fastest first, by the median time, by RMST (ascending), and by P(unclogged
+    within the median budget) (descending). A median not reached and a P not estimated are bounds, and a bound is
+    compared with an estimate only where it passes it (:func:`_rank_bounded`): a median not reached, beyond its
+    bound L (the largest observed time), is slower than a reached median m where L >= m; a P known to be at
+    least b is ahead of an estimate p where b >= p; every other pair with a bound (a bound that does not pass the
+    other's estimate, or two bounds) is *undetermined*, listed in ``<key>_undetermined`` ([a, b] with a before
+    b) and split into ``<key>_groups`` (consecutive runs, each determined ahead of every later one). The order
+    itself places each bound at its worst case: a median not reached after every reached one (those sharing a
+    bound in the order of their RMST), a P bound at its bound (after every estimate above it), so it agrees with
+    every determined comparison. ``best_at_budget``: the waveform with the highest P at each budget, a P not
+    estimated counting by its lower bound (``best_at_budget_p`` the value, ``best_at_budget_is_bound`` whether it
+    is a bound, ``best_at_budget_undetermined`` the waveforms whose bound lies below it and so might be better);
+    ``frontier`` the same at every vertex of the work-scale curves (``work``, ``p``, ``is_bound``, ``best``):
+    the best-achievable curve, nondecreasing in W. ``pairs``: per pair of
     waveforms a < b, on the pool states that both ran, the stratified log-rank test (:func:`stratified_logrank`,
     strata = pool states) and the sign test (:func:`paired_sign_test`), their p-values Holm-adjusted over the
     pairs (:func:`holm`, each test its own family), ``resolved`` (Holm-adjusted log-rank p < alpha) and
@@ -594,7 +668,8 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
 
     Returns a dict (numbers NaN where there is none; lab.json writes them as null) with the keys ``waveforms``,
     ``n_replicas``, ``n_pool_states``, ``confidence``, ``alpha``, ``rmst_horizon``, ``rmst_horizon_method``,
-    ``work_budgets``, ``work_budgets_method``, ``median_budget``, ``best_at_budget``, ``ranking``, ``pairs``,
+    ``work_budgets``, ``work_budgets_method``, ``median_budget``, ``best_at_budget``, ``best_at_budget_p``,
+    ``best_at_budget_is_bound``, ``best_at_budget_undetermined``, ``frontier``, ``ranking``, ``pairs``,
     ``methods``, ``figures``, ``figure_lower_bounds``, ``figure_notes`` and ``text``. With ``out_dir``:
     lab.json and lab.txt first, then the figures lab_frontier.png and lab_median_vs_acceleration.png, then
     lab.json again with the figures listed (a figure that fails cannot cost the numbers)."""
@@ -632,6 +707,7 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
                        f"{pooled.size} unclogged replicas pooled over the waveforms")
     else:
         budgets, budgets_how = np.zeros(0), "none: no replica unclogged"
+    within_budget = {}  # waveform id -> WithinBudget at the budgets
     for i, row in enumerate(per):
         for key, w in (("p_within_budget", budgets), ("p_within_median_budget", np.array([median_budget]))):
             if kms_w[i] is None or not np.isfinite(w).all():
@@ -640,31 +716,55 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
             else:
                 wb = probability_within(kms_w[i], w)
             p, ci, least = wb.probability.tolist(), np.stack([wb.lower, wb.upper], axis=1).tolist(), wb.at_least.tolist()
+            if key == "p_within_budget" and i in present:
+                within_budget[i] = wb
             if key == "p_within_median_budget":
                 p, ci, least = p[0], ci[0], least[0]
             row[key], row[f"{key}_ci"], row[f"{key}_at_least"] = p, ci, least
-    best_at_budget = []
-    for k in range(budgets.size):
-        cand = [i for i in present if math.isfinite(per[i]["p_within_budget"][k])]
-        best_at_budget.append(per[max(cand, key=lambda i: (per[i]["p_within_budget"][k], -i))]["name"] if cand else None)
+    # the best at each budget, and the frontier (the best at every vertex of the curves): a waveform whose P is
+    # not estimated there counts by its lower bound, so that the best-achievable curve is nondecreasing
+    with_work = [i for i in present if kms_w[i] is not None]
+    ids, best_p, best_is_bound, best_open = _best_within(within_budget, budgets.size)
+    best_at_budget = [per[i]["name"] if i is not None else None for i in ids]
+    best_undetermined = [[per[j]["name"] for j in js] for js in best_open]
+    grid = (np.unique(np.concatenate([np.concatenate([kms_w[i].time, [kms_w[i].last_time]]) for i in with_work]))
+            if with_work else np.zeros(0))
+    f_ids, f_p, f_bound, _ = _best_within({i: probability_within(kms_w[i], grid) for i in with_work}, grid.size)
+    frontier = {"work": grid.tolist(), "p": f_p.tolist(), "is_bound": f_bound.tolist(),
+                "best": [per[i]["name"] if i is not None else None for i in f_ids]}
 
     def name(ids):
         return [wfs[i]["name"] for i in ids]
 
-    by_median = _rank(present, lambda i: per[i]["median_time"] if per[i]["median_time_reached"] else per[i]["rmst"],
-                      lambda i: per[i]["median_time_reached"])
+    def pairs_of(ids):
+        return [[wfs[a]["name"], wfs[b]["name"]] for a, b in ids]
+
+    # by the median time, fastest first: a median not reached lies beyond its bound L (the largest observed
+    # time), so it is determined slower than a reached median m only where L >= m; medians not reached after the
+    # others (their worst case), those sharing a bound in the order of their RMST
+    by_median, median_open, median_groups = _rank_bounded(
+        present, lambda i: ((-per[i]["median_time"],) * 2 if per[i]["median_time_reached"]
+                            else (-math.inf, -per[i]["median_time_lower_bound"])),
+        lambda i: (math.inf if per[i]["median_time_reached"] or not math.isfinite(per[i]["rmst"])
+                   else per[i]["rmst"]))
     with_rmst = [i for i in present if math.isfinite(per[i]["rmst"])]
     p_known = [i for i in present if math.isfinite(per[i]["p_within_median_budget"])]
     p_bound = [i for i in present if i not in p_known and math.isfinite(per[i]["p_within_median_budget_at_least"])]
+    # by P(W <= W50), highest first: a lower bound b is determined ahead of an estimate p where b >= p, and
+    # undetermined against a larger estimate (and against another bound); each placed at its worst case
+    by_p, p_open, p_groups = _rank_bounded(
+        p_known + p_bound, lambda i: _p_interval(per[i]["p_within_median_budget"],
+                                                 per[i]["p_within_median_budget_at_least"]))
     ranking = {
         "median_time": name(by_median),
         "median_time_lower_bounds": name([i for i in by_median if not per[i]["median_time_reached"]]),
+        "median_time_undetermined": pairs_of(median_open),
+        "median_time_groups": [name(g) for g in median_groups],
         "rmst": name(_rank(with_rmst, lambda i: per[i]["rmst"], lambda i: True)),
-        "p_within_median_budget": name(_rank(p_known, lambda i: per[i]["p_within_median_budget"], lambda i: True,
-                                             reverse=True)
-                                       + _rank(p_bound, lambda i: per[i]["p_within_median_budget_at_least"],
-                                               lambda i: True, reverse=True)),
+        "p_within_median_budget": name(by_p),
         "p_within_median_budget_not_estimated": name(p_bound),
+        "p_within_median_budget_undetermined": pairs_of(p_open),
+        "p_within_median_budget_groups": [name(g) for g in p_groups],
         "not_ranked": name([w["id"] for w in wfs if w["id"] not in present]),
     }
     pairs = _pairs(cols, observed, unclogged, wfs, present, alpha)
@@ -681,6 +781,10 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
         "work_budgets_method": budgets_how,
         "median_budget": median_budget,
         "best_at_budget": best_at_budget,
+        "best_at_budget_p": best_p.tolist(),
+        "best_at_budget_is_bound": best_is_bound.tolist(),
+        "best_at_budget_undetermined": best_undetermined,
+        "frontier": frontier,
         "ranking": ranking,
         "pairs": pairs,
         "methods": {
@@ -691,6 +795,10 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
                     "Moeschberger 2003, §4.5)",
             "work": "Kaplan-Meier on the wall-work scale (work at unclogging, or so far where censored); P(unclogged "
                     "within W) = 1 - S_W(W) with the log(-log) band",
+            "ranking": "a bound is ordered against an estimate only where it passes it: a median not reached "
+                       "(> L) after a reached median m where L >= m, a P >= b ahead of an estimate p where b >= p; "
+                       "other pairs with a bound are undetermined (ranking.*_undetermined, *_groups); "
+                       "best_at_budget and the frontier count a P not estimated by its lower bound",
             "pairs": "stratified log-rank (strata = pool states both waveforms ran; Collett 2015 §2.8), chi2(1); "
                      "sign test on the pairs whose order censoring leaves determined, exact binomial; Holm over the "
                      f"pairs, each test its own family; resolved: Holm-adjusted log-rank p < alpha = {alpha:g}",
@@ -751,13 +859,38 @@ def _text(result: dict) -> str:
                      f"{_median_text(row, 'median_time'):>24} {rmst:>16} {_median_text(row, 'median_work'):>24} "
                      f"{p_text:>22}")
     r = result["ranking"]
-    bounds = set(r["median_time_lower_bounds"])
-    lines += ["", "ranking (fastest first):",
-              "  by median time:      " + (" < ".join(n + (" (>bound)" if n in bounds else "")
-                                                   for n in r["median_time"]) or "-"),
+    bounds, not_estimated = set(r["median_time_lower_bounds"]), set(r["p_within_median_budget_not_estimated"])
+
+    def chain(names, sep, open_pairs, bounded, mark):
+        """The ranking, ``sep`` between neighbours whose order is determined and " ? " where it is not."""
+        if not names:
+            return "-"
+        undetermined = {tuple(p) for p in open_pairs}
+        out = names[0] + (mark if names[0] in bounded else "")
+        for a, b in zip(names, names[1:]):
+            out += (" ? " if (a, b) in undetermined else sep) + b + (mark if b in bounded else "")
+        return out
+
+    def undetermined(open_pairs):
+        return ("      order undetermined (a bound that does not pass the other's value, or two bounds): "
+                + ", ".join(f"{a} ? {b}" for a, b in open_pairs)) if open_pairs else None
+
+    lines += ["", "ranking (fastest first; ' ? ': order undetermined):",
+              "  by median time:      " + chain(r["median_time"], " < ", r["median_time_undetermined"], bounds,
+                                                " (>bound)"),
+              undetermined(r["median_time_undetermined"]),
               "  by RMST:             " + (" < ".join(r["rmst"]) or "-"),
-              f"  by P(W<={_fmt(w50)}): " + (" > ".join(n + (" (>=bound)" if n in r["p_within_median_budget_not_estimated"]
-                                                          else "") for n in r["p_within_median_budget"]) or "-")]
+              f"  by P(W<={_fmt(w50)}): " + chain(r["p_within_median_budget"], " > ",
+                                                 r["p_within_median_budget_undetermined"], not_estimated,
+                                                 " (>=bound)"),
+              undetermined(r["p_within_median_budget_undetermined"])]
+    lines = [line for line in lines if line is not None]
+    best = [f"W = {_fmt(w)}: " + (f"{b} (P {'>=' if bound else '='} {_fmt(p, '.3f')}"
+                                  + (f"; undetermined against {', '.join(u)}" if u else "") + ")" if b else "-")
+            for w, b, p, bound, u in zip(result["work_budgets"], result["best_at_budget"], result["best_at_budget_p"],
+                                         result["best_at_budget_is_bound"], result["best_at_budget_undetermined"])]
+    if best:
+        lines.append("  best within a budget: " + "; ".join(best))
     if r["not_ranked"]:
         lines.append("  not ranked (no replica): " + ", ".join(r["not_ranked"]))
     lines += ["", (f"pairs: stratified log-rank on the pool states both ran, sign test on who unclogged first; "
@@ -845,16 +978,31 @@ def _figures(out: Path, result: dict, kms_w, cols, unclogged, present):
             grid.append(x)
             drawn = True
         if drawn:
-            # the frontier: at each budget, the best probability of any waveform whose curve is estimated there
+            # the frontier: at each budget the best P of any waveform, where a curve has ended (censored, above
+            # 0) counting by its lower bound 1 - S(largest observed work) (P is nondecreasing in W), so that the
+            # frontier, a best-achievable curve, is nondecreasing; where the best is only a bound it is dashed
             xs = np.unique(np.concatenate(grid))
-            best = np.full(xs.size, np.nan)
-            for i in present:
-                if kms_w[i] is not None:
-                    p = probability_within(kms_w[i], xs).probability
-                    best = np.where(np.isnan(best) | (p > best), np.where(np.isnan(p), best, p), best)
+            cand = [i for i in present if kms_w[i] is not None]
+            within = {i: probability_within(kms_w[i], xs) for i in cand}
+            _, best, best_bound, _ = _best_within(within, xs.size)
+            bound_label = "beyond a curve's largest observed work: P >= its last value (a bound)"
+            for i in cand:
+                wb = within[i]
+                beyond = np.flatnonzero(np.isnan(wb.probability))
+                if beyond.size:  # the bound that holds beyond the curve's end, dotted
+                    ax.hlines(wb.at_least[beyond[0]], kms_w[i].last_time, xs[-1], colors=[colors(i % 10)], lw=1.0,
+                              linestyles=":", label=bound_label)
+                    bound_label = None
             ok = np.isfinite(best)
             ax.plot(xs[ok], best[ok], drawstyle="steps-post", color="0.3", lw=4, alpha=0.25, zorder=0,
                     label="frontier: best waveform at each W")
+            k = np.flatnonzero(best_bound[:-1])
+            if k.size:  # where the best is only a bound: dashed over the band
+                ax.hlines(best[k], xs[k], xs[k + 1], colors="0.2", lw=1.5, linestyles="--", zorder=1,
+                          label="frontier resting on a lower bound (P >= it)")
+            if best_bound.any():
+                why.append("dashed: the frontier rests on a lower bound there (the best waveform's curve ended, "
+                           "censored, above 0 at a smaller work)")
             if math.isfinite(result["median_budget"]) and result["median_budget"] > 0:
                 ax.axvline(result["median_budget"], color="0.5", ls=":", lw=1,
                            label=f"median budget W50 = {result['median_budget']:.3g}")
