@@ -175,6 +175,9 @@ def test_a_captured_graph_sees_a_changed_overlap_limit():
 
     assert overlapped_run(1.5) == 0.0  # beyond 1.5 radii nothing is recorded ...
     assert overlapped_run(0.3) > 0.3  # ... beyond 0.3 the overlap is
+    # a limit above radsum / min(ri, rj) = 2 (a lab's sharpest pulse sets ~5) can never be passed: nothing is
+    # recorded (the test radsum - limit r_min > |d| once flagged every contact, its left side negative, squared)
+    assert overlapped_run(5.0) == 0.0 and overlapped_run(2.5) == 0.0
 
 
 def test_the_watch_places_the_walls_by_the_steps_own_law():

@@ -273,7 +273,9 @@ def make_grain_force(features: Features):
                         neighbors_out.index[slot] = j  # separated: the history is void from now on
                 continue
             deep = radsum - neighbors_out.overlap_limit[0] * wp.min(ri, rj)
-            if dd < deep * deep:
+            # a limit beyond radsum / min(ri, rj) (a lab's sharp pulse: limit ~5) leaves deep < 0, where no overlap
+            # can pass it; squared, deep would flag every contact
+            if deep > s_t(0.0) and dd < deep * deep:
                 # the watch's record: the world's deepest overlap (atomic max: the same in any thread order)
                 wp.atomic_max(neighbors_out.deep_overlap, m.grain_world[i],
                               wp.float64((radsum - wp.sqrt(dd)) / wp.min(ri, rj)))
