@@ -44,6 +44,65 @@ def _file_with_a_checkpoint(path, attrs, steps=3000):
     return path
 
 
+def test_an_overwritten_file_stands_until_the_new_one_holds_something(tmp_path):
+    """--overwrite: the new file's skeleton does not replace the old one; a run stopped (or failing) before its
+    first pool batch, replica or failure leaves the old file bitwise; the first content replaces it."""
+    old = _file_with_a_checkpoint(tmp_path / "r.h5", {"scene": "old"})
+    data = old.read_bytes()
+    with ResultsWriter(old, attrs={"scene": "new"}, overwrite=True):
+        assert old.read_bytes() == data
+    assert old.read_bytes() == data
+    with pytest.raises(RuntimeError):
+        with ResultsWriter(old, attrs={"scene": "new"}, overwrite=True):
+            raise RuntimeError("stopped before the first clog")
+    assert old.read_bytes() == data
+    with ResultsWriter(old, attrs={"scene": "new"}, overwrite=True) as w:
+        w.add_pool([_state(5)], outlet_width=4.2)
+        assert read_results(old)["attrs"]["scene"] == "new" and len(read_pool(old)) == 1
+
+    class Model:  # what SettleWriter reads of a model
+        device, grain_world_np, grain_radius_np, world_count = "cpu", np.zeros(2, np.int32), np.full(2, 0.5), 1
+
+        class precision:
+            value = "float64"
+
+    settle = tmp_path / "s.h5"
+    with SettleWriter(settle, model=Model, dt=1e-4) as sw:
+        sw.append(1.0, np.ones(1))
+    data = settle.read_bytes()
+    with SettleWriter(settle, model=Model, dt=1e-4, overwrite=True):
+        pass
+    assert settle.read_bytes() == data
+    with SettleWriter(settle, model=Model, dt=1e-4, overwrite=True) as sw:
+        sw.append(2.0, np.zeros(1))
+    with h5py.File(settle) as f:
+        assert f["settle/time"][()].tolist() == [2.0]
+
+
+def test_saving_the_checkpoints_of_some_replicas_keeps_the_others(tmp_path):
+    """A resumed sweep saves after each L the entries of the replicas it ran there: every other entry (a later L's,
+    a Gamma this resume did not give, a lab waveform) stays bitwise, and one it ran and finished is gone."""
+    path = tmp_path / "r.h5"
+    with ResultsWriter(path, attrs={"scene": "x"}) as w:
+        first = w.add_pool([_state(1), _state(2, n=4), _state(3)], outlet_width=4.2)
+        w.save_checkpoints([(first, 14.0, _state(1), 3000, None),
+                            (first + 1, 14.0, _state(2, n=4), 5000, np.full((3, 2), 155.0)),
+                            (first + 2, 2.8, _state(3), 7000, None, -1, None),
+                            (first + 2, 14.0, _state(3), 9000, None, 2, (1.0, 2.0, 3.0, 4.0))])
+        before = w.checkpoints()
+        # this L ran replica (first, 14) to its end and (first + 1, 14) on to 6000 steps
+        w.save_checkpoints([(first + 1, 14.0, _state(2, n=4), 6000, np.full((4, 2), 156.0))],
+                           ran=[(first, 14.0), (first + 1, 14.0)])
+        after = w.checkpoints()
+    assert sorted(after, key=str) == sorted([(first + 1, 14.0), (first + 2, 2.8), (first + 2, "waveform", 2)], key=str)
+    assert after[(first + 1, 14.0)][1] == 6000 and np.array_equal(after[(first + 1, 14.0)][2], np.full((4, 2), 156.0))
+    for key in ((first + 2, 2.8), (first + 2, "waveform", 2)):
+        (st0, n0, s0, c0), (st1, n1, s1, c1) = before[key], after[key]
+        assert (n0, c0) == (n1, c1) and len(s0) == len(s1) == 0
+        assert all(np.array_equal(getattr(st0, k), getattr(st1, k)) for k in ("x", "v", "contact_history"))
+    assert after[(first + 2, "waveform", 2)][3] == (1.0, 2.0, 3.0, 4.0)
+
+
 def test_the_command_line_stores_the_steps_of_a_period(tmp_path):
     out = tmp_path / "r.h5"
     assert main(["run", str(SMALL), "--replicas", "1", "--slots", "1", "--time-limit", "0", "--out", str(out)]) == 0

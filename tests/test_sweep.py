@@ -1,6 +1,7 @@
 """A sweep in shards on Dask workers (warpgran.sweep): the same replicas as the serial run, bitwise, with a worker
 killed mid-shard, and with the whole sweep killed and resumed; the one-line refusals; the GPU-worker plan."""
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -136,13 +137,58 @@ def test_a_killed_sweep_resumes_to_the_serial_replicas(serial, tmp_path):
 
 
 @pytest.mark.slow  # about 20 s: the client tries to connect until its timeout
-def test_a_bad_scheduler_address_is_one_line(tmp_path, capsys):
+def test_a_bad_scheduler_address_is_one_line_and_touches_no_output(tmp_path, capsys):
+    """Also with --overwrite over an earlier sweep: its parts and manifest stand (the cluster comes first)."""
+    from warpgran.sweep import Shard, part_path
+
     scene = tiny_scene(tmp_path)
-    code = main(["sweep", str(scene), "--fill-seeds", "2", "--scheduler", "tcp://127.0.0.1:9", "--out",
-                 str(tmp_path / "p")])
+    out = tmp_path / "p"
+    out.mkdir()
+    part = part_path(out, Shard(2.6, 1, 2))
+    part.write_bytes(b"an earlier sweep's part")
+    (out / "sweep.json").write_text('{"old": 1}')
+    code = main(["sweep", str(scene), "--fill-seeds", "2", "--shard-seeds", "2", "--outlet", "2.6", "--scheduler",
+                 "tcp://127.0.0.1:9", "--overwrite", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
     assert err[0].startswith("warpgran sweep: --scheduler tcp://127.0.0.1:9: cannot reach a Dask scheduler there")
+    assert part.read_bytes() == b"an earlier sweep's part" and (out / "sweep.json").read_text() == '{"old": 1}'
+
+
+def test_an_overwriting_sweep_replaces_a_part_at_its_first_commit_and_continues_its_own(tmp_path, monkeypatch):
+    """run_shard under --overwrite (a token per sweep): a complete part of an earlier sweep, or a damaged one, is run
+    again and replaced only when the new part holds something; a part this sweep wrote (a retried shard) goes on."""
+    import warpgran.sweep as sw
+    from warpgran.io import ResultsWriter, part_status
+    from warpgran.scene import load_scene
+
+    scene = load_scene(tiny_scene(tmp_path))
+    calls = []
+
+    def fake_run_outlet(writer, sc, **kw):  # the shard's work: one replica row, as run_outlet would add
+        calls.append(writer)
+        writer.add_replica(angles=[170.0], gamma=14.0, outlet_width=sc.hopper.outlet, unclog_time=3.0,
+                           censored=False, grains_left=10, arch_size=3, t_max=60.0, seed=kw["seed"], pool_state=0,
+                           failed=False)
+        return [], False
+
+    monkeypatch.setattr(sw, "run_outlet", fake_run_outlet)
+    shard = sw.Shard(scene.hopper.outlet, 1, 1)
+    job = sw.ShardJob(scene=scene, gammas=(14.0,), slots=1, device="cpu", check_steps=1000, record_angles=False,
+                      out_dir=str(tmp_path), replace_token="new")
+    part = sw.part_path(tmp_path, shard)
+    with ResultsWriter(part, attrs={"scene": scene.text, "precision": scene.numerics.precision}) as w:
+        w.mark_complete()
+    assert sw.run_shard(job, shard, progress=None)["skipped"] is False and len(calls) == 1
+    st = part_status(part)
+    assert st["complete"] and st["replace_token"] == "new" and st["replicas"] == 1
+    # the same sweep's complete part is skipped; a plain --resume (no token) skips it too
+    assert sw.run_shard(job, shard, progress=None)["skipped"] and len(calls) == 1
+    assert sw.run_shard(dataclasses.replace(job, replace_token=None), shard, progress=None)["skipped"]
+    part.write_bytes(b"damaged")
+    with pytest.raises(Exception):
+        sw.run_shard(dataclasses.replace(job, replace_token=None), shard, progress=None)
+    assert sw.run_shard(dataclasses.replace(job, replace_token="third"), shard, progress=None)["replicas"] == 1
 
 
 @pytest.mark.parametrize("argv,match", [

@@ -29,6 +29,7 @@ import os
 import signal
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -660,12 +661,7 @@ def run(args) -> int:
                     slots=args.slots, device=args.device, check_steps=args.check_steps,
                     record_angles=args.record_angles, pool_from=pool_from, pool_name=getattr(args, "pool", ""),
                     should_stop=stop, interrupted=lambda: sig.signum is not None, out_name=args.out, lab=lab)
-                if abandoned:
-                    break
-                # the checkpoint is replaced by the replicas running now: those of the last checkpoint have
-                # either finished or are among them
-                writer.save_checkpoints(pending)
-                if pending or sig.signum is not None:
+                if abandoned or pending or sig.signum is not None:  # (run_outlet saved its checkpoint entries)
                     break
             summary = _file_summary(writer.summary(), [w.name for w in lab.waveforms] if lab else None)
     for line in summary:
@@ -736,16 +732,13 @@ def _sweep_in_shards(args) -> int:
             if changed:
                 raise ConfigError(f"--resume: {out} is a sweep with other {', '.join(changed)}; continue it with its "
                                   "own arguments, or write to another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    if args.overwrite:
-        for sh in shards:  # asked for: the plan's parts are made again (other files in the folder are left)
-            part_path(out, sh).unlink(missing_ok=True)
-    write_whole(manifest, json.dumps(plan, indent=1))
     init_warp()
+    # --overwrite: each planned part is replaced at its new part's first commit (other files in the folder are left)
     job = ShardJob(scene=scene, gammas=gammas, slots=args.slots, device="cuda" if cuda else "cpu",
                    check_steps=args.check_steps, record_angles=bool(args.record_angles), out_dir=str(out.resolve()),
-                   commit_every=args.commit_every)
+                   commit_every=args.commit_every, replace_token=uuid.uuid4().hex if args.overwrite else None)
     t0 = time.perf_counter()
+    # the cluster before the folder: a scheduler that cannot be reached, or no GPU, touches no output
     if args.scheduler is not None:
         client, where = make_client(scheduler=args.scheduler), f"the scheduler at {args.scheduler}"
     elif cuda:
@@ -754,10 +747,12 @@ def _sweep_in_shards(args) -> int:
     else:
         n = args.workers or os.cpu_count() or 1
         client, where = make_client(workers=n), f"{n} CPU workers"
-    print(f"sweep of {scene.name}: {len(shards)} shards of up to {shard_seeds} fill seeds (L = "
-          f"{', '.join(f'{L:g}' for L in outlets)}; Gamma = {', '.join(f'{g:g}' for g in gammas)}) on {where}; "
-          f"parts in {out}", file=sys.stderr)
     with client:
+        out.mkdir(parents=True, exist_ok=True)
+        write_whole(manifest, json.dumps(plan, indent=1))
+        print(f"sweep of {scene.name}: {len(shards)} shards of up to {shard_seeds} fill seeds (L = "
+              f"{', '.join(f'{L:g}' for L in outlets)}; Gamma = {', '.join(f'{g:g}' for g in gammas)}) on {where}; "
+              f"parts in {out}", file=sys.stderr)
         counts = run_sweep(client, job, shards)
     from .io import read_ensemble, replica_summary
 

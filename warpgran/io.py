@@ -316,6 +316,8 @@ class SettleWriter:
         from . import __version__
 
         _refuse_existing(path, overwrite)
+        # an existing file (--overwrite) stands until the first record: a run stopped before it loses nothing
+        self._hold = Path(path).exists()
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         put_attrs(self.file, {"warpgran_version": __version__, "warp_version": _warp_version(),
                               "device": str(model.device), "precision": model.precision.value, "dt": dt,
@@ -329,7 +331,8 @@ class SettleWriter:
                          dtype="f8", chunks=(256, model.world_count), **CHECKSUM)
         put_attrs(g["time"], {"units": "sqrt(d1/g)"})
         put_attrs(g["kinetic_energy"], {"units": "M g d1"})
-        self._snap.commit()
+        if not self._hold:
+            self._snap.commit()
 
     @property
     def file(self):
@@ -344,15 +347,18 @@ class SettleWriter:
         t[n] = time
         ke[n] = kinetic_energy
         self._snap.changed()
-        self._snap.commit(force=False)
+        self._snap.commit(force=self._hold)
+        self._hold = False
 
     def finish(self, x: np.ndarray) -> None:
         self.file["settle"].create_dataset("x", data=x)
         self._snap.changed()
         self._snap.commit()
+        self._hold = False
 
     def close(self, *, commit: bool = True) -> None:
-        self._snap.close(commit=commit)
+        """Commit (``commit``) and end; a replaced file that got no record yet stands as it was."""
+        self._snap.close(commit=commit and not self._hold)
 
     def __enter__(self):
         return self
@@ -452,7 +458,7 @@ class ResultsWriter:
         from . import __version__
 
         self.pool_dtype = pool_dtype
-        self._busy = False
+        self._busy = self._hold = False
         if resume:
             with _reading(path):
                 self._snap = SnapshotFile(path, mode="resume", interval=interval)
@@ -470,8 +476,11 @@ class ResultsWriter:
                                          chunks=(1024,), **CHECKSUM)
             return
         _refuse_existing(path, overwrite)
+        # an existing file (--overwrite) stands until the new one holds something (a pool batch, a replica, a
+        # failure, a checkpoint, the complete mark): a run stopped or failing before that loses nothing
+        self._hold = Path(path).exists()
         self._snap = SnapshotFile(path, mode="new", interval=interval)
-        with self._edit(force=True) as f:
+        with self._edit(force=True, content=False) as f:
             put_attrs(f, {"warpgran_version": __version__, "warp_version": _warp_version(),
                           "created": datetime.datetime.now().isoformat(timespec="seconds"), **(attrs or {})})
             _create_replica_groups(f, max_angles)
@@ -483,14 +492,18 @@ class ResultsWriter:
         return self._snap.file
 
     @contextlib.contextmanager
-    def _edit(self, *, force: bool):
+    def _edit(self, *, force: bool, content: bool = True):
         """One complete change of the file: committed (``force``) or marked for the next throttled commit once
-        it has ended; an exception inside leaves it out of every later commit (the last snapshot stands)."""
+        it has ended; an exception inside leaves it out of every later commit (the last snapshot stands). A new
+        file's skeleton (``content`` False) replacing an existing file is held back until the first content."""
         self._busy = True
         yield self.file
         self._busy = False
         self._snap.changed()
-        self._snap.commit(force=force)
+        if content and self._hold:
+            self._hold, force = False, True
+        if not self._hold:
+            self._snap.commit(force=force)
 
     @staticmethod
     def _append(ds, values):
@@ -572,12 +585,25 @@ class ResultsWriter:
                                 ("limit", failure.limit), ("cause", cause)):
                 self._append(g[name], [value])
 
-    def save_checkpoints(self, items) -> None:
-        """Replace the file's ``checkpoint`` group by the replicas still running when a run stopped early:
-        ``items`` of (pool_state row, gamma, current ClogState, elapsed steps, angle series or None[, waveform,
-        walls' cost row or None])."""
+    def save_checkpoints(self, items, *, ran=None) -> None:
+        """Replace the ``checkpoint`` entries of the replicas ``ran`` (:func:`replica_key`'s; None: every entry) by
+        ``items``, those of them still running when a run stopped early: (pool_state row, gamma, current ClogState,
+        elapsed steps, angle series or None[, waveform, walls' cost row or None]). The entries of other replicas
+        stay, bitwise: a resumed sweep's later L, or a Gamma a resume did not give, continues from them later."""
+        items = list(items)
+        if ran is not None and "checkpoint" in self.file:
+            ran = set(ran)
+            with _opened(self.file) as (name, f):
+                rows = _checkpoint_rows(name, f)
+            states = read_pool(self.file, group="checkpoint")
+            kept = [(int(p), float(g), st, int(n), list(frames) if len(frames) else None, int(w),
+                     None if np.isnan(c).any() else tuple(c))
+                    for p, g, w, c, n, st, frames in zip(rows["pool_state"], rows["gamma"], rows["waveform"],
+                                                         rows["wall_cost"], rows["elapsed_steps"], states, rows["series"])
+                    if replica_key(p, g, w) not in ran]
+            items = kept + items
         with self._edit(force=True):
-            self._save_checkpoints(list(items))
+            self._save_checkpoints(items)
 
     def _save_checkpoints(self, items) -> None:
         if "checkpoint" in self.file:
@@ -656,8 +682,9 @@ class ResultsWriter:
             put_attrs(f, {**(attrs or {}), "complete": True})
 
     def close(self):
-        """Commit what has come since the last commit (unless a change was cut off by an exception) and end."""
-        self._snap.close(commit=not self._busy)
+        """Commit what has come since the last commit (unless a change was cut off by an exception) and end; a file
+        being replaced that got no content yet stands as it was."""
+        self._snap.close(commit=not self._busy and not self._hold)
 
     def __enter__(self):
         return self
@@ -1013,15 +1040,16 @@ def replica_summary(replicas: dict) -> list[dict]:
 
 def part_status(path) -> dict:
     """A sweep part's counts: ``complete`` (marked complete by its shard, its replicas readable with their
-    checksums, no checkpoint left), ``replicas``, ``censored``, ``failed``. A part that cannot be read is a
-    ResultsFileError (a sweep then refuses to go on rather than run its shard over a damaged file)."""
+    checksums, no checkpoint left), ``replicas``, ``censored``, ``failed``, and ``replace_token`` (the token of the
+    ``--overwrite`` sweep that wrote it, or None). A part that cannot be read is a ResultsFileError (a sweep then
+    refuses to go on rather than run its shard over a damaged file, unless told to replace it)."""
     res = read_results(path)
     rep = res["replicas"]
     with _opened(path) as (_, f):
         running = "checkpoint/pool_state" in f
     return {"complete": bool(res["attrs"].get("complete", False)) and not running,
             "replicas": int(len(rep["gamma"])), "censored": int(np.sum(rep["censored"])),
-            "failed": int(np.sum(rep["failed"]))}
+            "failed": int(np.sum(rep["failed"])), "replace_token": res["attrs"].get("replace_token")}
 
 
 def check_resumable(path, *, scene_text: str, precision: str, scene_name: str, lab_text: str | None = None) -> None:
@@ -1362,9 +1390,11 @@ def _part_precision(info):
     return scene_from_text(str(info["scene"]), path=f"{info['path']}:/scene").numerics.precision
 
 
-_PART_ONLY_ATTRS = ("shard", "complete", "host", "resumed")
-"""Root attributes of a part that describe the part alone (a sweep's shard, its being complete, where it ran, its
-last resume), not copied into a merged file."""
+_PART_ONLY_ATTRS = ("shard", "complete", "host", "resumed", "device_name", "cuda_visible_devices", "first_seed",
+                    "replace_token")
+"""Root attributes of a part that describe the part alone (a sweep's shard, its being complete, where it ran and on
+which GPU, its first fill seed, its last resume, the --overwrite sweep that wrote it), not copied into a merged
+file (which names the parts in ``sources``)."""
 
 _SLAB_BYTES = 64 << 20
 """A merge copies the large datasets in slabs of at most about this many bytes."""

@@ -31,7 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import ConfigError, RunError
+from .errors import ConfigError, ResultsFileError, RunError
 
 __all__ = ["run_outlet", "Shard", "plan_shards", "run_shard", "make_client", "run_sweep", "PROGRESS_TOPIC"]
 
@@ -46,10 +46,10 @@ def run_outlet(writer, scene, *, gammas, replicas=None, fill_seeds=None, seed: i
     accepted clog of the ``fill_seeds`` seeds from ``seed``; ``pool_from`` states instead, named ``pool_name``),
     then every missing replica of every Gamma (a checkpointed one continued); with ``lab``
     (:class:`~warpgran.waveforms.Lab`) every missing replica of every state under every waveform instead. ``should_stop()`` ends the run
-    early at a check (the running replicas are returned as checkpoint items), ``interrupted()`` abandons a pool
-    batch at once. Returns (pending checkpoint items, abandoned): the caller saves the items with
-    :meth:`~warpgran.io.ResultsWriter.save_checkpoints` unless ``abandoned`` (the pool was interrupted: the
-    file's checkpoint stands as it was)."""
+    early at a check (the running replicas are saved as the file's checkpoint entries of the replicas this call
+    ran, :meth:`~warpgran.io.ResultsWriter.save_checkpoints`; those of other replicas stand: a later L, a Gamma
+    not given this time), ``interrupted()`` abandons a pool batch at once. Returns (pending checkpoint items,
+    abandoned): ``abandoned`` the pool was interrupted, and the file's checkpoint stands as it was."""
     from .io import replica_key
     from .protocol import lab_replicas, make_pool, replicas_for, run_vibration
 
@@ -113,6 +113,9 @@ def run_outlet(writer, scene, *, gammas, replicas=None, fill_seeds=None, seed: i
                   waveforms=None if lab is None else lab.waveforms,
                   on_checkpoint=lambda k, st, n, ser, cost: pending.append(
                       (pool_rows[reps[k].state], reps[k].gamma, st, n, ser, reps[k].waveform, cost)))
+    # the entries of the replicas run here are replaced by those still running; a checkpointed replica of another L
+    # or of a Gamma not given this time keeps its entry for a later --resume
+    writer.save_checkpoints(pending, ran=[key(r) for r in reps])
     return pending, False
 
 
@@ -163,6 +166,9 @@ class ShardJob:
     record_angles: bool
     out_dir: str
     commit_every: float = 5.0
+    replace_token: str | None = None
+    """``--overwrite``: this sweep's own token. A part not written under it is replaced, at the new part's first
+    commit (the old one stands until then); one written under it (a shard retried after a dead worker) goes on."""
 
 
 def part_path(out_dir, shard: Shard) -> Path:
@@ -185,10 +191,18 @@ def run_shard(job: ShardJob, shard: Shard, *, progress=None, log=None) -> dict:
     part = part_path(job.out_dir, shard)
     if progress is None:
         progress = _worker_sink(shard.name)
-    status = part_status(part) if part.exists() else None
-    if status is not None and status["complete"]:
+    status, replace = None, False
+    if part.exists():
+        try:
+            status = part_status(part)
+        except ResultsFileError:
+            if job.replace_token is None:
+                raise
+            status = {"complete": False, "replace_token": None}  # a damaged part, and the user said --overwrite
+        replace = job.replace_token is not None and status["replace_token"] != job.replace_token
+    if status is not None and status["complete"] and not replace:
         return dict(status, shard=shard.name, part=str(part), skipped=True)
-    resume = part.exists()
+    resume = part.exists() and not replace
     if resume:
         check_resumable(part, scene_text=scene.text, precision=scene.numerics.precision, scene_name=str(part))
     attrs = {"scene": scene.text, "scene_path": scene.path, "device": job.device, "dt": scene.numerics.dt,
@@ -196,14 +210,15 @@ def run_shard(job: ShardJob, shard: Shard, *, progress=None, log=None) -> dict:
              "first_seed": shard.first_seed, "command": " ".join(sys.argv), "shard": json.dumps(shard.as_dict()),
              "host": socket.gethostname(), "device_name": _device_name(job.device),
              "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES", "")}
+    if job.replace_token is not None:
+        attrs["replace_token"] = job.replace_token
     precision = scene.numerics.precision
-    with ResultsWriter(part, attrs=attrs, resume=resume, interval=job.commit_every,
+    with ResultsWriter(part, attrs=attrs, resume=resume, overwrite=replace, interval=job.commit_every,
                        pool_dtype="f4" if precision == "float32" else "f8") as writer:
         pending, _ = run_outlet(writer, scene, gammas=list(job.gammas), fill_seeds=shard.seed_count,
                                 seed=shard.first_seed, slots=job.slots, device=job.device,
                                 check_steps=job.check_steps, record_angles=job.record_angles, log=log,
                                 progress=progress, out_name=str(part))
-        writer.save_checkpoints(pending)
         writer.mark_complete({"host": socket.gethostname(), "warpgran_version": __version__})
     return dict(part_status(part), shard=shard.name, part=str(part), skipped=False)
 
