@@ -411,7 +411,11 @@ def test_identical_replicas(tmp_path):
     assert "too few distinct unclogging times for a PDF (n = 1, need >= 2)" in _notes(doc, "pdf.png")
     assert g["restricted_mean_unclog_time"] == 300.0 and g["restricted_mean_se"] is None
     assert "its Greenwood-type variance is 0" in g["restricted_mean_se_note"]
-    assert g["median_ci"] == [300.0, 300.0]
+    # S falls from 1 to 0 at 300: no replica left at risk, the upper limit undefined (lifelines: [300, 300])
+    assert g["median_ci"] == [300.0, None]
+    assert "upper limit undefined: no replica left at risk after t = 300" in g["median_ci_note"]
+    assert "not reached" not in g["median_ci_note"]
+    assert table.splitlines()[1].split()[5] == "[300,-]"
 
 
 def test_no_error_bar_from_a_bootstrap_that_measures_nothing():
@@ -665,6 +669,43 @@ def test_arch_geometry_hazard_recovers_a_known_hazard_ratio():
     assert out["p"]["max_angle_per_10deg"] < 1e-6 and 0.6 < out["concordance"] < 0.8
     few = arch_geometry_hazard(t[:15], np.ones(15, bool), angles[:15], n_phi[:15])
     assert "hazard_ratio" not in few and f"need >= {2 * COX_EVENTS_PER_COVARIATE}" in few["note"]
+
+
+def _cox_log_partial_likelihood(beta, t, e, x, ties):
+    """Cox's log partial likelihood of one covariate with tied event times handled by Efron's (J. Am. Stat.
+    Assoc. 72, 557, 1977) or Breslow's (Biometrics 30, 89, 1974) approximation, written out directly."""
+    out = 0.0
+    for time in np.unique(t[e]):
+        dead = (t == time) & e
+        risk = np.exp(beta * x[t >= time]).sum()
+        tied = np.exp(beta * x[dead]).sum()
+        d = int(dead.sum())
+        out += beta * x[dead].sum()
+        out -= (np.log(risk - np.arange(d) / d * tied).sum() if ties == "efron" else d * np.log(risk))
+    return out
+
+
+def test_arch_geometry_hazard_handles_ties_by_efron():
+    """The Cox fit's coefficient maximises Efron's partial likelihood, not Breslow's (whole-period times with
+    many ties): the docstring used to say "Breslow ties"."""
+    from scipy.optimize import minimize_scalar
+
+    from warpgran.analyze import arch_geometry_hazard
+
+    rng = np.random.default_rng(8)
+    n = 120
+    max_angle = rng.uniform(140.0, 200.0, n)
+    t = np.ceil(rng.exponential(4.0 / 2.0 ** ((max_angle - 170.0) / 10.0)))  # mean 4 periods: heavy ties
+    e = t < 12.0
+    t = np.minimum(t, 12.0)
+    out = arch_geometry_hazard(t, e, max_angle[:, None], np.full(n, 3))
+    assert out["covariates"] == ["max_angle_per_10deg"] and "Efron" in out["model"]
+    beta = math.log(out["hazard_ratio"]["max_angle_per_10deg"])
+    x = max_angle / 10.0
+    fits = {ties: minimize_scalar(lambda b: -_cox_log_partial_likelihood(b, t, e, x, ties), bounds=(-3, 3),
+                                  method="bounded", options={"xatol": 1e-9}).x for ties in ("efron", "breslow")}
+    assert beta == pytest.approx(fits["efron"], abs=1e-5)
+    assert abs(fits["breslow"] - fits["efron"]) > 0.05  # 0.515 against 0.630 here
 
 
 def test_tamsd_at_chosen_lags(tmp_path):

@@ -408,3 +408,16 @@ def test_a_failed_row_without_work_is_accepted_and_bad_options_are_refused():
         analyze_lab(hand_lab(), [])
     with pytest.raises(ConfigError, match="replicas"):
         analyze_lab({k: v[:0] for k, v in hand_lab().items()}, waveform_list(["slow", "fast"]))
+
+
+def test_median_upper_limit_undefined_where_no_replica_is_left_at_risk():
+    """One replica unclogged at 7, or three at 300: the median's upper limit is undefined (S falls from 1 to 0,
+    no replica left at risk), NaN with a note, printed "-", not the zero-width [7, 7] of lifelines' reading."""
+    from warpgran.lab_analysis import _median_numbers, _median_text
+
+    for times, lo in (([7.0], 7.0), ([300.0] * 3, 300.0)):
+        out, notes = {}, []
+        _median_numbers(stats.kaplan_meier(times), "median_time", "time", out, notes)
+        assert out["median_time"] == lo and out["median_time_ci"][0] == lo and math.isnan(out["median_time_ci"][1])
+        assert any(f"upper CI limit undefined: no replica left at risk after time {lo:g}" in n for n in notes)
+        assert _median_text(out, "median_time") == f"{lo:g} [{lo:g},-]"

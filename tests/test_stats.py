@@ -349,7 +349,8 @@ def _censored_exponential(rng, n, mean, censor_hi):
 @pytest.mark.parametrize("censored_share", [0.0, 0.25, 0.6])
 def test_median_interval_matches_lifelines(censored_share):
     """The median's interval read from the band equals lifelines' median_survival_times(confidence_interval_)
-    (inf there, NaN here, where a band never falls to 0.5), with ties, at three censoring levels."""
+    (inf there, NaN here, where a band never falls to 0.5), with ties, at three censoring levels, except where
+    lifelines reads the upper limit at the time S falls to 0 (the band's placeholder there): NaN, undefined."""
     lifelines = pytest.importorskip("lifelines")
     from lifelines.utils import median_survival_times
 
@@ -361,6 +362,9 @@ def test_median_interval_matches_lifelines(censored_share):
         ref = lifelines.KaplanMeierFitter(alpha=0.05).fit(times, event_observed=~censored)
         lo, hi = median_survival_times(ref.confidence_interval_).values[0]
         got = km.median_ci()
+        if km.median_ci_undefined()[1]:
+            assert math.isnan(got[1]) and hi == km.last_time and km.survival[-1] == 0.0
+            hi = math.inf
         for g, r in zip(got, (lo, hi)):
             assert (math.isnan(g) and math.isinf(r)) or g == r, (n, got, (lo, hi))
         median = ref.median_survival_time_
@@ -379,12 +383,40 @@ def test_median_interval_not_reached():
     assert all(math.isnan(v) for v in km.median_ci()) and km.last_time == 7.0
 
 
+def test_median_interval_undefined_where_no_replica_is_left_at_risk():
+    """Where S falls to 0 before the upper band falls to 0.5, the upper limit is undefined (NaN), not the time
+    S falls to 0: lifelines gives [7, 7] for one replica unclogged at 7, [300, 300] for three identical ones and
+    [1, 4] for 1, 2, 3, 4 (its upper band is 0.665 at t = 3). The lower limit stays (a lower band is <= S = 0)."""
+    for times, lo in (([7.0], 7.0), ([300.0] * 3, 300.0), ([1.0, 2.0, 3.0, 4.0], 1.0)):
+        km = stats.kaplan_meier(times)
+        got = km.median_ci()
+        assert got[0] == lo and math.isnan(got[1]), (times, got)
+        assert km.median_ci_undefined() == (False, True) and km.median() <= km.last_time
+        assert not got[0] > km.median()
+    # the upper band falls to 0.5 before S reaches 0: a limit, as before
+    km = stats.kaplan_meier(np.arange(1.0, 41.0))
+    lo, hi = km.median_ci()
+    assert km.survival[-1] == 0.0 and km.median_ci_undefined() == (False, False)
+    assert lo < km.median() < hi < 40.0
+    # a curve that ends above 0 is "not reached", not undefined
+    km = stats.kaplan_meier([1.0, 2.0, 3.0, 4.0], [False, False, False, True])
+    assert math.isnan(km.median_ci()[1]) and km.median_ci_undefined() == (False, False)
+
+
 def test_restricted_mean_by_hand():
     """S = 0.8 on [1, 2), 0.6 on [2, 4), 0.3 on [4, 5]: RMST(5) = 1 + 0.8 + 1.2 + 0.3 = 3.3, and with
-    A_j = int_{t_j}^5 S = 2.3, 1.5, 0.3 the variance 2.3^2/20 + 1.5^2/12 + 0.3^2/2 = 0.497."""
+    A_j = int_{t_j}^5 S = 2.3, 1.5, 0.3 the Greenwood-type sum 2.3^2/20 + 1.5^2/12 + 0.3^2/2 = 0.497, times the
+    small-sample factor m / (m - 1) = 3/2 for the m = 3 events (Klein & Moeschberger, Survival Analysis, 2nd
+    ed., §4.5): the variance 0.7455."""
     km = stats.kaplan_meier([1.0, 2.0, 3.0, 4.0, 5.0], [False, False, True, False, True])
     rmst, se = stats.restricted_mean(km, 5.0)
-    assert rmst == pytest.approx(3.3, rel=1e-14) and se == pytest.approx(math.sqrt(0.497), rel=1e-14)
+    assert rmst == pytest.approx(3.3, rel=1e-14) and se == pytest.approx(math.sqrt(0.497 * 1.5), rel=1e-14)
+    # up to tau = 3 two events (1 and 2), A = 0.8 + 0.6 and 0.6: (1.4^2/20 + 0.6^2/12) x 2/1 = 0.256
+    assert stats.restricted_mean(km, 3.0)[1] == pytest.approx(math.sqrt(0.256), rel=1e-14)
+    # uncensored, tau at the last time: the textbook standard error of a sample mean, s / sqrt(n) with ddof = 1
+    t = np.array([1.0, 2.0, 2.0, 5.0, 9.0])
+    assert stats.restricted_mean(stats.kaplan_meier(t), 9.0)[1] == pytest.approx(t.std(ddof=1) / math.sqrt(5),
+                                                                                  rel=1e-14)
     assert stats.restricted_mean(km, 2.5)[0] == pytest.approx(1.0 + 0.8 + 0.6 * 0.5, rel=1e-14)
     with pytest.raises(ValueError, match="beyond the last observed time"):
         stats.restricted_mean(km, 5.5)  # S = 0.3 > 0 at t = 5: not estimated beyond
@@ -400,8 +432,9 @@ def test_restricted_mean_by_hand():
 def test_restricted_mean_matches_lifelines_and_the_uncensored_closed_form():
     """RMST equals lifelines' restricted_mean_survival_time(kmf, t=tau) (1e-12). lifelines' return_variance is
     Var(min(T, tau)), the spread of one replica's restricted time, not the estimator's: without censoring the
-    Greenwood-type variance is exactly that over n (the variance of a sample mean of min(t_i, tau)), which is
-    checked exactly against numpy and to lifelines' quadrature accuracy (1e-3)."""
+    Greenwood-type sum is exactly that over n (the ddof = 0 variance of a sample mean of min(t_i, tau)), so the
+    variance is that times m / (m - 1), m the events up to tau, which is checked exactly against numpy and to
+    lifelines' quadrature accuracy (1e-3)."""
     lifelines = pytest.importorskip("lifelines")
     from lifelines.utils import restricted_mean_survival_time
 
@@ -416,10 +449,16 @@ def test_restricted_mean_matches_lifelines_and_the_uncensored_closed_form():
             assert rmst == pytest.approx(restricted_mean_survival_time(ref, t=tau), rel=1e-12)
             if censored_share == 0.0:
                 clipped = np.minimum(times, tau)
-                assert se == pytest.approx(clipped.std() / math.sqrt(clipped.size), rel=1e-12)
+                m = int((times <= tau).sum())
+                assert se == pytest.approx(clipped.std() / math.sqrt(clipped.size) * math.sqrt(m / (m - 1)),
+                                           rel=1e-12)
+                if tau == times.max():  # m = n: s / sqrt(n) with the unbiased s
+                    assert se == pytest.approx(clipped.std(ddof=1) / math.sqrt(clipped.size), rel=1e-12)
         if censored_share == 0.0:  # lifelines integrates t S(t) by quadrature: slow, and only to ~1e-4
             var = restricted_mean_survival_time(ref, t=40.0, return_variance=True)[1]
-            assert stats.restricted_mean(km, 40.0)[1] == pytest.approx(math.sqrt(var / times.size), rel=1e-3)
+            m = int((times <= 40.0).sum())
+            assert stats.restricted_mean(km, 40.0)[1] == pytest.approx(math.sqrt(var / times.size * m / (m - 1)),
+                                                                       rel=1e-3)
 
 
 @pytest.mark.filterwarnings("ignore::Warning")

@@ -150,6 +150,9 @@ def main() -> int:
         "censored_at_t_max": int((kinds == "censored").sum()), "running_at_stop": int((kinds == "running").sum()),
         "grains_left_mean": float(np.mean(grains)),
         "km_median_periods": km.median(), "km_median_ci95_periods": list(km.median_ci()),
+        "km_median_ci95_note": (f"upper limit undefined: no replica left at risk after t = {km.last_time:g}, where S "
+                                "falls to 0 before the upper band falls to 0.5" if km.median_ci_undefined()[1]
+                                else None),
         "km_quartiles_periods": [km.quantile(0.25), km.quantile(0.75)],
         "mean_unclogged_periods": float(unclogged.mean()) if unclogged.size else None,
         "restricted_mean_periods": restricted, "restricted_mean_se_periods": restricted_se,

@@ -430,14 +430,26 @@ def _unclogging_numbers(row: dict, times, cens, t_max, running) -> "stats.Kaplan
     row["median_ci"] = [v if np.isfinite(v) else None for v in (lo, hi)]
     row["median_ci_level"] = CONFIDENCE
     row["median_ci_method"] = ("first times where the lower / upper pointwise Kaplan-Meier band (Greenwood, "
-                               "log(-log)) falls to 0.5 (Brookmeyer-Crowley reading)")
-    missing = [name for name, v in zip(("lower", "upper"), row["median_ci"]) if v is None]
+                               "log(-log)) falls to 0.5 (Brookmeyer-Crowley reading); a limit that only the "
+                               "time S falls to 0 would give is undefined (null)")
+    undefined = km.median_ci_undefined()
+    missing = [name for name, v, u in zip(("lower", "upper"), row["median_ci"], undefined) if v is None and not u]
+    notes = []
     if missing:
         both = len(missing) == 2
-        row["median_ci_note"] = (f"{' and '.join(missing)} limit{'s' if both else ''} not reached: the "
-                                 f"{' and '.join(missing)} band{'s stay' if both else ' stays'} above 0.5 up to "
-                                 f"the last observed time {km.last_time:g} (too few unclogged replicas, "
-                                 f"{n - n_cens} of {n}, or too many censored before)")
+        notes.append(f"{' and '.join(missing)} limit{'s' if both else ''} not reached: the "
+                     f"{' and '.join(missing)} band{'s stay' if both else ' stays'} above 0.5 up to "
+                     f"the last observed time {km.last_time:g} (too few unclogged replicas, "
+                     f"{n - n_cens} of {n}, or too many censored before)")
+    for name, u in zip(("lower", "upper"), undefined):
+        if u:
+            notes.append(f"{name} limit undefined: no replica left at risk after t = {km.last_time:g}, where "
+                         f"the Kaplan-Meier curve falls to 0 before the {name} band falls to 0.5 (every "
+                         f"replica still at risk unclogged there, and Greenwood's variance is undefined): "
+                         f"reading the limit at that time, as lifelines does, would report "
+                         f"{km.last_time:g} as a 95 % limit that no spread of the data supports")
+    if notes:
+        row["median_ci_note"] = "; ".join(notes)
 
     quantiles = {f"{q:g}": km.quantile(q) for q in (0.1, 0.25, 0.5, 0.75, 0.9)}
     row["quantiles_unclog_time"] = {k: (v if np.isfinite(v) else None) for k, v in quantiles.items()}
@@ -449,7 +461,8 @@ def _unclogging_numbers(row: dict, times, cens, t_max, running) -> "stats.Kaplan
     tau, how = _rmst_horizon(km, t_max, running)
     row["restricted_mean_tmax"] = tau
     row["restricted_mean_method"] = (f"area under the Kaplan-Meier curve up to tau = restricted_mean_tmax "
-                                     f"({how}), E[min(T, tau)]; Greenwood-type standard error (Klein & "
+                                     f"({how}), E[min(T, tau)]; Greenwood-type standard error with the "
+                                     "small-sample factor m/(m-1), m the events up to tau (Klein & "
                                      "Moeschberger 2003, §4.5)")
     if not tau > 0.0:
         why = f"no restricted mean: tau = {tau:g}, every observation at t = 0"
@@ -504,7 +517,9 @@ def arch_geometry_hazard(times, unclogged, angles, n_phi) -> dict:
     h(t | z) = h0(t) exp(b . z) of the unclogging times (periods; censored ones included as such) on the clogging
     arch's largest opening angle (per 10 degrees; the larger, the weaker the arch: Lozano et al., PRL 109, 068001,
     2012) and its N_phi (left out when all arches of the group have the same). Fitted with lifelines'
-    ``CoxPHFitter`` (Breslow ties), a well-kept, tested implementation of the partial likelihood. Returns the
+    ``CoxPHFitter``, a well-kept, tested implementation of the partial likelihood, which handles tied times
+    (common here: unclogging times are whole periods) with Efron's approximation (Efron, J. Am. Stat. Assoc. 72,
+    557, 1977; Breslow's method is only its estimator of the baseline hazard). Returns the
     hazard ratios exp(b) with 95 % intervals and p-values, Harrell's concordance index, the counts, or the
     reason there is no fit (fewer than COX_EVENTS_PER_COVARIATE events per covariate, lifelines missing, no
     convergence)."""
@@ -522,7 +537,8 @@ def arch_geometry_hazard(times, unclogged, angles, n_phi) -> dict:
     keep = np.isfinite(t) & np.isfinite(z["max_angle_per_10deg"]) & np.isfinite(z["n_phi"])
     covariates = [k for k in z if np.unique(z[k][keep]).size > 1]
     out = {"covariates": covariates, "n": int(keep.sum()), "events": int(e[keep].sum()),
-           "model": "Cox proportional hazards (lifelines CoxPHFitter), unclogging time in periods"}
+           "model": "Cox proportional hazards (lifelines CoxPHFitter, Efron's method for ties), unclogging "
+                    "time in periods"}
     need = COX_EVENTS_PER_COVARIATE * max(1, len(covariates))
     if not covariates or out["events"] < need:
         out["note"] = (f"no fit: {out['events']} unclogging events with an arch's angles, need >= {need} "

@@ -474,7 +474,8 @@ def _median_numbers(km: stats.KaplanMeier | None, prefix: str, unit: str, out: d
     """The Kaplan-Meier median of ``km`` into ``out``: ``<prefix>`` (NaN where not reached), ``_reached``,
     ``_lower_bound`` (the largest observed value where not reached: S stays above 1/2 up to it, so the median
     lies beyond), ``_ci`` [lo, hi] (Brookmeyer-Crowley reading of the band, :meth:`KaplanMeier.median_ci`; NaN
-    where a band never falls to 1/2)."""
+    where a band never falls to 1/2, and an upper limit NaN, undefined, with a note, where the upper band would
+    fall to 1/2 only at the time S falls to 0: no replica left at risk, Greenwood's variance undefined)."""
     if km is None:
         out.update({prefix: math.nan, f"{prefix}_reached": False, f"{prefix}_lower_bound": math.nan,
                     f"{prefix}_ci": [math.nan, math.nan]})
@@ -484,6 +485,10 @@ def _median_numbers(km: stats.KaplanMeier | None, prefix: str, unit: str, out: d
     out[f"{prefix}_reached"] = bool(math.isfinite(m))
     out[f"{prefix}_lower_bound"] = math.nan if math.isfinite(m) else float(km.last_time)
     out[f"{prefix}_ci"] = [_num(v) for v in km.median_ci()]
+    if km.median_ci_undefined()[1]:
+        notes.append(f"{prefix} upper CI limit undefined: no replica left at risk after {unit} {km.last_time:.4g}, "
+                     "where S falls to 0 before the upper band falls to 0.5 (Greenwood's variance is undefined "
+                     "there): not a limit the data give")
     if not math.isfinite(m):
         notes.append(f"{prefix} not reached: S stays above 0.5 up to the largest observed {unit} {km.last_time:.4g} "
                      f"({km.n - km.n_censored} of {km.n} unclogged): > {km.last_time:.4g}, a lower bound")
@@ -891,13 +896,14 @@ def _figures(out: Path, result: dict, kms_w, cols, unclogged, present):
                     if math.isfinite(hi):
                         ax.errorbar([x], [y], yerr=[[below], [hi - y]], fmt="o", color=color, mfc=face, ms=6,
                                     capsize=3)
-                    else:  # upper limit not reached: the bar runs up to the largest observed time, open-ended
+                    else:  # upper limit not reached or undefined: the bar runs up to the largest observed
+                        # time, open-ended
                         top = row["largest_observed_time"]
                         ax.errorbar([x], [y], yerr=[[below], [0.0]], fmt="o", color=color, mfc=face, ms=6, capsize=3)
                         ax.errorbar([x], [y], yerr=[[0.0], [max(top - y, (LOWER_BOUND_ARROW - 1) * y)]], lolims=True,
                                     fmt="none", ecolor=color, capsize=3)
                         handles.setdefault("upper", Line2D([], [], color="0.3", marker="^", ls="-",
-                                                           label="upper CI limit not reached"))
+                                                           label="upper CI limit not reached or undefined"))
                     ys.append(y)
                 else:
                     y = row["median_time_lower_bound"]

@@ -6,7 +6,7 @@ Unclogging times (one per replica, in vibration periods; censored replicas had n
 * :func:`kaplan_meier` -- the survival function with right-censoring and a Greenwood confidence band, its
   median with a confidence interval (:meth:`KaplanMeier.median_ci`);
 * :func:`restricted_mean` -- the restricted mean survival time (area under the Kaplan-Meier curve up to tau)
-  with its Greenwood-type standard error: the mean that censoring allows (the plain mean of the unclogged
+  with its Greenwood-type standard error (small-sample factor m / (m - 1), m events): the mean that censoring allows (the plain mean of the unclogged
   replicas is biased low);
 * :func:`log_binned_pdf` -- p(t) on logarithmic bins of the uncensored times (the paper's estimator);
 * :func:`kaplan_meier_density` -- the censoring-aware density -dS/dt from the Kaplan-Meier increments on
@@ -96,7 +96,11 @@ class KaplanMeier:
     pointwise band from Greenwood's variance on the log(-log S) scale (Kalbfleisch & Prentice, 2002, §1.4);
     ``at_risk`` n_j and ``events`` d_j; ``last_time`` the largest observed time, event or censoring (S is
     estimated up to there and not beyond, unless it has fallen to 0). Times in vibration periods; the arrays
-    are all of shape (distinct event times,), empty when nothing is observed to happen."""
+    are all of shape (distinct event times,), empty when nothing is observed to happen.
+
+    Where S falls to 0 (every replica still at risk unclogs, n_j = d_j) Greenwood's variance is undefined; the
+    band is set to 0 there, as lifelines does (the lower band is <= S = 0 in any case; the upper one there is a
+    placeholder, which :meth:`quantile_ci` does not read as a limit) and ``standard_error`` to 0."""
 
     time: np.ndarray
     survival: np.ndarray
@@ -139,16 +143,38 @@ class KaplanMeier:
 
         (periods; the confidence level is the band's). Either is NaN where its band never falls that low:
         t_hi is then "not reached" (too few events, or too many censored, after the quantile), a bound the
-        data cannot give, not a number to report."""
+        data cannot give, not a number to report.
+
+        t_hi is NaN too, *undefined*, where the upper band would first fall to 1 - q only at the time S falls to
+        0 (:meth:`quantile_ci_undefined`): no replica is left at risk after it (n_j = d_j), Greenwood's variance
+        is undefined there, and the band's 0 at that time is a placeholder, not a limit. lifelines reads t_hi
+        at that time, which makes e.g. one replica unclogged at 7 a 95 % interval [7, 7], and several
+        identical replicas one of zero width. t_lo needs no such care: a lower band is <= S = 0 whatever the
+        variance, so the lower band falls to 1 - q at that time as a fact."""
         def first(band):
             k = np.flatnonzero(band <= 1.0 - q + 1e-12)
-            return float(self.time[k[0]]) if k.size else math.nan
+            return int(k[0]) if k.size else None
 
-        return first(self.lower), first(self.upper)
+        lo, hi = first(self.lower), first(self.upper)
+        t_lo = float(self.time[lo]) if lo is not None else math.nan
+        t_hi = float(self.time[hi]) if hi is not None and self.survival[hi] > 0.0 else math.nan
+        return t_lo, t_hi
+
+    def quantile_ci_undefined(self, q: float) -> tuple[bool, bool]:
+        """Which limits of :meth:`quantile_ci` (q) are NaN because they are undefined, rather than not reached:
+        (False, True) where the upper band stays above 1 - q up to the time S falls to 0, so that t_hi could be
+        read only at the time no replica is left at risk (:attr:`last_time`); the lower limit is never
+        undefined (see :meth:`quantile_ci`)."""
+        k = np.flatnonzero(self.upper <= 1.0 - q + 1e-12)
+        return False, bool(k.size and not self.survival[k[0]] > 0.0)
 
     def median_ci(self) -> tuple[float, float]:
         """:meth:`quantile_ci` (0.5): the interval of the median."""
         return self.quantile_ci(0.5)
+
+    def median_ci_undefined(self) -> tuple[bool, bool]:
+        """:meth:`quantile_ci_undefined` (0.5)."""
+        return self.quantile_ci_undefined(0.5)
 
 
 def kaplan_meier(times, censored=None, *, confidence: float = 0.95) -> KaplanMeier:
@@ -186,20 +212,31 @@ RMST_MIN_EVENTS = 2
 """Fewest events (unclogged replicas) up to tau for a standard error of the restricted mean: the Greenwood-type
 variance is a sum over the events; with none it is 0 by construction (S = 1 on [0, tau] is then a bound from
 the censoring, not a measured spread), and with one it rests on a single term, d / (n (n - d)), whatever the
-spread of the times."""
+spread of the times (and its small-sample factor m / (m - 1) is infinite)."""
 
 
 def restricted_mean(km: KaplanMeier, tau: float) -> tuple[float, float]:
     """Restricted mean survival time up to ``tau`` (periods) and its standard error (Klein & Moeschberger,
     Survival Analysis, 2nd ed., Springer 2003, §4.5):
 
-        RMST(tau) = int_0^tau S(t) dt = sum_{j=0}^{m} S(t_j) (min(t_{j+1}, tau) - t_j),
-        Var = sum_{t_j <= tau} A_j^2 d_j / (n_j (n_j - d_j)),   A_j = int_{t_j}^tau S(t) dt,
+        RMST(tau) = int_0^tau S(t) dt = sum_{j=0}^{k} S(t_j) (min(t_{j+1}, tau) - t_j),
+        Var = m / (m - 1) sum_{t_j <= tau} A_j^2 d_j / (n_j (n_j - d_j)),   A_j = int_{t_j}^tau S(t) dt,
 
-    with t_0 = 0, S(t_0) = 1 and t_1 < ... < t_m the event times <= tau (a Greenwood-type variance; a term with
-    n_j = d_j has A_j = 0, as S = 0 after it). RMST(tau) is E[min(T, tau)]: the mean unclogging time that
-    censoring allows, unbiased up to tau, where the plain mean of the unclogged replicas is biased low. For an
-    exponential law of mean m it is m (1 - exp(-tau / m)).
+    with t_0 = 0, S(t_0) = 1 and t_1 < ... < t_k the event times <= tau (a Greenwood-type variance; a term with
+    n_j = d_j has A_j = 0, as S = 0 after it), and m = sum_{t_j <= tau} d_j the number of events up to tau.
+    RMST(tau) is E[min(T, tau)]: the mean unclogging time that censoring allows, unbiased up to tau, where the
+    plain mean of the unclogged replicas is biased low. For an exponential law of mean mu it is
+    mu (1 - exp(-tau / mu)).
+
+    The factor m / (m - 1) is the small-sample correction Klein & Moeschberger suggest (§4.5). Without censoring and with tau at or beyond the largest time (m = n), the Greenwood-type sum is
+    the ddof = 0 variance of the times over n, and the factor makes it s^2 / n with the unbiased s^2 (ddof = 1),
+    the textbook variance of a sample mean. Without it the 95 % intervals RMST +- 1.96 se undercovered at small
+    n. Coverage measured over 20 000 samples per entry (whole-period exponential times of mean 40 periods,
+    censored at 60 periods; docs/statistics.md has the table), at n = 12 / 30 / 100, before -> with it:
+    tau = 60, 22 % censored: 0.914 / 0.936 / 0.947 -> 0.927 / 0.940 / 0.948; tau = 30: 0.907 / 0.931 / 0.944
+    -> 0.933 / 0.939 / 0.946; with uniform(0, 90) censoring times as well (41 % censored), tau = 60: 0.882 /
+    0.932 / 0.941 -> 0.908 / 0.940 / 0.943, tau = 30: 0.907 / 0.928 / 0.947 -> 0.939 / 0.938 / 0.951. At
+    n = 12 the intervals still cover 1-4 points short of 0.95.
 
     The standard error is NaN with fewer than :data:`RMST_MIN_EVENTS` events up to tau. ``tau`` beyond
     ``km.last_time`` while S > 0 there is an error: the curve is not estimated there, and an RMST would rest
@@ -223,7 +260,8 @@ def restricted_mean(km: KaplanMeier, tau: float) -> tuple[float, float]:
     area_after = np.cumsum(pieces[::-1])[::-1][1:]  # A_j = int_{t_j}^tau S, j = 1 .. m
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(n > d, area_after**2 * d / (n * (n - d)), 0.0)
-    return rmst, float(math.sqrt(terms.sum()))
+    m = float(d.sum())
+    return rmst, float(math.sqrt(m / (m - 1.0) * terms.sum()))
 
 
 def log_binned_pdf(times, *, bins_per_decade: int = 5, lo: float | None = None, hi: float | None = None):
