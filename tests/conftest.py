@@ -92,11 +92,14 @@ def settled_hopper(worlds: int = 1, precision: str = "float64", amplitude: float
 
     from warpgran import hopper as hp
 
-    pack = np.load(Path(__file__).parents[1] / "tools" / "data" / "hopper_settled_1600.npz")
-    geom = hp.HopperGeometry(width=float(pack["width"]), outlet=float(pack["outlet"]))
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tools"))
+    from packing import load_packing  # the packing files' owner
+
+    pack = load_packing()
+    geom = pack.geometry
     b = wg.ModelBuilder(materials=hp.paper_materials(), world_count=worlds)
     for w in range(worlds):
-        b.add_grains(world=w, positions=pack["x"], radii=pack["radius"], material=hp.GRAIN)
+        b.add_grains(world=w, positions=pack.x, radii=pack.radius, material=hp.GRAIN)
         hp.add_hopper(b, geom, world=w, lid=True)
     hp.add_side_planes(b, geom)
     b.set_vibration(amplitude=amplitude, frequency=10.0)

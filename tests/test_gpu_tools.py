@@ -17,6 +17,7 @@ from conftest import tiny_scene
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 import bench_engine  # noqa: E402
+from packing import load_packing  # noqa: E402
 
 
 def tool(name, *args, env=None):
@@ -29,12 +30,12 @@ def tool(name, *args, env=None):
 def test_the_check_before_timing_matches_its_stored_cpu_reference_bitwise():
     """The GPU's result is compared with a CPU result stored in tools/data: it must be today's CPU result, or a
     GPU run would report a difference that is the reference's age."""
-    assert bench_engine.check_against_cpu(np.load(bench_engine.PACKING), "cpu", {}) == 0.0
+    assert bench_engine.check_against_cpu(load_packing(bench_engine.PACKING), "cpu", {}) == 0.0
 
 
 def test_the_one_world_step_only_diagnostic_runs():
     """``step_only_graph_rate``, which the benchmark calls at R = 1 on CUDA only."""
-    model = bench_engine.build(np.load(bench_engine.PACKING), 1, "cpu", "float64")
+    model = bench_engine.build(load_packing(bench_engine.PACKING), 1, "cpu", "float64")
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100)
     sim.run(201)
     assert bench_engine.step_only_graph_rate(sim, steps=200, repeats=1) > 0
@@ -96,7 +97,7 @@ def test_resident_warps_follow_the_occupancy_rule(registers, block_dim, warps):
 
 
 def test_the_paper_order_keeps_partners_near_in_memory():
-    packing = np.load(bench_engine.PACKING)
+    packing = load_packing(bench_engine.PACKING)
     ordered, mixed = profile_gpu.partner_lines(packing), profile_gpu.partner_lines(profile_gpu.shuffled(packing))
     assert ordered < 0.25 * mixed  # grains made sorted by height: a block's partners are in few cache lines
 

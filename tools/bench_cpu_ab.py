@@ -42,7 +42,10 @@ def worker(root, packings, precisions, steps, repeats):
 
     out = {}
     for name in packings:
-        packing = np.load(bench.PILE if name == "pile" else bench_engine.PACKING)
+        if hasattr(bench, "packing_named"):  # tools/packing.py reads the file, with its stored geometry
+            packing = bench.packing_named(name)
+        else:  # a base commit from before tools/packing.py: its builders took the npz file itself
+            packing = np.load(bench.PILE if name == "pile" else bench_engine.PACKING)
         for prec in precisions:
             sim = bench.warpgran_sim(name, packing, prec)
             runs = [bench.warpgran_seconds(sim, steps) for _ in range(repeats)]

@@ -40,26 +40,28 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 import bench_engine  # noqa: E402
 from arguments import require_at_least  # noqa: E402
+from packing import PILE, Pile, load_packing, load_pile, save_pile  # noqa: E402
 from records import append_records  # noqa: E402
 import warpgran as wg  # noqa: E402
 from warpgran import hopper as hp  # noqa: E402
 from warpgran.precision import PRECISIONS  # noqa: E402
 
-PILE = ROOT / "tools" / "data" / "pile_settled_2000.npz"
 PILE_WIDTH = 40.0
+"""The width --make-pile settles a pile in; a stored pile is built in its own stored width."""
 DT, SKIN = 1e-4, 0.2
 
 
 # -- the pile ----------------------------------------------------------------------------------------------------
-def build_pile(packing, device, precision):
-    """One world: the pile's grains, the floor y = 0 and the side planes x = 0, x = W, all of material WALL."""
+def build_pile(pile, device, precision):
+    """One world: the pile's grains (a packing.Pile), the floor y = 0 and the side planes x = 0, x = W (the pile's
+    width), all of material WALL."""
     b = wg.ModelBuilder(materials=hp.paper_materials(), world_count=1)
-    b.add_grains(world=0, positions=packing["x"], radii=packing["radius"], material=hp.GRAIN)
+    b.add_grains(world=0, positions=pile.x, radii=pile.radius, material=hp.GRAIN)
     b.add_plane(point=(0.0, 0.0), normal=(0.0, 1.0), material=hp.WALL)
     b.add_plane(point=(0.0, 0.0), normal=(1.0, 0.0), material=hp.WALL)
-    b.add_plane(point=(PILE_WIDTH, 0.0), normal=(-1.0, 0.0), material=hp.WALL)
-    top = float(packing["x"][:, 1].max()) + 2.0
-    return b.finalize(device, precision=precision, domain=(0.0, -1.0, PILE_WIDTH, top))
+    b.add_plane(point=(pile.width, 0.0), normal=(-1.0, 0.0), material=hp.WALL)
+    top = float(pile.x[:, 1].max()) + 2.0
+    return b.finalize(device, precision=precision, domain=(0.0, -1.0, pile.width, top))
 
 
 def make_pile(grains=2000, seed=1, max_time=60.0, ke_per_grain=1e-8):
@@ -71,7 +73,7 @@ def make_pile(grains=2000, seed=1, max_time=60.0, ke_per_grain=1e-8):
     k = np.arange(grains)
     pos = np.stack([0.65 + 1.25 * (k % cols), 0.65 + 1.25 * (k // cols)], 1) + rng.uniform(-0.02, 0.02, (grains, 2))
     rad = rng.choice([0.5, 0.6], grains)
-    model = build_pile({"x": pos, "radius": rad}, "cpu", "float64")
+    model = build_pile(Pile(x=pos, radius=rad, width=PILE_WIDTH, time=0.0, ke_per_grain=math.nan), "cpu", "float64")
     sim = wg.Simulator(model, dt=DT, skin=SKIN, neighbor_capacity=32)
     mass = model.grain_mass_np
     while sim.time < max_time:
@@ -80,7 +82,7 @@ def make_pile(grains=2000, seed=1, max_time=60.0, ke_per_grain=1e-8):
         print(f"t = {sim.time:6.1f}  KE/grain = {ke:.2e}", flush=True)
         if ke < ke_per_grain:
             break
-    np.savez(PILE, x=sim.state.x.numpy(), radius=rad, width=PILE_WIDTH, time=sim.time, ke_per_grain=ke)
+    save_pile(PILE, x=sim.state.x.numpy(), radius=rad, width=PILE_WIDTH, time=sim.time, ke_per_grain=ke)
     print("wrote", PILE)
 
 
@@ -90,9 +92,9 @@ def lammps_pile_seconds(packing, steps):
     time and its timer breakdown (seconds of Pair, Neigh, Comm, Output, Modify, Other: Pair is the pair law,
     Modify the integration, gravity and the flat walls)."""
     lmp = shutil.which("lmp")
-    x, r = packing["x"], packing["radius"]
+    x, r, width = packing.x, packing.radius, packing.width
     lines = ["LAMMPS data file: warpgran pile", "", f"{len(x)} atoms", "2 atom types", "",
-             f"-1.0 {PILE_WIDTH + 1.0} xlo xhi", f"-1.0 {x[:, 1].max() + 3.0} ylo yhi", "-0.5 0.5 zlo zhi", "",
+             f"-1.0 {width + 1.0} xlo xhi", f"-1.0 {x[:, 1].max() + 3.0} ylo yhi", "-0.5 0.5 zlo zhi", "",
              "Atoms # sphere", ""]
     for k, ((px, py), rad) in enumerate(zip(x, r), start=1):
         lines.append(f"{k} {1 if rad < 0.55 else 2} {2 * rad:.17g} {6.0 / math.pi:.17g} {px:.17g} {py:.17g} 0.0")
@@ -108,7 +110,7 @@ pair_coeff * *
 timestep {DT}
 fix 1 all nve/sphere
 fix 2 all gravity 1.0 vector 0 -1 0
-fix 3 all wall/gran hertz/history {kn:.17g} {kt:.17g} 500.0 0.0 0.5 0 xplane 0.0 {PILE_WIDTH:.17g}
+fix 3 all wall/gran hertz/history {kn:.17g} {kt:.17g} 500.0 0.0 0.5 0 xplane 0.0 {width:.17g}
 fix 4 all wall/gran hertz/history {kn:.17g} {kt:.17g} 500.0 0.0 0.5 0 yplane 0.0 NULL
 fix 5 all enforce2d
 thermo 1000
@@ -142,6 +144,11 @@ def lammps_seconds(name, packing, steps):
 
 
 # -- the side-by-side run -------------------------------------------------------------------------------------------
+def packing_named(name):
+    """The stored packing ``name``: "pile" (a packing.Pile) or "hopper" (the engine benchmark's packing.Packing)."""
+    return load_pile(PILE) if name == "pile" else load_packing(bench_engine.PACKING)
+
+
 def warpgran_sim(name, packing, precision):
     model = (build_pile(packing, "cpu", precision) if name == "pile"
              else bench_engine.build(packing, 1, "cpu", precision))
@@ -207,8 +214,8 @@ def main():
                             text=True).stdout.strip()
     rows = []
     for name in args.packings:
-        packing = np.load(PILE if name == "pile" else bench_engine.PACKING)
-        grains = len(packing["radius"])
+        packing = packing_named(name)
+        grains = len(packing.radius)
         for prec in args.precision:
             sim = warpgran_sim(name, packing, prec)
             ours, theirs, sections = [], [], []

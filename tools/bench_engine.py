@@ -36,22 +36,23 @@ import warpgran as wg  # noqa: E402
 from warpgran import hopper as hp  # noqa: E402
 from warpgran.precision import PRECISIONS  # noqa: E402
 from records import append_records, read_records  # noqa: E402
+from packing import HOPPER, load_packing  # noqa: E402
 
-PACKING = ROOT / "tools" / "data" / "hopper_settled_1600.npz"
+PACKING = HOPPER
 GAMMA, FREQ = 14.0, 10.0
 
 
 def build(packing, worlds, device, precision, pair_list=None):
-    geom = hp.HopperGeometry(width=float(packing["width"]), outlet=float(packing["outlet"]))
+    """``worlds`` copies of ``packing`` (a packing.Packing) in the hopper it settled in, walls vibrating at GAMMA."""
+    geom, x, radius = packing.geometry, packing.x, packing.radius
     b = wg.ModelBuilder(materials=hp.paper_materials(), world_count=worlds)
-    x, radius = np.asarray(packing["x"]), np.asarray(packing["radius"])  # an npz file reads a key anew each time
     for w in range(worlds):
         b.add_grains(world=w, positions=x, radii=radius, material=hp.GRAIN)
         hp.add_hopper(b, geom, world=w, lid=True, moving=True)
     hp.add_side_planes(b, geom)
     amp = GAMMA * math.sqrt(2.0) / (2.0 * math.pi * FREQ) ** 2
     b.set_vibration(amplitude=amp, frequency=FREQ)
-    top = float(packing["x"][:, 1].max()) + 2.0
+    top = float(x[:, 1].max()) + 2.0
     return b.finalize(device, precision=precision, domain=(0.0, -2.0, geom.width, top), pair_list=pair_list)
 
 
@@ -195,10 +196,10 @@ def lammps_run(packing, steps):
     lmp = shutil.which("lmp")
     if lmp is None:
         return None
-    geom = hp.HopperGeometry(width=float(packing["width"]), outlet=float(packing["outlet"]))
+    geom = packing.geometry
     walls = np.concatenate([hp.inclined_wall_particles(geom), hp.lid_wall_particles(geom)])
     n_incl = len(hp.inclined_wall_particles(geom))
-    x, r = packing["x"], packing["radius"]
+    x, r = packing.x, packing.radius
     amp = GAMMA * math.sqrt(2.0) / (2.0 * math.pi * FREQ) ** 2
     with tempfile.TemporaryDirectory() as tmp:
         lines = ["LAMMPS data file: warpgran benchmark packing", "",
@@ -278,12 +279,12 @@ def main():
         read_records(args.out)  # a bad --out refused now, not after the first measurement
     wp.config.quiet = True
     wp.init()
-    packing = np.load(PACKING)
+    packing = load_packing(PACKING)
     if args.make_cpu_reference:
         np.savez(CPU_REFERENCE, x=check_run(packing, "cpu"), contacts_per_grain=contacts_per_grain_of(packing))
         print("wrote", CPU_REFERENCE)
         return
-    n_grains = len(packing["radius"])
+    n_grains = len(packing.radius)
     dev = wp.get_device(args.device)
     name = dev.name if dev.is_cuda else f"CPU ({platform.processor() or platform.machine()}, 1 thread)"
     date = datetime.date.today().isoformat()

@@ -31,7 +31,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 import bench_engine  # noqa: E402
 from arguments import require_at_least, require_positive  # noqa: E402
+from packing import load_packing  # noqa: E402
 from records import append_records, read_records  # noqa: E402
 import warpgran as wg  # noqa: E402
 from warpgran.precision import PRECISIONS  # noqa: E402
@@ -141,7 +141,7 @@ def main():
                       unclogged=unclogged, limit_seconds=args.vib_seconds))
 
     # 3. the step alone on R worlds of the settled paper hopper
-    packing = np.load(bench_engine.PACKING)
+    packing = load_packing(bench_engine.PACKING)
     sim = wg.Simulator(bench_engine.build(packing, R, args.device, prec), dt=scene.numerics.dt,
                        skin=scene.numerics.skin, neighbor_capacity=scene.numerics.neighbor_capacity)
     sim.run(201)  # compiled and recorded (bench_cpu_lammps.warpgran_sim says why 201)

@@ -20,6 +20,7 @@ import numpy as np
 from warpgran import hopper as hp
 from warpgran.io import write_whole
 from warpgran.render import Frame, offscreen_backend, snapshot
+from packing import load_packing  # tools/, the script's own folder
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,11 +32,11 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "render.json"))
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
-    pack = np.load(ROOT / "tools" / "data" / "hopper_settled_1600.npz")
-    geom = hp.HopperGeometry(width=float(pack["width"]), outlet=float(pack["outlet"]))
+    pack = load_packing()
+    geom = pack.geometry
     walls = np.concatenate([hp.inclined_wall_particles(geom), hp.lid_wall_particles(geom)])
     rng = np.random.default_rng(0)
-    frame = Frame(x=pack["x"], radius=pack["radius"], v=rng.normal(scale=0.1, size=(len(pack["radius"]), 2)),
+    frame = Frame(x=pack.x, radius=pack.radius, v=rng.normal(scale=0.1, size=(len(pack.radius), 2)),
                   walls=walls, wall_radius=np.full(len(walls), geom.wall_radius), width=geom.width,
                   outlet=geom.outlet_edges)
     backend = offscreen_backend()
@@ -52,7 +53,7 @@ def main():
         rows.append({"style": name, "seconds_median": statistics.median(times), "seconds_all": times})
     (ROOT / "docs" / "benchmarks" / "_render_tmp.png").unlink()
     rec = {"device": f"CPU ({platform.processor() or platform.machine()}), VTK {backend}", "size": list(size),
-           "grains": int(len(pack["radius"])), "wall_particles": int(len(walls)), "repeats": args.repeats,
+           "grains": int(len(pack.radius)), "wall_particles": int(len(walls)), "repeats": args.repeats,
            "styles": rows, "date": datetime.date.today().isoformat(),
            "what": "snapshot() to a PNG file: build the meshes, render offscreen, read back, write"}
     write_whole(args.out, json.dumps(rec, indent=1))

@@ -25,12 +25,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 import bench_engine as be  # noqa: E402
+from packing import load_packing  # noqa: E402
 
 from warpgran.contact import make_contact_force_kernel  # noqa: E402
 from warpgran.integrate import make_step_kernel  # noqa: E402
@@ -82,7 +82,7 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "kernel_registers.json"))
     args = ap.parse_args()
     wp.config.quiet = True
-    packing = np.load(be.PACKING)
+    packing = load_packing(be.PACKING)
     records = []
     for prec in args.precisions:
         model = be.build(packing, 1, "cpu", prec, pair_list="full")

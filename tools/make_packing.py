@@ -1,7 +1,7 @@
 """Settle one paper-sized hopper (W = 20, L = 4.2, 1600 bidisperse grains, outlet closed by a lid) and save it.
 
 The settled packing is the input of the engine benchmark (tools/bench_engine.py) and of the LAMMPS
-side-by-side run. Usage: python tools/make_packing.py [--grains 1600] [--out tools/data/hopper_settled_1600.npz]
+side-by-side run; tools/packing.py owns the file (every geometry field stored, outlet_reading included). Usage: python tools/make_packing.py [--grains 1600] [--out tools/data/hopper_settled_1600.npz]
 """
 
 import argparse
@@ -15,6 +15,7 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import warpgran as wg  # noqa: E402
 from warpgran import hopper as hp  # noqa: E402
+from packing import HOPPER, save_packing  # noqa: E402
 
 
 def main():
@@ -25,7 +26,7 @@ def main():
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--max-time", type=float, default=60.0, help="settling time limit (sqrt(d1/g))")
     ap.add_argument("--ke-per-grain", type=float, default=1e-8, help="stop when KE / grain is below this")
-    ap.add_argument("--out", default=str(Path(__file__).parent / "data" / "hopper_settled_1600.npz"))
+    ap.add_argument("--out", default=str(HOPPER))
     args = ap.parse_args()
     wp.config.quiet = True
     geom = hp.HopperGeometry()
@@ -49,8 +50,7 @@ def main():
         if ke / args.grains < args.ke_per_grain:
             break
     x = sim.state.x.numpy()
-    np.savez(args.out, x=x, radius=rad, width=geom.width, outlet=geom.outlet, angle=geom.angle,
-             wall_spacing=geom.wall_spacing, wall_diameter=geom.wall_diameter, time=sim.time, ke_per_grain=ke / args.grains)
+    save_packing(args.out, x=x, radius=rad, geometry=geom, time=sim.time, ke_per_grain=ke / args.grains)
     print("wrote", args.out)
 
 

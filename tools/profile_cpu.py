@@ -46,7 +46,6 @@ def child(packing_name, precision, steps, addresses, line_cache=None):
     """Run ``steps`` steps of the packing after the benchmark's warm-up; write the kernels' load addresses and
     object files to ``addresses`` first. ``line_cache``: compile into this kernel cache with line information."""
     sys.path[:0] = [str(ROOT), str(ROOT / "tools")]
-    import numpy as np
     import warp as wp
 
     wp.config.quiet = True
@@ -55,12 +54,10 @@ def child(packing_name, precision, steps, addresses, line_cache=None):
         wp.config.cpu_compiler_flags = (wp.config.cpu_compiler_flags or "") + LINE_TABLE
         wp.config.kernel_cache_dir = line_cache
     import bench_cpu_lammps as bench
-    import bench_engine
     from warpgran.contact import make_contact_force_kernel
     from warpgran.integrate import make_step_kernel
 
-    packing = np.load(bench.PILE if packing_name == "pile" else bench_engine.PACKING)
-    sim = bench.warpgran_sim(packing_name, packing, precision)
+    sim = bench.warpgran_sim(packing_name, bench.packing_named(packing_name), precision)
     device = sim.model.device
     kernels = {"contact_force": make_contact_force_kernel(sim.model.features),
                "step": make_step_kernel(sim.model.features)}

@@ -41,6 +41,7 @@ prints a table last.
 """
 
 import argparse
+import dataclasses
 import datetime
 import math
 import platform
@@ -58,6 +59,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 sys.path.insert(0, str(ROOT))
 import bench_engine as be  # noqa: E402
 from arguments import require_at_least  # noqa: E402
+from packing import load_packing  # noqa: E402
 from records import append_records, read_records  # noqa: E402
 
 import warpgran as wg  # noqa: E402
@@ -82,7 +84,7 @@ def resident_warps(registers: int, block_dim: int) -> int:
 def partner_lines(packing, block_dim=128, line_bytes=128, position_bytes=16) -> float:
     """Mean number of distinct cache lines of partner positions that one block of ``block_dim`` consecutive
     grains reads (partners within the bench's cut-off, radius_i + radius_j + skin 0.2; float64 positions)."""
-    x, r = packing["x"], packing["radius"]
+    x, r = packing.x, packing.radius
     d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1)
     near = (d < r[:, None] + r[None, :] + 0.2) & ~np.eye(len(r), dtype=bool)
     i, j = np.nonzero(near)
@@ -93,8 +95,8 @@ def partner_lines(packing, block_dim=128, line_bytes=128, position_bytes=16) -> 
 
 def shuffled(packing, seed=0):
     """The packing with its grains in a random order (the same grains; only their memory order changes)."""
-    order = np.random.default_rng(seed).permutation(len(packing["radius"]))
-    return dict(packing, x=packing["x"][order], radius=packing["radius"][order])
+    order = np.random.default_rng(seed).permutation(len(packing.radius))
+    return dataclasses.replace(packing, x=packing.x[order], radius=packing.radius[order])
 
 
 def kernel_name(raw: str) -> str:
@@ -227,7 +229,7 @@ def run_ncu(args, precision, block_dim, max_registers, out_dir):
 def child(args):
     """The process ncu watches: 200 eager steps of the first precision under the launch variant given
     (``--child``)."""
-    model = be.build(np.load(be.PACKING), args.worlds, args.device, args.precision[0])
+    model = be.build(load_packing(be.PACKING), args.worlds, args.device, args.precision[0])
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100, graph=False,
                        block_dim=args.block_dim, max_registers=args.max_registers or None)
     sim.run(200)
@@ -259,7 +261,7 @@ def main():
         sys.exit(f"profile_gpu: --device {args.device}: {e}")
     if args.child:
         return child(args)
-    packing = np.load(be.PACKING)
+    packing = load_packing(be.PACKING)
     name = dev.name if dev.is_cuda else f"CPU ({platform.processor() or platform.machine()}, 1 thread)"
     bw = be.copy_bandwidth(args.device) if dev.is_cuda else be.copy_bandwidth(args.device, nbytes=1 << 26, repeats=3)
     contacts = float(np.load(be.CPU_REFERENCE)["contacts_per_grain"])
@@ -269,7 +271,7 @@ def main():
     rows = []
     for prec in args.precision:
         variants = VARIANTS[prec] if args.variants == "scan" else VARIANTS[prec][:1]
-        rec = {"device": name, "precision": prec, "worlds": args.worlds, "grains_per_world": len(packing["radius"]),
+        rec = {"device": name, "precision": prec, "worlds": args.worlds, "grains_per_world": len(packing.radius),
                "copy_bandwidth_GBps": bw, "partner_lines_per_block": lines, "eager_steps": args.steps,
                "date": datetime.date.today().isoformat(), "variants": []}
         model = be.build(packing, args.worlds, args.device, prec)  # one build for every variant (~10 s at R = 1000)

@@ -43,6 +43,7 @@ from warpgran import hopper as hp
 from warpgran.io import write_whole
 from warpgran._reference import contact_ode
 from warpgran.timestep import contact_step
+from packing import load_packing  # tools/, the script's own folder
 
 ROOT = Path(__file__).resolve().parents[1]
 KN, GN = 2.0e5, 500.0  # the paper's grain-grain kn and gamma_n
@@ -108,10 +109,10 @@ def collision_batch(v, dt, precision, copies, device, scheme="lammps", phases=16
 
 def settled_hopper(precision, device, scheme, pair_list=None):
     """The settled paper hopper of tools/data (1600 grains, lid closed), walls vibrating at Gamma = 14."""
-    pack = np.load(ROOT / "tools" / "data" / "hopper_settled_1600.npz")
-    geom = hp.HopperGeometry(width=float(pack["width"]), outlet=float(pack["outlet"]))
+    pack = load_packing()
+    geom = pack.geometry
     b = wg.ModelBuilder(materials=hp.paper_materials(), world_count=1)
-    b.add_grains(world=0, positions=pack["x"], radii=pack["radius"], material=hp.GRAIN)
+    b.add_grains(world=0, positions=pack.x, radii=pack.radius, material=hp.GRAIN)
     hp.add_hopper(b, geom, world=0, lid=True)
     hp.add_side_planes(b, geom)
     b.set_vibration(amplitude=14.0 * math.sqrt(2.0) / (2.0 * math.pi * 10.0) ** 2, frequency=10.0)
@@ -164,14 +165,14 @@ def energy_run(dt, precision, device, samples=20):
     side planes with R* = R), must stay constant. The leapfrog's velocities are at half steps; the full-step
     velocity is v_(n-1/2) + dt/2 a_n with a_n from the same Hertz forces in numpy. Returns (largest |E(t) -
     E(0)| over ``samples`` times, the kinetic energy at the end (the scale of what moved), seconds of stepping)."""
-    pack = np.load(ROOT / "tools" / "data" / "hopper_settled_1600.npz")
-    geom = hp.HopperGeometry(width=float(pack["width"]), outlet=float(pack["outlet"]))
+    pack = load_packing()
+    geom = pack.geometry
     mats = wg.MaterialTable(2)
     c = wg.ContactParameters(kn=KN, kt=KN * 2 / 7, gamma_n=0.0, gamma_t=0.0, mu=0.0)
     for a, b_ in ((0, 0), (0, 1), (1, 1)):
         mats.set(a, b_, c)
     b = wg.ModelBuilder(materials=mats, world_count=1)
-    b.add_grains(world=0, positions=pack["x"], radii=pack["radius"], material=hp.GRAIN)
+    b.add_grains(world=0, positions=pack.x, radii=pack.radius, material=hp.GRAIN)
     lid = hp.add_hopper(b, geom, world=0, lid=True, moving=False)
     hp.add_side_planes(b, geom)
     model = b.finalize(device, precision=precision, domain=(0.0, -4.0, geom.width, 102.0))
