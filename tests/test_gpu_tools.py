@@ -168,6 +168,17 @@ def test_weak_scaling_gives_each_worker_its_own_seeds_and_compares_the_shared_pa
     assert not bench_sweep.same_parts(runs)
 
 
+def test_a_sweep_folder_without_parts_is_refused_in_one_line(tmp_path):
+    """The parts are read as warpgran.io reads a folder; none is an error, not a rate of 0 replicas per hour."""
+    (tmp_path / "sweep.json").write_text("{}")
+    with pytest.raises(SystemExit) as err:
+        bench_sweep.sweep_parts(tmp_path)
+    assert str(err.value.code) == f"bench_sweep: the sweep made no parts: {tmp_path}: a folder without results files (no *.h5 in it)"
+    part = tmp_path / "L002.6000_seeds0000001-0000001.h5"
+    part.write_bytes(b"")
+    assert bench_sweep.sweep_parts(tmp_path) == [part]
+
+
 @pytest.mark.parametrize("args, message", [
     (["--workers", "1", "0"], "bench_sweep: --workers = 0; it must be at least 1"),
     (["--t-max", "0"], "bench_sweep: --t-max = 0.0; it must be > 0"),

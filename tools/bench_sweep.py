@@ -50,6 +50,19 @@ def replica_digest(rep) -> str:
     return h.hexdigest()
 
 
+def sweep_parts(out: Path) -> list:
+    """The parts in the sweep folder ``out``, as warpgran analyze and merge read a folder (warpgran.io.result_paths;
+    the parts' names are warpgran.sweep's); a folder without any is refused in one line, where a count of 0 would be
+    recorded as 0 replicas per hour."""
+    from warpgran.errors import ConfigError
+    from warpgran.io import result_paths
+
+    try:
+        return result_paths(out)
+    except ConfigError as err:
+        sys.exit(f"bench_sweep: the sweep made no parts: {err}")
+
+
 def run_once(scene, workers, args, folder: Path) -> dict:
     out = folder / f"w{workers}"
     shutil.rmtree(out, ignore_errors=True)
@@ -68,7 +81,7 @@ def run_once(scene, workers, args, folder: Path) -> dict:
         sys.exit(f"bench_sweep: {' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
     from warpgran.io import read_ensemble
 
-    parts = sorted(out.glob("L*.h5"))
+    parts = sweep_parts(out)
     digests, where, n, censored = {}, set(), 0, 0
     for p in parts:
         part = read_ensemble([str(p)], running_as_censored=False)
