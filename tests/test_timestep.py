@@ -231,3 +231,36 @@ def test_the_stability_maps_record_reproduces(family, params):
     assert all(run(s * est)["loose"])
     following = [r["s"] for r in case["rows"] if r["s"] > s][0]
     assert not all(run(following * est)["loose"])
+
+
+def test_the_stated_stable_fractions_are_the_stability_maps_record():
+    """LOOSE_FACTOR and STRICT_FACTOR are hand-copied into warpgran.timestep from the record; derived here from it
+    as tools/stability_map.py derives them (the smallest boundary of any valid case by each criterion)."""
+    import json
+
+    rec = json.loads(MAP.read_text())
+    assert _map_tool().smallest_boundaries(rec) == (LOOSE_FACTOR, STRICT_FACTOR)
+    assert len(rec["cases"]) == 366 and sum(c["valid"] for c in rec["cases"]) == 352  # the count timestep.py states
+
+
+@pytest.mark.parametrize("key, value", [("factors", [0.05, 0.1]), ("variants", 8), ("criteria", {"strict": 0.02})])
+def test_the_stability_map_merges_only_parts_of_one_run(tmp_path, key, value):
+    """--merge states one part's factors, variants and criteria for all: parts that differ are refused in one line."""
+    import json
+    import subprocess
+    import sys
+
+    part = {"date": "2026-12-17", "device": "CPU (1 thread)", "factors": [0.05], "variants": 16,
+            "criteria": {"strict": 0.01, "loose": 0.5}, "seconds": 1.0, "cases": []}
+    tool = _map_tool()
+    merged = tool.merge([part, dict(part, seconds=2.0)], ["a.json", "b.json"])
+    assert merged["seconds"] == 3.0 and merged["parts"] == 2 and merged["factors"] == [0.05]
+    a, b, out = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "m.json"
+    a.write_text(json.dumps(part))
+    b.write_text(json.dumps(dict(part, **{key: value})))
+    root = Path(__file__).parents[1]
+    proc = subprocess.run([sys.executable, str(root / "tools" / "stability_map.py"), "--merge", str(a), str(b),
+                           "--out", str(out)], capture_output=True, text=True, cwd=root)
+    assert proc.returncode == 1 and not out.exists()
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith(f"stability_map --merge: {b} has other {key} than {a}")

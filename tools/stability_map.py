@@ -411,6 +411,38 @@ def boundary(rows, key):
     return best, again
 
 
+def valid_boundaries(rec, family=None):
+    """The loose and the strict boundaries (lists of s; a case with none counts as 0) of the record's valid cases
+    (of ``family``, or all); the strict list only over cases with a strict criterion (frictionless)."""
+    cases = [c for c in rec["cases"] if c["valid"] and family in (None, c["family"])]
+    loose = [c["boundary_loose"] or 0.0 for c in cases]
+    strict = [c["boundary_strict"] or 0.0 for c in cases if c["rows"][0]["strict"] is not None]
+    return loose, strict
+
+
+def smallest_boundaries(rec):
+    """(loose, strict): the smallest boundary of any valid case of the record by each criterion, the stable
+    fractions of the estimate that warpgran.timestep states as LOOSE_FACTOR and STRICT_FACTOR."""
+    loose, strict = valid_boundaries(rec)
+    return min(loose), min(strict)
+
+
+MERGED_AGREE = ("factors", "variants", "criteria")
+"""What every part of a merged run must share: the merged record states them once."""
+
+
+def merge(parts, names):
+    """One record of the part records ``parts`` (read from the files ``names``); parts measured with other factors,
+    variants or criteria are refused in one line."""
+    for part, name in zip(parts[1:], names[1:]):
+        for key in MERGED_AGREE:
+            if part.get(key) != parts[0].get(key):
+                raise SystemExit(f"stability_map --merge: {name} has other {key} than {names[0]} "
+                                 f"({part.get(key)!r} against {parts[0].get(key)!r}); merge parts of one run")
+    return dict(parts[0], seconds=sum(p["seconds"] for p in parts), parts=len(parts),
+                cases=[dict(c, rows=[compact(r) for r in c["rows"]]) for p in parts for c in p["cases"]])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a coarse grid (for a first look)")
@@ -421,9 +453,7 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "stability_map.json"))
     args = ap.parse_args()
     if args.merge:
-        parts = [json.loads(Path(f).read_text()) for f in args.merge]
-        rec = dict(parts[0], seconds=sum(p["seconds"] for p in parts), parts=len(parts),
-                   cases=[dict(c, rows=[compact(r) for r in c["rows"]]) for p in parts for c in p["cases"]])
+        rec = merge([json.loads(Path(f).read_text()) for f in args.merge], args.merge)
         write_whole(args.out, json.dumps(rec, separators=(",", ":")))
         summarize(rec)
         return
@@ -465,8 +495,7 @@ def summarize(rec):
         sub = [c for c in cases if c["family"] == fam]
         if not sub:
             continue
-        lo = [c["boundary_loose"] or 0.0 for c in sub]
-        st = [c["boundary_strict"] or 0.0 for c in sub if c["rows"][0]["strict"] is not None]
+        lo, st = valid_boundaries(rec, fam)
         strict = f"strict min {min(st):.2f} median {float(np.median(st)):.2f} ({len(st)} cases)" if st else "no strict"
         print(f"  {fam:13s} {len(sub):4d} cases: boundary / estimate, loose min {min(lo):.2f} median "
               f"{float(np.median(lo)):.2f}; {strict}")

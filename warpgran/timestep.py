@@ -50,12 +50,13 @@ __all__ = ["critical_time_step", "impact_overlap", "overlap_limit", "contact_dur
            "load_overlap", "Contact", "network_step", "disk_contacts", "wall_line_contacts", "LOOSE_FACTOR",
            "STRICT_FACTOR"]
 
-# Measured on the stability map (tools/stability_map.py, docs/benchmarks/stability_map.json, 2026-12-17: 364
-# cases x 40 steps of s = dt / estimate from 0.05 to 2, 16 variants each): the smallest boundary of any case,
+# Measured on the stability map (tools/stability_map.py, docs/benchmarks/stability_map.json, 2026-12-17: 366
+# cases, 352 of them valid, x 40 steps of s = dt / estimate from 0.05 to 2, 16 variants each): the smallest
+# boundary of any valid case (tools/stability_map.py's smallest_boundaries; tests/test_timestep.py compares),
 # by the loose criterion (finite, no pass-through, energy growth below half the energy put in; set by a column
 # of two equal grains suddenly loaded on a floor, undamped) and by the strict one (energy never 1 % above the
 # energy put in, frictionless cases; set by undamped head-on collisions and grains landing on a wall line,
-# where the leapfrog's bounded energy error during the contact reaches 1 % at s = 0.2). Every case passes
+# where the leapfrog's bounded energy error during the contact reaches 1 % at s = 0.2). Every valid case passes
 # at and below these. tests/test_timestep.py reruns cases of the record.
 LOOSE_FACTOR = 0.7
 STRICT_FACTOR = 0.15
