@@ -290,3 +290,29 @@ def test_paper_run_set_writes_the_reading_into_the_scene():
         paper_run.scene_with(PAPER, ["readings.wall_mass=heavy"])
     with pytest.raises(ValueError, match=r"must be TABLE.KEY=VALUE"):
         paper_run.scene_with(PAPER, ["wall_mass"])
+
+
+def test_paper_run_wait_exports_beside_the_start_record_without_replacing_it(tmp_path):
+    """``wait --export DIR`` with DIR the run's own folder: its report has a name of its own (progress.json), so
+    start's status.json stays readable and the next ``wait`` works (it once failed with KeyError 'started')."""
+    import argparse
+    import json
+    import subprocess
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import paper_run
+
+    ended = subprocess.Popen([sys.executable, "-c", "pass"])  # a run that has ended (and been reaped)
+    ended.wait()
+    start = {"pid": ended.pid, "command": ["warpgran", "run", "--out", str(tmp_path / "none.h5")], "started": 1.0}
+    (tmp_path / paper_run.STATUS).write_text(json.dumps(start))
+    (tmp_path / "run.log").write_text("wrote 0 replicas\n")
+    for _ in range(2):
+        assert paper_run.wait(argparse.Namespace(dir=str(tmp_path), seconds=0.0, export=str(tmp_path))) == 0
+        assert json.loads((tmp_path / paper_run.STATUS).read_text()) == start
+        progress = json.loads((tmp_path / paper_run.PROGRESS).read_text())
+        assert progress["running"] is False and progress["pid"] == ended.pid and progress["results_bytes"] == 0
+    assert (tmp_path / "run.log").read_text() == "wrote 0 replicas\n"
+    other = tmp_path / "export"
+    paper_run.wait(argparse.Namespace(dir=str(tmp_path), seconds=0.0, export=str(other)))
+    assert sorted(p.name for p in other.iterdir()) == ["progress.json", "run.log"]

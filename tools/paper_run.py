@@ -14,13 +14,15 @@ is written to ``DIR/scene.toml`` (the original text with each key's line replace
 comment naming the change) and run from there, so the results file stores the scene that ran. The paper's
 unstated choices (docs/paper_run.md) are run this way, e.g. ``--set readings.wall_mass=particle``.
 
-``wait`` returns when the run has ended or after ``--seconds``, then writes to ``--export``: the run's log,
-``status.json`` (running or exit code, wall times) and ``results_light.h5``, the results file without its
-large arrays (the replicas table, failures, rejected seeds and every other dataset under 4 MB; of the pool and
-the checkpoint only the rows per state: seed, time, offsets, arches, the checkpoint's replica, Gamma and steps;
-their grain and contact arrays, about 330 kB per paper-scene state, stay behind). The results file is always a
-whole snapshot (the writer only renames complete copies onto it, docs/results.md), so the export may lack the
-replicas finished since the last commit, never hold a half-written one.
+``start`` keeps the run's ``DIR/status.json`` (pid, command, start time), which ``wait`` reads. ``wait`` returns
+when the run has ended or after ``--seconds``, then writes to ``--export``: the run's log, ``progress.json``
+(running, wall time since the start, pid, command, size of the results file; a name of its own, so that an
+``--export`` equal to ``--dir`` leaves ``status.json`` as ``start`` wrote it) and ``results_light.h5``, the
+results file without its large arrays (the replicas table, failures, rejected seeds and every other dataset
+under 4 MB; of the pool and the checkpoint only the rows per state: seed, time, offsets, arches, the checkpoint's
+replica, Gamma and steps; their grain and contact arrays, about 330 kB per paper-scene state, stay behind). The
+results file is always a whole snapshot (the writer only renames complete copies onto it, docs/results.md), so the
+export may lack the replicas finished since the last commit, never hold a half-written one.
 """
 
 import argparse
@@ -39,6 +41,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # warpgran's scene loader and file formats (no Warp)
 
 from warpgran.io import write_light_copy, write_whole  # noqa: E402  (the light copy is a format of warpgran.io's)
+
+
+STATUS = "status.json"
+"""``start``'s record in --dir, which ``wait`` reads: {"pid", "command", "started" (seconds since the epoch)}."""
+PROGRESS = "progress.json"
+"""``wait``'s report in --export: {"running", "wall_s_since_start", "pid", "command", "results_bytes"}."""
 
 
 def _toml_value(text: str):
@@ -114,7 +122,7 @@ def start(args) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "warpgran.cli", "run", *args.run_args]
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env, start_new_session=True)
-    write_whole(d / "status.json", json.dumps({"pid": proc.pid, "command": cmd, "started": time.time()}))
+    write_whole(d / STATUS, json.dumps({"pid": proc.pid, "command": cmd, "started": time.time()}))
     print(f"started pid {proc.pid}: {' '.join(cmd)}", flush=True)
     return 0
 
@@ -132,7 +140,7 @@ def _running(pid: int) -> bool:
 
 def wait(args) -> int:
     d = Path(args.dir)
-    st = json.loads((d / "status.json").read_text())
+    st = json.loads((d / STATUS).read_text())
     t0 = time.time()
     lines_seen = 0
     while True:
@@ -147,7 +155,8 @@ def wait(args) -> int:
         time.sleep(5)
     out = Path(args.export)
     out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(d / "run.log", out / "run.log")
+    if not (out / "run.log").exists() or not (out / "run.log").samefile(d / "run.log"):  # --export DIR: there
+        shutil.copyfile(d / "run.log", out / "run.log")
     cmd = st["command"]
     results = Path(cmd[cmd.index("--out") + 1]) if "--out" in cmd else ROOT / "results.h5"
     results = results if results.is_absolute() else ROOT / results
@@ -155,7 +164,7 @@ def wait(args) -> int:
         write_light_copy(results, out / "results_light.h5")
     status = {"running": running, "wall_s_since_start": time.time() - st["started"], "pid": st["pid"],
               "command": cmd, "results_bytes": results.stat().st_size if results.exists() else 0}
-    write_whole(out / "status.json", json.dumps(status, indent=1))
+    write_whole(out / PROGRESS, json.dumps(status, indent=1))
     print(json.dumps(status), flush=True)
     return 0
 
