@@ -113,6 +113,17 @@ CASES = {
     "render-wrong-type": (["render", "badtype.h5", "--out", "new.png"], 2, "replicas/gamma", ["badtype.h5"]),
     "render-settle-file": (["render", "settle.h5", "--out", "new.png"], 2, "settle file", ["settle.h5"]),
     "render-bad-size": (["render", "small.h5", "--size", "big", "--out", "new.png"], 2, "--size = 'big'", []),
+    "render-gif-is-the-results": (["render", "small.h5", "--out", "new.png", "--gif", "small.h5", "--overwrite"], 2,
+                                  "--gif small.h5: is the results file", ["small.h5"]),
+    "render-gif-is-out": (["render", "small.h5", "--out", "new.png", "--gif", "new.png"], 2, "is --out", []),
+    "render-vtp-is-out": (["render", "small.h5", "--out", "new.png", "--vtp", "new.png"], 2, "is --out", []),
+    "render-out-not-an-image": (["render", "small.h5", "--out", "new.h5"], 2, "an image file must end in", []),
+    "render-gif-not-a-gif": (["render", "small.h5", "--out", "new.png", "--gif", "l.avi"], 2,
+                             "a time lapse must end in", []),
+    "render-frame-past-the-end": (["render", "small.h5", "--frame", "1e6", "--out", "new.png"], 2,
+                                  "--frame 1e+06: replica 0 ran up to", ["small.h5"]),
+    "render-too-many-frames": (["render", "small.h5", "--out", "new.png", "--gif", "l.gif", "--frames", "100000"],
+                               2, "at most 2000 frames", []),
 }
 
 

@@ -173,3 +173,31 @@ def test_analyze_finds_the_best_waveform_of_a_synthetic_lab_file(tmp_path, capsy
     pair = next(p for p in summary["pairs"] if {p["a"], p["b"]} == {"sine", "taps"})
     assert pair["resolved"] and pair["faster"] == "taps"
     assert "taps" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_lab_replica_is_replayed_under_its_own_waveform(lab):
+    """The replay of a lab row (what warpgran render draws) follows the row's waveform from the stored lab file, in
+    the file's precision: its arch angles at each period are bitwise those of the lab's own run of that replica
+    (recorded here), for a row of the taps and one of the noise; the sine at their nominal Gamma (what render
+    drew before) is not."""
+    from warpgran.arches import opening_angles
+    from warpgran.io import read_pool, replica_scene
+    from warpgran.protocol import Replica, replay, run_vibration
+
+    d, scene, pool, text, whole = lab
+    res = read_results(whole)
+    rep, states = res["replicas"], read_pool(whole)
+    for w in (1, 2):  # taps, noise
+        k = int(np.flatnonzero(rep["waveform"] == w)[0])
+        sc, waveforms = replica_scene(res["attrs"], rep, k)
+        assert [wf.name for wf in waveforms] == ["sine", "taps", "noise"]
+        st = states[int(rep["pool_state"][k])]
+        ran = run_vibration(sc, [st], [Replica(0, float(rep["gamma"][k]), 3.0, waveform=w)], slots=1,
+                            record_angles=True, progress=None, waveforms=waveforms)[0]["series"]
+        seen = [opening_angles(sim.state.x.numpy().astype(np.float64)[st.arch_grains])
+                for _, sim in replay(sc, st, float(rep["gamma"][k]), [1.0, 2.0, 3.0], waveforms=waveforms, waveform=w)]
+        assert np.array_equal(np.asarray(seen), np.asarray(ran)[1:4]), w
+        sine = [opening_angles(sim.state.x.numpy().astype(np.float64)[st.arch_grains])
+                for _, sim in replay(sc, st, float(rep["gamma"][k]), [3.0])]
+        assert not np.array_equal(sine[0], np.asarray(ran)[3])

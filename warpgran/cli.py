@@ -808,30 +808,68 @@ def _size(text: str, key: str):
     return w, h
 
 
+SNAPSHOT_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+"""Image files ``warpgran render --out`` writes (VTK's screenshot writers, chosen by the suffix)."""
+
+MAX_GIF_FRAMES = 2000
+"""Most frames of one time lapse (each is a replay to its time and a render)."""
+
+
+def _render_outputs(args) -> None:
+    """Every check of ``render``'s outputs before anything is replayed or written: the usual existing-file rules,
+    no output that is the results file or another output, and suffixes the writers know."""
+    outputs = [("--out", _check_output(args.out, overwrite=args.overwrite))]
+    if args.gif:
+        outputs.append(("--gif", _check_output(args.gif, overwrite=args.overwrite, what="--gif")))
+    if args.vtp:
+        outputs.append(("--vtp", _check_folder(args.vtp, overwrite=args.overwrite, what="--vtp")))
+    seen = {os.path.realpath(args.results): "the results file"}
+    for flag, path in outputs:
+        real = os.path.realpath(path)
+        if real in seen:
+            raise ConfigError(f"{flag} {path}: is {seen[real]}; name another {'folder' if flag == '--vtp' else 'file'}")
+        seen[real] = flag
+    if Path(args.out).suffix.lower() not in SNAPSHOT_SUFFIXES:
+        raise ConfigError(f"--out {args.out}: an image file must end in {', '.join(SNAPSHOT_SUFFIXES)}")
+    if args.gif:
+        import importlib.util
+
+        allowed = [".gif"] + ([".mp4"] if importlib.util.find_spec("imageio_ffmpeg") is not None else [])
+        if Path(args.gif).suffix.lower() not in allowed:
+            raise ConfigError(f"--gif {args.gif}: a time lapse must end in {' or '.join(allowed)}"
+                              + ("" if ".mp4" in allowed else " (.mp4 needs the imageio-ffmpeg package)"))
+
+
 def render(args) -> int:
     """``warpgran render``."""
-    from .io import read_pool, read_results
-    from .scene import geometry_of, scene_from_text, with_outlet
+    from .io import read_pool, read_results, replica_scene
+    from .scene import geometry_of
 
     size, gif_size = _size(args.size, "--size"), _size(args.gif_size, "--gif-size")
-    _check_output(args.out, overwrite=args.overwrite)
-    if args.gif:
-        _check_output(args.gif, overwrite=args.overwrite, what="--gif")
-    if args.vtp:
-        _check_folder(args.vtp, overwrite=args.overwrite, what="--vtp")
+    if args.gif and args.frames > MAX_GIF_FRAMES:
+        raise ConfigError(f"--frames {args.frames}: at most {MAX_GIF_FRAMES} frames in one time lapse")
+    _render_outputs(args)
     res = read_results(args.results)
     rep = res["replicas"]
     n = len(rep["gamma"])
     if not (0 <= args.replica < n):
         raise ConfigError(f"--replica {args.replica}: {args.results} has replicas 0 .. {n - 1}" if n else
                           f"--replica {args.replica}: {args.results} holds no replicas yet")
-    pool = read_pool(args.results)
     k = args.replica
+    end = (float(rep["t_max"][k]) if rep["censored"][k] else
+           float(rep["healthy_until"][k]) if rep["failed"][k] else float(rep["unclog_time"][k]))
+    if not np.isfinite(end):  # a failed replica of a file before healthy_until
+        end = float(rep["t_max"][k])
+    late = [t for t in args.frame if t > end + 1e-9]
+    if late:
+        raise ConfigError(f"--frame {late[0]:g}: replica {k} ran up to {end:g} periods; frames 0 .. {end:g}")
+    pool = read_pool(args.results)
     if not (0 <= int(rep["pool_state"][k]) < len(pool)):
         raise ConfigError(f"{args.results}: replica {k} names pool state {int(rep['pool_state'][k])}, but the pool "
                           f"holds {len(pool)}")
-    scene = with_outlet(scene_from_text(str(res["attrs"].get("scene", "")), path=f"{args.results}:/scene"),
-                        float(rep["outlet_width"][k]))
+    # the replica's own run: the stored scene at its L, in the file's precision, and in a lab its waveform
+    scene, waveforms = replica_scene(res["attrs"], rep, k, name=str(args.results))
+    waveform = int(rep["waveform"][k]) if waveforms is not None else -1
     _check_device(args.device)
     init_warp()
     from .protocol import replay
@@ -839,7 +877,7 @@ def render(args) -> int:
 
     state = pool[int(rep["pool_state"][k])]
     gamma = float(rep["gamma"][k])
-    end = float(rep["t_max"][k]) if rep["censored"][k] else float(rep["unclog_time"][k])
+    what = f"waveform {waveforms[waveform].name}" if waveforms is not None else f"Gamma = {gamma:g}"
     geom = geometry_of(scene)
     kn = scene.materials.grain_grain.kn
 
@@ -849,7 +887,7 @@ def render(args) -> int:
         if times and times[0] == 0.0:
             out.append(Frame.from_state(state, geometry=geom, kn=kn))
             times = times[1:]
-        for t, sim in replay(scene, state, gamma, times, device=args.device):
+        for t, sim in replay(scene, state, gamma, times, device=args.device, waveforms=waveforms, waveform=waveform):
             fr = Frame.from_sim(sim, 0, geometry=geom, arch=state.arch_grains, time=t)
             out.append(fr)
             print(f" frame at t = {t:g} periods", file=sys.stderr)
@@ -859,8 +897,9 @@ def render(args) -> int:
     frames = frames_at(args.frame)
     t0 = time.perf_counter()
     snapshot(frames, args.out, size=size, **opts)
-    print(f"wrote {args.out} ({len(frames)} frame(s) of replica {k}: Gamma = {gamma:g}, L = "
-          f"{rep['outlet_width'][k]:g}, {'censored at' if rep['censored'][k] else 'unclogged at'} {end:g} periods; "
+    ended = "censored at" if rep["censored"][k] else "FAILED after" if rep["failed"][k] else "unclogged at"
+    print(f"wrote {args.out} ({len(frames)} frame(s) of replica {k}: {what}, L = "
+          f"{rep['outlet_width'][k]:g}, {ended} {end:g} periods; "
           f"{time.perf_counter() - t0:.1f} s to render)")
     if args.gif:
         lapse = frames_at(np.linspace(0.0, end, args.frames))

@@ -38,7 +38,7 @@ __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "Res
            "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
            "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs",
-           "write_whole", "wall_cost_fields", "observations"]
+           "write_whole", "wall_cost_fields", "observations", "replica_scene"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
@@ -1165,6 +1165,34 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     replicas = {k: np.concatenate(v) for k, v in cols.items()}
     _refuse_counted_twice(paths, np.concatenate(origin), replicas)
     return {"replicas": replicas, "arch_angles": np.concatenate(angles), "attrs": attrs, "series": series}
+
+
+def replica_scene(attrs: dict, replicas: dict, k: int, *, name: str = "results file"):
+    """What replica ``k`` of a results file (its root ``attrs`` and ``replicas`` table, :func:`read_results`) ran:
+    (:class:`~warpgran.scene.Scene`, waveforms or None). The scene is the stored scene text at the row's outlet
+    width L, in the file's ``precision`` (a run's ``--precision`` is stored there, not in the text; a file
+    without the attribute ran in its scene's); in a lab (``lab`` attribute) the waveforms are the stored lab
+    file's, the row's ``waveform`` the one its walls followed. The one reading of a file's run settings that a
+    replay (``warpgran render``) needs; a ConfigError in one line where the file lacks them."""
+    from .errors import ConfigError
+    from .scene import scene_from_text, with_outlet
+
+    if "scene" not in attrs:
+        raise ConfigError(f"{name}: no scene attribute: the run of its replicas cannot be told")
+    scene = with_outlet(scene_from_text(str(attrs["scene"]), path=f"{name}:/scene"),
+                        float(replicas["outlet_width"][k]))
+    if "precision" in attrs:
+        scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(
+            update={"precision": str(attrs["precision"])})})
+    waveforms = None
+    if attrs.get("lab"):
+        from .waveforms import lab_from_text
+
+        waveforms = list(lab_from_text(str(attrs["lab"]), path=f"{name}:/lab").waveforms)
+        w = int(replicas["waveform"][k])
+        if not 0 <= w < len(waveforms):
+            raise ConfigError(f"{name}: replica {k} names waveform {w}, but its lab has {len(waveforms)}")
+    return scene, waveforms
 
 
 def observations(replicas: dict) -> dict:

@@ -705,8 +705,8 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
                                             observed, confidence)
         row["n_failed_left_out"] = int((left_out == wf["id"]).sum())
         if row["n_failed_left_out"]:
-            row["notes"].append(f"{row['n_failed_left_out']} failed replica(s) left out: a file written before "
-                                "replicas/healthy_until does not say how long they were followed")
+            row["notes"].append(f"{row['n_failed_left_out']} failed replica(s) left out: a file written before the "
+                                "healthy_until column does not say how long they were followed")
         per.append(row)
         kms_t.append(km_t)
         kms_w.append(km_w)

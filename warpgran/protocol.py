@@ -570,19 +570,27 @@ def check_excursions(scene, pool, replicas, waveforms) -> None:
                               f"not inside numerics.skin = {skin:g}: lower its level or raise the skin")
 
 
-def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu"):
+def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu", waveforms=None, waveform: int = -1):
     """Run one replica again from its clogged state, alone in a batch of one slot, and yield ``(t, sim)`` at
     each of ``times`` (periods since the start of vibration, in increasing order; ``sim`` holds the state at
-    t in slot 0). The trajectory is bitwise the original one where the original ran on the same kind of
+    t in slot 0). The walls follow the scene's sine at ``gamma``, or in a lab ``waveforms[waveform]`` (every
+    waveform of the lab is compiled in, as in the lab's batch; :func:`warpgran.io.replica_scene` reads both from
+    a results file). The trajectory is bitwise the original one where the original ran on the same kind of
     device with the same precision (slot independence, :mod:`warpgran.pool`): a replica's snapshots and its
     collapse can be recovered from the pool without storing positions. It is :func:`run_vibration`'s loop with
     the same rebuild at every period (its checks are once per period by default) and no other observer."""
     spp = scene.steps_per_period
-    sim = _empty_batch(scene, 1, state.grain_count, device, None, spp)
+    lab = waveforms is not None and waveform >= 0
+    if lab and not 0 <= waveform < len(waveforms):
+        raise ConfigError(f"replay waveform = {waveform}: must index the {len(waveforms)} waveforms")
+    sim = _empty_batch(scene, 1, state.grain_count, device, None, spp, waveforms if lab else None)
     load_state(sim, 0, state)
     s0 = sim.steps
-    sim.control.set_vibration(np.array([scene.vibration.amplitude(gamma)]), scene.vibration.frequency,
-                              np.array([s0]))
+    if lab:
+        sim.control.set_waveform(0, waveforms[waveform], start_step=s0, fill_seed=state.seed)
+    else:
+        sim.control.set_vibration(np.array([scene.vibration.amplitude(gamma)]), scene.vibration.frequency,
+                                  np.array([s0]))
     loop = RunLoop(sim, [Rebuild(spp)])
     for t in times:
         target = s0 + int(round(float(t) * spp))

@@ -14,11 +14,14 @@ Headless: :func:`offscreen_backend` picks VTK's EGL render window (no X server n
 NVIDIA driver's), and falls back to OSMesa; if neither renders, it says what to install.
 """
 
+import contextlib
 import dataclasses
 import os
 from pathlib import Path
 
 import numpy as np
+
+from .io import write_whole
 
 __all__ = ["Frame", "snapshot", "timelapse", "export_vtp", "offscreen_backend", "SPECIES_COLORS",
            "ARCH_COLOR", "WALL_COLOR", "OUTLET_COLOR"]
@@ -305,7 +308,11 @@ def snapshot(frames, path=None, *, size=(1920, 1080), color_by="species", cmap="
     pl.camera.up = (0.0, 1.0, 0.0)
     pl.camera.parallel_scale = half_h
     pl.camera.clipping_range = (1.0, 200.0)
-    img = pl.screenshot(None if path is None else str(path), return_img=True)
+    if path is None:
+        img = pl.screenshot(None, return_img=True)
+    else:
+        with _replacing(path) as tmp:
+            img = pl.screenshot(str(tmp), return_img=True)
     pl.close()
     view = View(cx_view, cy, half_h, (w_px, h_px))
     return (img, view) if return_view else img
@@ -319,11 +326,26 @@ def timelapse(frames, path, *, fps: float = 5.0, size=(640, 480), **options) -> 
     frames = list(frames)
     images = [snapshot(fr, size=size, title=f"t = {fr.time:.1f} periods", **options) for fr in frames]
     path = Path(path)
-    if path.suffix.lower() == ".gif":
-        iio.imwrite(path, np.stack(images), duration=1000.0 / fps, loop=0)
-    else:
-        iio.imwrite(path, np.stack(images), fps=fps)
+    with _replacing(path) as tmp:
+        if path.suffix.lower() == ".gif":
+            iio.imwrite(tmp, np.stack(images), duration=1000.0 / fps, loop=0)
+        else:
+            iio.imwrite(tmp, np.stack(images), fps=fps)
     return len(images)
+
+
+@contextlib.contextmanager
+def _replacing(path):
+    """A temporary name beside ``path`` with its suffix (the writers choose the format by it), renamed over
+    ``path`` once written: an existing file is replaced whole or not at all (a kill or an error mid-write leaves
+    it as it was)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.warpgran-tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def export_vtp(frames, folder, *, name: str = "frame") -> Path:
@@ -348,10 +370,11 @@ def export_vtp(frames, folder, *, name: str = "frame") -> Path:
         in_arch[fr.arch] = 1
         poly.point_data["arch"] = in_arch
         fname = f"{name}_{k:04d}.vtp"
-        poly.save(folder / fname)
+        with _replacing(folder / fname) as tmp:
+            poly.save(tmp)
         entries.append(f'    <DataSet timestep="{fr.time!r}" group="" part="0" file="{fname}"/>')
     pvd = folder / f"{name}.pvd"
-    pvd.write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
-                   + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
+    write_whole(pvd, '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
+                + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
     return pvd
 
