@@ -65,6 +65,8 @@ def files(tmp_path_factory):
     _scene_with(d, "dt0.05.toml", "dt = 1.0e-4", "dt = 0.05")
     _scene_with(d, "nooutlet.toml", "outlet = 2.6\n", "")
     _scene_with(d, "nokn.toml", "kn = 2.0e5\n", "")
+    _scene_with(d, "wide.toml", "width = 10.0", "width = 12.0")
+    _scene_with(d, "gammas.toml", "gamma = [14.0]", "gamma = [2.8, 14.0]")
     return d
 
 
@@ -78,6 +80,12 @@ CASES = {
     "pool-is-out": (["run", str(SMALL), "--pool", "small.h5", "--out", "small.h5", "--resume"], 2, "same file",
                     ["small.h5"]),
     "resume-other-scene": (R + ["--resume", "--out", "other.h5"], 2, "another scene text", ["other.h5"]),
+    # states made in a 10-wide hopper are not vibrated in a 12-wide one; other Gammas are fine (and this file
+    # then has no pool)
+    "pool-of-another-hopper": (["run", "wide.toml", "--pool", "small.h5", "--replicas", "1", "--out", "new.h5"], 2,
+                               "--pool small.h5: its clogged states were made under another hopper.width", ["small.h5"]),
+    "pool-under-other-gammas": (["run", "gammas.toml", "--pool", "small.h5", "--replicas", "1", "--out", "new.h5"],
+                                2, "no pool group", ["small.h5"]),
     "resume-stub": (R + ["--resume", "--out", "stub96.h5"], 2, "stub96.h5", ["stub96.h5"]),
     "resume-and-overwrite": (R + ["--resume", "--overwrite", "--out", "small.h5"], 2, "give one of them",
                              ["small.h5"]),

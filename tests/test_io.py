@@ -216,6 +216,8 @@ def test_resume_is_refused_for_another_file_scene_or_precision(tmp_path):
             ("settle.h5", ok, "settle.h5 is not a warpgran results file \\(no replicas group\\)"),
             ("r.h5", dict(ok, scene_text="name = 'other'"), "r.h5 was written for another scene text than small.toml"),
             ("r.h5", dict(ok, precision="float32"), "in precision float64, not float32 \\(pass --precision float64\\)"),
+            # a file from before the attribute ran in its scene's precision (float64), not in whatever is asked
+            ("old.h5", dict(ok, precision="float32"), "in precision float64, not float32"),
             ("missing.h5", ok, "missing.h5: no such file")):
         with pytest.raises(ConfigError, match=match) as e:
             check_resumable(tmp_path / path, **kw)

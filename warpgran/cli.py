@@ -552,7 +552,7 @@ def _plan_run(args):
     overrides, the device, the time step, the arguments together, the output, the ``--pool`` file and, for
     ``--resume``, the existing file's layout, scene and precision. Returns (scene, scenes per L, pool states or
     None, resume)."""
-    from .io import check_resumable, read_pool
+    from .io import check_pool_scene, check_resumable, read_pool
     from .scene import load_scene, with_outlet
 
     if args.resume and args.overwrite:
@@ -579,6 +579,7 @@ def _plan_run(args):
         if out.exists() and Path(args.pool).exists() and os.path.samefile(args.pool, out):
             raise ConfigError(f"--pool {args.pool} and --out {args.out} are the same file: write the new replicas "
                               "to another file")
+        check_pool_scene(args.pool, scene)  # states made in the same geometry, grains, dt and contact scheme
         pool_from = read_pool(args.pool, outlet_width=scene.hopper.outlet)
         if not pool_from:
             raise ConfigError(f"--pool {args.pool}: holds no clogged states of the scene's L = "

@@ -38,7 +38,8 @@ __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "Res
            "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
            "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs",
-           "write_whole", "wall_cost_fields", "observations", "replica_scene"]
+           "write_whole", "wall_cost_fields", "observations", "replica_scene",
+           "check_pool_scene", "POOL_STATE_KEYS"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
@@ -872,6 +873,44 @@ def read_pool(path_or_file, outlet_width: float | None = None, *, with_rows: boo
         return _pool_states(data, outlet_width, with_rows)
 
 
+POOL_STATE_KEYS = ("hopper", "grains.diameters", "readings", "numerics.dt", "numerics.contact_scheme")
+"""The scene values a clogged state depends on: the walls' geometry and the outlet's reading (a contact partner
+beyond the grains is a wall particle of that geometry), the grain sizes, and the time step and contact scheme
+(velocities and forces are staggered by them). A state vibrated under a scene that differs in one of them (``--pool``)
+would run other physics than it was made in; the vibration, protocol and materials may differ."""
+
+
+def check_pool_scene(path, scene) -> None:
+    """Refuse (one-line ConfigError) to vibrate the clogged states of the results file ``path`` under ``scene``
+    unless the scene stored in the file agrees with it on :data:`POOL_STATE_KEYS` (hopper.outlet aside: the
+    states are chosen by L)."""
+    from .errors import ConfigError
+    from .scene import scene_from_text
+
+    with _reading(path):
+        with _opened(path) as (name, f):
+            stored = read_attrs(f).get("scene")
+    if stored is None:
+        raise ConfigError(f"--pool {path}: no scene attribute: which scene made its clogged states cannot be told")
+    made = scene_from_text(str(stored), path=f"{path}:/scene").model_dump(exclude={"text", "path"})
+    now = scene.model_dump(exclude={"text", "path"})
+    for values in (made, now):
+        values["hopper"].pop("outlet")
+
+    def pick(values, key):
+        for part in key.split("."):
+            values = values[part]
+        return values
+
+    diff = [d for key in POOL_STATE_KEYS
+            for d in _differences(pick(made, key), pick(now, key), key)]
+    if diff:
+        raise ConfigError(f"--pool {path}: its clogged states were made under another {', '.join(diff[:4])}"
+                          f"{', ...' if len(diff) > 4 else ''} than {scene.path or scene.name}'s; they can only be "
+                          "vibrated under the scene values they were made in (hopper, grain diameters, readings, "
+                          "dt, contact scheme)")
+
+
 def read_pool_rows(path_or_file, group: str = "pool") -> dict:
     """The per-state rows of a file's ``pool`` (or ``checkpoint``) group, without reading its grain and contact
     arrays (so a light copy, :func:`write_light_copy`, reads too): ``seed``, ``outlet_width``, ``time``,
@@ -1062,11 +1101,15 @@ def check_resumable(path, *, scene_text: str, precision: str, scene_name: str, l
     with _opened(path) as (_, f):  # the ConfigErrors are raised outside: _reading would rename them
         results = "replicas/arch_angles" in f
         a = read_attrs(f) if results else {}
-        scene, prec, lab = a.get("scene"), a.get("precision", precision), a.get("lab")
+        scene, prec, lab = a.get("scene"), a.get("precision"), a.get("lab")
     if not results:
         raise ConfigError(f"--resume: {path} is not a warpgran results file (no replicas group)")
     if scene != scene_text:
         raise ConfigError(f"--resume: {path} was written for another scene text than {scene_name}")
+    if prec is None:  # a file from before the attribute ran in its scene's precision (the text is the same)
+        from .scene import scene_from_text
+
+        prec = scene_from_text(str(scene), path=f"{path}:/scene").numerics.precision
     if (None if lab is None else str(lab)) != lab_text:
         raise ConfigError(f"--resume: {path} was written " + ("by warpgran lab with another lab file" if lab is not None
                           and lab_text is not None else "by warpgran lab" if lab is not None else
