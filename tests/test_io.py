@@ -321,3 +321,26 @@ def test_benchmark_records_are_appended_and_a_foreign_file_is_refused(tmp_path):
     with pytest.raises(SystemExit, match="not a readable JSON file"):
         append_records(broken, {"a": 1})
     assert broken.read_text() == '[{"a": 1}, {"b"'
+
+
+def test_an_ensemble_numbers_the_pool_states_across_its_files(tmp_path):
+    """Two parts, each with a pool of two states and a replica of each: read together their pool_state counts the
+    first file's pool, then the second's, as merge_results numbers them (a lab's pairs are keyed by it); a
+    checkpointed replica of the second file is numbered so too."""
+    paths = []
+    for part, seeds in enumerate(((1, 2), (3, 4))):
+        path = tmp_path / f"part{part}.h5"
+        with ResultsWriter(path, attrs={"scene": SMALL.read_text(), "steps_per_period": 1000}) as w:
+            first = w.add_pool([_state(s) for s in seeds], outlet_width=4.2)
+            w.add_replica(angles=[170.0], **_row(pool_state=first, seed=seeds[0]))
+            if part == 1:
+                w.save_checkpoints([(first + 1, 14.0, _state(seeds[1]), 2000, None)])
+            else:
+                w.add_replica(angles=[170.0], **_row(pool_state=first + 1, seed=seeds[1]))
+        paths.append(path)
+    rep = read_ensemble(paths)["replicas"]
+    assert rep["pool_state"].tolist() == [0, 1, 2, 3] and rep["seed"].tolist() == [1, 2, 3, 4]
+    assert rep["running"].tolist() == [False, False, False, True]
+    merged = tmp_path / "merged.h5"
+    merge_results(paths, merged, allow_running=True)
+    assert read_results(merged)["replicas"]["pool_state"].tolist() == [0, 1, 2]

@@ -1144,12 +1144,15 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     :func:`read_results` dict, rows in file order. With ``running_as_censored``, each replica a run left in
     its ``checkpoint`` (still running when it stopped at ``--time-limit``) is a row too, right-censored at
     the periods it had run (``t_max`` = elapsed steps / steps per period, ``unclog_time`` NaN), marked in the
-    extra column ``running``; its angle series so far is kept. ``attrs`` are the first file's, with
+    extra column ``running``; its angle series so far is kept. ``pool_state`` counts the pools of the files in
+    order (file i's rows after those of files 0 .. i-1, as in :func:`merge_results`), so that a state is one
+    number across the ensemble (a lab's pairs). ``attrs`` are the first file's, with
     ``sources`` listing every file. Only the pool's and the checkpoint's rows are read, so a light copy
     (:func:`write_light_copy`) reads the same."""
     cols = {k: [] for k in RESULTS_FIELDS}
     cols["running"] = []
     angles, series, row = [], {}, 0
+    base = 0  # pool rows of the earlier files: pool_state is numbered across the ensemble, as merge_results does
     attrs = None
     paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
     origin = []  # the file of each row
@@ -1161,13 +1164,16 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
                                    "their replicas are of other wall motions and cannot be pooled")
         rep = res["replicas"]
         n = len(rep["gamma"])
+        with _opened(path) as (_, f):
+            pool_size = int(f["pool/seed"].shape[0]) if "pool/seed" in f else 0
         for k in RESULTS_FIELDS:
-            cols[k].append(rep[k])
+            cols[k].append(rep[k] + base if k == "pool_state" else rep[k])
         cols["running"].append(np.zeros(n, dtype=bool))
         origin.append(np.full(n, i))
         angles.append(res["arch_angles"])
         series.update({row + r: s for r, s in res["series"].items()})
         row += n
+        base += pool_size
         if not running_as_censored:
             continue
         with _opened(path) as (name, f):
@@ -1192,7 +1198,7 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
             values = {"gamma": ck["gamma"], "outlet_width": pool["outlet_width"][ps], "unclog_time": np.full(m, np.nan),
                       "censored": np.ones(m, bool), "grains_left": ck["grain_count"].astype(np.int32),
                       "arch_size": pool["arch_size"][ps].astype(np.int32), "t_max": ck["elapsed_steps"] / per_period,
-                      "seed": pool["seed"][ps], "pool_state": ps, "failed": np.zeros(m, bool),
+                      "seed": pool["seed"][ps], "pool_state": ps + base - pool_size, "failed": np.zeros(m, bool),
                       "unclog_gap": np.full(m, np.nan), "waveform": ck["waveform"]}
             values.update(wall_cost_fields(ck["wall_cost"], ck["elapsed_steps"]), healthy_until=np.full(m, np.nan))
             for k in RESULTS_FIELDS:
