@@ -134,10 +134,36 @@ def test_running_replicas_count_their_periods_with_the_stored_steps_per_period(t
         assert len(read_ensemble(path, running_as_censored=False)["replicas"]["gamma"]) == 1
 
 
+def test_a_light_copy_keeps_every_result_with_checksums_and_replaces_its_target_whole(tmp_path):
+    """An angle series of 9 MB (a long --record-angles run) is kept (the results, whatever their size; the pool's
+    grain arrays are what is left out), every chunked dataset carries its checksum, and a copy that fails leaves
+    the earlier copy standing."""
+    whole = tmp_path / "whole.h5"
+    with ResultsWriter(whole, attrs={"scene": SMALL.read_text(), "steps_per_period": 1000}) as w:
+        first = w.add_pool([_state(1)], outlet_width=4.2)
+        w.add_replica(angles=[170.0] * 16, series=np.full((70000, 16), 150.0), **_row(pool_state=first))
+    light = tmp_path / "light.h5"
+    light.write_bytes(b"an earlier copy")
+    (tmp_path / "bad.h5").write_bytes(b"not a results file")
+    with pytest.raises((ResultsFileError, OSError)):
+        write_light_copy(tmp_path / "bad.h5", light)
+    (tmp_path / "bad.h5").unlink()
+    assert light.read_bytes() == b"an earlier copy"
+    write_light_copy(whole, light)
+    res = read_ensemble(light)
+    assert res["series"][0].shape == (70000, 16) and (res["series"][0] == 150.0).all()
+    with h5py.File(light) as f:
+        assert f["arch_series/angles"].fletcher32 and f["replicas/gamma"].fletcher32 and f["pool/seed"].fletcher32
+        assert "left_out:x" in f["pool"].attrs and "x" not in f["pool"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["light.h5", "whole.h5"]
+    with pytest.raises(ConfigError, match="is the results file itself"):
+        write_light_copy(whole, whole)
+
+
 def test_a_light_copy_reads_as_the_whole_file(tmp_path):
     whole = _file_with_a_checkpoint(tmp_path / "whole.h5", {"scene": SMALL.read_text(), "steps_per_period": 1000})
     light = tmp_path / "light.h5"
-    write_light_copy(whole, light, max_bytes=1 << 20)
+    write_light_copy(whole, light)
     a, b = read_ensemble(whole), read_ensemble(light)
     for k in a["replicas"]:
         assert a["replicas"][k].tobytes() == b["replicas"][k].tobytes(), k
@@ -247,7 +273,7 @@ def test_every_string_attribute_warpgran_writes_has_a_fixed_length(tmp_path):
 
     text = SMALL.read_text() + "# d\u2081 = 1, \u0393 = 14\n"
     whole = _file_with_a_checkpoint(tmp_path / "whole.h5", {"scene": text, "steps_per_period": 1000, "empty": ""})
-    write_light_copy(whole, tmp_path / "light.h5", max_bytes=1 << 10)
+    write_light_copy(whole, tmp_path / "light.h5")
     with ResultsWriter(tmp_path / "b.h5", attrs={"scene": text, "steps_per_period": 1000}) as w:
         w.add_pool([_state(5)], [], outlet_width=4.2)
         w.add_replica(angles=[170.0], series=np.full((4, 1), 170.0), **_row(seed=5))

@@ -118,7 +118,9 @@ def start(args) -> int:
         except (OSError, ValueError, tomllib.TOMLDecodeError, ConfigError) as e:
             raise SystemExit(f"paper_run.py start: {e}") from None
         args.run_args = [str(derived.resolve()), *args.run_args[1:]]
-    log = open(d / "run.log", "w")
+    log = open(d / "run.log", "a")  # a resumed run's log follows the earlier sessions' (never wiped)
+    log.write(f"--- paper_run.py start {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+    log.flush()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "warpgran.cli", "run", *args.run_args]
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env, start_new_session=True)

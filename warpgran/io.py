@@ -1632,33 +1632,48 @@ def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = 
 
 
 # -- a light copy: a results file without its large arrays ------------------------------------------------------
-LIGHT_BYTES = 4 << 20
-"""A light copy keeps every dataset outside ``pool`` and ``checkpoint`` below this many bytes."""
-
-
-def write_light_copy(src, dst, *, max_bytes: int = LIGHT_BYTES) -> None:
+def write_light_copy(src, dst) -> None:
     """The results file ``src`` copied to ``dst`` without its large arrays, to bring a run's results back from a
-    machine (``tools/paper_run.py wait``): every attribute, every dataset under ``max_bytes``, and of the ``pool``
-    and ``checkpoint`` groups only the rows per state (``_POOL_STATE_ROWS`` and the checkpoint's
-    ``_CHECKPOINT_ROWS``, whatever their size), not the grain and contact arrays (about 330 kB per paper-scene
-    state); a dataset left out is named in its group's attribute ``left_out:NAME`` (its shape and dtype). The copy
-    reads with :func:`read_results`, :func:`read_ensemble` (the running replicas included) and
-    :func:`read_pool_rows`; :func:`read_pool` refuses it (the states are not whole)."""
+    machine (``tools/paper_run.py wait``): every attribute, every dataset outside ``pool`` and ``checkpoint``
+    whatever its size (the replicas, their angle series, the failures and rejected clogs: what every analysis
+    reads), and of ``pool`` and ``checkpoint`` only the rows per state (``_POOL_STATE_ROWS`` and the checkpoint's
+    ``_CHECKPOINT_ROWS``), not the grain and contact arrays (about 330 kB per paper-scene state); a dataset left
+    out is named in its group's attribute ``left_out:NAME`` (its shape and dtype). The copy is written as the
+    results writer writes (chunks with Fletcher-32 checksums, so a copy damaged in transfer fails to read instead
+    of giving wrong numbers) under a temporary name beside ``dst``, synced and renamed over it: a kill at any
+    moment leaves the old ``dst`` or the whole copy. It reads with :func:`read_results`, :func:`read_ensemble`
+    (the running replicas included) and :func:`read_pool_rows`; :func:`read_pool` refuses it (the states are not
+    whole)."""
     import h5py
 
+    from .errors import ConfigError
+
+    dst = Path(dst)
+    if dst.exists() and os.path.samefile(src, dst):
+        raise ConfigError(f"{dst}: is the results file itself; write the light copy to another file")
     rows = set(_POOL_STATE_ROWS) | set(_CHECKPOINT_ROWS)
-    with open_results(src) as fi, h5py.File(dst, "w", libver=("v110", "latest")) as fo:
-        put_attrs(fo, read_attrs(fi))
+    tmp = dst.with_name(f".{dst.name}.warpgran-tmp")
+    try:
+        with open_results(src) as fi, h5py.File(tmp, "w", libver=("v110", "latest")) as fo:
+            put_attrs(fo, read_attrs(fi))
 
-        def visit(name, obj):
-            top, _, leaf = name.partition("/")
-            if isinstance(obj, h5py.Group):
-                put_attrs(fo.require_group(name), read_attrs(obj))
-            elif (leaf in rows if top in ("pool", "checkpoint") else obj.size * obj.dtype.itemsize < max_bytes):
-                fo.create_dataset(name, data=obj[()])
-                put_attrs(fo[name], read_attrs(obj))
-            else:
-                put_attrs(fo.require_group(os.path.dirname(name) or "/"),
-                          {f"left_out:{os.path.basename(name)}": f"{obj.shape} {obj.dtype}"})
+            def visit(name, obj):
+                top, _, leaf = name.partition("/")
+                if isinstance(obj, h5py.Group):
+                    put_attrs(fo.require_group(name), read_attrs(obj))
+                elif top not in ("pool", "checkpoint") or leaf in rows:
+                    data = obj[()]
+                    chunked = np.ndim(data) > 0 and np.size(data) > 0
+                    fo.create_dataset(name, data=data, **({"chunks": True, **CHECKSUM} if chunked else {}))
+                    put_attrs(fo[name], read_attrs(obj))
+                else:
+                    put_attrs(fo.require_group(os.path.dirname(name) or "/"),
+                              {f"left_out:{os.path.basename(name)}": f"{obj.shape} {obj.dtype}"})
 
-        fi.visititems(visit)
+            fi.visititems(visit)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, dst)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(dst.parent)
