@@ -224,3 +224,27 @@ def test_checkpointed_replica_continues_bitwise(small_pool):
                          progress=None, resume_from={1: saved[1]})[1]
     assert np.array_equal(rest["series"], whole["series"])
     assert np.array_equal(rest["unclog_time"], whole["unclog_time"], equal_nan=True)
+
+
+def test_a_pool_batchs_failures_are_recorded_once_across_an_interrupt_and_a_resume(tmp_path):
+    """Fill worlds the watch stops (too few neighbour slots) are written with their batch: an interrupted batch
+    records none (its seeds are filled again), the finished one records each seed once, with its L, and a run
+    resumed after it fills none of them again (a failed seed counts as tried)."""
+    from conftest import tiny_scene
+
+    from warpgran.io import ResultsWriter, read_failures
+    from warpgran.sweep import run_outlet
+
+    scene = load_scene(tiny_scene(tmp_path))
+    scene = scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"neighbor_capacity": 11})})
+    out = tmp_path / "r.h5"
+    kw = dict(gammas=[14.0], fill_seeds=4, seed=1, slots=4, log=None, progress=None, check_steps=1000)
+    with ResultsWriter(out, attrs={"scene": scene.text}) as w:
+        assert run_outlet(w, scene, interrupted=lambda: True, **kw) == ([], True)
+    assert read_failures(out)["seed"].size == 0
+    for _ in range(2):  # the run, then a resume of the finished pool
+        with ResultsWriter(out, resume=True) as w:
+            run_outlet(w, scene, **kw)
+    f = read_failures(out)
+    assert sorted(f["seed"].tolist()) == [1, 2, 3, 4] and set(f["stage"]) == {"pool"}
+    assert np.all(f["outlet_width"] == scene.hopper.outlet)

@@ -430,9 +430,10 @@ FAILURE_CAUSE_BYTES = 512
 FAILURE_FIELDS = (("replica", "i8", 256, -1), ("seed", "i8", 256, -1), ("step", "i8", 256, -1),
                   ("value", "f8", 256, np.nan), ("suggested_dt", "f8", 256, np.nan), ("stage", "S32", 256, b""),
                   ("quantity", "S32", 256, b""), ("limit", "f8", 256, np.nan),
-                  ("cause", f"S{FAILURE_CAUSE_BYTES}", 16, b""))
+                  ("cause", f"S{FAILURE_CAUSE_BYTES}", 16, b""), ("outlet_width", "f8", 256, np.nan))
 """The columns of ``failures`` (docs/results.md): name, dtype, chunk rows, and the value of a row written before
-the column existed (``limit`` and ``cause`` came later; the others are there in every file with the group)."""
+the column existed (``limit``, ``cause`` and ``outlet_width`` came later; the others are there in every file with
+the group)."""
 
 
 def replica_key(pool_state, gamma, waveform=-1) -> tuple:
@@ -547,12 +548,16 @@ class ResultsWriter:
             self._append(s["length"], [len(x)])
         return row
 
-    def add_pool(self, states, rejected=(), *, outlet_width: float = float("nan")) -> int:
-        """Append clogged states (:class:`~warpgran.pool.ClogState`) to the file's pool and the rejected clogs
-        ((seed, grains_left) pairs, at ``outlet_width``) to ``pool_rejected``; returns the pool row of
-        the first appended state (replicas refer to pool rows in ``pool_state``)."""
+    def add_pool(self, states, rejected=(), *, outlet_width: float = float("nan"), failures=()) -> int:
+        """Append clogged states (:class:`~warpgran.pool.ClogState`) to the file's pool, the rejected clogs
+        ((seed, grains_left) pairs, at ``outlet_width``) to ``pool_rejected`` and the batch's fill worlds the watch
+        stopped ((seed, Failure) pairs) to ``failures``, in one commit: a batch is in the file whole or not at all,
+        so a resumed run that fills it again records nothing twice. Returns the pool row of the first appended
+        state (replicas refer to pool rows in ``pool_state``)."""
         first = self.pool_size
         with self._edit(force=True) as f:
+            for seed, failure in failures:
+                self._failure_row(f, failure, seed=seed, stage="pool", replica=-1, outlet_width=outlet_width)
             write_pool(f, list(states), dtype=self.pool_dtype)
             g = f.require_group("pool_rejected")
             if "seed" not in g:
@@ -566,25 +571,36 @@ class ResultsWriter:
                 self._append(g["outlet_width"], [L] * len(rejected))
         return first
 
-    def add_failure(self, failure, *, seed: int, stage: str, replica: int = -1) -> None:
+    def failed_pool_seeds(self, outlet_width: float) -> list[int]:
+        """Fill seeds of outlet width L whose fill world the watch stopped (``failures`` of stage pool): tried, not
+        to be tried again."""
+        rows = read_failures(self.file)
+        keep = (rows["stage"] == "pool") & np.isclose(rows["outlet_width"], outlet_width)
+        return [int(s) for s in rows["seed"][keep]]
+
+    def add_failure(self, failure, *, seed: int, stage: str, replica: int = -1, outlet_width: float = float("nan")) -> None:
         """Record a world stopped by the watch (:class:`~warpgran.guards.Failure`) in ``failures``: the replica
         row (-1 while making the pool), the fill seed, the stage, the step, the quantity, its value, its limit,
         the suggested dt (NaN where dt is not the likely cause) and the likely cause (UTF-8, at most
-        ``FAILURE_CAUSE_BYTES``). ``limit`` and ``cause`` came later: a file written before them gets them on its
-        next failure, NaN and empty for its earlier rows ("not recorded")."""
+        ``FAILURE_CAUSE_BYTES``), and the outlet width L of its hopper. ``limit``, ``cause`` and ``outlet_width``
+        came later: a file written before them gets them on its next failure, NaN and empty for its earlier rows
+        ("not recorded"). A pool batch's failures go in with its states (:meth:`add_pool`)."""
         with self._edit(force=False) as f:
-            g = f.require_group("failures")
-            rows = g["replica"].shape[0] if "replica" in g else 0
-            for name, dt, chunk, missing in FAILURE_FIELDS:
-                if name not in g:
-                    g.create_dataset(name, data=np.full(rows, missing, dtype=dt), maxshape=(None,), chunks=(chunk,),
-                                     **CHECKSUM)
-            cause = failure.cause.encode()[:FAILURE_CAUSE_BYTES].decode(errors="ignore").encode()
-            for name, value in (("replica", replica), ("seed", seed), ("step", failure.step),
-                                ("value", failure.value), ("suggested_dt", failure.suggested_dt),
-                                ("stage", stage.encode()), ("quantity", failure.quantity.encode()),
-                                ("limit", failure.limit), ("cause", cause)):
-                self._append(g[name], [value])
+            self._failure_row(f, failure, seed=seed, stage=stage, replica=replica, outlet_width=outlet_width)
+
+    def _failure_row(self, f, failure, *, seed, stage, replica, outlet_width) -> None:
+        g = f.require_group("failures")
+        rows = g["replica"].shape[0] if "replica" in g else 0
+        for name, dt, chunk, missing in FAILURE_FIELDS:
+            if name not in g:
+                g.create_dataset(name, data=np.full(rows, missing, dtype=dt), maxshape=(None,), chunks=(chunk,),
+                                 **CHECKSUM)
+        cause = failure.cause.encode()[:FAILURE_CAUSE_BYTES].decode(errors="ignore").encode()
+        for name, value in (("replica", replica), ("seed", seed), ("step", failure.step),
+                            ("value", failure.value), ("suggested_dt", failure.suggested_dt),
+                            ("stage", stage.encode()), ("quantity", failure.quantity.encode()),
+                            ("limit", failure.limit), ("cause", cause), ("outlet_width", outlet_width)):
+            self._append(g[name], [value])
 
     def save_checkpoints(self, items, *, ran=None) -> None:
         """Replace the ``checkpoint`` entries of the replicas ``ran`` (:func:`replica_key`'s; None: every entry) by

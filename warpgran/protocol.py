@@ -129,9 +129,10 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
     paper's way: fill so many hoppers, keep those that clogged with enough grains; one batch when
     ``seed_count <= slots``, so no small last batch waits on its slowest world). Returns ``(states,
     rejected)`` where ``rejected`` lists (seed, grains_left) of the rejected clogs. ``on_batch(states,
-    rejected)`` is called after each batch with that batch's results (to save them as they come),
-    ``on_failure(seed, failure)`` for each fill world the watch stopped (:mod:`warpgran.guards`; it counts as
-    neither accepted nor rejected). ``max_seeds`` (default 10 count + 10) bounds the seeds tried;
+    rejected)`` is called after each batch with that batch's results (to save them as they come), and just before
+    it ``on_failure(seed, failure)`` for each of the batch's fill worlds the watch stopped (:mod:`warpgran.guards`;
+    it counts as neither accepted nor rejected; an abandoned batch's are not reported, as its seeds are filled
+    again). ``max_seeds`` (default 10 count + 10) bounds the seeds tried;
     ``should_stop()``, asked before each batch, ends the pool early (the states so far are returned);
     ``interrupted()``, asked at every check, abandons the batch in hand at once (none of its seeds counts as
     tried, so a resumed run fills them again: a signal need not wait for a batch that may take an hour).
@@ -166,9 +167,12 @@ def make_pool(scene: Scene, *, count: int | None = None, first_seed: int = 1, sl
                            need=need, on_failure=on_failure, interrupted=interrupted, counters=counters)
         if made is None:
             break
-        got, rej = made
+        got, rej, failed = made
         states.extend(got)
         rejected.extend(rej)
+        if on_failure is not None:
+            for s, failure in failed:
+                on_failure(s, failure)
         if on_batch is not None:
             on_batch(got, rej)
     return states, rejected
@@ -186,13 +190,12 @@ class _Fill(Observer):
         self.exit_depth, self.need, self.on_failure, self.note = exit_depth, need, on_failure, note
         self.geometry = geometry_of(scene)
         self.exits = wp.zeros(sim.model.world_count, dtype=wp.int32, device=sim.model.device)
-        self.accepted, self.rejected = {}, []
+        self.accepted, self.rejected, self.failures = {}, [], []
 
     def failed(self, w, failure) -> None:
-        """A world the watch stopped: neither accepted nor rejected."""
+        """A world the watch stopped: neither accepted nor rejected (kept with the batch's results)."""
         self.slots.stage[w] = Stage.FAILED
-        if self.on_failure is not None:
-            self.on_failure(self.seeds[w], failure)
+        self.failures.append((self.seeds[w], failure))
         self.note(f" fill seed {self.seeds[w]}: {failure}")
 
     def enough(self) -> bool:
@@ -262,7 +265,7 @@ class _Interrupted(Observer):
 def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_before, target, pair_list, need=None,
                 on_failure=None, interrupted=None, counters=None):
     """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected
-    (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
+    and the failed ((seed, Failure) pairs) (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
     order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the batch is dropped: the
     pool is the first ``need`` accepted seeds). ``progress`` is (stream, perf_counter() at the pool's start)."""
     build_start = time.perf_counter()
@@ -296,11 +299,12 @@ def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_be
     if stop.hit:
         return None
     order = sorted(fill.accepted)
-    rejected = fill.rejected
+    rejected, failures = fill.rejected, fill.failures
     if need is not None and len(order) >= need:
         order = order[:need]
         rejected = [(s, n) for s, n in rejected if s < seeds[order[-1]]]
-    return [fill.accepted[w] for w in order], rejected
+        failures = [(s, f) for s, f in failures if s < seeds[order[-1]]]
+    return [fill.accepted[w] for w in order], rejected, failures
 
 
 def _empty_batch(scene, slots, capacity, device, pair_list, graph_steps, waveforms=None) -> Simulator:
@@ -526,7 +530,7 @@ class _Unclogging(Observer):
         if self.writer is not None:
             written = self.writer.add_replica(angles=st.arch_angles, series=angles, **row)
             if fail is not None:
-                self.writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written)
+                self.writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written, outlet_width=st.outlet_width)
         if fail is not None:
             self.note(f" replica {k} (pool state {row['pool_state']}, Gamma {r.gamma:g}): {fail}")
         self.results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w, failure=fail)

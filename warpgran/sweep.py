@@ -62,7 +62,7 @@ def run_outlet(writer, scene, *, gammas, replicas=None, fill_seeds=None, seed: i
         first = writer.add_pool(states)
         have = list(zip(range(first, first + len(states)), states))
         _say(log, f"L = {L:g}: {len(states)} clogged states from {pool_name}")
-    tried = [s.seed for _, s in have] + writer.rejected_seeds(L)
+    tried = [s.seed for _, s in have] + writer.rejected_seeds(L) + writer.failed_pool_seeds(L)
     start = max(tried) + 1 if tried else seed
     if fill_seeds is not None:  # the seeds seed .. seed + K - 1 not tried yet
         size = {"seed_count": seed + fill_seeds - start}
@@ -74,12 +74,15 @@ def run_outlet(writer, scene, *, gammas, replicas=None, fill_seeds=None, seed: i
         _say(log, f"L = {L:g}: {what} of {scene.name} on {device}"
              + (f"; {len(have)} states already in {out_name}" if have else ""))
 
+        failed = []  # a batch's stopped fill worlds, written with its states (one commit: nothing twice on resume)
+
         def save(got, rej):
-            first = writer.add_pool(got, rej, outlet_width=L)
+            first = writer.add_pool(got, rej, outlet_width=L, failures=failed)
             have.extend(zip(range(first, first + len(got)), got))
+            failed.clear()
 
         make_pool(scene, first_seed=start, slots=slots, device=device, check_steps=check_steps, on_batch=save,
-                  on_failure=lambda s, f: writer.add_failure(f, seed=s, stage="pool"), should_stop=should_stop,
+                  on_failure=lambda s, f: failed.append((s, f)), should_stop=should_stop,
                   interrupted=interrupted, progress=progress, **size)
         if interrupted is not None and interrupted():  # a signal: leave the vibration (and the checkpoint) alone
             return [], True
