@@ -349,6 +349,33 @@ def test_benchmark_records_are_appended_and_a_foreign_file_is_refused(tmp_path):
     assert broken.read_text() == '[{"a": 1}, {"b"'
 
 
+def test_two_benchmarks_appending_to_one_record_file_keep_every_record(tmp_path):
+    """Four processes append 25 records each at once: all 100 are there (a read-extend-write without the lock,
+    or a shared temporary name, loses some), and the written file has the usual permissions."""
+    import stat
+    import subprocess
+    import sys
+
+    tools = Path(__file__).resolve().parents[1] / "tools"
+    path = tmp_path / "engine.json"
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from records import append_records\n"
+            "for k in range(25): append_records(sys.argv[2], {'writer': sys.argv[3], 'k': k})")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tools), str(path), str(w)]) for w in range(4)]
+    assert [p.wait(timeout=120) for p in procs] == [0] * 4
+    records = json.loads(path.read_text())
+    assert sorted((r["writer"], r["k"]) for r in records) == [(str(w), k) for w in range(4) for k in range(25)]
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644 & ~_umask_now()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".engine.json.lock", "engine.json"]
+
+
+def _umask_now() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def test_an_ensemble_numbers_the_pool_states_across_its_files(tmp_path):
     """Two parts, each with a pool of two states and a replica of each: read together their pool_state counts the
     first file's pool, then the second's, as merge_results numbers them (a lab's pairs are keyed by it); a
@@ -370,3 +397,19 @@ def test_an_ensemble_numbers_the_pool_states_across_its_files(tmp_path):
     merged = tmp_path / "merged.h5"
     merge_results(paths, merged, allow_running=True)
     assert read_results(merged)["replicas"]["pool_state"].tolist() == [0, 1, 2]
+
+
+def test_a_linked_results_file_is_written_through_its_link(tmp_path):
+    """--out a symbolic link: a resumed (or replaced) file is its target, updated; the link stays a link, and a
+    second writer through the target's own name is refused by the one lock."""
+    store = tmp_path / "store"
+    store.mkdir()
+    real = _file_with_a_checkpoint(store / "real.h5", {"scene": "x"})
+    link = tmp_path / "link.h5"
+    link.symlink_to(real)
+    with ResultsWriter(link, resume=True) as w:
+        w.add_replica(angles=[170.0], **_row(seed=9))
+        with pytest.raises(ConfigError):
+            ResultsWriter(real, resume=True)
+    assert link.is_symlink() and len(read_results(real)["replicas"]["seed"]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.h5", "store"]

@@ -22,10 +22,16 @@ def read_records(path) -> list:
 
 
 def append_records(path, *records: dict) -> list:
-    """Append ``records`` to the list in ``path`` (made, with its folder, if absent); returns the whole list."""
+    """Append ``records`` to the list in ``path`` (made, with its folder, if absent); returns the whole list.
+    The read, extend and write hold an exclusive lock (``fcntl.flock`` on ``.NAME.lock`` beside it), so two
+    benchmarks appending to one file at once both keep their records."""
+    import fcntl
+
     path = Path(path)
-    existing = read_records(path)
-    existing.extend(records)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_whole(path, json.dumps(existing, indent=1) + "\n")
+    with open(path.with_name(f".{path.name}.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        existing = read_records(path)
+        existing.extend(records)
+        write_whole(path, json.dumps(existing, indent=1) + "\n")
     return existing

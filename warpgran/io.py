@@ -120,7 +120,9 @@ class SnapshotFile:
 
         if mode not in ("new", "resume"):
             raise ValueError(f"SnapshotFile mode = {mode!r}: must be 'new' or 'resume'")
-        self.path = Path(path)
+        # a symbolic link is written through: the snapshot replaces its target (and the lock guards the target,
+        # whatever name a second writer uses), the link stays a link
+        self.path = Path(os.path.realpath(path))
         folder, name = self.path.parent, self.path.name
         self.work = folder / f".{name}.warpgran-work"
         self.tmp = folder / f".{name}.warpgran-tmp"
@@ -186,18 +188,29 @@ class SnapshotFile:
 def write_whole(path, text: str) -> None:
     """Write the text file ``path`` whole or not at all: a temporary name beside it, synced, then renamed over it
     (atomic), so a kill at any moment leaves the old file or the new one, never half of either."""
+    import tempfile
+
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
+    # a name of its own (not one fixed per target): two writers of one file at once cannot write into each other's
+    fd, name = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".tmp")
+    tmp = Path(name)
     try:
-        with open(tmp, "w") as fh:
+        with os.fdopen(fd, "w") as fh:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     _fsync_dir(path.parent)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _fsync_dir(folder: Path) -> None:
