@@ -66,6 +66,7 @@ def files(tmp_path_factory):
     _scene_with(d, "nooutlet.toml", "outlet = 2.6\n", "")
     _scene_with(d, "nokn.toml", "kn = 2.0e5\n", "")
     _scene_with(d, "wide.toml", "width = 10.0", "width = 12.0")
+    _scene_with(d, "halfperiod.toml", "t_max_periods = 500.0", "t_max_periods = 500.5")
     _scene_with(d, "gammas.toml", "gamma = [14.0]", "gamma = [2.8, 14.0]")
     return d
 
@@ -101,6 +102,10 @@ CASES = {
     "replicas-zero": (R[:2] + ["--replicas", "0"], 2, "argument --replicas: 0: must be an integer >= 1", []),
     "slots-not-a-number": (R + ["--slots", "x"], 2, "argument --slots: 'x': not a number", []),
     "time-limit-negative": (R + ["--time-limit", "-1"], 2, "argument --time-limit", []),
+    # the unclogging is looked at once per period: a t_max between looks would be recorded where it was not
+    "t-max-not-whole": (R + ["--t-max", "3.5", "--out", "new.h5"], 2,
+                        "argument --t-max: 3.5: must be a whole number of periods > 0", []),
+    "scene-t-max-not-whole": (["check", "halfperiod.toml"], 2, "protocol.t_max_periods", []),
     "unknown-option": (R + ["--replicaz", "2"], 2, "unrecognized arguments: --replicaz", []),
     "no-command": ([], 2, "the following arguments are required", []),
     "settle-existing-out": (["settle", "--out", "settle.h5"], 2, "the file exists", ["settle.h5"]),

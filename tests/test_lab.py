@@ -281,6 +281,7 @@ def test_a_world_is_independent_of_its_neighbours_waveforms():
     (("gamma_max = 14.0", "gamma_max = 14.0\nrise = 0.1"), "rise: not a key of kind 'ramp'"),
     (("frequency2 = 23.0", "frequency2 = 10.0"), "frequency2 must differ from frequency"),
     (("t_max_periods = 40.0", "t_max_periods = -1.0"), r"t_max_periods = -1.0: must be > 0"),
+    (("t_max_periods = 40.0", "t_max_periods = 40.5"), r"t_max_periods: 40.5 periods: must be a whole number"),
     (("t_max_periods = 40.0", "t_max_periods = 40.0\nwaves = 1"), "waves"),
 ])
 def test_a_bad_lab_file_is_one_line_naming_the_key(edit, message):

@@ -71,6 +71,11 @@ def _positive_float(text):
     return _number(text, float, lambda v: math.isfinite(v) and v > 0.0, "a finite number > 0")
 
 
+def _whole_periods(text):
+    return _number(text, float, lambda v: math.isfinite(v) and v > 0.0 and v.is_integer(),
+                   "a whole number of periods > 0 (the unclogging is looked at once per period)")
+
+
 def _nonnegative_float(text):
     return _number(text, float, lambda v: math.isfinite(v) and v >= 0.0, "a finite number >= 0")
 
@@ -181,7 +186,7 @@ def _parser():
             r.add_argument("--check-steps", type=_positive_int, default=1000,
                            help="steps between the host's looks at the worlds while making the pool (default 1000); "
                                 "the vibration is looked at once per period")
-        r.add_argument("--t-max", type=_positive_float,
+        r.add_argument("--t-max", type=_whole_periods,
                        help="censoring time in periods (default: " + ("the lab file's, else " if lab else "")
                             + "the scene's)")
         r.add_argument("--precision", choices=PRECISIONS,

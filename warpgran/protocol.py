@@ -355,6 +355,11 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     if check_steps % 2:
         raise ConfigError(f"check_steps = {check_steps}: must be even (the step alternates two state buffers)")
     for r in replicas:
+        looks = r.t_max_periods * spp / check_steps
+        if not (math.isfinite(looks) and abs(looks - round(looks)) < 1e-9):
+            raise ConfigError(f"replica t_max_periods = {r.t_max_periods}: must be a whole number of looks (one "
+                              f"every {check_steps / spp:g} periods): a replica is followed to the first look at "
+                              "or past it")
         if not (0 <= r.state < len(pool)):
             raise ConfigError(f"replica state = {r.state}: must index the pool (0 .. {len(pool) - 1})")
         if waveforms is not None:

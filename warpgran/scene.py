@@ -157,6 +157,15 @@ class VibrationSpec(_Strict):
         return (gamma / w) * (math.sqrt(2.0) / w)
 
 
+def whole_periods(v: float) -> float:
+    """A censoring time t_max in periods, refused unless whole: the unclogging is looked at once per period, so a
+    replica is followed to the first look at or past t_max (t_max = 3.5 would follow it to 4 and record 3.5)."""
+    if not (math.isfinite(v) and float(v).is_integer()):
+        raise ValueError(f"{v!r} periods: must be a whole number of periods (the unclogging is looked at once "
+                         "per period)")
+    return v
+
+
 class ProtocolSpec(_Strict):
     """Thresholds of the clog-unclog protocol (SPEC §3)."""
 
@@ -167,6 +176,11 @@ class ProtocolSpec(_Strict):
     clog_time_max: float = Field(200.0, gt=0, description="or no exit for this long (sqrt(d1/g)), whatever the KE")
     min_grains: int = Field(600, ge=0, le=_INT32_MAX, description="clogs with fewer grains left are rejected")
     t_max_periods: float = Field(2e6, gt=0, description="censoring time of the unclogging, vibration periods")
+
+    @field_validator("t_max_periods")
+    @classmethod
+    def _whole_periods(cls, v):
+        return whole_periods(v)
 
     @model_validator(mode="after")
     def _clog_times_ordered(self):

@@ -45,7 +45,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
 
@@ -320,6 +320,13 @@ class LabSpec(_Strict):
 
     t_max_periods: float | None = Field(None, gt=0)
     waveform: list[WaveformSpec] = Field(min_length=1, max_length=1024)
+
+    @field_validator("t_max_periods")
+    @classmethod
+    def _whole_periods(cls, v):
+        from .scene import whole_periods
+
+        return v if v is None else whole_periods(v)
 
     @model_validator(mode="after")
     def _unique_names(self):
