@@ -103,6 +103,9 @@ CASES = {
     "slots-not-a-number": (R + ["--slots", "x"], 2, "argument --slots: 'x': not a number", []),
     "time-limit-negative": (R + ["--time-limit", "-1"], 2, "argument --time-limit", []),
     # the unclogging is looked at once per period: a t_max between looks would be recorded where it was not
+    "gamma-twice": (R + ["--gamma", "14", "14", "--out", "new.h5"], 2, "--gamma 14 14: 14 given twice", []),
+    "outlet-twice-within-rounding": (["sweep", str(SMALL), "--replicas", "1", "--outlet", "2.6", "2.6000000000001",
+                                      "--out", "new.h5"], 2, "given twice (2.6 and 2.6000000000001 are one L)", []),
     "t-max-not-whole": (R + ["--t-max", "3.5", "--out", "new.h5"], 2,
                         "argument --t-max: 3.5: must be a whole number of periods > 0", []),
     "scene-t-max-not-whole": (["check", "halfperiod.toml"], 2, "protocol.t_max_periods", []),

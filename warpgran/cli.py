@@ -552,6 +552,17 @@ def merge(args) -> int:
     return 0
 
 
+def _distinct(flag: str, values, *, close: bool = False) -> None:
+    """Refuse a value given twice in one line (each replica would run twice and be counted twice; two outlet
+    widths within rounding of each other are one L to the pool, which matches states by L)."""
+    values = list(values or [])
+    for i, a in enumerate(values):
+        for b in values[:i]:
+            if a == b or (close and math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-9)):
+                raise ConfigError(f"{flag} {' '.join(f'{v:g}' for v in values)}: {a:g} given twice"
+                                  + (f" ({b!r} and {a!r} are one L)" if a != b else "") + "; each value once")
+
+
 def _plan_run(args):
     """Every check of ``run`` / ``sweep`` that can fail, made before any output is touched: the scene and its
     overrides, the device, the time step, the arguments together, the output, the ``--pool`` file and, for
@@ -564,6 +575,8 @@ def _plan_run(args):
         raise ConfigError("--resume continues --out and --overwrite replaces it: give one of them")
     if args.fill_seeds is not None and getattr(args, "pool", None):
         raise ConfigError("--fill-seeds makes a pool; it cannot be combined with --pool")
+    _distinct("--gamma", getattr(args, "gamma", None))
+    _distinct("--outlet", getattr(args, "outlet", None), close=True)
     scene = load_scene(args.scene)
     if args.t_max is not None:
         scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(
@@ -704,6 +717,8 @@ def _sweep_in_shards(args) -> int:
             raise ConfigError(f"{flag}: not available for a sweep in shards (stop it with Ctrl-C; --resume continues)")
     if args.resume and args.overwrite:
         raise ConfigError("--resume continues --out and --overwrite replaces it: give one of them")
+    _distinct("--gamma", args.gamma)
+    _distinct("--outlet", args.outlet, close=True)
     scene = load_scene(args.scene)
     if args.t_max is not None:
         scene = scene.model_copy(update={"protocol": scene.protocol.model_copy(update={"t_max_periods": args.t_max})})

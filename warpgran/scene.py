@@ -143,6 +143,9 @@ class VibrationSpec(_Strict):
     def _positive(cls, v):
         if any(not (math.isfinite(g) and g > 0) for g in v):
             raise ValueError("every gamma must be finite and > 0")
+        twice = sorted({g for g in v if v.count(g) > 1})
+        if twice:  # every replica would run twice and be counted twice
+            raise ValueError(f"gamma {', '.join(f'{g:g}' for g in twice)} given twice; each value once")
         return v
 
     def amplitude(self, gamma: float) -> float:
