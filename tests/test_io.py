@@ -197,11 +197,14 @@ def test_the_writer_answers_what_the_command_line_asks(tmp_path):
         w.add_replica(**_row(unclog_time=np.nan, censored=True, gamma=2.8))
         w.add_replica(**_row(unclog_time=np.nan, failed=True, gamma=2.8, pool_state=1))
         rows = w.summary()
+    # the Kaplan-Meier median: 10 (S = 1/2 after it) at Gamma 14; at 2.8 not reached, the censored replica followed
+    # to 2000 (the failed one has no follow-up recorded and is left out)
     assert rows == [{"outlet_width": 4.2, "gamma": 2.8, "waveform": -1, "replicas": 2, "censored": 1, "failed": 1,
-                     "unclogged": 0, "mean_unclog_time": rows[0]["mean_unclog_time"]},
+                     "unclogged": 0, "median_unclog_time": rows[0]["median_unclog_time"], "followed": 2000.0,
+                     "mean_unclog_time": rows[0]["mean_unclog_time"]},
                     {"outlet_width": 4.2, "gamma": 14.0, "waveform": -1, "replicas": 2, "censored": 0, "failed": 0,
-                     "unclogged": 2, "mean_unclog_time": 15.0}]
-    assert np.isnan(rows[0]["mean_unclog_time"])
+                     "unclogged": 2, "median_unclog_time": 10.0, "followed": 20.0, "mean_unclog_time": 15.0}]
+    assert np.isnan(rows[0]["mean_unclog_time"]) and np.isnan(rows[0]["median_unclog_time"])
     assert replica_summary(read_results(tmp_path / "r.h5")["replicas"])[1] == rows[1]
     rej = read_rejected(tmp_path / "r.h5")
     assert rej["seed"].tolist() == [5, 6, 9] and rej["grains_left"].tolist() == [10, 12, 11]

@@ -624,13 +624,16 @@ def _file_summary(rows, waveforms=None) -> list[str]:
     lines = []
     for r in rows:
         mean = f"{r['mean_unclog_time']:.4g}" if r["unclogged"] else "-"
+        median = (f"{r['median_unclog_time']:.4g} periods" if math.isfinite(r["median_unclog_time"]) else
+                  f"> {r['followed']:.4g} periods (not reached)" if math.isfinite(r["followed"]) else "-")
         w = r.get("waveform", -1)
         what = (f"waveform {waveforms[w] if waveforms and w < len(waveforms) else w}" if w >= 0 else
                 f"Gamma = {r['gamma']:g}")
         lines.append(f"L = {r['outlet_width']:g}  {what}: {r['replicas']} replicas, {r['censored']} "
                      "censored"
                      + (f", {r['failed']} FAILED (numerically unstable, see the failures group)" if r["failed"] else "")
-                     + f", mean unclogging time of the unclogged {mean} periods")
+                     + f"; median unclogging time (Kaplan-Meier, censoring counted) {median}; mean of the "
+                     f"unclogged only {mean}")
     return lines
 
 

@@ -687,9 +687,10 @@ class ResultsWriter:
     def summary(self) -> list[dict]:
         """:func:`replica_summary` of every replica in the file (every invocation of a resumed run)."""
         g = self.file["replicas"]
-        cols = {k: g[k][()] for k in ("outlet_width", "gamma", "unclog_time", "censored", "failed")}
-        if "waveform" in g:
-            cols["waveform"] = g["waveform"][()]
+        cols = {k: g[k][()] for k in ("outlet_width", "gamma", "unclog_time", "censored", "failed", "t_max")}
+        for k in ("waveform", "healthy_until"):
+            if k in g:
+                cols[k] = g[k][()]
         return replica_summary(cols)
 
     def done(self) -> set:
@@ -1089,8 +1090,14 @@ def read_failures(path_or_file) -> dict:
 def replica_summary(replicas: dict) -> list[dict]:
     """One row per (L, Gamma), in increasing order, of the replica columns ``replicas`` (as :func:`read_results`
     gives them): ``outlet_width``, ``gamma``, the counts ``replicas``, ``censored``, ``failed`` and ``unclogged``
-    (neither), and ``mean_unclog_time``, periods, over the unclogged (NaN where none is). With a ``waveform``
+    (neither), ``median_unclog_time``, periods, the Kaplan-Meier median of the group's observations
+    (:func:`observations`: censored and failed replicas at the time they were followed; NaN where S stays above
+    1/2, and ``followed`` then the longest time observed, which the median exceeds), and ``mean_unclog_time``,
+    the plain mean over the unclogged (NaN where none is; biased low under censoring). With a ``waveform``
     column (a lab) one row per (L, waveform), ``waveform`` in the row (-1: the scene's sine at gamma)."""
+    from .stats import kaplan_meier
+
+    obs = observations(replicas)
     L, gam = np.asarray(replicas["outlet_width"]), np.asarray(replicas["gamma"])
     t, cens, failed = (np.asarray(replicas[k]) for k in ("unclog_time", "censored", "failed"))
     wave = np.asarray(replicas.get("waveform", np.full(len(L), -1)))
@@ -1100,8 +1107,14 @@ def replica_summary(replicas: dict) -> list[dict]:
         sel = (L == key[0]) & (wave == key[1]) & (gam_key == key[2])
         ok = sel & ~cens & ~failed
         g0 = float(gam[np.flatnonzero(sel)[0]])
+        use = sel & obs["usable"]
+        median = followed = math.nan
+        if use.any():
+            km = kaplan_meier(obs["time"][use], ~obs["event"][use])
+            median, followed = float(km.median()), float(km.last_time)
         rows.append({"outlet_width": key[0], "gamma": g0, "waveform": int(key[1]), "replicas": int(sel.sum()),
                      "censored": int(cens[sel].sum()), "failed": int(failed[sel].sum()), "unclogged": int(ok.sum()),
+                     "median_unclog_time": median, "followed": followed,
                      "mean_unclog_time": float(np.mean(t[ok])) if ok.any() else math.nan})
     return rows
 
