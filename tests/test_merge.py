@@ -273,6 +273,12 @@ def test_a_running_part_is_refused_unless_allowed_and_then_only_its_finished_rep
     # the running replica is the ensemble reader's business: censored there
     assert read_ensemble([a, b])["replicas"]["running"].sum() == 1
     assert not read_ensemble(out)["replicas"]["running"].any()
+    # and the merged file says it: an analysis of it alone notes the bias toward short times
+    assert m["attrs"]["left_running"] == 1
+    from warpgran.analyze import analyze
+
+    doc = analyze(out, tmp_path / "an", reference_batches=2)["summary"]
+    assert doc["left_running"] == 1 and "biased short" in doc["left_running_note"]
 
 
 def test_a_part_still_being_written_or_an_unfinished_shard_is_refused(tmp_path, capsys):

@@ -1148,6 +1148,13 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
            "figures": [], "figures_note": "not written yet: the numbers come first, the figures after them"}
     if size_notes or not sizes:
         doc["arch_sizes_note"] = "; ".join(size_notes) or "no clogged state"
+    left = int(results["attrs"].get("left_running", 0) or 0)
+    if left:  # a merge --allow-running: the replicas still running (the longest so far) are not in it
+        doc["left_running"] = left
+        doc["left_running_note"] = (f"{left} replicas still running in the parts' checkpoints were left out of this "
+                                    "merged file (warpgran merge --allow-running): they are the longest so far, so "
+                                    "the unclogging times here are biased short; analyse the parts themselves "
+                                    "(warpgran analyze DIR), which count them as censored")
     doc = json_ready(doc)
 
     def write_summary():

@@ -1665,6 +1665,9 @@ def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = 
                 counts["rejected"] += len(info["rejected"]["seed"])
                 counts["failures"] += len(info["failures"]["replica"])
                 counts["left_running"] += info["checkpoint"]
+            # said in the file: those still running are the longest so far, and an analysis of the merge alone is
+            # biased toward short times (warpgran analyze notes it; the parts read as censored rows)
+            put_attrs(o, {"left_running": counts["left_running"]})
             snap.changed()
         except BaseException:
             snap.close(commit=False)
