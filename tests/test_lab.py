@@ -292,6 +292,32 @@ def test_a_bad_lab_file_is_one_line_naming_the_key(edit, message):
     assert "\n" not in str(e.value) and str(e.value).startswith("lab.toml: invalid lab")
 
 
+@pytest.mark.parametrize("edit, message", [
+    (("frequency = 10.0", "frequency = 1e200"), r"waveform\[0\] \(sine\): its parameters \(frequency = 1e\+200\) give "
+                                              "no finite amplitude"),
+    (("duration = 0.02", "duration = 1e-200"), r"waveform\[2\] \(taps\): its parameters \(duration = 1e-200"),
+])
+def test_a_lab_waveform_with_no_finite_level_is_one_line(edit, message):
+    with pytest.raises(ConfigError, match=message) as e:
+        lab_from_text(SIX.replace(*edit, 1), "lab.toml")
+    assert "\n" not in str(e.value)
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        lab_from_text("x = " + "[" * 3000 + "]" * 3000, "lab.toml")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("frequency = 10.0", "frequency = 7500.0"), r"waveform 'sine': frequency = 7500.0: must be below 1/\(2 dt\) = 5000"),
+    (("duration = 0.02", "duration = 1e-05"), r"waveform 'taps': duration = 1e-05: must be at least 10 time steps"),
+    (("band = [5.0, 40.0]", "band = [5.0, 6000.0]"), r"band = 6000.0: must be below"),
+])
+def test_a_lab_waveform_the_time_step_cannot_follow_is_refused(edit, message):
+    from warpgran.waveforms import check_resolved
+
+    check_resolved(lab_from_text(SIX).waveforms, 1e-4)  # the six as written are followed
+    with pytest.raises(ConfigError, match=message):
+        check_resolved(lab_from_text(SIX.replace(*edit, 1)).waveforms, 1e-4)
+
+
 def test_levels_convert_to_amplitudes():
     lab = lab_from_text(SIX.replace("rms_acceleration = 14.0\n[[waveform]]\nname = \"taps\"",
                                     "peak_acceleration = 30.0\n[[waveform]]\nname = \"taps\""))

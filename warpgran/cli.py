@@ -608,7 +608,9 @@ def _plan_run(args):
     lab = getattr(args, "lab", None)
     if lab is not None:  # every wall excursion inside the skin (the wall particles are binned at rest)
         from .protocol import check_excursions, lab_replicas
+        from .waveforms import check_resolved
 
+        check_resolved(lab.waveforms, scene.numerics.dt)
         states = pool_from[:args.replicas]
         check_excursions(scene, states, lab_replicas(len(states), lab.waveforms, 1.0), lab.waveforms)
     if resume:

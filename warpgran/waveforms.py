@@ -431,6 +431,8 @@ def lab_from_text(text: str, path: str = "<text>") -> Lab:
         data = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, ValueError) as e:
         raise ConfigError(" ".join(f"{path}: not valid TOML: {e}".splitlines())) from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
     try:
         spec = LabSpec.model_validate(data)
     except ValidationError as e:
@@ -439,10 +441,53 @@ def lab_from_text(text: str, path: str = "<text>") -> Lab:
     waveforms = []
     for i, w in enumerate(spec.waveform):
         try:
-            waveforms.append(_waveform(w, path))
+            wf = _waveform(w, path)
+            wf.rms_acceleration, wf.peak_acceleration  # (NaN where a waveform has none: a ramp's RMS)
+            levels = (wf.excursion(), wf.peak_velocity_bound())
         except ValueError as e:
             raise ConfigError(" ".join(f"{path}: invalid lab: waveform[{i}] ({w.name}): {e}".splitlines())) from None
+        except ArithmeticError:  # a frequency, rise or duration so extreme that the levels overflow or vanish
+            raise ConfigError(f"{path}: invalid lab: waveform[{i}] ({w.name}): its parameters "
+                              f"({', '.join(f'{k} = {v!r}' for k, v in wf_inputs(w).items())}) give no finite "
+                              "amplitude or level") from None
+        if not all(math.isfinite(v) for v in levels):
+            raise ConfigError(f"{path}: invalid lab: waveform[{i}] ({w.name}): its parameters "
+                              f"({', '.join(f'{k} = {v!r}' for k, v in wf_inputs(w).items())}) give no finite "
+                              "amplitude, level or wall speed")
+        waveforms.append(wf)
     return Lab(tuple(waveforms), spec.t_max_periods, text)
+
+
+def wf_inputs(spec: "WaveformSpec") -> dict:
+    """The times and frequencies a waveform table gives (for messages)."""
+    keys = ("frequency", "frequency2", "rise", "duration", "interval", "band")
+    return {k: getattr(spec, k) for k in keys if getattr(spec, k, None) is not None}
+
+
+def check_resolved(waveforms, dt: float) -> None:
+    """Refuse (one-line ConfigError naming the waveform and key) a lab waveform the time step cannot follow: every
+    frequency below the Nyquist frequency 1/(2 dt) and every rise, duration and interval at least
+    ``MIN_STEPS_PER_FEATURE`` steps. (A 10 us pulse at dt = 1e-4 falls between steps: the walls never move.)"""
+    nyquist = 0.5 / dt
+    for w in waveforms:
+        p = w.params
+        freqs = [("frequency", p.get("frequency")), ("frequency2", p.get("frequency2"))]
+        if "band" in p:
+            freqs.append(("band", p["band"][1]))
+        for key, f in freqs:
+            if f is not None and not f < nyquist:
+                raise ConfigError(f"waveform {w.name!r}: {key} = {f!r}: must be below 1/(2 dt) = {nyquist:g} (the "
+                                  f"scene's dt = {dt:g} cannot follow it)")
+        for key in ("rise", "duration", "interval"):
+            v = p.get(key)
+            if v is not None and not v >= MIN_STEPS_PER_FEATURE * dt:
+                raise ConfigError(f"waveform {w.name!r}: {key} = {v!r}: must be at least {MIN_STEPS_PER_FEATURE} "
+                                  f"time steps ({MIN_STEPS_PER_FEATURE * dt:g} at the scene's dt = {dt:g})")
+
+
+MIN_STEPS_PER_FEATURE = 10
+"""Fewest time steps a trapezoid's rise or a tap's duration or interval may span: fewer do not resolve its
+shape (the acceleration is tabulated per step)."""
 
 
 def load_lab(path) -> Lab:
