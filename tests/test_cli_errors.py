@@ -67,6 +67,8 @@ def files(tmp_path_factory):
     _scene_with(d, "nokn.toml", "kn = 2.0e5\n", "")
     _scene_with(d, "wide.toml", "width = 10.0", "width = 12.0")
     _scene_with(d, "halfperiod.toml", "t_max_periods = 500.0", "t_max_periods = 500.5")
+    _scene_with(d, "mingrains.toml", "min_grains = 50", "min_grains = 5000")
+    _scene_with(d, "bigcap.toml", "neighbor_capacity = 32", "neighbor_capacity = 2000000")
     _scene_with(d, "gammas.toml", "gamma = [14.0]", "gamma = [2.8, 14.0]")
     return d
 
@@ -103,6 +105,10 @@ CASES = {
     "slots-not-a-number": (R + ["--slots", "x"], 2, "argument --slots: 'x': not a number", []),
     "time-limit-negative": (R + ["--time-limit", "-1"], 2, "argument --time-limit", []),
     # the unclogging is looked at once per period: a t_max between looks would be recorded where it was not
+    "min-grains-above-candidates": (["check", "mingrains.toml"], 2,
+                                    "protocol.min_grains = 5000 exceeds grains.candidates = 4000", []),
+    "batch-too-large": (["run", "bigcap.toml", "--replicas", "1", "--out", "new.h5"], 2,
+                        "neighbour slots in one batch: at most 2147483647", []),
     "gamma-twice": (R + ["--gamma", "14", "14", "--out", "new.h5"], 2, "--gamma 14 14: 14 given twice", []),
     "outlet-twice-within-rounding": (["sweep", str(SMALL), "--replicas", "1", "--outlet", "2.6", "2.6000000000001",
                                       "--out", "new.h5"], 2, "given twice (2.6 and 2.6000000000001 are one L)", []),

@@ -552,6 +552,21 @@ def merge(args) -> int:
     return 0
 
 
+BATCH_SLOTS_LIMIT = 2**31 - 1
+"""Most neighbour slots (grains x capacity) and grains of one batch: Warp indexes arrays with 32-bit integers."""
+
+
+def _check_batch_size(scene, slots: int) -> None:
+    """Refuse a batch whose arrays could not be indexed (or allocated): slots x grains.candidates grains, each with
+    numerics.neighbor_capacity neighbour slots, before any output is touched."""
+    grains = int(slots) * scene.grains.candidates
+    entries = grains * scene.numerics.neighbor_capacity
+    if grains > BATCH_SLOTS_LIMIT or entries > BATCH_SLOTS_LIMIT:
+        raise ConfigError(f"--slots {slots} x grains.candidates = {scene.grains.candidates} x "
+                          f"numerics.neighbor_capacity = {scene.numerics.neighbor_capacity} = {entries:.3g} neighbour "
+                          f"slots in one batch: at most {BATCH_SLOTS_LIMIT} (2^31 - 1); use fewer --slots")
+
+
 def _distinct(flag: str, values, *, close: bool = False) -> None:
     """Refuse a value given twice in one line (each replica would run twice and be counted twice; two outlet
     widths within rounding of each other are one L to the pool, which matches states by L)."""
@@ -588,6 +603,7 @@ def _plan_run(args):
     scenes = [with_outlet(scene, L) for L in outlets]
     for sc in scenes:
         _check_dt(sc)
+    _check_batch_size(scene, args.slots)
     _check_device(args.device)
     out = Path(args.out)
     resume = bool(args.resume) and out.exists()
@@ -732,6 +748,7 @@ def _sweep_in_shards(args) -> int:
     outlets = args.outlet or [scene.hopper.outlet]
     for L in outlets:
         _check_dt(with_outlet(scene, L))
+    _check_batch_size(scene, args.slots)
     _check_device(args.device)
     cuda = args.device != "cpu"
     gammas = tuple(args.gamma or scene.vibration.gamma)

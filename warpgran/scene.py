@@ -247,10 +247,18 @@ class Scene(_Strict):
     @model_validator(mode="after")
     def _tables_agree(self):
         # both checks are made and reported together, so one load names every cross-table problem
-        problems = [p for p in (self._outlet_problem(), self._skin_problem(), self._period_problem()) if p]
+        problems = [p for p in (self._outlet_problem(), self._skin_problem(), self._period_problem(),
+                                self._grains_problem()) if p]
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def _grains_problem(self) -> str | None:
+        # every clog would be rejected, after filling max_seeds hoppers (minutes of work for nothing)
+        if self.protocol.min_grains > self.grains.candidates:
+            return (f"protocol.min_grains = {self.protocol.min_grains} exceeds grains.candidates = "
+                    f"{self.grains.candidates}: no clog could keep that many grains")
+        return None
 
     def _outlet_problem(self) -> str | None:
         # hopper's own check (outlet + 2 wall_diameter < width) holds under both readings: it is the exact fit for
