@@ -59,8 +59,14 @@ def _batches(text):
     return _number(text, int, lambda v: v >= 2, "an integer >= 2 (a standard error needs a spread over two)")
 
 
+SEED_MAX = 2**62
+"""Largest first seed: the files store seeds as int64, and a run counts seeds up from the first (fill seeds,
+world k's seed + k), so seeds at 2^63 would all be stored as 2^63 - 1 and be mixed up."""
+
+
 def _seed(text):
-    return _number(text, int, lambda v: v >= 0, "an integer >= 0 (a seed of numpy's generator)")
+    return _number(text, int, lambda v: 0 <= v <= SEED_MAX, f"an integer 0 .. 2^62 = {SEED_MAX} (a seed of numpy's "
+                   "generator; files store seeds as int64)")
 
 
 def _row(text):
