@@ -69,6 +69,8 @@ def files(tmp_path_factory):
     _scene_with(d, "halfperiod.toml", "t_max_periods = 500.0", "t_max_periods = 500.5")
     _scene_with(d, "mingrains.toml", "min_grains = 50", "min_grains = 5000")
     _scene_with(d, "bigcap.toml", "neighbor_capacity = 32", "neighbor_capacity = 2000000")
+    _scene_with(d, "tinygrain.toml", "diameters = [1.0, 1.2]", "diameters = [1e-300, 1.2]")
+    (d / "bom.toml").write_bytes(b"\xef\xbb\xbf" + SMALL.read_bytes())
     _scene_with(d, "gammas.toml", "gamma = [14.0]", "gamma = [2.8, 14.0]")
     return d
 
@@ -108,6 +110,7 @@ CASES = {
     # the unclogging is looked at once per period: a t_max between looks would be recorded where it was not
     "min-grains-above-candidates": (["check", "mingrains.toml"], 2,
                                     "protocol.min_grains = 5000 exceeds grains.candidates = 4000", []),
+    "scene-extreme-diameter": (["check", "tinygrain.toml"], 2, "the scene's values give no critical time step", []),
     "batch-too-large": (["run", "bigcap.toml", "--replicas", "1", "--out", "new.h5"], 2,
                         "neighbour slots in one batch: at most 2147483647", []),
     "gamma-twice": (R + ["--gamma", "14", "14", "--out", "new.h5"], 2, "--gamma 14 14: 14 given twice", []),
@@ -169,6 +172,12 @@ def test_a_user_error_is_one_line_and_touches_nothing(files, case):
     assert lines[0].startswith("warpgran")
     assert {name: _digest(files / name) for name in keep} == before
     assert sorted(p.name for p in files.iterdir()) == listing  # nothing written, nothing left behind
+
+
+def test_a_scene_file_with_a_byte_order_mark_loads(files):
+    done = subprocess.run([sys.executable, "-m", "warpgran.cli", "check", "bom.toml"], cwd=files, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0 and "valid" in done.stdout, done.stderr
 
 
 def test_debug_shows_the_traceback(files):

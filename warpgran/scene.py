@@ -423,7 +423,7 @@ def load_scene(path) -> Scene:
     except (OSError, ValueError) as e:  # ValueError: a path with a NUL byte
         raise _error(f"{p}: cannot be read ({getattr(e, 'strerror', None) or e})") from None
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a byte-order mark (some editors write one) is no part of the TOML
     except UnicodeDecodeError as e:
         raise _error(f"{p}: not a text file (not UTF-8 at byte {e.start})") from None
     return scene_from_text(text, path=str(p))

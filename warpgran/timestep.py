@@ -224,7 +224,25 @@ def critical_time_step(scene, v_max: float | None = None) -> CriticalStep:
     the deepest impact at ``v_max`` (default :func:`scene_speed`) against its worst partner (against the wall
     line: every wall particle within reach at that depth) and :func:`disk_contacts` - 1 more contacts at the
     overlap of the static load :func:`scene_load` against their worst partner; the smallest
-    :func:`network_step` over the grain sizes, for the scene's ``numerics.contact_scheme``."""
+    :func:`network_step` over the grain sizes, for the scene's ``numerics.contact_scheme``. A scene whose values
+    are so extreme that the estimate overflows, vanishes or is not finite is a one-line ConfigError naming them."""
+    try:
+        crit = _critical_time_step(scene, v_max)
+    except (ArithmeticError, ValueError) as e:
+        crit, why = None, f"{type(e).__name__}: {e}"
+    else:
+        why = None if (math.isfinite(crit.dt_crit) and crit.dt_crit > 0.0) else f"dt_crit = {crit.dt_crit!r}"
+    if why is not None:
+        g, h, m = scene.grains, scene.hopper, scene.materials
+        raise ConfigError(f"the scene's values give no critical time step ({why}): grains.diameters = "
+                          f"{list(g.diameters)}, grains.fill_height = {list(g.fill_height)}, hopper.wall_diameter = "
+                          f"{h.wall_diameter!r}, hopper.wall_spacing = {h.wall_spacing!r}, kn = {m.grain_grain.kn!r} / "
+                          f"{m.grain_wall.kn!r}, gamma_n = {m.grain_grain.gamma_n!r} / {m.grain_wall.gamma_n!r}: "
+                          "give physical values (lengths in d1, the small grain's diameter)")
+    return crit
+
+
+def _critical_time_step(scene, v_max):
     scheme = scene.numerics.contact_scheme
     if v_max is None:
         v_max = scene_speed(scene)

@@ -494,7 +494,7 @@ def load_lab(path) -> Lab:
     """Read and validate a lab file (UTF-8 TOML; docs/lab.md)."""
     p = Path(path)
     try:
-        text = p.read_bytes().decode("utf-8")
+        text = p.read_bytes().decode("utf-8-sig")  # without a byte-order mark
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
     except UnicodeDecodeError as e:
