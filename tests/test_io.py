@@ -416,3 +416,29 @@ def test_a_linked_results_file_is_written_through_its_link(tmp_path):
             ResultsWriter(real, resume=True)
     assert link.is_symlink() and len(read_results(real)["replicas"]["seed"]) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link.h5", "store"]
+
+
+def test_a_labs_waveforms_are_stored_as_strict_json_and_read_by_one_owner():
+    """run_attrs writes a ramp's missing RMS level as null (JSON has no NaN), lab_waveforms reads it, and reads an
+    older file's NaN tokens too; a file that is no lab's has none; a part attribute run_attrs does not know is
+    refused (a merge would copy it as shared)."""
+    import math
+
+    from warpgran.io import lab_waveforms, run_attrs
+    from warpgran.waveforms import lab_from_text
+
+    lab = lab_from_text('[[waveform]]\nname = "ramp"\nkind = "ramp"\nfrequency = 10.0\ngamma_rate = 0.5\n'
+                        'gamma_max = 14.0\n')
+    scene = load_scene(SMALL)
+    attrs = run_attrs(scene, device="cpu", first_seed=1, command="x", lab=lab, lab_path="l.toml", pool_source="p.h5")
+
+    def refuse(name):
+        raise AssertionError(f"{name} in the waveforms attribute: not JSON")
+
+    (stored,) = json.loads(attrs["waveforms"], parse_constant=refuse)
+    assert stored["name"] == "ramp" and stored["rms_acceleration"] is None
+    assert lab_waveforms(attrs)[0]["rms_acceleration"] is None and attrs["steps_per_period"] == 1000
+    assert math.isnan(lab_waveforms({"lab": "x", "waveforms": '[{"rms_acceleration": NaN}]'})[0]["rms_acceleration"])
+    assert lab_waveforms(run_attrs(scene, device="cpu", first_seed=1, command="x")) is None
+    with pytest.raises(ValueError, match="not part attributes"):
+        run_attrs(scene, device="cpu", first_seed=1, command="x", seed_count=3)

@@ -474,7 +474,7 @@ def analyze(args) -> int:
     """``warpgran analyze``."""
     from .analyze import analyze as run
     from .errors import ResultsFileError
-    from .io import read_ensemble, result_paths
+    from .io import lab_waveforms, read_ensemble, result_paths
 
     if args.msd_range[0] >= args.msd_range[1]:
         raise ConfigError(f"--msd-range {args.msd_range[0]} {args.msd_range[1]}: FIRST must be below LAST")
@@ -488,8 +488,9 @@ def analyze(args) -> int:
     results = read_ensemble(paths)  # every file readable and of the results layout, or one line
     if len(results["replicas"]["gamma"]) == 0:
         raise ResultsFileError(f"{', '.join(map(str, paths))}: no replicas yet (nothing to analyse)")
-    if "waveforms" in results["attrs"]:  # a lab's results (warpgran lab): the waveforms ranked
-        return _analyze_lab(results, out)
+    waveforms = lab_waveforms(results["attrs"])
+    if waveforms is not None:  # a lab's results (warpgran lab): the waveforms ranked
+        return _analyze_lab(results, waveforms, out)
     res = run(paths, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
               lags=args.lags, msd_range=tuple(args.msd_range), waiting_times=args.waiting_times)
     print(res["table"], end="")
@@ -520,15 +521,12 @@ def _waiting_time_lines(groups) -> list[str]:
     return lines
 
 
-def _analyze_lab(results, out) -> int:
+def _analyze_lab(results, waveforms, out) -> int:
     """``warpgran analyze`` of a lab's results (:func:`warpgran.lab_analysis.analyze_lab`): the waveforms ranked
     by median and restricted mean unclogging time and by the probability of unclogging within a budget of wall
     work, paired tests on the same states, the efficiency frontier and the median against the acceleration."""
-    import json
-
     from .lab_analysis import analyze_lab
 
-    waveforms = json.loads(results["attrs"]["waveforms"])
     # failed replicas are censored at their last sound look (replicas/healthy_until), or left out where an older
     # file lacks it (warpgran.lab_analysis; the failures group says when and why each stopped)
     res = analyze_lab(results["replicas"], waveforms, out_dir=out)
@@ -667,8 +665,6 @@ def run(args) -> int:
         return _sweep_in_shards(args)
     lab = None
     if args.command == "lab":
-        import json
-
         from .waveforms import load_lab
 
         lab = load_lab(args.waveforms)
@@ -681,17 +677,13 @@ def run(args) -> int:
     if lab is not None and args.replicas is None:
         args.replicas = len(pool_from)
     init_warp()
-    from .io import ResultsWriter
+    from .io import ResultsWriter, run_attrs
     from .sweep import run_outlet
 
     gammas = args.gamma or scene.vibration.gamma
     t0 = time.perf_counter()
-    attrs = {"scene": scene.text, "scene_path": scene.path, "device": args.device, "dt": scene.numerics.dt,
-             "steps_per_period": scene.steps_per_period, "precision": scene.numerics.precision,
-             "first_seed": args.seed, "command": " ".join(sys.argv)}
-    if lab is not None:
-        attrs.update(lab=lab.text, lab_path=str(args.waveforms), pool_source=str(args.pool),
-                     waveforms=json.dumps([w.describe() for w in lab.waveforms], allow_nan=True))
+    attrs = run_attrs(scene, device=args.device, first_seed=args.seed, command=" ".join(sys.argv), lab=lab,
+                      lab_path=str(getattr(args, "waveforms", "")), pool_source=str(getattr(args, "pool", "")))
     limit = args.time_limit
     pending = []
     with _GracefulStop() as sig:

@@ -39,7 +39,8 @@ __all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "Res
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
            "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs",
            "write_whole", "wall_cost_fields", "observations", "replica_scene",
-           "check_pool_scene", "POOL_STATE_KEYS"]
+           "check_pool_scene", "POOL_STATE_KEYS",
+           "run_attrs", "lab_waveforms"]
 
 CHECKSUM = {"fletcher32": True}
 """Keyword arguments of every chunked dataset warpgran writes: a Fletcher-32 checksum per chunk, so that a
@@ -1256,6 +1257,48 @@ def read_ensemble(paths, *, running_as_censored: bool = True) -> dict:
     replicas = {k: np.concatenate(v) for k, v in cols.items()}
     _refuse_counted_twice(paths, np.concatenate(origin), replicas)
     return {"replicas": replicas, "arch_angles": np.concatenate(angles), "attrs": attrs, "series": series}
+
+
+def run_attrs(scene, *, device: str, first_seed: int, command: str, lab=None, lab_path: str = "",
+              pool_source: str = "", **part) -> dict:
+    """The root attributes a run stores in its results file (docs/results.md), the one list of them: the scene
+    text and path, device, dt, ``steps_per_period``, ``precision``, ``first_seed`` and the command; for a lab
+    (:class:`~warpgran.waveforms.Lab`) its text, where it and the pool came from and its waveforms as strict
+    JSON (``null`` where a waveform has no such level; :func:`lab_waveforms` reads them); ``part`` adds a sweep
+    part's own (``shard``, ``host``, ``device_name``, ``cuda_visible_devices``, ``replace_token``: those of
+    :data:`_PART_ONLY_ATTRS`, which a merge does not copy)."""
+    import json
+
+    unknown = sorted(set(part) - set(_PART_ONLY_ATTRS))
+    if unknown:
+        raise ValueError(f"run_attrs: {', '.join(unknown)} are not part attributes ({', '.join(_PART_ONLY_ATTRS)})")
+    attrs = {"scene": scene.text, "scene_path": scene.path, "device": device, "dt": scene.numerics.dt,
+             "steps_per_period": scene.steps_per_period, "precision": scene.numerics.precision,
+             "first_seed": first_seed, "command": command, **part}
+    if lab is not None:
+        def strict(v):  # JSON has no NaN: a level a waveform lacks is null
+            if isinstance(v, dict):
+                return {k: strict(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [strict(x) for x in v]
+            return None if isinstance(v, float) and not math.isfinite(v) else v
+
+        attrs.update(lab=lab.text, lab_path=str(lab_path), pool_source=str(pool_source),
+                     waveforms=json.dumps([strict(w.describe()) for w in lab.waveforms], allow_nan=False))
+    return attrs
+
+
+def lab_waveforms(attrs: dict) -> list | None:
+    """A lab's waveforms (a list of dicts, as :meth:`warpgran.waveforms.Waveform.describe` gives them) from a results
+    file's root ``attrs``, or None for a file that is no lab's: the one test of "is this a lab" (the ``lab``
+    attribute). Files written before the waveforms were strict JSON hold NaN tokens, which read as NaN."""
+    import json
+
+    if not attrs.get("lab"):
+        return None
+    if "waveforms" not in attrs:
+        raise ResultsFileError("a lab's results file without its waveforms attribute: its waveform ids cannot be named")
+    return json.loads(str(attrs["waveforms"]))
 
 
 def replica_scene(attrs: dict, replicas: dict, k: int, *, name: str = "results file"):

@@ -185,7 +185,7 @@ def run_shard(job: ShardJob, shard: Shard, *, progress=None, log=None) -> dict:
     skipped}. ``progress``: a stream or sink for the progress lines (:class:`~warpgran.runloop.Progress`); on a
     Dask worker, the sweep's event topic."""
     from . import __version__
-    from .io import ResultsWriter, check_resumable, part_status
+    from .io import ResultsWriter, check_resumable, part_status, run_attrs
     from .runtime import init_warp
     from .scene import with_outlet
 
@@ -208,13 +208,11 @@ def run_shard(job: ShardJob, shard: Shard, *, progress=None, log=None) -> dict:
     resume = part.exists() and not replace
     if resume:
         check_resumable(part, scene_text=scene.text, precision=scene.numerics.precision, scene_name=str(part))
-    attrs = {"scene": scene.text, "scene_path": scene.path, "device": job.device, "dt": scene.numerics.dt,
-             "steps_per_period": scene.steps_per_period, "precision": scene.numerics.precision,
-             "first_seed": shard.first_seed, "command": " ".join(sys.argv), "shard": json.dumps(shard.as_dict()),
-             "host": socket.gethostname(), "device_name": _device_name(job.device),
-             "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES", "")}
-    if job.replace_token is not None:
-        attrs["replace_token"] = job.replace_token
+    own = {"replace_token": job.replace_token} if job.replace_token is not None else {}
+    attrs = run_attrs(scene, device=job.device, first_seed=shard.first_seed, command=" ".join(sys.argv),
+                      shard=json.dumps(shard.as_dict()), host=socket.gethostname(),
+                      device_name=_device_name(job.device),
+                      cuda_visible_devices=os.environ.get("CUDA_VISIBLE_DEVICES", ""), **own)
     precision = scene.numerics.precision
     with ResultsWriter(part, attrs=attrs, resume=resume, overwrite=replace, interval=job.commit_every,
                        pool_dtype="f4" if precision == "float32" else "f8") as writer:
