@@ -442,3 +442,21 @@ def test_a_labs_waveforms_are_stored_as_strict_json_and_read_by_one_owner():
     assert lab_waveforms(run_attrs(scene, device="cpu", first_seed=1, command="x")) is None
     with pytest.raises(ValueError, match="not part attributes"):
         run_attrs(scene, device="cpu", first_seed=1, command="x", seed_count=3)
+
+
+def test_a_file_of_a_newer_format_is_refused_and_an_older_one_is_brought_up_on_resume(tmp_path):
+    from warpgran.io import FORMAT_VERSION
+
+    path = _file_with_a_checkpoint(tmp_path / "r.h5", {"scene": SMALL.read_text(), "steps_per_period": 1000})
+    assert read_results(path)["attrs"]["format_version"] == FORMAT_VERSION
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = FORMAT_VERSION + 1
+    with pytest.raises(ResultsFileError, match=f"format_version = {FORMAT_VERSION + 1}: this warpgran reads versions"):
+        read_results(path)
+    with h5py.File(path, "r+") as f:
+        del f.attrs["format_version"]  # a file from before the attribute: version 1, read as before
+        del f["replicas/healthy_until"]
+    assert np.isnan(read_results(path)["replicas"]["healthy_until"]).all()
+    with ResultsWriter(path, resume=True):
+        pass
+    assert read_results(path)["attrs"]["format_version"] == FORMAT_VERSION

@@ -315,10 +315,21 @@ def open_results(path):
                                            f"of {os.path.getsize(path)} bytes can hold (damaged?)")
 
             f.visititems(check)
+            version = f.attrs.get("format_version", 1)
+            if not (isinstance(version, (int, np.integer)) and 1 <= version <= FORMAT_VERSION):
+                raise ResultsFileError(f"{path}: format_version = {version}: this warpgran reads versions 1 .. "
+                                       f"{FORMAT_VERSION} (a newer warpgran wrote it: update to read it)")
         except BaseException:
             f.close()
             raise
         return f
+
+
+FORMAT_VERSION = 2
+"""The results and settle files' layout version, the root attribute ``format_version`` every writer stores
+(docs/results.md): 1, files without it; 2 (2026-12-17) adds ``replicas/healthy_until``, ``failures/outlet_width``
+and the lab's strict-JSON waveforms. A reader refuses a version above its own, so an older warpgran cannot read a
+newer file's rows the wrong way (a lab's rows as sine replicas); a new column the reader lacks raises the version."""
 
 
 
@@ -335,7 +346,7 @@ class SettleWriter:
         self._hold = Path(path).exists()
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         put_attrs(self.file, {"warpgran_version": __version__, "warp_version": _warp_version(),
-                              "device": str(model.device), "precision": model.precision.value, "dt": dt,
+                              "format_version": FORMAT_VERSION, "device": str(model.device), "precision": model.precision.value, "dt": dt,
                               "created": datetime.datetime.now().isoformat(timespec="seconds"),
                               "command": command or " ".join(sys.argv)})
         g = self.file.create_group("settle")
@@ -483,7 +494,9 @@ class ResultsWriter:
                 raise ResultsFileError(f"{path}: not a warpgran results file (no replicas group); cannot resume")
             self.max_angles = int(self.file["replicas/arch_angles"].shape[1])
             with self._edit(force=False) as f:
-                put_attrs(f, {"resumed": datetime.datetime.now().isoformat(timespec="seconds")})
+                # the columns added below bring an older file to this layout
+                put_attrs(f, {"resumed": datetime.datetime.now().isoformat(timespec="seconds"),
+                              "format_version": FORMAT_VERSION})
                 g = f["replicas"]
                 for name, missing in ADDED_FIELDS.items():
                     if name not in g:
@@ -498,7 +511,8 @@ class ResultsWriter:
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         with self._edit(force=True, content=False) as f:
             put_attrs(f, {"warpgran_version": __version__, "warp_version": _warp_version(),
-                          "created": datetime.datetime.now().isoformat(timespec="seconds"), **(attrs or {})})
+                          "created": datetime.datetime.now().isoformat(timespec="seconds"), **(attrs or {}),
+                          "format_version": FORMAT_VERSION})
             _create_replica_groups(f, max_angles)
         self.max_angles = max_angles
 
@@ -1684,7 +1698,7 @@ def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = 
         try:
             o = snap.file
             put_attrs(o, {k: v for k, v in infos[0]["attrs"].items() if k not in _PART_ONLY_ATTRS})
-            put_attrs(o, {"sources": [str(p) for p in paths],
+            put_attrs(o, {"sources": [str(p) for p in paths], "format_version": FORMAT_VERSION,
                           "merged": datetime.datetime.now().isoformat(timespec="seconds")})
             _create_replica_groups(o, width)
             if template is not None:
