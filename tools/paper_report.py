@@ -26,7 +26,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from warpgran.io import read_ensemble, read_failures, read_pool_rows, read_rejected, write_whole  # noqa: E402
+from warpgran.analyze import rmst_horizon  # noqa: E402
+from warpgran.io import (observations, read_ensemble, read_failures, read_pool_rows, read_rejected,  # noqa: E402
+                         write_whole)
 from warpgran.scene import scene_from_text  # noqa: E402
 from warpgran.stats import kaplan_meier, restricted_mean  # noqa: E402
 
@@ -109,19 +111,24 @@ def main() -> int:
     args = ap.parse_args()
     runs = [read_run(Path(d)) for d in args.runs]
     refuse_mixed_runs(runs)
-    times, cens, kinds, grains = [], [], [], []
+    # the runs read together as well: warpgran.io refuses a fill seed in two runs (a state counted twice)
+    read_ensemble([Path(d) / "results_light.h5" for d in args.runs])
+    times, cens, kinds, grains, planned = [], [], [], [], []
     per_run = []
     for r in runs:
         sc = r["scene"]
         rep = r["rep"]
         g = np.isclose(rep["gamma"], args.gamma)
         failed = rep["failed"].astype(bool)
-        sel = g & ~failed
-        cen = rep["censored"][sel].astype(bool)
-        times += np.where(cen, rep["t_max"][sel], rep["unclog_time"][sel]).tolist()
+        obs = observations(rep)  # failed replicas censored at their last sound look; older files' left out
+        sel = g & obs["usable"]
+        cen = ~obs["event"][sel]
+        times += obs["time"][sel].tolist()
         cens += cen.tolist()
-        kinds += np.where(rep["running"][sel], "running", np.where(cen, "censored", "unclogged")).tolist()
+        kinds += np.where(rep["running"][sel], "running", np.where(failed[sel], "failed", np.where(
+            cen, "censored", "unclogged"))).tolist()
         grains += rep["grains_left"][sel].tolist()
+        planned += np.where(rep["running"][sel], np.nan, rep["t_max"][sel]).tolist()
         running = int(rep["running"][sel].sum())
         tried = len(r["seeds"]) + len(r["rejected"]) + r["failed_pool"]
         per_run.append({"dir": r["dir"], "fill_seeds": tried, "accepted": int(len(r["seeds"])),
@@ -134,8 +141,10 @@ def main() -> int:
     times, cens, kinds = np.asarray(times, float), np.asarray(cens, bool), np.asarray(kinds)
     km = kaplan_meier(times, cens)
     unclogged = times[kinds == "unclogged"]
-    # the restricted mean up to the longest time followed, with its standard error (warpgran.stats, as analyze)
-    horizon = float(times.max())
+    # the restricted mean up to analyze's horizon (the smallest t_max of the replicas run to their end), with its
+    # standard error (warpgran.stats)
+    planned = np.asarray(planned, float)
+    horizon, horizon_rule = rmst_horizon(km, np.nan_to_num(planned, nan=np.inf), np.isnan(planned))
     restricted, restricted_se = restricted_mean(km, horizon)
     accepted = sum(p["accepted"] for p in per_run)
     tried = sum(p["fill_seeds"] for p in per_run)
@@ -148,6 +157,7 @@ def main() -> int:
         "fill_seeds": tried, "accepted": accepted, "rejected_fraction": 1.0 - accepted / tried if tried else None,
         "replicas": n_rep, "unclogged": int((kinds == "unclogged").sum()),
         "censored_at_t_max": int((kinds == "censored").sum()), "running_at_stop": int((kinds == "running").sum()),
+        "failed_censored_at_last_sound_look": int((kinds == "failed").sum()),
         "grains_left_mean": float(np.mean(grains)),
         "km_median_periods": km.median(), "km_median_ci95_periods": list(km.median_ci()),
         "km_median_ci95_note": (f"upper limit undefined: no replica left at risk after t = {km.last_time:g}, where S "
@@ -156,7 +166,7 @@ def main() -> int:
         "km_quartiles_periods": [km.quantile(0.25), km.quantile(0.75)],
         "mean_unclogged_periods": float(unclogged.mean()) if unclogged.size else None,
         "restricted_mean_periods": restricted, "restricted_mean_se_periods": restricted_se,
-        "restricted_horizon_periods": horizon,
+        "restricted_horizon_periods": horizon, "restricted_horizon_rule": horizon_rule,
         "paper_mean_periods": PAPER_MEAN,
         "pool_wall_s": pool_s, "vibration_wall_s": vib_s,
         "pool_s_per_accepted_clog": pool_s / accepted if accepted else None,

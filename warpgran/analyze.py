@@ -385,7 +385,7 @@ _UNCLOG_KEYS = ("mean_unclogged", "mean_unclog_time", "median_unclog_time", "med
 """The unclogging-time numbers of a group, all null where it has no observation."""
 
 
-def _rmst_horizon(km, t_max, running) -> tuple[float, str]:
+def rmst_horizon(km, t_max, running) -> tuple[float, str]:
     """tau of the restricted mean, periods, and how it was chosen.
 
     tau is the smallest t_max among the replicas that ran to their protocol's end (not left running by a
@@ -458,7 +458,7 @@ def _unclogging_numbers(row: dict, times, cens, t_max, running) -> "stats.Kaplan
         row["quantiles_unclog_time_note"] = f"quantiles {', '.join(missing)} " + _not_reached(
             float(missing[0]), n, n_cens)
 
-    tau, how = _rmst_horizon(km, t_max, running)
+    tau, how = rmst_horizon(km, t_max, running)
     row["restricted_mean_tmax"] = tau
     row["restricted_mean_method"] = (f"area under the Kaplan-Meier curve up to tau = restricted_mean_tmax "
                                      f"({how}), E[min(T, tau)]; Greenwood-type standard error with the "
