@@ -193,3 +193,26 @@ def test_the_watch_places_the_walls_by_the_steps_own_law():
     since = sim.steps - ctl.vibration_start_step.numpy()
     expected = np.broadcast_to(a * np.sin(2.0 * np.pi * f * since * sim.dt), (2,))
     np.testing.assert_allclose(watch._motion.table.numpy()[:2, 0], expected, rtol=1e-12, atol=1e-15)
+
+
+def test_each_world_is_watched_by_its_own_overlap_limit():
+    """Two worlds with the same pair overlapping by 0.5 of a radius: world 0 at the floor limit 0.2 records it and
+    fails, world 1 at a sharp waveform's limit 1.5 does not; the limit lives per world on the device (the kernel's)
+    and on the host (the check's), so a slot's watch does not depend on what the batch's other slots run."""
+    mats = wg.MaterialTable(1)
+    mats.set(0, 0, wg.ContactParameters(kn=2e5, kt=2e5 * 2 / 7, gamma_n=500.0, gamma_t=0.0, mu=0.0))
+    b = wg.ModelBuilder(materials=mats, world_count=2, gravity=(0.0, 0.0))
+    for w in range(2):
+        b.add_grains(world=w, positions=[[0.0, 0.0], [0.5, 0.0]], radii=[0.5, 0.5], masses=[1.0, 1.0])
+    model = b.finalize("cpu", precision="float64", domain=(-4.0, -4.0, 6.0, 4.0))
+    sim = wg.Simulator(model, dt=1e-6, skin=0.2, neighbor_capacity=4, graph_steps=10)
+    watch = WorldWatch(sim, dt_crit=1e-3, max_overlap=0.2)
+    watch.set_overlap_limit(1, 1.5)
+    assert sim.neighbors.overlap_limit.tolist() == [0.2, 1.5] and watch.overlap_limit.tolist() == [0.2, 1.5]
+    sim.run(10)
+    deep = sim.neighbors.deep_overlap.numpy()
+    assert deep[0] > 0.2 and deep[1] == 0.0
+    failed = watch.check()
+    assert [f.world for f in failed] == [0] and failed[0].limit == 0.2
+    with pytest.raises(wg.ConfigError, match="overlap limit"):
+        watch.set_overlap_limit(0, float("nan"))

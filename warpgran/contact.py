@@ -245,6 +245,7 @@ def make_grain_force(features: Features):
                     om = wp.float64(two_pi) * vibration_frequency[m.grain_world[i] % vibration_frequency.shape[0]]
                     vy_h = s_t(wp.float64(motion[1]) + om * om * wp.float64(motion[0]) * wp.float64(dtf))
         wall_fy = s_t(0.0)  # wall_costs: the y force of the moving wall particles on the grain
+        limit = neighbors_out.overlap_limit[m.grain_world[i]]  # the world's deep-overlap limit (the watch's)
         for k in range(neighbors_out.count[i]):
             slot = slot_of(i, k, n_grains, capacity)
             entry = neighbors_out.index[slot]
@@ -272,7 +273,7 @@ def make_grain_force(features: Features):
                     if was_touching:
                         neighbors_out.index[slot] = j  # separated: the history is void from now on
                 continue
-            deep = radsum - neighbors_out.overlap_limit[0] * wp.min(ri, rj)
+            deep = radsum - limit * wp.min(ri, rj)
             # a limit beyond radsum / min(ri, rj) (a lab's sharp pulse: limit ~5) leaves deep < 0, where no overlap
             # can pass it; squared, deep would flag every contact
             if deep > s_t(0.0) and dd < deep * deep:
@@ -357,7 +358,7 @@ def make_grain_force(features: Features):
                 if dist * dist > ri * ri or dist <= s_t(0.0):
                     touch = touch & ~bit
                     continue
-                if dist < ri * (s_t(1.0) - neighbors_out.overlap_limit[0]):
+                if dist < ri * (s_t(1.0) - limit):
                     wp.atomic_max(neighbors_out.deep_overlap, m.grain_world[i], wp.float64((ri - dist) / ri))
                 slot = p * n_grains + i
                 s = zero2

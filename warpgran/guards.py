@@ -261,6 +261,7 @@ class WorldWatch:
         self._pending: list[Failure] = []
         nb = sim.neighbors
         nb.set_overlap_limit(self.max_overlap)
+        self.overlap_limit = np.full(r, self.max_overlap)  # per world: set_overlap_limit changes a slot's
         for record in (nb.deep_overlap, nb.pass_through, nb.pass_speed):
             record.zero_()
         sim.watch = self
@@ -294,6 +295,16 @@ class WorldWatch:
             out[key] = record.numpy().copy()  # on the CPU numpy() is a view of the array zeroed next
             record.zero_()
         return out
+
+    def set_overlap_limit(self, worlds, fraction: float) -> None:
+        """World ``worlds``' overlap limit (fraction of the smaller radius; ``max_overlap`` for every world at first):
+        a slot that takes a replica of a gentler or a sharper wall motion is watched by its own limit, whatever the
+        other slots run, so a replica's failure does not depend on its batch."""
+        if not (math.isfinite(fraction) and fraction > 0.0):
+            raise ConfigError(f"watch overlap limit = {fraction!r}: must be finite and > 0")
+        worlds = np.atleast_1d(np.asarray(worlds, dtype=np.int64))
+        self.overlap_limit[worlds] = float(fraction)
+        self.sim.neighbors.set_overlap_limit(float(fraction), worlds)
 
     def reset(self, worlds) -> None:
         """Forget the energy history of ``worlds`` (a slot that took a new replica) and clear their failure."""
@@ -344,9 +355,9 @@ class WorldWatch:
                 new.append(self._failure(w, PASS_THROUGH, passed[w], 1.0, speed=float(speed[w])))
             elif bad[w] or not np.isfinite(energy[w]):
                 new.append(self._failure(w, NONFINITE, bad[w], math.nan))
-            elif overlap[w] > self.max_overlap or deep[w] > 0.0:
+            elif overlap[w] > self.overlap_limit[w] or deep[w] > 0.0:
                 # the deepest overlap seen: now, or at a force evaluation since the last check
-                new.append(self._failure(w, OVERLAP, max(overlap[w], deep[w]), self.max_overlap))
+                new.append(self._failure(w, OVERLAP, max(overlap[w], deep[w]), self.overlap_limit[w]))
             elif jump[w]:
                 new.append(self._failure(w, ENERGY, energy[w] / max(prev[w], floor[w]), self.ke_jump))
         self.prev_energy = np.where(np.isfinite(energy), energy, np.nan)

@@ -103,7 +103,7 @@ def neighbor_arrays_type(features: Features):
         # radius, where it exceeded 1, and pass_speed[w] the largest speed |v| of such a grain (set in
         # warpgran.integrate.make_kick_drift)
         deep_overlap: wp.array(dtype=wp.float64)
-        # overlap_limit[0], the fraction of the smaller radius beyond which deep_overlap records: a device array,
+        # overlap_limit[w], world w's fraction of the smaller radius beyond which deep_overlap records: a device array,
         # not a struct scalar, because a captured graph keeps a struct's fields as they were at the capture
         overlap_limit: wp.array(dtype=features.precision.scalar)
         pass_through: wp.array(dtype=wp.float64)
@@ -361,7 +361,7 @@ class NeighborList:
         self.deep_overlap = wp.zeros(r, dtype=wp.float64, device=dev)
         self.pass_through = wp.zeros(r, dtype=wp.float64, device=dev)
         self.pass_speed = wp.zeros(r, dtype=wp.float64, device=dev)
-        self._overlap_limit = wp.zeros(1, dtype=p.scalar, device=dev)
+        self._overlap_limit = wp.zeros(r, dtype=p.scalar, device=dev)
         self.arrays = neighbor_arrays_type(model.features)()
         self.arrays.overlap_limit = self._overlap_limit
         for name in ("count", "index", "history", "plane_history", "plane_touch", "x_ref", "deep_overlap",
@@ -370,12 +370,17 @@ class NeighborList:
         self.set_overlap_limit(0.2)
         self._rebuilds = wp.zeros(1, dtype=wp.int64, device=dev)
 
-    def set_overlap_limit(self, fraction: float) -> None:
-        """The overlap (fraction of the smaller radius) above which a force evaluation records the world's
-        deepest overlap in ``deep_overlap`` (R,) float64 (read and cleared by :class:`warpgran.guards.WorldWatch`).
-        Written into a device array, so graphs captured before the change see it."""
-        self.overlap_limit = float(fraction)
-        self._overlap_limit.fill_(self.model.precision.scalar(fraction))
+    def set_overlap_limit(self, fraction: float, worlds=None) -> None:
+        """The overlap (fraction of the smaller radius) above which a force evaluation records a world's deepest
+        overlap in ``deep_overlap`` (R,) float64 (read and cleared by :class:`warpgran.guards.WorldWatch`): of
+        every world, or of ``worlds`` only (a slot that took a replica of another wall speed). ``overlap_limit``
+        (R,) holds them on the host. Written into a device array, so graphs captured before the change see it."""
+        if worlds is None:
+            self.overlap_limit = np.full(self.model.world_count, float(fraction))
+            self._overlap_limit.fill_(self.model.precision.scalar(fraction))
+            return
+        self.overlap_limit[np.asarray(worlds, dtype=np.int64)] = float(fraction)
+        self._overlap_limit.assign(self.overlap_limit)  # (converted to the array's precision)
 
     @property
     def rebuild_count(self) -> int:

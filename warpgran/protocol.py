@@ -378,12 +378,9 @@ def run_vibration(scene: Scene, pool: list[ClogState], replicas: list[Replica], 
     build_start = time.perf_counter()
     sim = _empty_batch(scene, S, capacity, device, pair_list, check_steps, waveforms)
     build_seconds = time.perf_counter() - build_start
-    # from a clog the fastest contact is a vibrating wall's (2 pi f A): the limit is the floor
-    if waveforms is None:
-        wall_speed = max(2.0 * math.pi * scene.vibration.frequency * scene.vibration.amplitude(r.gamma) for r in replicas)
-    else:
-        wall_speed = max(waveforms[r.waveform].peak_velocity_bound(pool[r.state].seed) for r in replicas)
-    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene, wall_speed))
+    # from a clog the fastest contact is a vibrating wall's (2 pi f A; a waveform's peak speed): each slot gets the
+    # limit of its replica's wall speed when it starts (_Unclogging.start_next), an empty slot the floor's
+    watch = WorldWatch(sim, dt_crit=check_time_step(scene).dt_crit, max_overlap=overlap_limit(scene, 0.0))
     slots = Slots.empty(S)
     unclogging = _Unclogging(scene, sim, watch, pool, replicas, slots, check_steps, writer=writer,
                              record_angles=record_angles, pool_rows=pool_rows, resume_from=resume_from,
@@ -472,6 +469,10 @@ class _Unclogging(Observer):
             load_state(sim, w, st)
             slots.series[w] = [opening_angles(st.x[st.arch_grains])] if self.record_angles else None
         self.watch.reset(w)
+        # the slot's own overlap limit, from its replica's fastest wall (a batch's other slots may run sharper ones)
+        speed = (2.0 * math.pi * self.scene.vibration.frequency * self.scene.vibration.amplitude(r.gamma)
+                 if self.waveforms is None else self.waveforms[r.waveform].peak_velocity_bound(st.seed))
+        self.watch.set_overlap_limit(w, overlap_limit(self.scene, speed))
         slots.job[w], slots.start[w] = k, sim.steps - int(elapsed_steps)
         self.sound_steps[w], self.sound_cost[w] = int(elapsed_steps), cost  # a pool or checkpoint state is sound
         if self.waveforms is None:
