@@ -593,9 +593,9 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
 
     Every row is an observation as :func:`warpgran.io.observations` reads it: a replica stopped by the numerical
     watch is censored at its last sound look, and enters no angle analysis; one of an older file without that
-    follow-up is left out (``n_failed_left_out``), and a group of such replicas only is a row with n = 0 and a note
-    (and no figure data); replicas with no finite time are left out (``n_invalid``). The collapse frame (the last of an unclogged replica's series)
-    is dropped from the angle series."""
+    follow-up is left out (``n_failed_left_out``), and a group of such replicas only is a row with n = 0 and a
+    note (and no figure data); replicas with no finite time are left out (``n_invalid``). The collapse frame (the
+    last of an unclogged replica's series) is dropped from the angle series."""
     rng = np.random.default_rng(0) if rng is None else rng
     rep = results["replicas"]
     summary, figdata = [], []
@@ -618,8 +618,8 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                                     "look (replicas/healthy_until), counted in n and n_censored")
         if n_failed_left_out:
             row["n_failed_left_out"] = n_failed_left_out
-            row["n_failed_left_out_note"] = ("failed replicas of a file written before replicas/healthy_until: how long "
-                                             "they were followed is not recorded, so they are left out")
+            row["n_failed_left_out_note"] = ("failed replicas of a file written before replicas/healthy_until: how "
+                                             "long they were followed is not recorded, so they are left out")
         if n_invalid:
             row["n_invalid"] = n_invalid
             row["n_invalid_note"] = "left out: neither a finite unclogging time nor a finite t_max"
@@ -1075,8 +1075,9 @@ def _table(summary) -> str:
     """summary.txt: a row per (group, N_phi); whitespace-separated columns with no blank inside one (``cens``
     every censored observation, the ``failed`` ones among them or left out, see :func:`summarize`; median
     and its interval, RMST +- se up to tau, the plain mean of the unclogged), "-" where there is no number."""
-    lines = [f"{'Gamma':>6} {'L':>5} {'n':>6} {'cens':>5} {'failed':>6} {'median_t':>9} {'median_95%CI':>17} {'RMST±se':>17} "
-             f"{'tau':>8} {'mean_uncl':>10} {'N_phi':>5} {'alpha_TAMSD':>14} {'alpha_MSD':>14} {'EB(0.1-0.4)':>11}"]
+    lines = [f"{'Gamma':>6} {'L':>5} {'n':>6} {'cens':>5} {'failed':>6} {'median_t':>9} {'median_95%CI':>17} "
+             f"{'RMST±se':>17} {'tau':>8} {'mean_uncl':>10} {'N_phi':>5} {'alpha_TAMSD':>14} {'alpha_MSD':>14} "
+             f"{'EB(0.1-0.4)':>11}"]
     for row in summary:
         ci = row.get("median_ci") or [None, None]
         ci_text = f"[{_fmt(ci[0], '.4g')},{_fmt(ci[1], '.4g')}]"

@@ -346,7 +346,8 @@ class SettleWriter:
         self._hold = Path(path).exists()
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         put_attrs(self.file, {"warpgran_version": __version__, "warp_version": _warp_version(),
-                              "format_version": FORMAT_VERSION, "device": str(model.device), "precision": model.precision.value, "dt": dt,
+                              "format_version": FORMAT_VERSION, "device": str(model.device),
+                              "precision": model.precision.value, "dt": dt,
                               "created": datetime.datetime.now().isoformat(timespec="seconds"),
                               "command": command or " ".join(sys.argv)})
         g = self.file.create_group("settle")
@@ -423,8 +424,8 @@ unclogged. The lab's (``warpgran lab``, docs/lab.md): ``waveform`` the row of th
 attribute the walls followed (-1: the scene's sine at ``gamma``, every row of a ``warpgran run``), and the
 walls' cost up to the replica's end: ``wall_work`` (m1 g d1), ``rms_acceleration`` and ``peak_acceleration`` (g),
 ``peak_velocity`` (sqrt(g d1)); NaN outside a lab (a failed replica's: up to its ``healthy_until``).
-``healthy_until``: a failed replica's follow-up, the periods it had run at the last look at which the numerical watch
-found it sound and it was still clogged (the analysis censors it there); NaN for every other row. In a lab ``gamma`` is the waveform's nominal RMS
+``healthy_until``: a failed replica's follow-up, the periods it had run at the last look at which the numerical
+watch found it sound and it was still clogged (the analysis censors it there); NaN for every other row. In a lab ``gamma`` is the waveform's nominal RMS
 acceleration (NaN for a ramp), kept for the record: a replica is named by (pool_state, waveform) there
 (:func:`replica_key`)."""
 
@@ -606,7 +607,8 @@ class ResultsWriter:
         keep = (rows["stage"] == "pool") & np.isclose(rows["outlet_width"], outlet_width)
         return [int(s) for s in rows["seed"][keep]]
 
-    def add_failure(self, failure, *, seed: int, stage: str, replica: int = -1, outlet_width: float = float("nan")) -> None:
+    def add_failure(self, failure, *, seed: int, stage: str, replica: int = -1,
+                    outlet_width: float = float("nan")) -> None:
         """Record a world stopped by the watch (:class:`~warpgran.guards.Failure`) in ``failures``: the replica
         row (-1 while making the pool), the fill seed, the stage, the step, the quantity, its value, its limit,
         the suggested dt (NaN where dt is not the likely cause) and the likely cause (UTF-8, at most
@@ -644,7 +646,8 @@ class ResultsWriter:
             kept = [(int(p), float(g), st, int(n), list(frames) if len(frames) else None, int(w),
                      None if np.isnan(c).any() else tuple(c))
                     for p, g, w, c, n, st, frames in zip(rows["pool_state"], rows["gamma"], rows["waveform"],
-                                                         rows["wall_cost"], rows["elapsed_steps"], states, rows["series"])
+                                                         rows["wall_cost"], rows["elapsed_steps"], states,
+                                                         rows["series"])
                     if replica_key(p, g, w) not in ran]
             items = kept + items
         with self._edit(force=True):

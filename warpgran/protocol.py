@@ -536,7 +536,8 @@ class _Unclogging(Observer):
         if self.writer is not None:
             written = self.writer.add_replica(angles=st.arch_angles, series=angles, **row)
             if fail is not None:
-                self.writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written, outlet_width=st.outlet_width)
+                self.writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written,
+                                        outlet_width=st.outlet_width)
         if fail is not None:
             self.note(f" replica {k} (pool state {row['pool_state']}, Gamma {r.gamma:g}): {fail}")
         self.results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w, failure=fail)
