@@ -567,3 +567,15 @@ def test_median_upper_limit_undefined_where_no_replica_is_left_at_risk():
         assert out["median_time"] == lo and out["median_time_ci"][0] == lo and math.isnan(out["median_time_ci"][1])
         assert any(f"upper CI limit undefined: no replica left at risk after time {lo:g}" in n for n in notes)
         assert _median_text(out, "median_time") == f"{lo:g} [{lo:g},-]"
+
+
+def test_the_probability_within_a_budget_has_no_certain_interval_where_no_replica_is_left():
+    """Every replica unclogged (work 1, 2, 3): within 2.5 P = 2/3 with a proper interval; within 10 P = 1, and its
+    lower limit is undefined (NaN), not the [1, 1] that Greenwood's placeholder band at S = 0 would give."""
+    from warpgran.lab_analysis import probability_within
+
+    km = stats.kaplan_meier([1.0, 2.0, 3.0], [False, False, False])
+    res = probability_within(km, [2.5, 10.0])
+    assert res.probability.tolist() == pytest.approx([2 / 3, 1.0])
+    assert 0.0 < res.lower[0] < 2 / 3 < res.upper[0] <= 1.0
+    assert math.isnan(res.lower[1]) and res.upper[1] == 1.0

@@ -291,7 +291,8 @@ def probability_within(km: stats.KaplanMeier, budgets) -> WithinBudget:
     of Failure Time Data, 2nd ed., Wiley 2002, §1.4; ``km``'s confidence level). S is right-continuous, so work
     exactly W counts as within W; before the first event P = 0 with a degenerate interval [0, 0] (the band
     needs an event). Not estimated (NaN, with the bound ``at_least``) beyond the largest observed work unless
-    S has fallen to 0 by then."""
+    S has fallen to 0 by then. Where S has fallen to 0 (no replica left at risk) P = 1 and its lower limit is
+    undefined (NaN): Greenwood's band is 0 there only as a placeholder, and [1, 1] would claim certainty."""
     w = np.asarray(budgets, dtype=np.float64).ravel()
     k = np.searchsorted(km.time, w, side="right")
     s = np.concatenate([[1.0], km.survival])[k]
@@ -300,7 +301,7 @@ def probability_within(km: stats.KaplanMeier, budgets) -> WithinBudget:
     s_end = float(km.survival[-1]) if km.survival.size else 1.0
     beyond = (w > km.last_time) & (s_end > 0.0)
     p = np.where(beyond, np.nan, 1.0 - s)
-    return WithinBudget(w, p, np.where(beyond, np.nan, 1.0 - hi), np.where(beyond, np.nan, 1.0 - lo),
+    return WithinBudget(w, p, np.where(beyond | (s <= 0.0), np.nan, 1.0 - hi), np.where(beyond, np.nan, 1.0 - lo),
                         np.where(beyond, 1.0 - s_end, p))
 
 
