@@ -104,6 +104,8 @@ CASES = {
     "seed-negative": (R + ["--seed", "-1"], 2, "argument --seed: -1: must be an integer 0 .. 2^62", []),
     "seed-beyond-int64": (R + ["--seed", str(2**63)], 2, f"argument --seed: {2**63}: must be an integer 0 .. 2^62", []),
     "settle-seed-negative": (["settle", "--seed", "-1", "--out", "new.h5"], 2, "argument --seed: -1", []),
+    "settle-too-wide": (["settle", "--width", "1e9", "--out", "new.h5"], 2,
+                        "--width 1e+09: allowed range is (0, 1000] d1", []),
     "replicas-zero": (R[:2] + ["--replicas", "0"], 2, "argument --replicas: 0: must be an integer >= 1", []),
     "slots-not-a-number": (R + ["--slots", "x"], 2, "argument --slots: 'x': not a number", []),
     "time-limit-negative": (R + ["--time-limit", "-1"], 2, "argument --time-limit", []),

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 import warpgran as wg
-from warpgran._reference import ReferenceSimulator, brute_force_deep_wall_overlap, brute_force_neighbors
+from warpgran._reference import (ReferenceSimulator, brute_force_deep_grain_overlap, brute_force_deep_wall_overlap,
+                                 brute_force_neighbors)
 from warpgran.contact import compute_forces
-from warpgran.model import deep_wall_overlap
+from warpgran.model import deep_grain_overlap, deep_wall_overlap
 
 from conftest import assert_forces_match_twin, random_batch
 
@@ -174,3 +175,34 @@ def test_the_deep_wall_overlap_check_finds_none_without_walls_or_grains():
                              np.zeros(0)) is None
     assert deep_wall_overlap(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros((2, 2)), np.ones(2),
                              np.zeros(2)) is None
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_deep_grain_overlap_check_matches_brute_force(seed):
+    """Worlds of random grains (two radii, world ids in any order, crowded and sparse), with pairs planted just
+    inside and just outside the smaller radius: the binned check must name the same first pair with the same
+    overlap as its O(n^2) twin, or none."""
+    rng = np.random.default_rng(seed)
+    n, worlds = rng.integers(2, 400), rng.integers(1, 5)
+    box = 8.0 if seed % 2 else 80.0
+    gx = rng.uniform(0.0, box, (n, 2))
+    gr = rng.choice([0.5, 0.7], n)
+    if seed % 3 == 0 and n >= 8:  # planted pairs at distances around max(R_i, R_j)
+        angle = rng.uniform(0, 2 * np.pi, 4)
+        reach = np.maximum(gr[:4], gr[4:8]) * np.array([0.999, 1.001, 0.9999999, 1.0000001])
+        gx[4:8] = gx[:4] + reach[:, None] * np.c_[np.cos(angle), np.sin(angle)]
+    gw = rng.integers(0, worlds, n) * 5 + 3
+    if seed % 3 == 0 and n >= 8:
+        gw[4:8] = gw[:4]
+    assert deep_grain_overlap(gx, gr, gw) == brute_force_deep_grain_overlap(gx, gr, gw)
+
+
+def test_the_deep_grain_overlap_check_finds_coincident_grains_and_none_in_a_lattice():
+    # two grains at one position (distance 0) are the deepest overlap; a touching lattice has none
+    lattice = np.array([[i, j] for i in range(20) for j in range(20)], dtype=np.float64)
+    assert deep_grain_overlap(lattice, np.full(400, 0.5), np.zeros(400)) is None
+    assert deep_grain_overlap(np.zeros((1, 2)), np.ones(1), np.zeros(1)) is None
+    coincident = np.vstack([lattice, lattice[[17]]])
+    assert deep_grain_overlap(coincident, np.full(401, 0.5), np.zeros(401)) == (17, 400, 1.0)
+    # the same pair in different worlds is no overlap
+    assert deep_grain_overlap(coincident, np.full(401, 0.5), np.r_[np.zeros(400), 1.0]) is None

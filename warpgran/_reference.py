@@ -4,6 +4,8 @@
   an O(N^2) distance matrix per world;
 * :func:`brute_force_deep_wall_overlap` -- the first grain whose centre lies inside a wall particle of its
   world, by every grain-wall distance of each world;
+* :func:`brute_force_deep_grain_overlap` -- the first pair of grains of one world with one's centre inside the
+  other, by every grain-grain distance of each world;
 * :class:`ReferenceSimulator` -- LAMMPS's algorithm written out independently of the Warp kernels: full 3D
   vectors with ``fix enforce2d`` applied after the forces, a half neighbour list (each pair once, i < j, with
   f_j -= F like LAMMPS ``newton_pair on``), the history in a dict keyed by the pair, the two half-kicks of
@@ -17,7 +19,8 @@ import math
 
 import numpy as np
 
-__all__ = ["brute_force_neighbors", "brute_force_deep_wall_overlap", "ReferenceSimulator"]
+__all__ = ["brute_force_neighbors", "brute_force_deep_wall_overlap", "brute_force_deep_grain_overlap",
+           "ReferenceSimulator"]
 
 
 def brute_force_deep_wall_overlap(gx, gr, gworld, wx, wr, wworld):
@@ -34,6 +37,23 @@ def brute_force_deep_wall_overlap(gx, gr, gworld, wx, wr, wworld):
             bad = np.flatnonzero(overlap > gr[i])
             if bad.size:
                 return int(i), int(wi[bad[0]]), float(overlap[bad[0]])
+    return None
+
+
+def brute_force_deep_grain_overlap(gx, gr, gworld):
+    """Twin of :func:`warpgran.model.deep_grain_overlap`: for each world in increasing id, the grains i in index
+    order against the later grains j of that world in index order; the first pair with R_i + R_j - |x_i - x_j| >
+    min(R_i, R_j), as ``(i, j, overlap)``, or None."""
+    gx, gr = np.asarray(gx, dtype=np.float64), np.asarray(gr, dtype=np.float64)
+    gworld = np.asarray(gworld)
+    for world in np.unique(gworld):
+        gi = np.flatnonzero(gworld == world)
+        for k, i in enumerate(gi):
+            j = gi[k + 1:]
+            overlap = gr[i] + gr[j] - np.linalg.norm(gx[i] - gx[j], axis=-1)
+            bad = np.flatnonzero(overlap > np.minimum(gr[i], gr[j]))
+            if bad.size:
+                return int(i), int(j[bad[0]]), float(overlap[bad[0]])
     return None
 
 

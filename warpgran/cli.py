@@ -124,8 +124,10 @@ def _parser():
                     "--ke-per-grain (or --max-time), and write the result to an HDF5 file.")
     s.add_argument("--worlds", type=_positive_int, default=4, help="number of hopper replicas (default 4)")
     s.add_argument("--grains", type=_positive_int, default=200, help="grains per hopper (default 200)")
-    s.add_argument("--width", type=_positive_float, default=12.0, help="hopper width W in d1 (default 12)")
-    s.add_argument("--outlet", type=_positive_float, default=4.2, help="outlet width L in d1 (default 4.2)")
+    s.add_argument("--width", type=_positive_float, default=12.0,
+                   help=f"hopper width W in d1, at most {SETTLE_WIDTH_MAX:g} (default 12)")
+    s.add_argument("--outlet", type=_positive_float, default=4.2,
+                   help="outlet width L in d1, with L + 2 wall diameters (of 1) < W (default 4.2)")
     s.add_argument("--seed", type=_seed, default=0, help="seed of world 0; world k uses seed + k")
     s.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
     s.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
@@ -134,7 +136,9 @@ def _parser():
     s.add_argument("--dt", type=_positive_float, default=1e-4, help="time step in sqrt(d1/g) (default 1e-4)")
     s.add_argument("--ke-per-grain", type=_positive_float, default=1e-4,
                    help="stop when every world's kinetic energy per grain is below this (default 1e-4)")
-    s.add_argument("--max-time", type=_positive_float, default=40.0, help="time limit in sqrt(d1/g) (default 40)")
+    s.add_argument("--max-time", type=_positive_float, default=40.0,
+                   help="time limit in sqrt(d1/g) (default 40); the energy is looked at every 0.5, or every "
+                        "--max-time if that is shorter, and the run ends at the first look at or past it")
     s.add_argument("--out", default="settle.h5", help="HDF5 output file (default settle.h5)")
     for name in ("run", "sweep", "lab"):
         sweep, lab = name == "sweep", name == "lab"
@@ -402,8 +406,16 @@ class _GracefulStop:
 
 
 # -- commands --------------------------------------------------------------------------------------------------
+SETTLE_WIDTH_MAX = 1000.0
+"""Widest ``warpgran settle`` hopper (d1): the box is about as tall as wide (walls at 45 degrees), so its wall
+particles and neighbour cells grow as W^2; the paper's is 20 wide."""
+
+
 def settle(args) -> int:
     """``warpgran settle``."""
+    if not args.width <= SETTLE_WIDTH_MAX:
+        raise ConfigError(f"--width {args.width:g}: allowed range is (0, {SETTLE_WIDTH_MAX:g}] d1 (a settle box is "
+                          "about as tall as wide)")
     _check_device(args.device)
     _check_output(args.out, overwrite=args.overwrite)
     init_warp()
@@ -437,7 +449,9 @@ def settle(args) -> int:
     model = b.finalize(args.device, precision=args.precision, domain=(0.0, -2.0, geom.width, top + 2.0))
     sim = Simulator(model, dt=args.dt, skin=0.2, neighbor_capacity=40)
     world = model.grain_world_np
-    look = max(2, int(round(0.5 / args.dt / 2)) * 2)  # a look every 0.5 time units
+    # a look every 0.5 time units, or every --max-time if that is shorter (the run ends at the first look at or
+    # past --max-time: with looks of 0.5, --max-time 0.01 ran to t = 0.5)
+    look = max(2, int(round(min(0.5, args.max_time) / args.dt / 2)) * 2)
     print(f"settling {args.worlds} hoppers x {args.grains} grains (W = {geom.width}, L = {geom.outlet}) on "
           f"{model.device} in {args.precision}, dt = {args.dt}", flush=True)
     t0 = time.perf_counter()

@@ -34,7 +34,9 @@ class HopperGeometry:
     ``width`` W between the side planes; ``outlet`` L, free width between wall-particle surfaces (or with
     ``outlet_reading = "centre"`` the distance between the two lowest wall-particle centres, a free width of
     L - d_w: :attr:`free_width`); ``angle`` of the inclined walls to the horizontal (degrees); ``wall_diameter``
-    and ``wall_spacing`` of the wall particles (centre-to-centre along the line).
+    and ``wall_spacing`` of the wall particles (centre-to-centre along the line). The outlet and its two lowest
+    wall particles fit inside the side planes, outlet + 2 wall_diameter < width (the rule of scene files; at
+    equality the lowest wall particles sit on the side planes).
     """
 
     width: float = 20.0
@@ -51,6 +53,10 @@ class HopperGeometry:
         for name, value, lo, hi in checks:
             if not (math.isfinite(value) and lo < value < hi):
                 raise ConfigError(f"hopper {name} = {value!r}: allowed range is ({lo}, {hi})")
+        if not self.outlet + 2.0 * self.wall_diameter < self.width:
+            raise ConfigError(f"hopper outlet = {self.outlet!r} plus two wall particles of wall_diameter = "
+                              f"{self.wall_diameter!r} does not fit in width = {self.width!r} (outlet + 2 "
+                              "wall_diameter must be < width)")
         if self.outlet_reading not in OUTLET_READINGS:
             raise ConfigError(f"hopper outlet_reading = {self.outlet_reading!r}: allowed values are "
                               f"{OUTLET_READINGS[0]!r} and {OUTLET_READINGS[1]!r}")

@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from . import _check
 from .errors import ConfigError
 
 __all__ = [
@@ -58,7 +59,9 @@ particles, warpgran's behaviour before the option existed (bitwise unchanged).""
 
 @dataclasses.dataclass(frozen=True)
 class ContactParameters:
-    """Hertz-with-history parameters of one material pair (see module docstring for units)."""
+    """Hertz-with-history parameters of one material pair (see module docstring for units). Each a real number
+    (not a bool or a string; numpy's reals are taken and stored as float): kn, kt finite and > 0; gamma_n,
+    gamma_t, mu finite and >= 0."""
 
     kn: float
     kt: float
@@ -67,6 +70,10 @@ class ContactParameters:
     mu: float
 
     def __post_init__(self):
+        for name in ("kn", "kt", "gamma_n", "gamma_t", "mu"):
+            value = _check.real(f"contact parameter {name}", getattr(self, name),
+                                "finite and > 0" if name in ("kn", "kt") else "finite and >= 0")
+            object.__setattr__(self, name, value)
         for name in ("kn", "kt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -99,19 +106,23 @@ class MaterialTable:
     """
 
     def __init__(self, count: int):
-        if not (isinstance(count, (int, np.integer)) and count >= 1):
+        if isinstance(count, (bool, np.bool_)) or not (isinstance(count, (int, np.integer)) and count >= 1):
             raise ConfigError(f"material count = {count!r}: must be an integer >= 1")
         self.count = int(count)
         self._pairs: dict[tuple[int, int], ContactParameters] = {}
 
     def check_id(self, material: int, what: str = "material id") -> int:
-        if not (isinstance(material, (int, np.integer)) and 0 <= material < self.count):
+        if isinstance(material, (bool, np.bool_)) or not (isinstance(material, (int, np.integer))
+                                                          and 0 <= material < self.count):
             raise ConfigError(f"{what} = {material!r}: unknown; allowed ids are 0..{self.count - 1}")
         return int(material)
 
     def set(self, a: int, b: int, params: ContactParameters) -> None:
         a = self.check_id(a)
         b = self.check_id(b)
+        if not isinstance(params, ContactParameters):
+            raise ConfigError(f"contact parameters for material pair ({a}, {b}) = {_check.shown(params)}: must be "
+                              f"a ContactParameters (kn, kt, gamma_n, gamma_t, mu), not {type(params).__name__}")
         self._pairs[(a, b)] = params
         self._pairs[(b, a)] = params
 

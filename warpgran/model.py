@@ -26,6 +26,7 @@ import math
 import numpy as np
 import warp as wp
 
+from . import _check
 from .errors import ConfigError
 from .materials import CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, DEFAULT_WALL_MASS, WALL_MASSES, MaterialTable
 from .precision import DEFAULT_PRECISION, PRECISIONS
@@ -526,14 +527,18 @@ class Control(_ArrayStruct):
     def deactivate(self, grains) -> None:
         """Mark grains (indices) as gone before a run starts; during a run use
         :meth:`warpgran.simulate.Simulator.deactivate`, which also rebuilds their worlds' neighbour lists."""
+        grains = _check.indices("deactivate grains", grains, self.model.grain_count, "grains")
         active = self.grain_active.numpy()
-        active[np.asarray(grains, dtype=np.int64)] = 0
+        active[grains] = 0
         self.grain_active.assign(active)
 
 
 def _per_world(name: str, value, world_count: int, lo: float, hi: float) -> np.ndarray:
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
-    if arr.ndim != 1 or arr.shape[0] not in (1, world_count):
+    arr = np.atleast_1d(_check.floats(name, value))
+    if arr.ndim != 1:
+        raise ConfigError(f"{name}: shape {arr.shape} given; allowed are a scalar or one value per world (length 1 "
+                          f"or world_count = {world_count})")
+    if arr.shape[0] not in (1, world_count):
         raise ConfigError(f"{name}: length {arr.shape[0]} given; allowed lengths are 1 and world_count = {world_count}")
     bad = ~np.isfinite(arr) | (arr < lo) | (arr > hi)
     if bad.any():
@@ -554,11 +559,144 @@ def _vibration_arrays(world_count, amplitude, frequency, start_step):
     }
 
 
+_INT32_MAX = 2**31 - 1
+"""Largest count the device arrays index with int32 (worlds, grains, neighbour slots)."""
+
+
+def _positions(name: str, value) -> np.ndarray:
+    """Positions (n, 2) of finite numbers (an empty sequence: none), else one line naming ``name``."""
+    pos = _check.floats(name, value)
+    if pos.size == 0:
+        return np.zeros((0, 2))
+    if pos.ndim != 2 or pos.shape[1] != 2:
+        raise ConfigError(f"{name}: shape {pos.shape} given; must be (n, 2), one (x, y) row per particle")
+    _finite(name, pos)
+    return pos
+
+
+def _velocities(name: str, value, n: int) -> np.ndarray:
+    """Velocities (n, 2), or one (2,) or (1, 2) for all n, of finite numbers."""
+    vel = _check.floats(name, value)
+    if not (vel.ndim in (1, 2) and vel.shape[-1] == 2 and (vel.ndim == 1 or vel.shape[0] in (1, n))):
+        allowed = f"({n}, 2), (1, 2) and (2,)" if n != 1 else "(1, 2) and (2,)"
+        raise ConfigError(f"{name}: shape {vel.shape} given for {n} grains; allowed are {allowed}")
+    vel = np.broadcast_to(vel, (n, 2)).copy()
+    _finite(name, vel)
+    return vel
+
+
+def _finite(name: str, values: np.ndarray) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        k = np.argwhere(bad)[0]
+        where = f"[{k[0]}]" if len(k) == 1 else f"[{k[0]}, {k[1]}]" if len(k) == 2 else ""
+        raise ConfigError(f"{name}{where} = {float(values[tuple(k)])!r}: must be finite")
+
+
 def _positive(name: str, values: np.ndarray) -> None:
     bad = ~np.isfinite(values) | (values <= 0.0)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         raise ConfigError(f"{name}[{k}] = {float(values[k])!r}: must be finite and > 0")
+
+
+def _device(device):
+    """The Warp device ``device`` names ("cpu", "cuda", "cuda:N", a Device or None), else one line saying what is
+    allowed here."""
+    try:
+        return wp.get_device(device)
+    except (ValueError, RuntimeError, TypeError):
+        pass
+    n = wp.get_cuda_device_count() if wp.is_cuda_available() else 0
+    here = f"this machine has cuda:0 .. cuda:{n - 1}" if n else "this machine has no CUDA device"
+    raise ConfigError(f"device = {_check.shown(device)}: allowed are 'cpu' and 'cuda' or 'cuda:N' ({here})")
+
+
+def _domain(domain) -> tuple:
+    """``domain`` as (xmin, ymin, xmax, ymax), four finite numbers with finite extents xmax - xmin > 0 and
+    ymax - ymin > 0, else one line."""
+    d = _check.floats("domain", domain)
+    shown = tuple(d.tolist()) if d.ndim == 1 else _check.shown(domain)
+    if d.shape != (4,):
+        raise ConfigError(f"domain = {shown}: must be four numbers (xmin, ymin, xmax, ymax)")
+    with np.errstate(over="ignore"):  # an extent past the float range is refused below as not finite
+        extent = d[2:] - d[:2]
+    if not (np.isfinite(d).all() and np.isfinite(extent).all() and (extent > 0.0).all()):
+        raise ConfigError(f"domain = {shown}: must be (xmin, ymin, xmax, ymax), finite, with xmax > xmin and "
+                          "ymax > ymin")
+    return tuple(float(v) for v in d)
+
+
+def deep_grain_overlap(gx, gr, gworld):
+    """The first pair of grains of one world each of which overlaps the other by more than the smaller radius,
+    R_i + R_j - |x_i - x_j| > min(R_i, R_j) (that is |x_i - x_j| < max(R_i, R_j): the smaller one's centre lies
+    inside the larger; two grains at one position are such a pair), first by world id, then the lower index i,
+    then the higher j, as ``(i, j, overlap)`` with i < j; None if there is none. Grains ``gx`` (n, 2), ``gr``
+    (n,), ``gworld`` (n,). Such a pair is no state a run can start from: the contact law's normal at d -> 0 is
+    undefined (two coincident grains give NaN positions within steps) and the repulsion is far beyond any
+    stable time step.
+
+    The grains are binned per world in square cells a little wider than the largest radius (a pair closer than
+    max(R_i, R_j) lies in neighbouring cells, with room for rounding), sorted by cell; each grain's candidates are
+    the later grains of its own cell and the next cell up, and the three cells of the next column, two ranges of
+    the sorted grains found by sorted searches (a half stencil: every pair of neighbouring cells once). The
+    candidates are filtered by squared distance with the same margin, and the twin's arithmetic decides on the
+    few left. O(n log n) instead of the n^2 / 2 distances of its brute-force twin
+    (:func:`warpgran._reference.brute_force_deep_grain_overlap`, which the tests compare it against)."""
+    gx = np.asarray(gx, dtype=np.float64)
+    gr = np.asarray(gr, dtype=np.float64)
+    gworld = np.asarray(gworld, dtype=np.int64)
+    n = len(gx)
+    if n < 2:
+        return None
+    cell = 1.01 * float(gr.max())
+    x, y = gx[:, 0].copy(), gx[:, 1].copy()  # columns: reductions and gathers on (n, 2) rows are many times slower
+    cx = np.floor((x - x.min()) / cell).astype(np.int64) + 1  # a margin of one cell below ...
+    cy = np.floor((y - y.min()) / cell).astype(np.int64) + 1
+    nx, ny = int(cx.max()) + 2, int(cy.max()) + 2  # ... and above (a column's keys never run into the next one's)
+    w0, w1 = int(gworld.min()), int(gworld.max())
+    if (w1 - w0 + 1) * nx * ny < 2**62:  # world ids as they are (their order is the key's)
+        wid = gworld - w0
+    else:  # ids too far apart for one int64 key: their ranks
+        wid = np.unique(gworld, return_inverse=True)[1].reshape(-1)
+    key = (wid * nx + cx) * ny + cy
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    xs, ys = x[order], y[order]
+    own = np.arange(n)
+    cells = int(sk[-1]) + ny + 3
+    if cells <= 8 * n:  # start of every cell key (begin[k]: the grains with key < k), by counting
+        begin = np.zeros(cells + 1, dtype=np.int64)
+        np.cumsum(np.bincount(sk, minlength=cells), out=begin[1:])
+
+        def start(k):
+            return begin[k]
+    else:  # sparse keys (far apart worlds or grains): binary searches
+        def start(k):
+            return np.searchsorted(sk, k, side="left")
+    # range 1: the later grains of the own cell and all of the cell above (keys k and k + 1, consecutive);
+    # range 2: the cells (ix + 1, iy - 1 .. iy + 1) of the next column (keys k + ny - 1 .. k + ny + 1)
+    first = [own + 1, start(sk + (ny - 1))]
+    end = [start(sk + 2), start(sk + (ny + 2))]
+    a, b = [], []
+    for f, e in zip(first, end):
+        count = e - f
+        rep = np.repeat(own, count)
+        a.append(rep)
+        b.append(np.repeat(f - np.cumsum(count) + count, count) + np.arange(len(rep)))
+    a, b = np.concatenate(a), np.concatenate(b)
+    dx, dy = xs[a] - xs[b], ys[a] - ys[b]
+    near = np.flatnonzero(dx * dx + dy * dy < cell * cell)
+    if near.size == 0:
+        return None
+    i, j = order[a[near]], order[b[near]]
+    i, j = np.minimum(i, j), np.maximum(i, j)
+    overlap = gr[i] + gr[j] - np.linalg.norm(gx[i] - gx[j], axis=-1)  # the twin's arithmetic
+    bad = np.flatnonzero(overlap > np.minimum(gr[i], gr[j]))
+    if bad.size == 0:
+        return None
+    first = bad[np.lexsort((j[bad], i[bad], gworld[i[bad]]))[0]]
+    return int(i[first]), int(j[first]), float(overlap[first])
 
 
 def deep_wall_overlap(gx, gr, gworld, wx, wr, wworld):
@@ -579,8 +717,10 @@ def deep_wall_overlap(gx, gr, gworld, wx, wr, wworld):
     if len(wx) == 0 or len(gx) == 0:
         return None
     cell = 1.01 * float(wr.max())  # any pair with |d| < R_j lies in neighbouring cells, with room for rounding
-    lo = np.minimum(gx.min(axis=0), wx.min(axis=0))
-    nx, ny = (np.floor((np.maximum(gx.max(axis=0), wx.max(axis=0)) - lo) / cell).astype(np.int64) + 3)
+    # per column: a reduction over the rows of an (n, 2) array is many times slower (the same values)
+    lo = np.array([min(gx[:, k].min(), wx[:, k].min()) for k in (0, 1)])
+    hi = np.array([max(gx[:, k].max(), wx[:, k].max()) for k in (0, 1)])
+    nx, ny = (np.floor((hi - lo) / cell).astype(np.int64) + 3)
     worlds = np.union1d(gworld, wworld)
 
     def key(world, ix, iy):  # cells of one world are contiguous; a margin of one cell on every side
@@ -590,8 +730,7 @@ def deep_wall_overlap(gx, gr, gworld, wx, wr, wworld):
     wkey = key(wworld, wcell[:, 0], wcell[:, 1])
     order = np.argsort(wkey, kind="stable")
     sorted_key = wkey[order]
-    gcell = np.floor((gx - lo) / cell).astype(np.int64) + 1
-    gkey = key(gworld, gcell[:, 0], gcell[:, 1])
+    gkey = key(gworld, *(np.floor((gx[:, k] - lo[k]) / cell).astype(np.int64) + 1 for k in (0, 1)))
     gorder = np.argsort(gkey, kind="stable")  # sorted queries: the searches below walk memory in order
     gkey = gkey[gorder]
     grains, walls = [], []
@@ -623,9 +762,10 @@ class ModelBuilder:
     """
 
     def __init__(self, *, materials: MaterialTable, world_count: int = 1, gravity=(0.0, -1.0)):
-        if not (isinstance(world_count, (int, np.integer)) and world_count >= 1):
-            raise ConfigError(f"world_count = {world_count!r}: must be an integer >= 1")
-        g = np.asarray(gravity, dtype=np.float64)
+        if isinstance(world_count, (bool, np.bool_)) or not (isinstance(world_count, (int, np.integer))
+                                                              and 1 <= world_count <= _INT32_MAX):
+            raise ConfigError(f"world_count = {world_count!r}: must be an integer in 1 .. {_INT32_MAX}")
+        g = _check.floats("gravity", gravity)
         if g.shape != (2,) or not np.isfinite(g).all():
             raise ConfigError(f"gravity = {gravity!r}: must be two finite numbers (gx, gy)")
         self.materials = materials
@@ -644,29 +784,31 @@ class ModelBuilder:
 
         ``positions`` (n, 2); ``radii`` (n,) or scalar; ``masses`` (n,) or scalar, or ``density`` (mass per
         volume of a sphere, m = density 4/3 pi R^3); by default m = (R / 0.5)^3 (small grain d1 = 1 has M = 1,
-        SPEC §1). ``velocities`` (n, 2), ``omega`` (n,) default 0; ``world`` and ``material`` scalars or (n,).
+        SPEC §1). ``velocities`` (n, 2) (or one (2,) for all), ``omega`` (n,) default 0; ``world`` and
+        ``material`` scalars or (n,), integers (or floats with no fraction) in range. Every value must be a finite
+        number (no strings, no bools) and every array of its shape: each refusal is one ConfigError naming the
+        argument.
         """
-        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        pos = _positions("grain positions", positions)
         n = pos.shape[0]
-        rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
+        rad = _check.per_item("grain radius", radii, n)
         _positive("grain radius", rad)
         if masses is not None and density is not None:
             raise ConfigError("add_grains: give masses or density, not both")
         if masses is not None:
-            mass = np.broadcast_to(np.asarray(masses, dtype=np.float64), (n,)).copy()
+            mass = _check.per_item("grain mass", masses, n)
         elif density is not None:
-            mass = float(density) * 4.0 / 3.0 * np.pi * rad**3
+            rho = _check.per_item("grain density", density, n)
+            _positive("grain density", rho)
+            mass = rho * 4.0 / 3.0 * np.pi * rad**3
         else:
             mass = (rad / 0.5) ** 3
         _positive("grain mass", mass)
-        if not np.isfinite(pos).all():
-            raise ConfigError("grain positions must be finite")
-        vel = np.zeros((n, 2)) if velocities is None else np.asarray(velocities, dtype=np.float64).reshape(n, 2)
-        spin = np.zeros(n) if omega is None else np.broadcast_to(np.asarray(omega, dtype=np.float64), (n,)).copy()
+        vel = np.zeros((n, 2)) if velocities is None else _velocities("grain velocities", velocities, n)
+        spin = np.zeros(n) if omega is None else _check.per_item("grain omega", omega, n)
+        _finite("grain omega", spin)
         worlds = self._check_worlds(world, n)
-        mats = np.broadcast_to(np.asarray(material), (n,)).astype(np.int64)
-        for m in np.unique(mats):
-            self.materials.check_id(int(m), "grain material id")
+        mats = _check.ids("grain material id", material, n, self.materials.count, unknown=True)
         start = self._grain_total
         self._grain_total += len(rad)
         self._grains.append(dict(x=pos, v=vel, omega=spin, radius=rad, mass=mass, world=worlds, material=mats))
@@ -684,23 +826,24 @@ class ModelBuilder:
         one has m_eff = m_grain (LAMMPS ``fix freeze``), or with ``finalize(wall_mass="particle")`` m_eff = m_grain
         m_w / (m_grain + m_w) (LAMMPS ``fix move`` alone; :class:`WallMass`), m_w = ``masses`` ((n,) or scalar;
         by default (R / 0.5)^3, d^3 like a grain's). ``moving=True`` makes them follow their world's vibration
-        (:class:`Control`)."""
-        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        (:class:`Control`). ``positions`` (n, 2); ``radii``, ``masses``, ``world`` and ``material`` scalars or
+        (n,), checked as in :meth:`add_grains`; ``moving`` a bool."""
+        pos = _positions("wall particle positions", positions)
         n = pos.shape[0]
-        rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
+        rad = _check.per_item("wall particle radius", radii, n, "wall particles")
         _positive("wall particle radius", rad)
         if masses is None:
             mass = (rad / 0.5) ** 3
         else:
-            mass = np.broadcast_to(np.asarray(masses, dtype=np.float64), (n,)).copy()
+            mass = _check.per_item("wall particle mass", masses, n, "wall particles")
         _positive("wall particle mass", mass)
-        if not np.isfinite(pos).all():
-            raise ConfigError("wall particle positions must be finite")
-        self.materials.check_id(int(material), "wall particle material id")
+        mats = _check.ids("wall particle material id", material, n, self.materials.count, unknown=True)
+        if not isinstance(moving, (bool, np.bool_)):
+            raise ConfigError(f"wall particle moving = {_check.shown(moving)}: must be True or False")
         worlds = self._check_worlds(world, n)
         start = self._wall_total
         self._wall_total += n
-        self._walls.append(dict(x=pos, radius=rad, world=worlds, material=np.full(n, int(material)),
+        self._walls.append(dict(x=pos, radius=rad, world=worlds, material=mats,
                                 moving=np.full(n, 1 if moving else 0), mass=mass))
         return np.arange(start, start + n)
 
@@ -708,14 +851,15 @@ class ModelBuilder:
         """Add a flat wall shared by all worlds: the line through ``point`` with unit ``normal`` (pointing to the
         grains' side). LAMMPS ``fix wall/gran hertz/history`` semantics: R_eff = R_grain, m_eff = m_grain, one
         tangential history per grain and plane."""
-        p = np.asarray(point, dtype=np.float64)
-        nrm = np.asarray(normal, dtype=np.float64)
+        p = _check.floats("plane point", point)
+        nrm = _check.floats("plane normal", normal)
         if p.shape != (2,) or nrm.shape != (2,) or not (np.isfinite(p).all() and np.isfinite(nrm).all()):
             raise ConfigError(f"plane point = {point!r}, normal = {normal!r}: must be two finite numbers each")
         length = float(np.hypot(*nrm))
         if length == 0.0:
             raise ConfigError("plane normal = (0, 0): must be non-zero")
-        self._planes.append((p, nrm / length, self.materials.check_id(int(material), "plane material id")))
+        self._planes.append((p, nrm / length, _check.ids("plane material id", material, None, self.materials.count,
+                                                          unknown=True)))
         return len(self._planes) - 1
 
     def set_vibration(self, *, amplitude, frequency, start_step=0) -> None:
@@ -724,11 +868,7 @@ class ModelBuilder:
         self._vibration = _vibration_arrays(self.world_count, amplitude, frequency, start_step)
 
     def _check_worlds(self, world, n):
-        worlds = np.broadcast_to(np.asarray(world), (n,)).astype(np.int64)
-        if n and (worlds.min() < 0 or worlds.max() >= self.world_count):
-            bad = worlds[(worlds < 0) | (worlds >= self.world_count)][0]
-            raise ConfigError(f"world id = {bad}: allowed ids are 0..{self.world_count - 1}")
-        return worlds
+        return _check.ids("world id", world, n, self.world_count)
 
     # -- finalize -------------------------------------------------------------------------------------------
     def _gather(self, parts, key, shape, dtype):
@@ -756,7 +896,7 @@ class ModelBuilder:
         prec = Precision.parse(precision)
         scheme = ContactScheme.parse(contact_scheme)
         wall_reading = WallMass.parse(wall_mass)
-        dev = wp.get_device(device)
+        dev = _device(device)
         if pair_list is None:
             pair_list = "full" if dev.is_cuda else "half"
         if pair_list not in ("half", "full"):
@@ -786,11 +926,18 @@ class ModelBuilder:
             raise ConfigError("waveforms and wall_costs need moving wall particles (add them with moving=True)")
         if wall_costs and not kinds:
             raise ConfigError("wall_costs: needs waveforms (the lab's models); the scene's sine has its cost in closed form")
-        if not (isinstance(waveform_modes, (int, np.integer)) and 0 <= waveform_modes <= MAX_MODES):
+        if isinstance(waveform_modes, bool) or not (isinstance(waveform_modes, (int, np.integer))
+                                                    and 0 <= waveform_modes <= MAX_MODES):
             raise ConfigError(f"waveform_modes = {waveform_modes!r}: allowed range is 0 .. {MAX_MODES}")
         if moving and self._vibration is None:
             self._vibration = _vibration_arrays(self.world_count, 0.0, 0.0, 0)
         self._check_wall_overlaps(g, w)
+        found = deep_grain_overlap(g["x"], g["radius"], g["world"])
+        if found is not None:
+            i, j, overlap = found
+            raise ConfigError(f"grains {i} and {j} (world {g['world'][i]}, at {tuple(g['x'][i].tolist())} and "
+                              f"{tuple(g['x'][j].tolist())}) overlap by {overlap:.6g}, more than the smaller radius "
+                              f"{min(g['radius'][i], g['radius'][j]):.6g}: one's centre is inside the other")
 
         mus = self._used_pair_values(g, w, table)
         tangential_damping = bool(((mus[:, 3] > 0.0) & (mus[:, 4] > 0.0)).any())
@@ -818,9 +965,7 @@ class ModelBuilder:
             lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
             hi = np.max(np.vstack([g["x"] + g["radius"][:, None]] + ([w["x"] + w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
             domain = (lo[0], lo[1], hi[0], hi[1])
-        domain = tuple(float(v) for v in domain)
-        if len(domain) != 4 or not (domain[2] > domain[0] and domain[3] > domain[1]):
-            raise ConfigError(f"domain = {domain!r}: must be (xmin, ymin, xmax, ymax) with xmax > xmin, ymax > ymin")
+        domain = _domain(domain)
 
         s, v2, pv2 = prec.scalar, prec.vec2, prec.position_vec2
         npf, npp = prec.numpy, prec.position_numpy

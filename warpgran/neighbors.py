@@ -38,6 +38,7 @@ import math
 import numpy as np
 import warp as wp
 
+from . import _check
 from .errors import CapacityError, ConfigError
 from .model import Control, Features, Model, control_arrays_type, model_arrays_type
 
@@ -309,23 +310,31 @@ class NeighborList:
     """
 
     def __init__(self, model: Model, *, capacity: int, skin: float):
-        if not (isinstance(capacity, (int, np.integer)) and capacity >= 1):
-            raise ConfigError(f"neighbour capacity = {capacity!r}: must be an integer >= 1 (slots per grain)")
-        if not (isinstance(skin, (int, float)) and math.isfinite(skin) and skin > 0.0):
-            raise ConfigError(f"skin = {skin!r}: must be finite and > 0 (extra search distance, length)")
+        # slot k of grain i is at k * N + i or i * K + k: K x N slots must have int32 indices
+        most = max(1, (2**31 - 1) // max(1, model.grain_count))
+        if isinstance(capacity, (bool, np.bool_)) or not (isinstance(capacity, (int, np.integer)) and
+                                                          1 <= capacity <= most):
+            raise ConfigError(f"neighbour capacity = {capacity!r}: must be an integer in 1 .. {most} (slots per "
+                              f"grain; capacity x {model.grain_count} grains must stay below 2^31)")
+        xmin, ymin, xmax, ymax = model.domain
+        side = max(xmax - xmin, ymax - ymin)
+        skin = _check.real("skin", skin, "finite and > 0 (extra search distance, length)")
+        if not (math.isfinite(skin) and 0.0 < skin <= side):
+            raise ConfigError(f"skin = {skin!r}: must be finite and > 0, at most the domain's larger side {side:g} "
+                              "(extra search distance, length)")
         self.model = model
         self.capacity = int(capacity)
-        self.skin = float(skin)
+        self.skin = skin
         p = model.precision
         n, r, dev = model.grain_count, model.world_count, model.device
         r_grain = float(model.grain_radius_np.max())
         r_wall = float(model.wall_radius_np.max()) if model.wall_particle_count else 0.0
         self.cell_size = max(2.0 * r_grain, r_grain + r_wall) + self.skin
-        xmin, ymin, xmax, ymax = model.domain
         self.nx = max(1, int((xmax - xmin) // self.cell_size))
         self.ny = max(1, int((ymax - ymin) // self.cell_size))
         if r * self.nx * self.ny >= 2**31 - 1:
-            raise ConfigError(f"neighbour grid of {r} worlds x {self.nx} x {self.ny} cells exceeds int32 keys; "
+            nx, ny = (f"{v}" if v < 10**9 else f"{v:.3g}" for v in (self.nx, self.ny))  # one line for a huge domain
+            raise ConfigError(f"neighbour grid of {r} worlds x {nx} x {ny} cells exceeds int32 keys; "
                               "use a smaller domain or fewer worlds per batch")
         self.origin = p.position_vec2(xmin, ymin)
         self.inv_cell = p.position_vec2(self.nx / (xmax - xmin), self.ny / (ymax - ymin))

@@ -21,10 +21,12 @@ leaves every other world bitwise as it would be. A remainder shorter than a chun
 
 import functools
 import math
+import numbers
 
 import numpy as np
 import warp as wp
 
+from . import _check
 from .errors import ConfigError
 from .integrate import step
 from .model import Control, Model, State
@@ -39,11 +41,19 @@ def _advance_clock(steps: int, clock_out: wp.array(dtype=wp.int64)):
     clock_out[0] = clock_out[0] + wp.int64(steps)
 
 
+DT_MAX = 1.0
+"""The time step is below 1 sqrt(d1/g): in one step of 1 a grain at rest falls g dt^2 / 2 = half its
+diameter, so no contact can be resolved (the stable steps of the paper's contacts are ~1e-3 or less)."""
+
+
 class Simulator:
     """Advances a :class:`~warpgran.model.Model`'s worlds in time.
 
-    ``dt`` time step (time units sqrt(d1/g)); ``neighbor_capacity`` neighbour slots per grain; ``skin`` extra
-    search distance (length); ``graph_steps`` steps per captured graph (even; on the CPU the largest even
+    ``dt`` time step (time units sqrt(d1/g)), a real number (not a bool) with 0 < dt < :data:`DT_MAX`;
+    ``neighbor_capacity`` neighbour slots per grain, an integer with capacity x grains < 2^31 (int32 slot
+    indices); ``skin`` extra search distance (length), 0 < skin <= the domain's larger side (a larger skin
+    lists no more pairs in a world of grains inside the domain and only delays rebuilds);
+    ``graph_steps`` steps per captured graph (even; on the CPU the largest even
     divisor of it up to 50, since recording is slow and replaying cheap there).
     ``block_dim`` and ``max_registers`` tune the step kernel's launch on CUDA (docs/performance.md).
     ``graph``: capture chunks of ``graph_steps`` steps and replay them (CUDA graphs with a conditional node
@@ -57,12 +67,15 @@ class Simulator:
     def __init__(self, model: Model, *, dt: float, neighbor_capacity: int = 32, skin: float = 0.1,
                  state: State | None = None, control: Control | None = None, graph_steps: int = 50,
                  block_dim: int = 256, max_registers: int | None = None, graph: bool | None = None):
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-            raise ConfigError(f"dt = {dt!r}: must be finite and > 0 (time step in sqrt(d1/g))")
-        if not (isinstance(graph_steps, int) and graph_steps >= 2 and graph_steps % 2 == 0):
+        dt = _check.real("dt", dt, f"finite and > 0, below {DT_MAX:g} (time step in sqrt(d1/g))")
+        if not (math.isfinite(dt) and 0.0 < dt < DT_MAX):
+            raise ConfigError(f"dt = {dt!r}: must be finite and > 0, below {DT_MAX:g} (time step in sqrt(d1/g): "
+                              f"in a step of {DT_MAX:g} a grain at rest falls half its diameter)")
+        if isinstance(graph_steps, bool) or not (isinstance(graph_steps, numbers.Integral) and graph_steps >= 2
+                                                 and graph_steps % 2 == 0):
             raise ConfigError(f"graph_steps = {graph_steps!r}: must be an even integer >= 2")
         self.model = model
-        self.dt = float(dt)
+        self.dt = dt
         self.control = control if control is not None else model.control()
         self.neighbors = NeighborList(model, capacity=neighbor_capacity, skin=skin)
         self.state = state if state is not None else model.state()
@@ -77,6 +90,8 @@ class Simulator:
         self.wall_cost = WallCost(model)  # the walls' work and motion per world (Features.wall_costs; else dummies)
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
+        if isinstance(block_dim, bool) or not (isinstance(block_dim, numbers.Integral) and 1 <= block_dim <= 1024):
+            raise ConfigError(f"block_dim = {block_dim!r}: must be an integer in 1 .. 1024 (threads per CUDA block)")
         self._launch = {"block_dim": int(block_dim), "max_registers": max_registers}
         self._graphs = {}  # one per starting buffer: an odd eager chunk leaves the state in the other one
         self._recorded = {}
@@ -133,15 +148,18 @@ class Simulator:
 
     def deactivate(self, grains) -> None:
         """Remove grains (indices) from their worlds: every kernel skips them from now on and their worlds'
-        neighbour lists are rebuilt at once."""
-        grains = np.asarray(grains, dtype=np.int64)
+        neighbour lists are rebuilt at once. ``grains``: an index or a list of them, integers in 0 .. N - 1
+        (a negative index is refused, not counted from the end)."""
+        grains = _check.indices("deactivate grains", grains, self.model.grain_count, "grains")
         self.control.deactivate(grains)
         self.request_rebuild(np.unique(self.model.grain_world_np[grains]))
 
     def remove_wall_particles(self, walls) -> None:
         """Take wall particles (indices) out of their worlds, e.g. the lid that closes the outlet while a
-        hopper fills; their worlds' neighbour lists are rebuilt at once."""
-        walls = np.asarray(walls, dtype=np.int64)
+        hopper fills; their worlds' neighbour lists are rebuilt at once. ``walls``: an index or a list of them,
+        integers in 0 .. B - 1."""
+        walls = _check.indices("remove_wall_particles walls", walls, self.model.wall_particle_count,
+                               "wall particles")
         active = self.control.wall_active.numpy()
         active[walls] = 0
         self.control.wall_active.assign(active)
@@ -149,7 +167,10 @@ class Simulator:
 
     def request_rebuild(self, worlds=None) -> None:
         """Rebuild the neighbour lists of ``worlds`` (all by default) before the next step, e.g. after
-        grains were deactivated or moved by hand."""
+        grains were deactivated or moved by hand. ``worlds``: None, a world id or a list of them, integers in
+        0 .. world_count - 1."""
+        if worlds is not None:
+            worlds = _check.indices("request_rebuild worlds", worlds, self.model.world_count, "worlds")
         self.neighbors.request_rebuild(worlds)
         self._rebuild()
 
@@ -157,7 +178,7 @@ class Simulator:
     def run(self, steps: int) -> None:
         """Advance ``steps`` steps (the first call also performs LAMMPS's setup force evaluation, counted as
         step 1 of the run: it computes the forces at t = 0 and moves the grains to t = dt)."""
-        if not (isinstance(steps, (int, np.integer)) and steps >= 0):
+        if isinstance(steps, bool) or not (isinstance(steps, (int, np.integer)) and steps >= 0):
             raise ConfigError(f"steps = {steps!r}: must be an integer >= 0")
         steps = int(steps)
         self._check_vibration()

@@ -42,6 +42,7 @@ import dataclasses
 import enum
 import math
 import tomllib
+import unicodedata
 from pathlib import Path
 
 import numpy as np
@@ -280,6 +281,16 @@ class WaveformSpec(_Strict):
     modes: int | None = Field(None, ge=1, le=MAX_MODES)
     seed: int | None = Field(None, ge=0, lt=2**63)
 
+    @field_validator("name")
+    @classmethod
+    def _one_line_name(cls, v):
+        # a name heads one line of each summary (warpgran lab, analyze): no line breaks, tabs or escapes in it
+        bad = next((k for k, ch in enumerate(v) if unicodedata.category(ch) in _NOT_IN_NAMES), None)
+        if bad is not None:
+            raise ValueError(f"{v!r} holds the control character {v[bad]!r} at {bad}: a name is one line of "
+                             "printable text (it heads one line of each summary)")
+        return v
+
     @model_validator(mode="after")
     def _keys_of_kind(self):
         kinds = [k.value for k in WaveformKind]
@@ -302,6 +313,22 @@ class WaveformSpec(_Strict):
             if self.gamma is not None and self.kind != "sine":
                 raise ValueError("gamma is the sine's level; other kinds take rms_acceleration")
         return self
+
+
+_NOT_IN_NAMES = ("Cc", "Zl", "Zp")
+"""Unicode categories refused in a waveform's name: control characters (line feed, tab, escape, ...) and the line
+and paragraph separators."""
+
+
+def _keys_allowed(table) -> str:
+    """The keys a ``[[waveform]]`` table may have: those of its kind where the table names a known kind, else
+    every key of any kind (for an unknown-key message)."""
+    kind = table.get("kind") if isinstance(table, dict) else None
+    if kind not in _KIND_KEYS:
+        return "allowed: " + ", ".join(WaveformSpec.model_fields)
+    need, optional = _KIND_KEYS[kind]
+    levels = () if kind in ("ramp", "noise") else _LEVELS if kind == "sine" else _LEVELS[:3]
+    return f"allowed for kind {kind!r}: " + ", ".join(["name", "kind", *need, *optional, *levels])
 
 
 _KIND_KEYS = {  # kind: (required keys, optional keys) besides name, kind and the level
@@ -408,13 +435,21 @@ def _waveform(spec: WaveformSpec, where: str) -> Waveform:
 _BOUNDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
 
 
-def _problem(err: dict) -> str:
-    """One pydantic error as ``key = value: what is allowed`` (``waveform[5].modes = 0: must be >= 1``)."""
+def _problem(err: dict, data=None) -> str:
+    """One pydantic error as ``key = value: what is allowed`` (``waveform[5].modes = 0: must be >= 1``); an
+    unknown key with the keys allowed there (``data``: the file's tables, to name a waveform's kind)."""
     key = "".join(f"[{k}]" if isinstance(k, int) else ("." if i else "") + str(k) for i, k in enumerate(err["loc"]))
     kind, ctx, value = err["type"], err.get("ctx", {}), err.get("input")
     if kind == "value_error":
         return f"{key}: {ctx.get('error', err['msg'])}" if key else str(ctx.get("error", err["msg"]))
     if kind == "extra_forbidden":
+        loc = err["loc"]
+        if len(loc) == 3 and loc[0] == "waveform" and isinstance(loc[1], int):
+            tables = data.get("waveform") if isinstance(data, dict) else None
+            table = tables[loc[1]] if isinstance(tables, list) and loc[1] < len(tables) else None
+            return f"{key}: unknown key ({_keys_allowed(table)})"
+        if len(loc) == 1:
+            return f"{key}: unknown key (allowed: {', '.join(LabSpec.model_fields)})"
         return f"{key}: unknown key"
     if kind == "missing":
         return f"{key}: missing"
@@ -436,7 +471,7 @@ def lab_from_text(text: str, path: str = "<text>") -> Lab:
     try:
         spec = LabSpec.model_validate(data)
     except ValidationError as e:
-        text = f"{path}: invalid lab: " + "; ".join(_problem(err) for err in e.errors())
+        text = f"{path}: invalid lab: " + "; ".join(_problem(err, data) for err in e.errors())
         raise ConfigError(" ".join(text.splitlines())) from None
     waveforms = []
     for i, w in enumerate(spec.waveform):
