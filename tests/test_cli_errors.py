@@ -203,7 +203,8 @@ def test_an_internal_error_shows_its_traceback_and_says_it_is_a_bug(monkeypatch,
                                             "report it with the traceback above")
 
 
-def test_version():
-    done = subprocess.run([sys.executable, "-m", "warpgran.cli", "--version"], capture_output=True, text=True,
+@pytest.mark.parametrize("module", ["warpgran", "warpgran.cli"])
+def test_version(module):
+    done = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0 and done.stdout.startswith("warpgran 0.1.0 (warp-lang 1.19.0)")
