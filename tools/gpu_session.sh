@@ -44,7 +44,7 @@ elif [ "$BENCH" = quick ]; then  # a short lease: the two precisions at 1, 100 a
         --worlds 1 100 1000 --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
     wanted float32 && python tools/bench_engine.py --device cuda --precision float32 --block-dim 128 \
         --max-registers 64 --worlds 1 1000 --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
-    # mixed: 79 registers uncapped, 80 at the cap without spills (tools/kernel_registers.py): 6 blocks of 128 per SM
+    # mixed: 80 registers uncapped and at the cap, no spills (tools/kernel_registers.py): 6 blocks of 128 per SM
     wanted mixed && python tools/bench_engine.py --device cuda --precision mixed --block-dim 128 \
         --max-registers 80 --worlds 1 1000 --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
 fi
