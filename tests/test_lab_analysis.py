@@ -579,3 +579,40 @@ def test_the_probability_within_a_budget_has_no_certain_interval_where_no_replic
     assert res.probability.tolist() == pytest.approx([2 / 3, 1.0])
     assert 0.0 < res.lower[0] < 2 / 3 < res.upper[0] <= 1.0
     assert math.isnan(res.lower[1]) and res.upper[1] == 1.0
+
+
+def test_equal_estimates_are_written_as_ties_not_as_an_order():
+    """E and F unclog the same 10 states at the same times 1..10 (median 5.5, RMST and P alike); G at 11..20.
+    The summary writes E = F (either is as good as the other), never E < F, and lists the pair as a tie; G
+    follows determined."""
+    e = [(float(t), True) for t in range(1, 11)]
+    g = [(float(t), True) for t in range(11, 21)]
+    res = analyze_lab(bounded_lab([e, e, g]), waveform_list(["E", "F", "G"]))
+    r = res["ranking"]
+    assert r["median_time"] == ["E", "F", "G"] and r["median_time_ties"] == [["E", "F"]]
+    assert r["rmst_ties"] == [["E", "F"]]
+    assert r["p_within_median_budget_ties"] == [["E", "F"]]
+    assert r["median_time_undetermined"] == [] and r["median_time_groups"] == [["E", "F"], ["G"]]
+    text = res["text"]
+    assert "by median time:      E = F < G" in text
+    assert "by RMST:             E = F < G" in text
+    assert f"by P(W<={res['median_budget']:.4g}): E = F > G" in text
+    # the best within each budget names both: neither is better
+    assert res["best_at_budget_tied"] == [["F"]] * len(res["work_budgets"])
+    assert f"W = {res['median_budget']:.4g}: E = F (P = " in text
+
+
+def test_the_frontier_figure_draws_no_band_where_a_curve_reaches_one():
+    """Every replica unclogs (S falls to 0 at the last event): Greenwood's band is undefined there, and the
+    figure's step curve carries NaN (no band) rather than the placeholder's [1, 1]; before it the band is the
+    Kaplan-Meier band, 1 - upper <= P <= 1 - lower."""
+    from warpgran.lab_analysis import _steps
+
+    km = stats.kaplan_meier(np.array([1.0, 2.0, 3.0, 4.0]), np.zeros(4, dtype=bool))
+    x, p, lo, hi = _steps(km, 0.5)
+    np.testing.assert_array_equal(x, [0.5, 1.0, 2.0, 3.0, 4.0, 4.0])
+    np.testing.assert_allclose(p, [0.0, 0.25, 0.5, 0.75, 1.0, 1.0])
+    assert np.isnan(lo[-2:]).all() and np.isnan(hi[-2:]).all()
+    np.testing.assert_allclose(lo[1:4], 1.0 - km.upper[:3])
+    np.testing.assert_allclose(hi[1:4], 1.0 - km.lower[:3])
+    assert np.all(lo[1:4] <= p[1:4]) and np.all(p[1:4] <= hi[1:4])

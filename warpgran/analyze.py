@@ -818,7 +818,9 @@ class FigureFolder:
         try:
             yield axes, said
             fig.tight_layout()
-            fig.savefig(self.out / name, dpi=self.dpi)
+            # "tight": the saved area holds everything drawn (a title over axes narrowed by a legend outside
+            # them ran past the figure's edge and was cut)
+            fig.savefig(self.out / name, dpi=self.dpi, bbox_inches="tight")
         finally:
             plt.close(fig)  # also when drawing failed: no figure left open behind an error
         self.written.append(name)

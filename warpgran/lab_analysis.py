@@ -562,8 +562,9 @@ def _rank_bounded(ids, interval, tiebreak=lambda i: 0.0):
     with every determined comparison (lo_i >= hi_j gives lo_i >= lo_j, and at equal lo either both are
     estimates of one value, a tie, or i has the larger hi); ``undetermined``, the pairs (a, b) with a before b
     in ``order`` and neither determined; ``groups``, the finest split of ``order`` into consecutive runs such
-    that every member of a run is determined at least as good as every member of every later run (a run of more
-    than one holds an undetermined pair or a tie)."""
+    that every member of a run is determined at least as good as every member of every later run and no two
+    equal estimates are split (a run of more than one holds an undetermined pair or a tie; equal estimates are
+    neighbours in ``order``: at equal lo a bound, with the larger hi, comes first)."""
     iv = {i: tuple(float(v) for v in interval(i)) for i in ids}
     order = sorted(ids, key=lambda i: (-iv[i][0], -iv[i][1], tiebreak(i), i))
 
@@ -571,13 +572,25 @@ def _rank_bounded(ids, interval, tiebreak=lambda i: 0.0):
         return iv[a][0] >= iv[b][1]
 
     undetermined = [(a, b) for k, a in enumerate(order) for b in order[k + 1:] if not ahead(a, b)]
+    def tie(a, b):  # one estimate: each is determined at least as good as the other
+        return iv[a][0] == iv[a][1] == iv[b][0] == iv[b][1]
+
     groups, run = [], []
     for k, i in enumerate(order):
         run.append(i)
-        if all(ahead(a, b) for a in order[:k + 1] for b in order[k + 1:]):
+        if (all(ahead(a, b) for a in order[:k + 1] for b in order[k + 1:])
+                and not (k + 1 < len(order) and tie(i, order[k + 1]))):
             groups.append(run)
             run = []
     return order, undetermined, groups
+
+
+def _ties(order, interval):
+    """The neighbours (a, b) of ``order`` whose scores are one estimate (``interval`` (lo, hi) with lo = hi and
+    equal for both): each is determined at least as good as the other, and a summary writes ``a = b``, not
+    ``a > b``."""
+    iv = {i: tuple(float(v) for v in interval(i)) for i in order}
+    return [(a, b) for a, b in zip(order, order[1:]) if iv[a][0] == iv[a][1] == iv[b][0] == iv[b][1]]
 
 
 def _p_interval(p: float, at_least: float) -> tuple[float, float]:
@@ -590,23 +603,31 @@ def _best_within(within: Mapping[int, WithinBudget], budgets: int):
     at those budgets): the highest P, a waveform whose P is not estimated there counting by its lower bound
     ``at_least`` (P is nondecreasing in the budget; :func:`_rank_bounded`, a bound equal to an estimate
     ahead of it). Returns (best id or None, its P or bound, whether that is a bound, the ids of the other
-    waveforms whose bound lies below it: the best is undetermined against them), one per budget. The value,
-    max over waveforms of ``at_least``, is nondecreasing in the budget (each ``at_least`` is)."""
-    ids, values, bounds, open_ids = [], np.full(budgets, np.nan), np.zeros(budgets, dtype=bool), []
+    waveforms whose bound lies below it: the best is undetermined against them, the ids of those with the
+    same estimate: tied with it), one per budget. The value, max over waveforms of ``at_least``, is
+    nondecreasing in the budget (each ``at_least`` is)."""
+    ids, values, bounds = [], np.full(budgets, np.nan), np.zeros(budgets, dtype=bool)
+    open_ids, tied_ids = [], []
     for k in range(budgets):
         cand = [i for i, wb in within.items() if math.isfinite(wb.at_least[k])]
         if not cand:
             ids.append(None)
             open_ids.append([])
+            tied_ids.append([])
             continue
-        order, open_pairs, _ = _rank_bounded(cand, lambda i: _p_interval(within[i].probability[k],
-                                                                         within[i].at_least[k]))
+
+        def interval(i):
+            return _p_interval(within[i].probability[k], within[i].at_least[k])
+
+        order, open_pairs, _ = _rank_bounded(cand, interval)
         best = order[0]
         ids.append(best)
         values[k] = within[best].at_least[k]
         bounds[k] = not math.isfinite(within[best].probability[k])
         open_ids.append([b for a, b in open_pairs if a == best])
-    return ids, values, bounds, open_ids
+        lo, hi = interval(best)
+        tied_ids.append([j for j in order[1:] if lo == hi and interval(j) == (lo, hi)])
+    return ids, values, bounds, open_ids, tied_ids
 
 
 def _pairs(cols, observed, unclogged, wfs, present, alpha):
@@ -667,12 +688,14 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
     bound L (the largest observed time), is slower than a reached median m where L >= m; a P known to be at
     least b is ahead of an estimate p where b >= p; every other pair with a bound (a bound that does not pass the
     other's estimate, or two bounds) is *undetermined*, listed in ``<key>_undetermined`` ([a, b] with a before
-    b) and split into ``<key>_groups`` (consecutive runs, each determined ahead of every later one). The order
+    b) and split into ``<key>_groups`` (consecutive runs, each determined ahead of every later one, equal
+    estimates kept together); equal estimates are listed in ``<key>_ties`` (also ``rmst_ties``). The order
     itself places each bound at its worst case: a median not reached after every reached one (those sharing a
     bound in the order of their RMST), a P bound at its bound (after every estimate above it), so it agrees with
     every determined comparison. ``best_at_budget``: the waveform with the highest P at each budget, a P not
     estimated counting by its lower bound (``best_at_budget_p`` the value, ``best_at_budget_is_bound`` whether it
-    is a bound, ``best_at_budget_undetermined`` the waveforms whose bound lies below it and so might be better);
+    is a bound, ``best_at_budget_undetermined`` the waveforms whose bound lies below it and so might be better,
+    ``best_at_budget_tied`` those with the same estimate, as good as it);
     ``frontier`` the same at every vertex of the work-scale curves (``work``, ``p``, ``is_bound``, ``best``):
     the best-achievable curve, nondecreasing in W. ``pairs``: per pair of
     waveforms a < b, on the pool states that both ran, the stratified log-rank test (:func:`stratified_logrank`,
@@ -749,12 +772,13 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
     # the best at each budget, and the frontier (the best at every vertex of the curves): a waveform whose P is
     # not estimated there counts by its lower bound, so that the best-achievable curve is nondecreasing
     with_work = [i for i in present if kms_w[i] is not None]
-    ids, best_p, best_is_bound, best_open = _best_within(within_budget, budgets.size)
+    ids, best_p, best_is_bound, best_open, best_tied = _best_within(within_budget, budgets.size)
     best_at_budget = [per[i]["name"] if i is not None else None for i in ids]
     best_undetermined = [[per[j]["name"] for j in js] for js in best_open]
+    best_tied = [[per[j]["name"] for j in js] for js in best_tied]
     grid = (np.unique(np.concatenate([np.concatenate([kms_w[i].time, [kms_w[i].last_time]]) for i in with_work]))
             if with_work else np.zeros(0))
-    f_ids, f_p, f_bound, _ = _best_within({i: probability_within(kms_w[i], grid) for i in with_work}, grid.size)
+    f_ids, f_p, f_bound, _, _ = _best_within({i: probability_within(kms_w[i], grid) for i in with_work}, grid.size)
     frontier = {"work": grid.tolist(), "p": f_p.tolist(), "is_bound": f_bound.tolist(),
                 "best": [per[i]["name"] if i is not None else None for i in f_ids]}
 
@@ -767,9 +791,12 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
     # by the median time, fastest first: a median not reached lies beyond its bound L (the largest observed
     # time), so it is determined slower than a reached median m only where L >= m; medians not reached after the
     # others (their worst case), those sharing a bound in the order of their RMST
+    def median_interval(i):
+        return ((-per[i]["median_time"],) * 2 if per[i]["median_time_reached"]
+                else (-math.inf, -per[i]["median_time_lower_bound"]))
+
     by_median, median_open, median_groups = _rank_bounded(
-        present, lambda i: ((-per[i]["median_time"],) * 2 if per[i]["median_time_reached"]
-                            else (-math.inf, -per[i]["median_time_lower_bound"])),
+        present, median_interval,
         lambda i: (math.inf if per[i]["median_time_reached"] or not math.isfinite(per[i]["rmst"])
                    else per[i]["rmst"]))
     with_rmst = [i for i in present if math.isfinite(per[i]["rmst"])]
@@ -777,19 +804,24 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
     p_bound = [i for i in present if i not in p_known and math.isfinite(per[i]["p_within_median_budget_at_least"])]
     # by P(W <= W50), highest first: a lower bound b is determined ahead of an estimate p where b >= p, and
     # undetermined against a larger estimate (and against another bound); each placed at its worst case
-    by_p, p_open, p_groups = _rank_bounded(
-        p_known + p_bound, lambda i: _p_interval(per[i]["p_within_median_budget"],
-                                                 per[i]["p_within_median_budget_at_least"]))
+    def p_interval(i):
+        return _p_interval(per[i]["p_within_median_budget"], per[i]["p_within_median_budget_at_least"])
+
+    by_p, p_open, p_groups = _rank_bounded(p_known + p_bound, p_interval)
+    by_rmst = _rank(with_rmst, lambda i: per[i]["rmst"], lambda i: True)
     ranking = {
         "median_time": name(by_median),
         "median_time_lower_bounds": name([i for i in by_median if not per[i]["median_time_reached"]]),
         "median_time_undetermined": pairs_of(median_open),
         "median_time_groups": [name(g) for g in median_groups],
-        "rmst": name(_rank(with_rmst, lambda i: per[i]["rmst"], lambda i: True)),
+        "median_time_ties": pairs_of(_ties(by_median, median_interval)),
+        "rmst": name(by_rmst),
+        "rmst_ties": pairs_of(_ties(by_rmst, lambda i: (per[i]["rmst"],) * 2)),
         "p_within_median_budget": name(by_p),
         "p_within_median_budget_not_estimated": name(p_bound),
         "p_within_median_budget_undetermined": pairs_of(p_open),
         "p_within_median_budget_groups": [name(g) for g in p_groups],
+        "p_within_median_budget_ties": pairs_of(_ties(by_p, p_interval)),
         "not_ranked": name([w["id"] for w in wfs if w["id"] not in present]),
     }
     pairs = _pairs(cols, observed, unclogged, wfs, present, alpha)
@@ -809,6 +841,7 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
         "best_at_budget_p": best_p.tolist(),
         "best_at_budget_is_bound": best_is_bound.tolist(),
         "best_at_budget_undetermined": best_undetermined,
+        "best_at_budget_tied": best_tied,
         "frontier": frontier,
         "ranking": ranking,
         "pairs": pairs,
@@ -887,34 +920,37 @@ def _text(result: dict) -> str:
     r = result["ranking"]
     bounds, not_estimated = set(r["median_time_lower_bounds"]), set(r["p_within_median_budget_not_estimated"])
 
-    def chain(names, sep, open_pairs, bounded, mark):
-        """The ranking, ``sep`` between neighbours whose order is determined and " ? " where it is not."""
+    def chain(names, sep, open_pairs, bounded, mark, tied=()):
+        """The ranking, ``sep`` between neighbours whose order is determined, " = " between equal estimates
+        (``tied``) and " ? " where the order is undetermined."""
         if not names:
             return "-"
-        undetermined = {tuple(p) for p in open_pairs}
+        undetermined, tied = {tuple(p) for p in open_pairs}, {tuple(p) for p in tied}
         out = names[0] + (mark if names[0] in bounded else "")
         for a, b in zip(names, names[1:]):
-            out += (" ? " if (a, b) in undetermined else sep) + b + (mark if b in bounded else "")
+            between = " ? " if (a, b) in undetermined else " = " if (a, b) in tied else sep
+            out += between + b + (mark if b in bounded else "")
         return out
 
     def undetermined(open_pairs):
         return ("      order undetermined (a bound that does not pass the other's value, or two bounds): "
                 + ", ".join(f"{a} ? {b}" for a, b in open_pairs)) if open_pairs else None
 
-    lines += ["", "ranking (fastest first; ' ? ': order undetermined):",
+    lines += ["", "ranking (fastest first; ' = ': equal estimates; ' ? ': order undetermined):",
               "  by median time:      " + chain(r["median_time"], " < ", r["median_time_undetermined"], bounds,
-                                                " (>bound)"),
+                                                " (>bound)", r["median_time_ties"]),
               undetermined(r["median_time_undetermined"]),
-              "  by RMST:             " + (" < ".join(r["rmst"]) or "-"),
+              "  by RMST:             " + chain(r["rmst"], " < ", (), (), "", r["rmst_ties"]),
               f"  by P(W<={_fmt(w50)}): " + chain(r["p_within_median_budget"], " > ",
                                                  r["p_within_median_budget_undetermined"], not_estimated,
-                                                 " (>=bound)"),
+                                                 " (>=bound)", r["p_within_median_budget_ties"]),
               undetermined(r["p_within_median_budget_undetermined"])]
     lines = [line for line in lines if line is not None]
-    best = [f"W = {_fmt(w)}: " + (f"{b} (P {'>=' if bound else '='} {_fmt(p, '.3f')}"
+    best = [f"W = {_fmt(w)}: " + (" = ".join([b, *t]) + f" (P {'>=' if bound else '='} {_fmt(p, '.3f')}"
                                   + (f"; undetermined against {', '.join(u)}" if u else "") + ")" if b else "-")
-            for w, b, p, bound, u in zip(result["work_budgets"], result["best_at_budget"], result["best_at_budget_p"],
-                                         result["best_at_budget_is_bound"], result["best_at_budget_undetermined"])]
+            for w, b, p, bound, u, t in zip(result["work_budgets"], result["best_at_budget"],
+                                            result["best_at_budget_p"], result["best_at_budget_is_bound"],
+                                            result["best_at_budget_undetermined"], result["best_at_budget_tied"])]
     if best:
         lines.append("  best within a budget: " + "; ".join(best))
     if r["not_ranked"]:
@@ -936,7 +972,9 @@ def _text(result: dict) -> str:
 def _steps(km: stats.KaplanMeier, start: float):
     """1 - S of ``km`` as a right-continuous step curve from ``start`` to the largest observed value, the
     vertices that ``drawstyle="steps-post"`` draws (value i holds on [x_i, x_{i+1})), with the band as
-    1 - upper, 1 - lower at the same vertices."""
+    1 - upper, 1 - lower at the same vertices; NaN (no band drawn) where S has fallen to 0, where Greenwood's
+    band is undefined (:class:`~warpgran.stats.KaplanMeier` stores 0 there as a placeholder, which drawn would be
+    a band [1, 1]: certainty resting on the last replicas at risk)."""
     after = km.time > start
     x = np.concatenate([[start], km.time[after], [max(km.last_time, start)]])
     k = int(np.searchsorted(km.time, start, side="right"))
@@ -945,7 +983,11 @@ def _steps(km: stats.KaplanMeier, start: float):
         v = np.concatenate([[1.0 if k == 0 else float(values[k - 1])], values[after]])
         return 1.0 - np.concatenate([v, v[-1:]])
 
-    return x, curve(km.survival), curve(km.upper), curve(km.lower)
+    p = curve(km.survival)
+    undefined = p >= 1.0
+    lo, hi = curve(km.upper), curve(km.lower)
+    lo[undefined], hi[undefined] = np.nan, np.nan
+    return x, p, lo, hi
 
 
 def _finish(ax, drawn: bool, said: list, notes=(), *, xlog=False, ylog=False, **labels):
@@ -981,7 +1023,7 @@ def _figures(out: Path, result: dict, kms_w, cols, unclogged, present):
     def figure(name, ncols=1, size=(6.5, 4.5)):
         return folder(name, ncols, size)
 
-    with figure("lab_frontier.png", size=(7.5, 4.8)) as (ax, said):
+    with figure("lab_frontier.png", size=(10.0, 5.0)) as (ax, said):
         work = cols["wall_work"]
         positive = work[np.isfinite(work) & (work > 0)]
         start = 0.5 * float(positive.min()) if positive.size else 1.0
@@ -992,6 +1034,9 @@ def _figures(out: Path, result: dict, kms_w, cols, unclogged, present):
                 why.append(f"{per[i]['name']}: no replica with a finite wall work")
                 continue
             x, p, lo, hi = _steps(km, start)
+            undefined_band = "no band where a curve reaches 1 (no replica left at risk: the band is undefined)"
+            if np.isnan(lo).any() and undefined_band not in why:
+                why.append(undefined_band)
             color = colors(i % 10)
             ax.plot(x, p, drawstyle="steps-post", lw=1.3, color=color,
                     label=f"{per[i]['name']} ({per[i]['kind']}): N = {km.n}, {km.n_censored} censored")
@@ -1010,7 +1055,7 @@ def _figures(out: Path, result: dict, kms_w, cols, unclogged, present):
             xs = np.unique(np.concatenate(grid))
             cand = [i for i in present if kms_w[i] is not None]
             within = {i: probability_within(kms_w[i], xs) for i in cand}
-            _, best, best_bound, _ = _best_within(within, xs.size)
+            _, best, best_bound, _, _ = _best_within(within, xs.size)
             bound_label = "beyond a curve's largest observed work: P >= its last value (a bound)"
             for i in cand:
                 wb = within[i]
