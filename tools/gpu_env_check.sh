@@ -18,11 +18,12 @@ fi
 export PYTHONPATH=$PWD/.dev/pyd:$PWD PYTHONUNBUFFERED=1
 p="$env_dir/bin/python"
 for f in warpgran/*.py; do
-    m=$(basename "$f" .py); [ "$m" = __init__ ] && m=warpgran || m=warpgran.$m
+    m=$(basename "$f" .py); [ "$m" = __main__ ] && continue  # the command line itself, run below
+    [ "$m" = __init__ ] && m=warpgran || m=warpgran.$m
     "$p" -c "import $m" || { echo "gpu_env_check: import $m fails on the device's packages"; exit 1; }
 done
 out=$(mktemp -d)
-"$p" -m warpgran.cli run scenes/hopper_small.toml --replicas 1 --slots 1 --time-limit 0 --out "$out/r.h5" > /dev/null
+"$p" -m warpgran run scenes/hopper_small.toml --replicas 1 --slots 1 --time-limit 0 --out "$out/r.h5" > /dev/null
 for cmd in "-m warpgran.cli lab --help" "tools/bench_engine.py --help" "tools/paper_run.py --help" \
            "tools/work_precision.py --help" "tools/bench_protocol.py --help" \
            "tools/profile_gpu.py --help"; do
