@@ -76,7 +76,9 @@ def test_merged_parts_are_the_one_run_of_all_their_seeds(runs, tmp_path, capsys)
     d, parts, whole = runs
     merged = tmp_path / "merged.h5"
     assert main(["merge", str(parts), "--out", str(merged)]) == 0
-    assert f"wrote {merged}: 6 replicas, 3 clogged states" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert f"wrote {merged}: 6 replicas, 3 clogged states" in printed.out
+    assert printed.err.count(" merge: part ") == 2 and "part 2/2" in printed.err  # a line per part copied
     m, w = read_results(merged), read_results(whole)
     assert len(m["replicas"]["gamma"]) == 6 and len(m["series"]) == 6
     _same_rows(m, w, pool_a=read_pool(merged), pool_b=read_pool(whole))
@@ -117,6 +119,8 @@ def test_analyze_reads_a_folder_of_parts_as_the_merged_file(runs, tmp_path, caps
         assert main(["analyze", str(src), "--out", str(out), "--reference-batches", "2"]) == 0
         doc = json.loads((out / "summary.json").read_text())
         docs.append({k: v for k, v in doc.items() if k not in ("source", "figures", "figure_notes")})
+        err = capsys.readouterr().err  # a line as each group starts, and before the figures
+        assert " analyze: Gamma = " in err and "drawing the figures" in err, err
     assert docs[0] == docs[1]
     assert json.loads((tmp_path / "by_folder" / "summary.json").read_text())["source"] == \
         f"{parts / 'a.h5'}, {parts / 'b.h5'}"

@@ -69,7 +69,10 @@ def test_gif_has_the_requested_frames(tmp_path):
     import imageio.v3 as iio
 
     path = tmp_path / "lapse.gif"
-    assert timelapse([_frame(time=t) for t in (0.0, 1.0, 2.0, 3.0)], path, size=(160, 120)) == 4
+    seen = []
+    assert timelapse([_frame(time=t) for t in (0.0, 1.0, 2.0, 3.0)], path, size=(160, 120),
+                     progress=lambda done, total: seen.append((done, total))) == 4
+    assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]  # told after each frame drawn
     frames = iio.imread(path, index=None)
     assert frames.shape[:3] == (4, 120, 160)
     assert not np.array_equal(frames[0], frames[3])  # each frame has its own time label

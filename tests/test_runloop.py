@@ -106,6 +106,23 @@ def test_progress_in_a_log_prints_plain_lines_when_the_counts_change():
     assert out.getvalue().splitlines()[-1] == " replica 2: failed"
 
 
+def test_progress_in_a_log_says_something_every_10_seconds(monkeypatch):
+    # a long stage with no count change (a settle, a slow replica) must not leave a log silent for long
+    import warpgran.runloop as rl
+
+    clock = {"t": 0.0}
+    monkeypatch.setattr(rl.time, "perf_counter", lambda: clock["t"])
+    out = io.StringIO()
+    p = Progress(out, "pool", lambda loop: ((0,), 0, 4, "settle 4"), 1, noun="accepted")
+    p(None)
+    clock["t"] = 9.0
+    p(None)
+    assert len(out.getvalue().splitlines()) == 1
+    clock["t"] = 10.5
+    p(None)
+    assert len(out.getvalue().splitlines()) == 2 and out.getvalue().splitlines()[-1].endswith("[10 s]")
+
+
 def test_progress_on_a_terminal_is_a_tqdm_bar():
     out = Tty()
     p = Progress(out, "pool", lambda loop: ((1,), 1, 4, "t = 2"), 1, noun="accepted")

@@ -585,11 +585,12 @@ def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
 
 
 def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, rng=None, msd_range=MSD_RANGE,
-              lags=(), waiting_times: bool = False):
+              lags=(), waiting_times: bool = False, log=None):
     """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
     ``msd_range``: frames of the alpha_msd fit; ``waiting_times``: also the waits between the arches'
     reconfigurations, measured directly (:func:`warpgran.waiting_times.measure`, key ``waiting_times`` of each
-    N_phi's numbers).
+    N_phi's numbers); ``log``: a callable given one line as each group and each arch size starts (the angle
+    analyses of a large ensemble take minutes), or None.
 
     Every row is an observation as :func:`warpgran.io.observations` reads it: a replica stopped by the numerical
     watch is censored at its last sound look, and enters no angle analysis; one of an older file without that
@@ -603,7 +604,9 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
     running_all = rep["running"].astype(bool) if "running" in rep else np.zeros(len(rep["gamma"]), dtype=bool)
     obs = observations(rep)  # failed replicas censored at their last sound look (io.observations)
     censored = ~obs["event"]
+    say = log if log is not None else (lambda line: None)
     for gamma, L, idx in _groups(rep):
+        say(f"Gamma = {gamma:g}  L = {L:g}: {idx.size} replicas")
         n_failed = int(failed_all[idx].sum())
         n_failed_left_out = int(obs["failed_left_out"][idx].sum())
         idx = idx[~obs["failed_left_out"][idx]]
@@ -667,6 +670,8 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                 if collapse_only:
                     notes.insert(0, f"{collapse_only} series left out: no frame before the collapse frame")
                 rows = rows[kept]
+                say(f"Gamma = {gamma:g}  L = {L:g}  N_phi = {n_phi}: {len(series)} arch series (TAMSD, fits, CTRW "
+                    f"reference x {reference_batches}" + (", waiting times)" if waiting_times else ")"))
                 life = np.where(censored[rows], rep["t_max"][rows], rep["unclog_time"][rows])
                 numbers, data = _arch_analysis(series, life, margin, rng, reference_batches, msd_range, lags, n_phi)
                 if waiting_times:
@@ -1114,14 +1119,15 @@ def json_ready(v):
 
 
 def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, seed: int = 0, results=None,
-            msd_range=MSD_RANGE, lags=(), waiting_times: bool = False) -> dict:
+            msd_range=MSD_RANGE, lags=(), waiting_times: bool = False, log=None) -> dict:
     """Write summary.json and summary.txt, then the figures, for a results file, or for several (one ensemble
     made in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at
     its ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``; ``results``:
     the ensemble already read from ``path``; ``lags``: Delta (periods) at which <delta^2>(T) is reported
     (``tamsd_at_lags``); ``msd_range``: frames (periods) of the alpha_msd fit, the
     paper's T = 1500-50000 by default (each ensemble states the range it used in ``msd_fit_range``);
-    ``waiting_times``: the waits between reconfigurations too (:func:`summarize`), a figure per ensemble.
+    ``waiting_times``: the waits between reconfigurations too (:func:`summarize`), a figure per ensemble;
+    ``log``: a callable given one line at each stage (each group and arch size, the figures), or None.
 
     summary.json is written twice: first with the numbers (``figures`` empty, ``figures_note`` saying they
     are to come), so that no figure can cost them, then with the figures written and the notes drawn in them
@@ -1131,7 +1137,7 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
     results = read_ensemble(path) if results is None else results
     summary, figdata = summarize(results, margin=margin, reference_batches=reference_batches,
                                  rng=np.random.default_rng(seed),
-                                 msd_range=msd_range, lags=lags, waiting_times=waiting_times)
+                                 msd_range=msd_range, lags=lags, waiting_times=waiting_times, log=log)
     sizes, size_notes = arch_size_histogram(results["replicas"])
     doc = {"source": ", ".join(results["attrs"]["sources"]), "margin_periods": margin,
            "eb_ratio_range": list(EB_RATIOS), "eb_ratio_edges": EB_RATIO_EDGES,
@@ -1165,6 +1171,8 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
     write_summary()
     table = _table(summary)
     write_whole(out / "summary.txt", table)
+    if log is not None:
+        log(f"numbers in {out / 'summary.json'}; drawing the figures")
     figures, figure_notes = _figures(figdata, out, sizes, size_notes)
     del doc["figures_note"]
     doc.update(figures=figures, figure_notes=figure_notes)

@@ -506,7 +506,8 @@ def analyze(args) -> int:
     if waveforms is not None:  # a lab's results (warpgran lab): the waveforms ranked
         return _analyze_lab(results, waveforms, out)
     res = run(paths, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
-              lags=args.lags, msd_range=tuple(args.msd_range), waiting_times=args.waiting_times)
+              lags=args.lags, msd_range=tuple(args.msd_range), waiting_times=args.waiting_times,
+              log=lambda line: print(f" analyze: {line}", file=sys.stderr, flush=True))
     print(res["table"], end="")
     if args.waiting_times:
         for line in _waiting_time_lines(res["summary"]["groups"]):
@@ -561,7 +562,8 @@ def merge(args) -> int:
     paths = result_paths(args.parts)
     out = _check_output(args.out, overwrite=args.overwrite)
     t0 = time.perf_counter()
-    n = merge_results(paths, out, overwrite=args.overwrite, allow_running=args.allow_running)
+    n = merge_results(paths, out, overwrite=args.overwrite, allow_running=args.allow_running,
+                      log=lambda line: print(f" merge: {line}", file=sys.stderr, flush=True))
     for line in _file_summary(replica_summary(read_results(out)["replicas"])):
         print(line)
     left = f"; {n['left_running']} running replicas left in their parts' checkpoints" if n["left_running"] else ""
@@ -958,7 +960,14 @@ def render(args) -> int:
           f"{time.perf_counter() - t0:.1f} s to render)")
     if args.gif:
         lapse = frames_at(np.linspace(0.0, end, args.frames))
-        count = timelapse(lapse, args.gif, size=gif_size, **opts)
+        said = [time.perf_counter()]
+
+        def drawn(done, total):  # a line every 10 s of drawing, and at the end
+            if done == total or time.perf_counter() - said[0] >= 10.0:
+                said[0] = time.perf_counter()
+                print(f" drew {done}/{total} frames of {args.gif}", file=sys.stderr, flush=True)
+
+        count = timelapse(lapse, args.gif, size=gif_size, progress=drawn, **opts)
         print(f"wrote {args.gif} ({count} frames from 0 to {end:g} periods)")
         frames = lapse
     if args.vtp:

@@ -1648,14 +1648,15 @@ def _merge_part(out, f, info, *, width: int) -> None:
             _append_rows(fg[col], np.asarray(v).astype(dt))
 
 
-def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = False) -> dict:
+def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = False, log=None) -> dict:
     """Write the results files ``paths`` (the parts of one ensemble, :func:`result_paths`: a sweep's shards, runs of
     disjoint fill seeds) into ONE results file ``out``: every part's pool (states appended in part order), its
     rejected clogs, its replicas (every column, the arch angles and angle series; ``pool_state`` names rows of the
     merged pool) and its failures (``replica`` remapped to the merged rows, -1 kept); root attributes the first
     part's (less those of the part alone, :data:`_PART_ONLY_ATTRS`), plus ``sources`` (the parts' paths) and
     ``merged`` (ISO time). Returns counts: ``parts``, ``states``,
-    ``replicas``, ``rejected``, ``failures`` and ``left_running`` (replicas of checkpoints not merged).
+    ``replicas``, ``rejected``, ``failures`` and ``left_running`` (replicas of checkpoints not merged). ``log``: a
+    callable given one line as each part is copied (a paper-scale part is hundreds of MB), or None.
 
     Refused, before anything is written, with a one-line ConfigError (a ResultsFileError for a part that cannot be
     read) naming the part: parts that cannot be one ensemble: another scene (compared as validated values, every
@@ -1717,8 +1718,11 @@ def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = 
                 rg = o.create_group("pool_rejected")
                 for name, dt in _REJECTED_FIELDS:
                     rg.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,), **CHECKSUM)
-            for f, info in zip(files, infos):
+            for k, (f, info) in enumerate(zip(files, infos)):
                 n = len(info["replicas"]["gamma"])
+                if log is not None:
+                    log(f"part {k + 1}/{len(paths)} {paths[k]}: {n} replicas, "
+                        f"{len(info['pool']['seed']) if info['pool'] else 0} clogged states")
                 _merge_part(o, f, info, width=width)
                 counts["states"] += len(info["pool"]["seed"]) if info["pool"] else 0
                 counts["replicas"] += n

@@ -318,13 +318,18 @@ def snapshot(frames, path=None, *, size=(1920, 1080), color_by="species", cmap="
     return (img, view) if return_view else img
 
 
-def timelapse(frames, path, *, fps: float = 5.0, size=(640, 480), **options) -> int:
+def timelapse(frames, path, *, fps: float = 5.0, size=(640, 480), progress=None, **options) -> int:
     """Write frames as an animated GIF (or MP4 where imageio's ffmpeg plugin is installed), each with its time
-    in periods; ``options`` as for :func:`snapshot`. Returns the number of frames written."""
+    in periods; ``options`` as for :func:`snapshot`; ``progress(done, total)``, if given, is called after each
+    frame is drawn (2000 frames take minutes). Returns the number of frames written."""
     import imageio.v3 as iio
 
     frames = list(frames)
-    images = [snapshot(fr, size=size, title=f"t = {fr.time:.1f} periods", **options) for fr in frames]
+    images = []
+    for fr in frames:
+        images.append(snapshot(fr, size=size, title=f"t = {fr.time:.1f} periods", **options))
+        if progress is not None:
+            progress(len(images), len(frames))
     path = Path(path)
     with _replacing(path) as tmp:
         if path.suffix.lower() == ".gif":

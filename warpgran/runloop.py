@@ -217,14 +217,14 @@ def eta(done: int, total: int, wall: float) -> str:
 
 class Progress(Observer):
     """The progress of a batch on ``stream``: a live tqdm bar on a terminal (count, rate and ETA); in a log (not
-    a terminal) one plain line when the counts change or every ``log_interval`` seconds, since tqdm's carriage
-    returns would make a log one long line. ``status(loop)`` returns (key, done, total, text): the counts whose
-    change makes a new log line, the count done (None: no count) of ``total`` (None: open-ended) and the line's
-    other figures; the line reads "WHAT: NOUN done/total  TEXT  ETA [wall time]". ``stream`` None: silent; a
-    callable ``sink(what, key, done, total, text)`` (no ``write``): every line handed to it instead.
-    ``stream`` None: silent."""
+    a terminal) one plain line when the counts change or every ``log_interval`` seconds (10: a log that says
+    nothing for longer looks like a hung run), since tqdm's carriage returns would make a log one long line.
+    ``status(loop)`` returns (key, done, total, text): the counts whose change makes a new log line, the count
+    done (None: no count) of ``total`` (None: open-ended) and the line's other figures; the line reads
+    "WHAT: NOUN done/total  TEXT  ETA [wall time]". ``stream`` None: silent; a callable
+    ``sink(what, key, done, total, text)`` (no ``write``): every line handed to it instead."""
 
-    def __init__(self, stream, what: str, status, every: int, *, noun: str = "", log_interval: float = 30.0,
+    def __init__(self, stream, what: str, status, every: int, *, noun: str = "", log_interval: float = 10.0,
                  t0: float | None = None):
         super().__init__(every)
         if stream == "stderr":  # the process's stderr now (a default bound at import would outlive a redirection)
