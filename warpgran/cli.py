@@ -128,7 +128,7 @@ def _parser():
                    help=f"hopper width W in d1, at most {SETTLE_WIDTH_MAX:g} (default 12)")
     s.add_argument("--outlet", type=_positive_float, default=4.2,
                    help="outlet width L in d1, with L + 2 wall diameters (of 1) < W (default 4.2)")
-    s.add_argument("--seed", type=_seed, default=0, help="seed of world 0; world k uses seed + k")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of world 0; world k uses seed + k (default 0)")
     s.add_argument("--device", default="cpu", help="Warp device: cpu or cuda[:N] (default cpu)")
     s.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
                    help=f"real type: float32, float64, or mixed (float64 positions, float32 the rest; default "
@@ -189,7 +189,8 @@ def _parser():
         if not lab:
             r.add_argument("--seed", type=_seed, default=1, help="fill seed of the first pool state (default 1)")
         r.add_argument("--slots", type=_positive_int, default=64,
-                       help="worlds per batch, for the pool and for the vibration (default 64)")
+                       help="worlds per batch (default 64)" if lab else
+                            "worlds per batch, for the pool and for the vibration (default 64)")
         r.add_argument("--record-angles", action="store_true",
                        help="record the arch's opening angles once per vibration period (for TAMSD)")
         if not lab:
@@ -211,9 +212,12 @@ def _parser():
                             "a kill loses at most the replicas finished since (--resume redoes them, bitwise); "
                             "clogged states and checkpoints are written at once")
         r.add_argument("--resume", action="store_true",
-                       help="continue --out if it exists (same scene and precision; a run killed at any moment, even "
-                            "by SIGKILL, is continued so): keep its pool and finished replicas, make "
-                            "the missing states and run the missing replicas")
+                       help=("continue --out if it exists (same scene, precision and lab file; a lab killed at any "
+                             "moment, even by SIGKILL, is continued so): keep its finished replicas, continue the "
+                             "checkpointed ones bitwise and run the missing ones") if lab else
+                            ("continue --out if it exists (same scene and precision; a run killed at any moment, "
+                             "even by SIGKILL, is continued so): keep its pool and finished replicas, make "
+                             "the missing states and run the missing replicas"))
         if sweep:
             r.add_argument("--workers", type=_positive_int, nargs="?", const=0, default=None, metavar="N",
                            help="run the sweep in shards on a local Dask cluster of N single-threaded worker "
@@ -251,11 +255,13 @@ def _parser():
     v.add_argument("--replica", type=_row, default=0, help="row of the replica in replicas/ (default 0)")
     v.add_argument("--frame", type=_nonnegative_float, nargs="+", default=[0.0],
                    help="times in periods since the start of vibration (default 0: the clogged state)")
-    v.add_argument("--out", default="snapshot.png", help="PNG file (default snapshot.png)")
-    v.add_argument("--gif", help="also write a time-lapse GIF here")
+    v.add_argument("--out", default="snapshot.png",
+                   help="image file, by its suffix PNG, JPEG, BMP or TIFF (default snapshot.png)")
+    v.add_argument("--gif", help="also write a time-lapse GIF here (.gif, or .mp4 with the imageio-ffmpeg package)")
     v.add_argument("--frames", type=_positive_int, default=20, help="frames of the GIF (default 20)")
     v.add_argument("--vtp", help="also export the frames (or the GIF's frames) as VTK PolyData into this folder")
-    v.add_argument("--color-by", choices=["species", "speed", "force"], default="species")
+    v.add_argument("--color-by", choices=["species", "speed", "force"], default="species",
+                   help="grain colours: species, speed or contact-force magnitude (default species)")
     v.add_argument("--size", default="1920x1080", help="PNG size WIDTHxHEIGHT in pixels (default 1920x1080)")
     v.add_argument("--gif-size", default="640x480", help="GIF size (default 640x480)")
     v.add_argument("--force-chains", action="store_true", help="draw force chains")
