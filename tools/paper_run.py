@@ -18,9 +18,10 @@ unstated choices (docs/paper_run.md) are run this way, e.g. ``--set readings.wal
 when the run has ended or after ``--seconds``, then writes to ``--export``: the run's log, ``progress.json``
 (running, wall time since the start, pid, command, size of the results file; a name of its own, so that an
 ``--export`` equal to ``--dir`` leaves ``status.json`` as ``start`` wrote it) and ``results_light.h5``, the
-results file without its large arrays (the replicas table, failures, rejected seeds and every other dataset
-under 4 MB; of the pool and the checkpoint only the rows per state: seed, time, offsets, arches, the checkpoint's
-replica, Gamma and steps; their grain and contact arrays, about 330 kB per paper-scene state, stay behind). The
+results file without its large arrays (``warpgran.io.write_light_copy``: the replicas table, angle series,
+failures, rejected seeds and every other dataset outside the pool and the checkpoint, whatever its size; of the
+pool and the checkpoint only the rows per state: seed, time, offsets, arches, the checkpoint's replica, Gamma and
+steps; their grain and contact arrays, about 330 kB per paper-scene state, stay behind). The
 results file is always a whole snapshot (the writer only renames complete copies onto it, docs/results.md), so the
 export may lack the replicas finished since the last commit, never hold a half-written one.
 """
