@@ -222,6 +222,7 @@ def test_parts_of_other_outlet_widths_are_a_sweep_over_L(tmp_path):
 
 
 def _refused(argv, capsys, match):
+    capsys.readouterr()  # what earlier commands printed (a merge's progress) is not this refusal's output
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert match in err, err
