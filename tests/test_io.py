@@ -103,6 +103,21 @@ def test_saving_the_checkpoints_of_some_replicas_keeps_the_others(tmp_path):
     assert after[(first + 2, "waveform", 2)][3] == (1.0, 2.0, 3.0, 4.0)
 
 
+def test_the_checkpoint_entry_of_a_replica_whose_row_is_in_the_file_goes(tmp_path):
+    """A resumed run killed after it wrote the row of a checkpointed replica, before it saved its checkpoint, leaves
+    the stale entry beside the row; the next resume does not run that replica again (its row is there), and must
+    drop its entry when it saves: kept, the finished file held a checkpoint (never complete, refused by merge)."""
+    path = tmp_path / "r.h5"
+    with ResultsWriter(path, attrs={"scene": "x"}) as w:
+        first = w.add_pool([_state(1), _state(2, n=4)], outlet_width=4.2)
+        w.save_checkpoints([(first, 14.0, _state(1), 3000, None), (first + 1, 14.0, _state(2, n=4), 5000, None)])
+        w.add_replica(angles=[170.0], **_row(pool_state=first))  # the killed resume finished (first, 14)
+        w.save_checkpoints([], ran=[(first + 1, 14.0)])  # the next resume ran only the other one, to its end
+        assert w.checkpoints() == {}
+    with h5py.File(path, "r") as f:
+        assert "checkpoint" not in f
+
+
 def test_the_command_line_stores_the_steps_of_a_period(tmp_path):
     out = tmp_path / "r.h5"
     assert main(["run", str(SMALL), "--replicas", "1", "--slots", "1", "--time-limit", "0", "--out", str(out)]) == 0

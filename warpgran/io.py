@@ -636,10 +636,13 @@ class ResultsWriter:
         """Replace the ``checkpoint`` entries of the replicas ``ran`` (:func:`replica_key`'s; None: every entry) by
         ``items``, those of them still running when a run stopped early: (pool_state row, gamma, current ClogState,
         elapsed steps, angle series or None[, waveform, walls' cost row or None]). The entries of other replicas
-        stay, bitwise: a resumed sweep's later L, or a Gamma a resume did not give, continues from them later."""
+        stay, bitwise: a resumed sweep's later L, or a Gamma a resume did not give, continues from them later. Entries
+        of replicas whose row is in the file are dropped: a resumed run killed after writing such a row, before it
+        saved its checkpoint, leaves them stale, and kept they made a finished run's file look running (a sweep part
+        never complete, refused by warpgran merge without --allow-running)."""
         items = list(items)
         if ran is not None and "checkpoint" in self.file:
-            ran = set(ran)
+            ran = set(ran) | self.done()
             with _opened(self.file) as (name, f):
                 rows = _checkpoint_rows(name, f)
             states = read_pool(self.file, group="checkpoint")
