@@ -17,7 +17,7 @@ Schema of a settle file (every length in d1, time in sqrt(d1/g), energy in M g d
   (ISO date-time), ``command``;
 * ``settle/grain_world`` (N,) int32, ``settle/radius`` (N,), ``settle/x`` (N, 2) final positions;
 * ``settle/time`` (T,) and ``settle/kinetic_energy`` (T, R): total kinetic energy per world, appended as
-  the run goes (resizable, flushed after each append, so a killed run leaves a readable file).
+  the run goes (whole records only, committed as snapshots, so a killed run leaves a readable file).
 """
 
 import contextlib
@@ -344,6 +344,7 @@ class SettleWriter:
         _refuse_existing(path, overwrite)
         # an existing file (--overwrite) stands until the first record: a run stopped before it loses nothing
         self._hold = Path(path).exists()
+        self._busy = False  # inside a record: one cut off by an exception (a signal, a full disk) is never committed
         self._snap = SnapshotFile(path, mode="new", interval=interval)
         put_attrs(self.file, {"warpgran_version": __version__, "warp_version": _warp_version(),
                               "format_version": FORMAT_VERSION, "device": str(model.device),
@@ -366,6 +367,11 @@ class SettleWriter:
         return self._snap.file
 
     def append(self, time: float, kinetic_energy: np.ndarray) -> None:
+        """Record the total kinetic energy per world (M g d1) at ``time`` (sqrt(d1/g)), committed at most every
+        ``interval`` seconds (the first at once where it replaces an existing file). A record cut off half-way by an
+        exception stays out of every commit (the last snapshot stands): its time was once committed beside a kinetic
+        energy of zeros."""
+        self._busy = True
         g = self.file["settle"]
         t, ke = g["time"], g["kinetic_energy"]
         n = t.shape[0]
@@ -373,19 +379,24 @@ class SettleWriter:
         ke.resize((n + 1, ke.shape[1]))
         t[n] = time
         ke[n] = kinetic_energy
+        self._busy = False
         self._snap.changed()
         self._snap.commit(force=self._hold)
         self._hold = False
 
     def finish(self, x: np.ndarray) -> None:
+        """Write the final positions ``x`` (N, 2) in d1 and commit."""
+        self._busy = True
         self.file["settle"].create_dataset("x", data=x)
+        self._busy = False
         self._snap.changed()
         self._snap.commit()
         self._hold = False
 
     def close(self, *, commit: bool = True) -> None:
-        """Commit (``commit``) and end; a replaced file that got no record yet stands as it was."""
-        self._snap.close(commit=commit and not self._hold)
+        """Commit (``commit``) and end; a replaced file that got no record yet stands as it was, and a record cut
+        off by an exception is left out (the last snapshot stands)."""
+        self._snap.close(commit=commit and not self._hold and not self._busy)
 
     def __enter__(self):
         return self
