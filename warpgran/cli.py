@@ -378,6 +378,23 @@ def _raise_interrupted(signum, frame):
     raise _Interrupted(signum)
 
 
+def _stop_if_swallowed(name, old_hook):
+    """A ``sys.unraisablehook`` for :func:`main`: a signal's exception (:class:`_Interrupted`, KeyboardInterrupt)
+    raised inside a finalizer or a weakref callback, where Python prints it as "Exception ignored" and goes on (a lab
+    went on past its second signal, a traceback on stderr), stops the command at once instead, with its one line
+    (``name()``: the command's name) and exit status 128 + signum; the results file is left as a kill leaves it (the
+    last snapshot stands). Any other unraisable exception goes to ``old_hook``."""
+    def hook(unraisable):
+        e = unraisable.exc_value
+        if isinstance(e, (_Interrupted, KeyboardInterrupt)):
+            signum = e.signum if isinstance(e, _Interrupted) else signal.SIGINT
+            os.write(2, f"{name()}: interrupted ({signal.Signals(signum).name})\n".encode())
+            os._exit(128 + signum)
+        old_hook(unraisable)
+
+    return hook
+
+
 class _GracefulStop:
     """SIGINT and SIGTERM, while active, ask the run to stop at its next check (``signum`` set); a second signal
     stops it at once (:class:`_Interrupted`). Outside the main thread signals cannot be caught: nothing changes."""
@@ -988,6 +1005,8 @@ def main(argv=None) -> int:
         old_term = signal.signal(signal.SIGTERM, _raise_interrupted)
     except ValueError:  # not the main thread
         old_term = None
+    old_unraisable = sys.unraisablehook
+    sys.unraisablehook = _stop_if_swallowed(lambda: name, old_unraisable)
     try:
         args = _parser().parse_args(argv)
         name = f"warpgran {args.command}"
@@ -1015,6 +1034,7 @@ def main(argv=None) -> int:
         return 1
     finally:
         warnings.formatwarning = old_format
+        sys.unraisablehook = old_unraisable
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
 
