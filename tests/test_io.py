@@ -475,3 +475,34 @@ def test_a_file_of_a_newer_format_is_refused_and_an_older_one_is_brought_up_on_r
     with ResultsWriter(path, resume=True):
         pass
     assert read_results(path)["attrs"]["format_version"] == FORMAT_VERSION
+
+
+def test_a_failed_replica_and_its_failure_are_committed_together(tmp_path, monkeypatch):
+    """Every commit of the file (interval 0: one after each edit) holds as many vibrate-stage failure rows as
+    failed replica rows: a kill between two commits cannot leave a failed row without its failure's record,
+    which a resume (it skips a replica whose row is in the file) would never write."""
+    from warpgran.guards import Failure
+    from warpgran.io import SnapshotFile
+
+    path = tmp_path / "r.h5"
+    seen = []
+    commit = SnapshotFile.commit
+
+    def counting(self, *, force=True):
+        f = self.file
+        failed = int(f["replicas/failed"][:].sum()) if "replicas/failed" in f else 0
+        fails = int((f["failures/stage"][:] == b"vibrate").sum()) if "failures/stage" in f else 0
+        seen.append((failed, fails))
+        return commit(self, force=force)
+
+    monkeypatch.setattr(SnapshotFile, "commit", counting)
+    row = dict(gamma=14.0, outlet_width=2.6, unclog_time=float("nan"), censored=False, failed=True, grains_left=12,
+               arch_size=4, t_max=100.0, seed=7, pool_state=0)
+    fail = Failure(world=0, step=500, quantity="overlap", value=0.7, suggested_dt=5e-5, limit=0.5, cause="deep")
+    with ResultsWriter(path, attrs={"scene": "x"}, interval=0.0) as w:
+        w.add_replica(angles=[150.0, 170.0], **dict(row, failed=False, censored=True))
+        r = w.add_replica(angles=[150.0, 170.0], failure=fail, **row)
+    assert r == 1 and seen and all(a == b for a, b in seen) and seen[-1] == (1, 1)
+    got = read_failures(path)
+    assert got["replica"].tolist() == [1] and got["seed"].tolist() == [7] and got["stage"].tolist() == ["vibrate"]
+    assert got["outlet_width"].tolist() == [2.6] and got["step"].tolist() == [500]

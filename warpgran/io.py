@@ -555,16 +555,23 @@ class ResultsWriter:
         ds[n:] = values
         return n
 
-    def add_replica(self, *, angles=None, series=None, **fields) -> int:
+    def add_replica(self, *, angles=None, series=None, failure=None, **fields) -> int:
         """Append one replica: every field of RESULTS_FIELDS, its initial arch angles (degrees) and, optionally,
-        its stroboscopic angle series (frames, N_phi), one frame per vibration period. Returns its row."""
+        its stroboscopic angle series (frames, N_phi), one frame per vibration period. ``failure``: the
+        :class:`~warpgran.guards.Failure` that stopped it while vibrated, recorded in ``failures`` (stage
+        "vibrate", this row) in the same commit as the row: a kill cannot leave a failed row without its
+        failure's record (a resume does not run a replica whose row is in the file again). Returns its row."""
         fields = {**ADDED_FIELDS, **fields}  # a caller that does not know a later column writes "not recorded"
         missing = set(RESULTS_FIELDS) - set(fields)
         unknown = set(fields) - set(RESULTS_FIELDS)
         if missing or unknown:
             raise ValueError(f"replica fields: missing {sorted(missing)}, unknown {sorted(unknown)}")
-        with self._edit(force=False):
-            return self._add_replica(angles, series, fields)
+        with self._edit(force=False) as f:
+            row = self._add_replica(angles, series, fields)
+            if failure is not None:
+                self._failure_row(f, failure, seed=fields["seed"], stage="vibrate", replica=row,
+                                  outlet_width=fields["outlet_width"])
+            return row
 
     def _add_replica(self, angles, series, fields) -> int:
         g = self.file["replicas"]

@@ -534,10 +534,7 @@ class _Unclogging(Observer):
             row.update(waveform=r.waveform, **{k: float(v) for k, v in wall_cost_fields(cost_w, steps).items()})
         angles = np.asarray(self.slots.series[w]) if self.record_angles else None
         if self.writer is not None:
-            written = self.writer.add_replica(angles=st.arch_angles, series=angles, **row)
-            if fail is not None:
-                self.writer.add_failure(fail, seed=st.seed, stage="vibrate", replica=written,
-                                        outlet_width=st.outlet_width)
+            self.writer.add_replica(angles=st.arch_angles, series=angles, failure=fail, **row)
         if fail is not None:
             self.note(f" replica {k} (pool state {row['pool_state']}, Gamma {r.gamma:g}): {fail}")
         self.results[k] = dict(row, angles=st.arch_angles, series=angles, slot=w, failure=fail)
