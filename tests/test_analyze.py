@@ -31,8 +31,8 @@ def results_file(tmp_path_factory):
                     series = 150.0 + 2.0 * walk
                     t = max(t, frames + 100.0)
                 w.add_replica(gamma=gamma, outlet_width=4.2, unclog_time=np.nan if t > t_max else t,
-                              censored=t > t_max, grains_left=900, arch_size=n_phi + 2, t_max=t_max, seed=k, pool_state=k, failed=False,
-                              angles=np.full(n_phi, 150.0), series=series)
+                              censored=t > t_max, grains_left=900, arch_size=n_phi + 2, t_max=t_max, seed=k,
+                              pool_state=k, failed=False, angles=np.full(n_phi, 150.0), series=series)
     return path
 
 
@@ -174,7 +174,8 @@ def _analyze(tmp_path, replicas, **kwargs):
     from warpgran.analyze import analyze
 
     out = tmp_path / "analysis"
-    res = analyze(_results(tmp_path / "results.h5", replicas), out, reference_batches=kwargs.pop("reference_batches", 2), **kwargs)
+    res = analyze(_results(tmp_path / "results.h5", replicas), out,
+                  reference_batches=kwargs.pop("reference_batches", 2), **kwargs)
     doc = _check_outputs(out)
     assert doc == json.loads(json.dumps(res["summary"]))
     return doc, (out / "summary.txt").read_text(), out
@@ -345,7 +346,8 @@ def test_a_failed_replica_is_censored_at_its_last_sound_look(tmp_path):
     old = [dict(r, healthy_until=np.nan) if r.get("failed") else r for r in replicas]
     doc, _, _ = _analyze(tmp_path / "b", old)
     (g,) = doc["groups"]
-    assert (g["n"], g["n_failed"], g["n_failed_left_out"]) == (3, 1, 1) and "healthy_until" in g["n_failed_left_out_note"]
+    assert ((g["n"], g["n_failed"], g["n_failed_left_out"]) == (3, 1, 1)
+            and "healthy_until" in g["n_failed_left_out_note"])
     assert g["restricted_mean_unclog_time"] == pytest.approx(3.0, rel=1e-12)
 
 

@@ -194,7 +194,8 @@ gamma = 14.0
 @pytest.mark.parametrize("name,extra,match", [
     ("a\\nb", "", r"holds the control character '\\n' at 1: a name is one line"),
     ("a\\tb", "", r"control character '\\t'"),
-    ("ok", "frequncy = 0.1", r"waveform\[0\]\.frequncy: unknown key \(allowed for kind 'sine': name, kind, frequency, "),
+    ("ok", "frequncy = 0.1",
+     r"waveform\[0\]\.frequncy: unknown key \(allowed for kind 'sine': name, kind, frequency, "),
 ])
 def test_a_lab_waveform_name_is_one_line_and_an_unknown_key_lists_the_allowed(name, extra, match):
     with pytest.raises(wg.ConfigError, match=match) as e:

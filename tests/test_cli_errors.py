@@ -88,7 +88,8 @@ CASES = {
     # states made in a 10-wide hopper are not vibrated in a 12-wide one; other Gammas are fine (and this file
     # then has no pool)
     "pool-of-another-hopper": (["run", "wide.toml", "--pool", "small.h5", "--replicas", "1", "--out", "new.h5"], 2,
-                               "--pool small.h5: its clogged states were made under another hopper.width", ["small.h5"]),
+                               "--pool small.h5: its clogged states were made under another hopper.width",
+                               ["small.h5"]),
     "pool-under-other-gammas": (["run", "gammas.toml", "--pool", "small.h5", "--replicas", "1", "--out", "new.h5"],
                                 2, "no pool group", ["small.h5"]),
     "resume-stub": (R + ["--resume", "--out", "stub96.h5"], 2, "stub96.h5", ["stub96.h5"]),

@@ -115,9 +115,10 @@ VALUES = ["0", "-1", "1", "2", "2.5", "1e309", "nan", "inf", "-inf", "x", "", "c
           "small.toml", "missing.toml", "small.h5", "other.h5", "folder", "new.h5", "new.png", "1x1", "64x64",
           "species", "--", "-", "3.8", "14"]
 OPTIONS = ["--replicas", "--fill-seeds", "--gamma", "--outlet", "--pool", "--seed", "--slots", "--check-steps",
-           "--t-max", "--precision", "--out", "--time-limit", "--commit-every", "--device", "--margin", "--reference-batches", "--lags", "--msd-range",
-           "--replica", "--frame", "--gif", "--frames", "--vtp", "--color-by", "--size", "--gif-size", "--worlds",
-           "--grains", "--width", "--dt", "--ke-per-grain", "--max-time", "--bogus"]
+           "--t-max", "--precision", "--out", "--time-limit", "--commit-every", "--device", "--margin",
+           "--reference-batches", "--lags", "--msd-range", "--replica", "--frame", "--gif", "--frames", "--vtp",
+           "--color-by", "--size", "--gif-size", "--worlds", "--grains", "--width", "--dt", "--ke-per-grain",
+           "--max-time", "--bogus"]
 FLAGS = ["--resume", "--overwrite", "--record-angles", "--force-chains", "--angles", "--debug"]
 COMMANDS = ["run", "sweep", "analyze", "render", "check", "settle", "bogus"]
 

@@ -173,7 +173,8 @@ def test_a_sweep_folder_without_parts_is_refused_in_one_line(tmp_path):
     (tmp_path / "sweep.json").write_text("{}")
     with pytest.raises(SystemExit) as err:
         bench_sweep.sweep_parts(tmp_path)
-    assert str(err.value.code) == f"bench_sweep: the sweep made no parts: {tmp_path}: a folder without results files (no *.h5 in it)"
+    assert str(err.value.code) == (f"bench_sweep: the sweep made no parts: {tmp_path}: "
+                                   "a folder without results files (no *.h5 in it)")
     part = tmp_path / "L002.6000_seeds0000001-0000001.h5"
     part.write_bytes(b"")
     assert bench_sweep.sweep_parts(tmp_path) == [part]

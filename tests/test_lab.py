@@ -91,7 +91,8 @@ def test_each_kind_has_its_closed_form():
     expect = p["amplitude"] * np.sin(w * t) + p["amplitude2"] * (np.sin(w2 * t + 0.3) - math.sin(0.3))
     assert np.allclose(two.motion(t)[0], expect, rtol=0, atol=1e-15)
     modes = noise.noise_modes(7)
-    assert modes.shape == (16, 3) and (modes[:, 1] >= 2 * math.pi * 5.0).all() and (modes[:, 1] <= 2 * math.pi * 40).all()
+    assert (modes.shape == (16, 3) and (modes[:, 1] >= 2 * math.pi * 5.0).all()
+            and (modes[:, 1] <= 2 * math.pi * 40).all())
     assert np.allclose(modes[:, 0] * modes[:, 1] ** 2, 14.0 * math.sqrt(2.0 / 16))  # flat acceleration spectrum
     assert np.array_equal(modes, noise.noise_modes(7)) and not np.array_equal(modes, noise.noise_modes(8))
     for wf in six():
@@ -306,7 +307,8 @@ def test_a_lab_waveform_with_no_finite_level_is_one_line(edit, message):
 
 
 @pytest.mark.parametrize("edit, message", [
-    (("frequency = 10.0", "frequency = 7500.0"), r"waveform 'sine': frequency = 7500.0: must be below 1/\(2 dt\) = 5000"),
+    (("frequency = 10.0", "frequency = 7500.0"),
+     r"waveform 'sine': frequency = 7500.0: must be below 1/\(2 dt\) = 5000"),
     (("duration = 0.02", "duration = 1e-05"), r"waveform 'taps': duration = 1e-05: must be at least 10 time steps"),
     (("band = [5.0, 40.0]", "band = [5.0, 6000.0]"), r"band = 6000.0: must be below"),
 ])

@@ -136,12 +136,12 @@ def test_one_stratum_is_lifelines_logrank_test_exactly():
 
 def test_several_strata_are_lifelines_stratified_cox_score_test_exactly():
     """The stratified log-rank test is the score test of beta = 0 in the stratified Cox model h_s(t) exp(beta x),
-    x = 1 in arm a (with distinct event times; Klein & Moeschberger §8.3): the scores are the same sum of d_aj - d_j n_aj / n_j, and without tied events
-    the information at beta = 0 is sum n_aj / n_j (1 - n_aj / n_j), the hypergeometric variance with d_j = 1
-    (with ties the Breslow and Efron informations lack the (n - d) / (n - 1) factor, so the times here are
-    continuous). lifelines' CoxPHFitter(strata=...) has no score test, but its Newton-Raphson gives it exactly:
-    one step (max_steps=1) stops at beta = 0 with variance I(0)^-1, two steps of size 1 reach
-    beta_1 = I(0)^-1 U(0), and U I^-1 U = beta_1^2 / var_0."""
+    x = 1 in arm a (with distinct event times; Klein & Moeschberger §8.3): the scores are the same sum of d_aj - d_j
+    n_aj / n_j, and without tied events the information at beta = 0 is sum n_aj / n_j (1 - n_aj / n_j), the
+    hypergeometric variance with d_j = 1 (with ties the Breslow and Efron informations lack the (n - d) / (n - 1)
+    factor, so the times here are continuous). lifelines' CoxPHFitter(strata=...) has no score test, but its
+    Newton-Raphson gives it exactly: one step (max_steps=1) stops at beta = 0 with variance I(0)^-1, two steps of size 1
+    reach beta_1 = I(0)^-1 U(0), and U I^-1 U = beta_1^2 / var_0."""
     import pandas as pd
     from lifelines import CoxPHFitter
 
@@ -322,7 +322,8 @@ def test_figures_json_and_text_are_written(known, tmp_path):
 
     doc = json.loads((tmp_path / "lab.json").read_text(), parse_constant=no_nan)
     ramp = doc["waveforms"][NAMES.index("ramp")]
-    assert ramp["median_time"] is None and ramp["median_time_lower_bound"] == res["waveforms"][5]["largest_observed_time"]
+    assert (ramp["median_time"] is None
+            and ramp["median_time_lower_bound"] == res["waveforms"][5]["largest_observed_time"])
     assert doc["figures"] == res["figures"] and doc["ranking"] == res["ranking"]
     assert doc["pairs"][0]["logrank_p"] == pytest.approx(res["pairs"][0]["logrank_p"])
     text = res["text"]

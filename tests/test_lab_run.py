@@ -124,7 +124,8 @@ def test_what_a_lab_refuses_before_writing(lab, capsys):
     d, scene, pool, text, whole = lab
     other = d / "other.toml"
     other.write_text(LAB.replace("modes = 8", "modes = 9"))
-    _refused(capsys, ["lab", str(scene), "--pool", str(pool), "--waveforms", str(other), "--out", str(whole), "--resume"],
+    _refused(capsys, ["lab", str(scene), "--pool", str(pool), "--waveforms", str(other), "--out", str(whole),
+                      "--resume"],
              "written by warpgran lab with another lab file")
     run = d / "run.h5"
     shutil.copy(pool, run)

@@ -16,8 +16,8 @@ import pytest
 
 from warpgran.cli import main
 from warpgran.errors import ConfigError, ResultsFileError
-from warpgran.io import (RESULTS_FIELDS, ResultsWriter, merge_results, read_ensemble, read_failures, read_pool, read_rejected,
-                         read_results, result_paths, write_light_copy)
+from warpgran.io import (RESULTS_FIELDS, ResultsWriter, merge_results, read_ensemble, read_failures, read_pool,
+                         read_rejected, read_results, result_paths, write_light_copy)
 from warpgran.pool import ClogState
 from conftest import tiny_scene
 
@@ -201,7 +201,8 @@ def test_merge_copies_every_column_and_remaps_the_rows_that_name_others(tmp_path
     for k in ("seed", "step", "value", "suggested_dt", "stage", "quantity", "limit", "cause"):
         assert fm[k].tolist() == fa[k].tolist() + fb[k].tolist(), k
     # the failed replica named by b's failure is the same replica in the merged file
-    assert m["replicas"]["seed"][9] == rb["replicas"]["seed"][3] and m["replicas"]["failed"][9] == rb["replicas"]["failed"][3]
+    assert (m["replicas"]["seed"][9] == rb["replicas"]["seed"][3]
+            and m["replicas"]["failed"][9] == rb["replicas"]["failed"][3])
 
 
 def test_parts_of_other_outlet_widths_are_a_sweep_over_L(tmp_path):

@@ -174,7 +174,8 @@ def test_a_failing_replica_is_reported_and_its_neighbours_run_on(small_pool, tmp
     res = read_results(tmp_path / "r.h5")
     assert res["replicas"]["failed"].tolist() == [False, True] or res["replicas"]["failed"].tolist() == [True, False]
     rows = res["replicas"]
-    assert rows["healthy_until"][rows["failed"]].tolist() == [0.0] and np.isnan(rows["healthy_until"][~rows["failed"]]).all()
+    assert (rows["healthy_until"][rows["failed"]].tolist() == [0.0]
+            and np.isnan(rows["healthy_until"][~rows["failed"]]).all())
     import h5py
 
     with h5py.File(tmp_path / "r.h5") as f:

@@ -71,7 +71,8 @@ def _resting_grain(dt, gamma_n, kick, steps=3000):
 def test_linear_limit_on_warpgrans_step(gamma_n):
     """The engine's own step on a Hertz contact perturbed by 1e-3 of its static overlap (linear to 1e-3):
     bounded just below the closed-form limit (the leapfrog's amplitude ratio there is about 5), growing just
-    above it (slowly where overdamped: |eigenvalue| - 1 ~ 1e-3 per step there) until the nonlinearity of the contact (at ~1000x, where it opens) takes over."""
+    above it (slowly where overdamped: |eigenvalue| - 1 ~ 1e-3 per step there) until the nonlinearity of the contact (at
+    ~1000x, where it opens) takes over."""
     _, k, b = _resting_grain(1e-4, gamma_n, 1e-3, steps=50)
     limit = linear_step_limit(k, b)
     below, _, _ = _resting_grain(0.98 * limit, gamma_n, 1e-3)
@@ -196,7 +197,8 @@ def test_loaded_contact_below_and_above_the_stated_boundary():
 def _map_tool():
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("stability_map", Path(__file__).parents[1] / "tools" / "stability_map.py")
+    spec = importlib.util.spec_from_file_location("stability_map",
+                                                  Path(__file__).parents[1] / "tools" / "stability_map.py")
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)
     return tool

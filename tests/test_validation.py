@@ -89,13 +89,15 @@ def test_vibration_must_fit_in_skin():
     b.add_wall_particles(world=0, positions=[[1.0, -0.2]], radii=0.5, moving=True)
     b.set_vibration(amplitude=0.2, frequency=10.0)
     sim = wg.Simulator(b.finalize("cpu"), dt=1e-4, skin=0.1)
-    with pytest.raises(wg.ConfigError, match=r"vibration amplitude of world 0 = 0.2: must be smaller than the neighbour skin 0.1"):
+    with pytest.raises(wg.ConfigError,
+                       match=r"vibration amplitude of world 0 = 0.2: must be smaller than the neighbour skin 0.1"):
         sim.run(1)
 
 
 def test_bad_vibration_lengths():
     b = wg.ModelBuilder(materials=materials(), world_count=3)
-    with pytest.raises(wg.ConfigError, match=r"vibration amplitude: length 2 given; allowed lengths are 1 and world_count = 3"):
+    with pytest.raises(wg.ConfigError,
+                       match=r"vibration amplitude: length 2 given; allowed lengths are 1 and world_count = 3"):
         b.set_vibration(amplitude=[1e-3, 2e-3], frequency=10.0)
     with pytest.raises(wg.ConfigError, match=r"vibration frequency = -1.0: allowed range"):
         b.set_vibration(amplitude=1e-3, frequency=-1.0)

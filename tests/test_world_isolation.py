@@ -144,7 +144,8 @@ def test_the_cause_suggests_a_smaller_dt_only_where_dt_plausibly_caused_it():
         cause, suggest = diagnose(q, 0.9, speed=3e4, capacity=8, **far)
         assert math.isnan(suggest) and "50x inside the estimated critical step" in cause
         cause, suggest = diagnose(q, 0.9, speed=3e4, capacity=8, **near)
-        assert suggest == pytest.approx(7.5e-4) and "above 0.15 of the estimated critical step" in cause  # min(dt/2, 0.15 dt_crit)
+        assert (suggest == pytest.approx(7.5e-4)  # min(dt/2, 0.15 dt_crit)
+                and "above 0.15 of the estimated critical step" in cause)
     for q in (NONFINITE, ENERGY):  # the symptoms of an unstable integration: a smaller dt always offered
         assert diagnose(q, 2e3, **far)[1] == 0.5e-4 and diagnose(q, 2e3, **near)[1] == pytest.approx(7.5e-4)
     assert diagnose(OVERLAP, 0.9, dt=1e-4, dt_crit=None)[1] == 0.5e-4  # no estimate: dt cannot be ruled out

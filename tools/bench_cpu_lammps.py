@@ -11,7 +11,8 @@ single-threaded, LAMMPS runs one MPI rank with OMP_NUM_THREADS=1). The runs alte
 ``--pairs`` times per packing and precision, so that a shared machine's slow spells fall on both; each pair gives a
 ratio, and the record keeps every run's seconds with the medians and the ratio of the two engines' fastest runs
 (slow spells only ever add time, so the fastest runs are the least disturbed). warpgran times ``Simulator.run``
-after a 201-step warm-up (compiled, recorded); LAMMPS's time is the "Loop time" of its timed run after a 200-step setup run.
+after a 201-step warm-up (compiled, recorded); LAMMPS's time is the "Loop time" of its timed run after a 200-step setup
+run.
 
     python tools/bench_cpu_lammps.py [--packings hopper pile] [--precision float64 float32] [--pairs 3]
     python tools/bench_cpu_lammps.py --make-pile     # regenerate tools/data/pile_settled_2000.npz

@@ -2,7 +2,8 @@
 
 Every feature of the paper scene is on: 1600 bidisperse grains per world, two inclined walls of vibrating
 wall particles (Gamma = 14, f = 10), the static lid that closes the outlet, two side planes with tangential
-history, mu = 0.8 / 0.5, float32, float64 or mixed (float64 positions, float32 the rest). The packing comes from tools/make_packing.py.
+history, mu = 0.8 / 0.5, float32, float64 or mixed (float64 positions, float32 the rest). The packing comes from
+tools/make_packing.py.
 
     python tools/bench_engine.py --device cuda --worlds 1 10 100 1000 4000 --precision float32 float64
     python tools/bench_engine.py --device cpu --worlds 1 --lammps        # CPU, with LAMMPS side by side

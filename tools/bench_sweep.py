@@ -158,8 +158,8 @@ def main(argv=None):
     for w in args.workers:
         print(f"{w:7d}  {best[w]:10.0f}  {record['speedup_vs_first'][str(w)]:7.2f}  "
               f"{record['efficiency_vs_first'][str(w)]:10.2f}")
-    print("every part made by several runs has the same replicas bit for bit in each" if record["same_parts_in_every_run"]
-          else "THE RUNS' PARTS DIFFER (see part_digests in the record)")
+    print("every part made by several runs has the same replicas bit for bit in each"
+          if record["same_parts_in_every_run"] else "THE RUNS' PARTS DIFFER (see part_digests in the record)")
     print(f"appended to {out}")
 
 

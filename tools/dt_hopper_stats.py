@@ -81,8 +81,10 @@ def main():
             raise SystemExit(f"--reference {args.reference}: another experiment ({differ})")
         ref_key = old.get("reference") or {"dt": old["runs"][0]["dt"], "precision": old["runs"][0].get("precision")}
         stored = next(r for r in old["runs"] if r["dt"] == ref_key["dt"]
-                      and r.get("precision", base.numerics.precision) == (ref_key["precision"] or base.numerics.precision))
-        stored = {"precision": base.numerics.precision, "contact_scheme": "lammps", **stored, "stored_in": args.reference}
+                      and r.get("precision", base.numerics.precision)
+                      == (ref_key["precision"] or base.numerics.precision))
+        stored = {"precision": base.numerics.precision, "contact_scheme": "lammps", **stored,
+                  "stored_in": args.reference}
         runs.append(stored)
     for dt, precision, scheme in [(dt, p, c) for dt in sorted(args.dts) for p in precisions for c in schemes]:
         numerics = base.numerics.model_copy(update={"dt": dt, "precision": precision, "contact_scheme": scheme})

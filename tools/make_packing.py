@@ -1,7 +1,8 @@
 """Settle one paper-sized hopper (W = 20, L = 4.2, 1600 bidisperse grains, outlet closed by a lid) and save it.
 
 The settled packing is the input of the engine benchmark (tools/bench_engine.py) and of the LAMMPS
-side-by-side run; tools/packing.py owns the file (every geometry field stored, outlet_reading included). Usage: python tools/make_packing.py [--grains 1600] [--out tools/data/hopper_settled_1600.npz]
+side-by-side run; tools/packing.py owns the file (every geometry field stored, outlet_reading included). Usage: python
+tools/make_packing.py [--grains 1600] [--out tools/data/hopper_settled_1600.npz]
 """
 
 import argparse

@@ -249,7 +249,8 @@ def column(kn, gamma_n, n, mass, precision):
     for k in range(n):
         cts = []
         below = Contact(kn, gamma_n, masses[k], r, d_floor) if k == 0 else Contact(
-            kn, gamma_n, masses[k] * masses[k - 1] / (masses[k] + masses[k - 1]), 0.5 * r, d_pairs[k - 1], masses[k - 1])
+            kn, gamma_n, masses[k] * masses[k - 1] / (masses[k] + masses[k - 1]), 0.5 * r, d_pairs[k - 1],
+            masses[k - 1])
         cts.append(below)
         if k + 1 < n:
             cts.append(Contact(kn, gamma_n, masses[k] * masses[k + 1] / (masses[k] + masses[k + 1]), 0.5 * r,
@@ -387,7 +388,8 @@ def compact(row):
     r3 = lambda q: None if q is None else float(f"{q:.3g}")  # noqa: E731
     out = {"s": row["s"], "growth": [r3(g) for g in row["growth"]], "deepest": [r3(d) for d in row["deepest"]]}
     for key in ("loose", "strict"):
-        out[key] = row[key] if isinstance(row[key], str) or row[key] is None else "".join("1" if f else "0" for f in row[key])
+        out[key] = (row[key] if isinstance(row[key], str) or row[key] is None
+                    else "".join("1" if f else "0" for f in row[key]))
     return out
 
 

@@ -140,7 +140,8 @@ def cost_run(device, precision="float64", schemes=SCHEMES, steps=1000, repeats=7
     machine; the median is beside it)."""
     sims = {}
     for scheme in schemes:
-        sim = wg.Simulator(settled_hopper(precision, device, scheme, pair_list=pair_list), dt=dt, skin=0.2, neighbor_capacity=32, graph_steps=50)
+        sim = wg.Simulator(settled_hopper(precision, device, scheme, pair_list=pair_list), dt=dt, skin=0.2,
+                           neighbor_capacity=32, graph_steps=50)
         sim.run(101)
         sim.synchronize()
         sims[scheme] = sim

@@ -118,7 +118,8 @@ def _parser():
     overwrite.add_argument("--overwrite", action="store_true",
                            help="replace an existing output (without it, an existing output is refused)")
     s = sub.add_parser(
-        "settle", parents=[debug, overwrite], help="fill hoppers with random grains and let them settle (outlet closed)",
+        "settle", parents=[debug, overwrite],
+        help="fill hoppers with random grains and let them settle (outlet closed)",
         description="Fill WORLDS hoppers (one seed each) with bidisperse grains on a loose lattice, let them "
                     "settle under gravity with the outlet closed until the kinetic energy per grain is below "
                     "--ke-per-grain (or --max-time), and write the result to an HDF5 file.")
@@ -243,7 +244,8 @@ def _parser():
                    help="the largest dt / estimate called safe (default: the stability map's strict boundary, "
                         "warpgran.timestep.STRICT_FACTOR)")
     v = sub.add_parser(
-        "render", parents=[debug, overwrite], help="offscreen snapshots, a time-lapse GIF and ParaView files of a replica",
+        "render", parents=[debug, overwrite],
+        help="offscreen snapshots, a time-lapse GIF and ParaView files of a replica",
         description="Draw replica --replica of RESULTS.h5 (its row in the replicas group): its clogged state at "
                     "the start of vibration, or at the --frame times (periods; several frames go side by side), "
                     "into --out (PNG), and with --gif a time-lapse of --frames frames from the start of "
@@ -730,7 +732,8 @@ def run(args) -> int:
             return sig.signum is not None or (limit is not None and time.perf_counter() - t0 > limit)
 
         writer = ResultsWriter(args.out, attrs=attrs, resume=resume, overwrite=args.overwrite,
-                               interval=args.commit_every, pool_dtype="f4" if scene.numerics.precision == "float32" else "f8")
+                               interval=args.commit_every,
+                               pool_dtype="f4" if scene.numerics.precision == "float32" else "f8")
         with writer:
             for sc in scenes:
                 pending, abandoned = run_outlet(
@@ -998,8 +1001,8 @@ def render(args) -> int:
     return 0
 
 
-_COMMANDS = {"settle": settle, "run": run, "sweep": run, "lab": run, "analyze": analyze, "merge": merge, "render": render,
-             "check": check}
+_COMMANDS = {"settle": settle, "run": run, "sweep": run, "lab": run, "analyze": analyze, "merge": merge,
+             "render": render, "check": check}
 
 
 def _one_line(e: BaseException) -> str:

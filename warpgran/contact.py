@@ -63,7 +63,8 @@ def make_contact_law(features: Features):
     normal its slip velocity is taken against (unused otherwise: the dashpots see ``v_rel``, ``w_sum`` like the
     history, and the slip is taken against ``d``). Returns the force on i,
     ``tor`` = (n x F_t)_z so that tau_i -= R_i tor, and the new history. The arithmetic follows LAMMPS
-    operation by operation, so float64 results agree with it to a few ulps per step. The caller has checked that the pair touches.
+    operation by operation, so float64 results agree with it to a few ulps per step. The caller has checked that the
+    pair touches.
     """
     s_t = features.precision.scalar
     vec2 = features.precision.vec2
@@ -146,10 +147,10 @@ def make_grain_force(features: Features):
     """The neighbour loop: the total force and torque on grain ``i`` and its updated histories.
 
     ``grain_force(i, m, wall_motion, motion_offset, vibration_frequency, x, v, omega, f_prev, tau_prev, dt,
-    update, predict, neighbors_out, f_out, torque_out) -> (force, torque, wall power)`` (inputs first, outputs last: ``neighbors_out`` holds the
-    histories and touching flags it updates in place and the watch's deepest-overlap record) loops the grain's
-    neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g, and returns the
-    total. With a half list it also subtracts each pair's force (and R_j-weighted torque) from the partner's
+    update, predict, neighbors_out, f_out, torque_out) -> (force, torque, wall power)`` (inputs first, outputs last:
+    ``neighbors_out`` holds the histories and touching flags it updates in place and the watch's deepest-overlap record)
+    loops the grain's neighbour slots (grains and wall particles), then the flat walls, then adds gravity m g, and
+    returns the total. With a half list it also subtracts each pair's force (and R_j-weighted torque) from the partner's
     accumulator ``f_out``, ``torque_out`` (not touched with a full list).
     With :attr:`~warpgran.model.ContactScheme.SECOND_ORDER` (the class derives each term): the dashpots see
     the full-step estimates v + dt/2 f_prev/m, omega + dt/2 tau_prev/I of the grain and of a grain partner
@@ -395,9 +396,9 @@ def make_contact_force_kernel(features: Features):
     """Kernel ``contact_force_kernel(m, control, state_in, wall_motion, motion_row, dt, update, predict,
     neighbors_out, f_out, torque_out, wall_work_out)``: total force and torque on every active grain into ``f_out``,
     ``torque_out`` (the histories in ``neighbors_out`` are updated in place); with ``Features.wall_costs`` each
-    grain's wall power times dt added to ``wall_work_out`` (:class:`warpgran.walls.WallCost`). With a half list the outputs must be
-    zero on entry: they accumulate the partners' reactions. ``state_in.f``, ``state_in.torque``: the previous
-    step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`).
+    grain's wall power times dt added to ``wall_work_out`` (:class:`warpgran.walls.WallCost`). With a half list the
+    outputs must be zero on entry: they accumulate the partners' reactions. ``state_in.f``, ``state_in.torque``: the
+    previous step's (read only with the second-order scheme and ``predict`` != 0, see :func:`make_grain_force`).
     Launch it with :func:`grain_launch_dim` threads: with a half list one task loops the grains in index order."""
     half = features.half_list
     mvec = motion_type(features)

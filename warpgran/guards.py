@@ -239,7 +239,8 @@ class WorldWatch:
                  dt_crit: float | None = None):
         from .events import WorldIndex
 
-        for key, value, lo in (("max_overlap", max_overlap, 0.0), ("ke_jump", ke_jump, 1.0), ("ke_floor", ke_floor, 0.0)):
+        for key, value, lo in (("max_overlap", max_overlap, 0.0), ("ke_jump", ke_jump, 1.0),
+                               ("ke_floor", ke_floor, 0.0)):
             if not (math.isfinite(value) and value > lo):
                 raise ConfigError(f"watch {key} = {value!r}: must be finite and > {lo}")
         self.sim = sim

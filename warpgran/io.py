@@ -34,8 +34,8 @@ import numpy as np
 from .errors import ResultsFileError
 from .pool import ClogState
 
-__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "ResultsWriter", "read_results", "read_ensemble",
-           "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
+__all__ = ["SettleWriter", "read_settle", "RESULTS_FIELDS", "ADDED_FIELDS", "ResultsWriter", "read_results",
+           "read_ensemble", "SnapshotFile", "CHECKSUM", "open_results", "POOL_GRAIN_FIELDS", "write_pool", "read_pool",
            "read_pool_rows", "read_rejected", "read_failures", "replica_summary", "check_resumable",
            "write_light_copy", "part_status", "result_paths", "merge_results", "put_attrs", "read_attrs",
            "write_whole", "wall_cost_fields", "observations", "replica_scene",
@@ -109,9 +109,9 @@ class SnapshotFile:
 
     :meth:`commit` with ``force=False`` is throttled: it copies at most every ``interval`` seconds, and at
     least ``COST_FACTOR`` copy durations apart, so the copies take at most 1/COST_FACTOR of a long run's wall
-    time (a paper-scale pool is ~300 MB); ``interval = 0`` commits every change, whatever it costs. Files are written in the HDF5 1.10 format (``libver="v110"``), whose
-    metadata carry checksums, and chunked data with Fletcher-32 checksums (:data:`CHECKSUM`), so a corrupted
-    copy fails to read instead of returning wrong numbers.
+    time (a paper-scale pool is ~300 MB); ``interval = 0`` commits every change, whatever it costs. Files are written in
+    the HDF5 1.10 format (``libver="v110"``), whose metadata carry checksums, and chunked data with Fletcher-32
+    checksums (:data:`CHECKSUM`), so a corrupted copy fails to read instead of returning wrong numbers.
     """
 
     COST_FACTOR = 20.0
@@ -436,9 +436,9 @@ attribute the walls followed (-1: the scene's sine at ``gamma``, every row of a 
 walls' cost up to the replica's end: ``wall_work`` (m1 g d1), ``rms_acceleration`` and ``peak_acceleration`` (g),
 ``peak_velocity`` (sqrt(g d1)); NaN outside a lab (a failed replica's: up to its ``healthy_until``).
 ``healthy_until``: a failed replica's follow-up, the periods it had run at the last look at which the numerical
-watch found it sound and it was still clogged (the analysis censors it there); NaN for every other row. In a lab ``gamma`` is the waveform's nominal RMS
-acceleration (NaN for a ramp), kept for the record: a replica is named by (pool_state, waveform) there
-(:func:`replica_key`)."""
+watch found it sound and it was still clogged (the analysis censors it there); NaN for every other row. In a lab
+``gamma`` is the waveform's nominal RMS acceleration (NaN for a ramp), kept for the record: a replica is named by
+(pool_state, waveform) there (:func:`replica_key`)."""
 
 def wall_cost_fields(cost, steps) -> dict:
     """Replica columns from the walls' cost accumulators (``cost`` (..., 4): work, sum of a^2, max |a|, max |v| over
@@ -687,9 +687,11 @@ class ResultsWriter:
         g.create_dataset("waveform", data=np.array([it[5] if len(it) > 5 else -1 for it in items], dtype=np.int32))
         g.create_dataset("wall_cost", data=np.array(
             [it[6] if len(it) > 6 and it[6] is not None else np.full(4, np.nan) for it in items], dtype=np.float64))
-        frames = [np.zeros((0, self.max_angles)) if it[4] is None else np.asarray(it[4], dtype=np.float64).reshape(len(it[4]), -1)
+        frames = [np.zeros((0, self.max_angles)) if it[4] is None
+                  else np.asarray(it[4], dtype=np.float64).reshape(len(it[4]), -1)
                   for it in items]
-        g.create_dataset("series_offset", data=np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64))
+        g.create_dataset("series_offset",
+                         data=np.concatenate([[0], np.cumsum([len(f) for f in frames])]).astype(np.int64))
         width = max([f.shape[1] for f in frames] + [1])
         block = np.full((sum(len(f) for f in frames), width), np.nan)
         row = 0
@@ -1488,7 +1490,8 @@ def _part_info(path, f) -> dict:
         g = f["pool"]
         left = sorted(k[len("left_out:"):] for k in g.attrs if str(k).startswith("left_out:"))
         if left:
-            raise ResultsFileError(f"{path}: a light copy (its pool lacks {', '.join(left)}): merge the whole files, or "
+            raise ResultsFileError(f"{path}: a light copy (its pool lacks {', '.join(left)}): "
+                                   "merge the whole files, or "
                                    "analyse the light copies together (warpgran analyze A.h5 B.h5 ...)")
         missing = sorted(set(_MERGED_POOL) - set(g))
         if missing:
@@ -1716,7 +1719,8 @@ def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = 
             _check_one_ensemble(info, infos[0] if infos else info, first_scene, owner)
             files.append(f)
             infos.append(info)
-        width = max([i["arch_angles"].shape[1] for i in infos] + [i["frames"][1] for i in infos if len(i["frames"]) == 2])
+        width = max([i["arch_angles"].shape[1] for i in infos]
+                    + [i["frames"][1] for i in infos if len(i["frames"]) == 2])
         template = next((f for f, i in zip(files, infos) if i["pool"] is not None), None)
         snap = SnapshotFile(out, mode="new", interval=0.0)
         counts = dict(parts=len(paths), states=0, replicas=0, rejected=0, failures=0, left_running=0)
@@ -1733,7 +1737,8 @@ def merge_results(paths, out, *, overwrite: bool = False, allow_running: bool = 
                     ds = g[k]
                     opts = {"compression": ds.compression, "compression_opts": ds.compression_opts,
                             "shuffle": ds.shuffle} if ds.compression else {}
-                    h.create_dataset(k, shape=(1 if k in _OFFSETS else 0,) + ds.shape[1:], maxshape=(None,) + ds.shape[1:],
+                    h.create_dataset(k, shape=(1 if k in _OFFSETS else 0,) + ds.shape[1:],
+                                     maxshape=(None,) + ds.shape[1:],
                                      dtype=ds.dtype, chunks=ds.chunks, **opts, **CHECKSUM)
             if any(len(i["rejected"]["seed"]) for i in infos) or template is not None:
                 rg = o.create_group("pool_rejected")

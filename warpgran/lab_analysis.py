@@ -14,8 +14,9 @@ Every replica is an observation, right-censored unless it unclogged:
 * unclogged (none of the flags below): an event at ``unclog_time``;
 * ``censored`` (ran to its protocol's t_max without unclogging), ``failed`` (stopped by the numerical watch;
   followed up to its last sound look, ``healthy_until``, or without that column ``t_max``: OPTIONAL_COLUMNS) and
-  ``running`` (still running when the run stopped; ``t_max`` the time it had run): censored there. The counts are disjoint, failed before running before censored (a row with
-  two flags counts once, under the first); all three are censored alike in every estimate.
+  ``running`` (still running when the run stopped; ``t_max`` the time it had run): censored there. The counts are
+  disjoint, failed before running before censored (a row with two flags counts once, under the first); all three are
+  censored alike in every estimate.
 
 Per waveform (:func:`analyze_lab`): the Kaplan-Meier median unclogging time with its confidence interval (a median
 not reached is a lower bound, never a number); the restricted mean RMST up to one horizon tau common to every
@@ -408,7 +409,8 @@ def _validate(replicas, waveforms) -> tuple[dict, list[dict]]:
         raise ConfigError(f"replicas: {type(replicas).__name__}, need a dict of columns")
     missing = [c for c in REQUIRED_COLUMNS if c not in replicas]
     if missing:
-        raise ConfigError(f"replicas: no column {', '.join(repr(c) for c in missing)} (need {', '.join(REQUIRED_COLUMNS)})")
+        raise ConfigError(f"replicas: no column {', '.join(repr(c) for c in missing)} "
+                          f"(need {', '.join(REQUIRED_COLUMNS)})")
     n = _column(replicas, "waveform", None).size
     if n == 0:
         raise ConfigError("replicas['waveform']: no rows; a lab needs at least one replica")
@@ -763,7 +765,8 @@ def analyze_lab(replicas: dict, waveforms: list, *, out_dir=None, work_budgets=N
                 wb = WithinBudget(w, nan, nan, nan, nan)
             else:
                 wb = probability_within(kms_w[i], w)
-            p, ci, least = wb.probability.tolist(), np.stack([wb.lower, wb.upper], axis=1).tolist(), wb.at_least.tolist()
+            p, ci, least = (wb.probability.tolist(), np.stack([wb.lower, wb.upper], axis=1).tolist(),
+                            wb.at_least.tolist())
             if key == "p_within_budget" and i in present:
                 within_budget[i] = wb
             if key == "p_within_median_budget":

@@ -174,8 +174,8 @@ class Features:
     consecutive words) and at ``i * K + k`` on the CPU (one grain's slots share cache lines). ``half_list``:
     each pair is listed once, by its lower grain index, evaluated once and its reaction scattered to the partner
     (LAMMPS ``newton_pair on``; the CPU default, half the pair work, and still deterministic since its kernels
-    are one task that loops the grains in index order); otherwise every grain lists all its partners and gathers its own force
-    without atomics (the CUDA path, bitwise reproducible in parallel). ``contact_scheme``: where the contact
+    are one task that loops the grains in index order); otherwise every grain lists all its partners and gathers its own
+    force without atomics (the CUDA path, bitwise reproducible in parallel). ``contact_scheme``: where the contact
     law's velocity terms sit in time (:class:`ContactScheme`); ``SECOND_ORDER`` only where the scene has a
     dashpot or friction (the default compiles none of it). ``wall_mass``: the m_eff of a grain-wall-particle
     contact (:class:`WallMass`); ``PARTICLE`` only where the model has wall particles (the default compiles the
@@ -332,10 +332,10 @@ class Model:
     grid of every world; ``features``; ``device``; and numpy copies ``*_np`` of the geometry for analysis.
     """
 
-    FIELDS = ("device", "features", "world_count", "grain_count", "wall_particle_count", "plane_count", "material_count",
-              "gravity", "domain", "grain_radius", "grain_mass", "grain_material", "grain_world", "wall_position",
-              "wall_radius", "wall_material", "wall_world", "wall_moving", "wall_mass", "plane_point", "plane_normal",
-              "plane_material", "pair_params", "grain_radius_np", "grain_mass_np", "grain_world_np",
+    FIELDS = ("device", "features", "world_count", "grain_count", "wall_particle_count", "plane_count",
+              "material_count", "gravity", "domain", "grain_radius", "grain_mass", "grain_material", "grain_world",
+              "wall_position", "wall_radius", "wall_material", "wall_world", "wall_moving", "wall_mass", "plane_point",
+              "plane_normal", "plane_material", "pair_params", "grain_radius_np", "grain_mass_np", "grain_world_np",
               "grain_material_np", "wall_position_np", "wall_radius_np", "wall_world_np", "wall_material_np",
               "wall_moving_np", "wall_mass_np", "plane_point_np", "plane_normal_np", "plane_material_np",
               "pair_params_np", "arrays", "_initial", "_vibration", "waveform_mode_capacity")
@@ -925,7 +925,8 @@ class ModelBuilder:
         if (kinds or wall_costs) and not moving:
             raise ConfigError("waveforms and wall_costs need moving wall particles (add them with moving=True)")
         if wall_costs and not kinds:
-            raise ConfigError("wall_costs: needs waveforms (the lab's models); the scene's sine has its cost in closed form")
+            raise ConfigError("wall_costs: needs waveforms (the lab's models); "
+                              "the scene's sine has its cost in closed form")
         if isinstance(waveform_modes, bool) or not (isinstance(waveform_modes, (int, np.integer))
                                                     and 0 <= waveform_modes <= MAX_MODES):
             raise ConfigError(f"waveform_modes = {waveform_modes!r}: allowed range is 0 .. {MAX_MODES}")
@@ -962,8 +963,10 @@ class ModelBuilder:
             wall_costs=bool(wall_costs),
         )
         if domain is None:
-            lo = np.min(np.vstack([g["x"] - g["radius"][:, None]] + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
-            hi = np.max(np.vstack([g["x"] + g["radius"][:, None]] + ([w["x"] + w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
+            lo = np.min(np.vstack([g["x"] - g["radius"][:, None]]
+                                  + ([w["x"] - w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
+            hi = np.max(np.vstack([g["x"] + g["radius"][:, None]]
+                                  + ([w["x"] + w["radius"][:, None]] if len(w["x"]) else [])), axis=0)
             domain = (lo[0], lo[1], hi[0], hi[1])
         domain = _domain(domain)
 
@@ -1014,8 +1017,8 @@ class ModelBuilder:
         )
         arrays = model_arrays_type(features)()
         for name in ("grain_radius", "grain_mass", "grain_material", "grain_world", "wall_position", "wall_radius",
-                     "wall_material", "wall_world", "wall_moving", "wall_mass", "plane_point", "plane_normal", "plane_material",
-                     "pair_params", "material_count", "world_count"):
+                     "wall_material", "wall_world", "wall_moving", "wall_mass", "plane_point", "plane_normal",
+                     "plane_material", "pair_params", "material_count", "world_count"):
             setattr(arrays, name, fields[name])
         arrays.gravity = v2(*fields["gravity"])
         return Model(arrays=arrays, **fields)

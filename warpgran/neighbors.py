@@ -485,7 +485,8 @@ class NeighborList:
             for s in range(k):
                 arr[s * n + start: s * n + stop].assign(values[s])
         else:
-            arr[start * k: stop * k].assign(np.ascontiguousarray(np.swapaxes(values, 0, 1)).reshape(-1, *values.shape[2:]))
+            arr[start * k: stop * k].assign(
+                np.ascontiguousarray(np.swapaxes(values, 0, 1)).reshape(-1, *values.shape[2:]))
 
     def range_contacts(self, start: int, stop: int):
         """The touching contacts of grains ``start .. stop-1`` (host): ``(slot, grain, partner, history)``, each

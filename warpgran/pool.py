@@ -268,7 +268,8 @@ def build_slots(scene, *, slots: int, capacity: int, device="cpu", pair_list=Non
         b.add_grains(world=w, positions=pos, radii=rad, masses=(2.0 * rad) ** 3, material=hp.GRAIN)
         hp.add_hopper(b, geom, world=w, lid=False, moving=True)
     hp.add_side_planes(b, geom)
-    b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency, start_step=np.zeros(int(slots)))
+    b.set_vibration(amplitude=np.zeros(int(slots)), frequency=scene.vibration.frequency,
+                    start_step=np.zeros(int(slots)))
     return b.finalize(device, precision=scene.numerics.precision, domain=slot_domain(scene), pair_list=pair_list,
                       slot_major=slot_major,
                       contact_scheme=scene.numerics.contact_scheme, wall_mass=scene.readings.wall_mass,

@@ -265,9 +265,10 @@ class _Interrupted(Observer):
 def _clog_batch(scene, seeds, device, check_steps, exit_depth, progress, done_before, target, pair_list, need=None,
                 on_failure=None, interrupted=None, counters=None):
     """Fill, settle, open and clog one world per seed; the accepted states in seed order and the rejected
-    and the failed ((seed, Failure) pairs) (None when ``interrupted()`` turned true at a check). With ``need``, stop as soon as the first seeds, in
-    order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the batch is dropped: the
-    pool is the first ``need`` accepted seeds). ``progress`` is (stream, perf_counter() at the pool's start)."""
+    and the failed ((seed, Failure) pairs) (None when ``interrupted()`` turned true at a check). With ``need``, stop as
+    soon as the first seeds, in order up to the first unfinished one, hold ``need`` accepted clogs (the rest of the
+    batch is dropped: the pool is the first ``need`` accepted seeds). ``progress`` is (stream, perf_counter() at the
+    pool's start)."""
     build_start = time.perf_counter()
     model, lid_walls = build_fill(scene, seeds=seeds, device=device, pair_list=pair_list)
     num = scene.numerics
@@ -413,7 +414,8 @@ class _Unclogging(Observer):
                  pool_rows=None, resume_from=None, waveforms=None):
         super().__init__(every)
         self.waveforms = waveforms
-        self.scene, self.sim, self.watch, self.pool, self.replicas, self.slots = scene, sim, watch, pool, replicas, slots
+        self.scene, self.sim, self.watch, self.pool, self.replicas, self.slots = (
+            scene, sim, watch, pool, replicas, slots)
         self.writer, self.record_angles, self.pool_rows = writer, record_angles, pool_rows
         self.resume_from = resume_from or {}
         self.spp = scene.steps_per_period
@@ -574,7 +576,8 @@ def check_excursions(scene, pool, replicas, waveforms) -> None:
         wf = waveforms[r.waveform]
         a = wf.excursion(pool[r.state].seed)
         if not a < skin:
-            raise ConfigError(f"waveform {wf.name!r}: its walls move up to {a:.4g} d1 (fill seed {pool[r.state].seed}), "
+            raise ConfigError(f"waveform {wf.name!r}: its walls move up to {a:.4g} d1 "
+                              f"(fill seed {pool[r.state].seed}), "
                               f"not inside numerics.skin = {skin:g}: lower its level or raise the skin")
 
 

@@ -137,8 +137,8 @@ class Slots:
     @classmethod
     def empty(cls, count: int, *, stage: int = 0) -> "Slots":
         return cls(job=np.full(count, -1, dtype=np.int64), stage=np.full(count, int(stage), dtype=np.int64),
-                   start=np.zeros(count, dtype=np.int64), mark=np.zeros(count), mark_count=np.zeros(count, dtype=np.int64),
-                   series=[None] * count)
+                   start=np.zeros(count, dtype=np.int64), mark=np.zeros(count),
+                   mark_count=np.zeros(count, dtype=np.int64), series=[None] * count)
 
     def __len__(self) -> int:
         return len(self.job)

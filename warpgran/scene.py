@@ -521,7 +521,8 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
         lids.append(hp.add_hopper(b, geom, world=w, lid=True, moving=True))
         top = max(top, float(pos[:, 1].max()) if len(pos) else 0.0)
     hp.add_side_planes(b, geom)
-    b.set_vibration(amplitude=np.zeros(len(seeds)), frequency=scene.vibration.frequency, start_step=np.zeros(len(seeds)))
+    b.set_vibration(amplitude=np.zeros(len(seeds)), frequency=scene.vibration.frequency,
+                    start_step=np.zeros(len(seeds)))
     # the neighbour grid is the scene's (not the batch's highest grain), so a world's fill does not depend on
     # the other seeds of its batch
     model = b.finalize(device, precision=scene.numerics.precision,

@@ -6,8 +6,8 @@ Unclogging times (one per replica, in vibration periods; censored replicas had n
 * :func:`kaplan_meier` -- the survival function with right-censoring and a Greenwood confidence band, its
   median with a confidence interval (:meth:`KaplanMeier.median_ci`);
 * :func:`restricted_mean` -- the restricted mean survival time (area under the Kaplan-Meier curve up to tau)
-  with its Greenwood-type standard error (small-sample factor m / (m - 1), m events): the mean that censoring allows (the plain mean of the unclogged
-  replicas is biased low);
+  with its Greenwood-type standard error (small-sample factor m / (m - 1), m events): the mean that censoring allows
+  (the plain mean of the unclogged replicas is biased low);
 * :func:`log_binned_pdf` -- p(t) on logarithmic bins of the uncensored times (the paper's estimator);
 * :func:`kaplan_meier_density` -- the censoring-aware density -dS/dt from the Kaplan-Meier increments on
   logarithmic bins at least one vibration period wide (:func:`whole_period_log_edges`).
@@ -228,15 +228,15 @@ def restricted_mean(km: KaplanMeier, tau: float) -> tuple[float, float]:
     plain mean of the unclogged replicas is biased low. For an exponential law of mean mu it is
     mu (1 - exp(-tau / mu)).
 
-    The factor m / (m - 1) is the small-sample correction Klein & Moeschberger suggest (§4.5). Without censoring and with tau at or beyond the largest time (m = n), the Greenwood-type sum is
-    the ddof = 0 variance of the times over n, and the factor makes it s^2 / n with the unbiased s^2 (ddof = 1),
-    the textbook variance of a sample mean. Without it the 95 % intervals RMST +- 1.96 se undercovered at small
-    n. Coverage measured over 20 000 samples per entry (whole-period exponential times of mean 40 periods,
-    censored at 60 periods; docs/statistics.md has the table), at n = 12 / 30 / 100, before -> with it:
-    tau = 60, 22 % censored: 0.914 / 0.936 / 0.947 -> 0.927 / 0.940 / 0.948; tau = 30: 0.907 / 0.931 / 0.944
-    -> 0.933 / 0.939 / 0.946; with uniform(0, 90) censoring times as well (41 % censored), tau = 60: 0.882 /
-    0.932 / 0.941 -> 0.908 / 0.940 / 0.943, tau = 30: 0.907 / 0.928 / 0.947 -> 0.939 / 0.938 / 0.951. At
-    n = 12 the intervals still cover 1-4 points short of 0.95.
+    The factor m / (m - 1) is the small-sample correction Klein & Moeschberger suggest (§4.5). Without censoring and
+    with tau at or beyond the largest time (m = n), the Greenwood-type sum is the ddof = 0 variance of the times over n,
+    and the factor makes it s^2 / n with the unbiased s^2 (ddof = 1), the textbook variance of a sample mean. Without it
+    the 95 % intervals RMST +- 1.96 se undercovered at small n. Coverage measured over 20 000 samples per entry
+    (whole-period exponential times of mean 40 periods, censored at 60 periods; docs/statistics.md has the table), at
+    n = 12 / 30 / 100, before -> with it: tau = 60, 22 % censored: 0.914 / 0.936 / 0.947 -> 0.927 / 0.940 / 0.948; tau =
+    30: 0.907 / 0.931 / 0.944 -> 0.933 / 0.939 / 0.946; with uniform(0, 90) censoring times as well (41 % censored),
+    tau = 60: 0.882 / 0.932 / 0.941 -> 0.908 / 0.940 / 0.943, tau = 30: 0.907 / 0.928 / 0.947 -> 0.939 / 0.938 / 0.951.
+    At n = 12 the intervals still cover 1-4 points short of 0.95.
 
     The standard error is NaN with fewer than :data:`RMST_MIN_EVENTS` events up to tau. ``tau`` beyond
     ``km.last_time`` while S > 0 there is an error: the curve is not estimated there, and an RMST would rest

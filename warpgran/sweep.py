@@ -45,11 +45,11 @@ def run_outlet(writer, scene, *, gammas, replicas=None, fill_seeds=None, seed: i
     """The protocol for the scene's outlet width L into ``writer``: the pool (``replicas`` accepted clogs, or every
     accepted clog of the ``fill_seeds`` seeds from ``seed``; ``pool_from`` states instead, named ``pool_name``),
     then every missing replica of every Gamma (a checkpointed one continued); with ``lab``
-    (:class:`~warpgran.waveforms.Lab`) every missing replica of every state under every waveform instead. ``should_stop()`` ends the run
-    early at a check (the running replicas are saved as the file's checkpoint entries of the replicas this call
-    ran, :meth:`~warpgran.io.ResultsWriter.save_checkpoints`; those of other replicas stand: a later L, a Gamma
-    not given this time), ``interrupted()`` abandons a pool batch at once. Returns (pending checkpoint items,
-    abandoned): ``abandoned`` the pool was interrupted, and the file's checkpoint stands as it was."""
+    (:class:`~warpgran.waveforms.Lab`) every missing replica of every state under every waveform instead.
+    ``should_stop()`` ends the run early at a check (the running replicas are saved as the file's checkpoint entries of
+    the replicas this call ran, :meth:`~warpgran.io.ResultsWriter.save_checkpoints`; those of other replicas stand: a
+    later L, a Gamma not given this time), ``interrupted()`` abandons a pool batch at once. Returns (pending checkpoint
+    items, abandoned): ``abandoned`` the pool was interrupted, and the file's checkpoint stands as it was."""
     from .io import replica_key
     from .protocol import lab_replicas, make_pool, replicas_for, run_vibration
 

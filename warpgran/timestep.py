@@ -110,7 +110,8 @@ class Contact:
     def row(self, mass: float) -> tuple[float, float]:
         """This contact's (stiffness, damping) terms in grain ``mass``'s Gershgorin row."""
         k, b = hertz_tangent(self.kn, self.gamma_n, self.m_eff, self.r_eff, self.delta)
-        w = self.count * (1.0 / mass + (0.0 if math.isinf(self.partner_mass) else 1.0 / math.sqrt(mass * self.partner_mass)))
+        w = self.count * (1.0 / mass
+                          + (0.0 if math.isinf(self.partner_mass) else 1.0 / math.sqrt(mass * self.partner_mass)))
         return k * w, b * w
 
 

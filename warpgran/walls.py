@@ -144,7 +144,8 @@ def make_waveform_motion(features: Features):
                     rate = zero
                 s = wp.sin(omega * t)
                 c = wp.cos(omega * t)
-                out = wp.vec3d(amp * s, rate * s + amp * omega * c, f64(2.0) * rate * omega * c - amp * omega * omega * s)
+                out = wp.vec3d(amp * s, rate * s + amp * omega * c,
+                               f64(2.0) * rate * omega * c - amp * omega * omega * s)
         if wp.static(has[WaveformKind.TWO_FREQUENCY]):
             if kind == TWO:
                 a1 = params[base]
@@ -154,7 +155,8 @@ def make_waveform_motion(features: Features):
                 phi = params[base + 4]
                 s1 = wp.sin(w1 * t)
                 s2 = wp.sin(w2 * t + phi)
-                out = wp.vec3d(a1 * s1 + (a2 * s2 - a2 * wp.sin(phi)), a1 * w1 * wp.cos(w1 * t) + a2 * w2 * wp.cos(w2 * t + phi),
+                out = wp.vec3d(a1 * s1 + (a2 * s2 - a2 * wp.sin(phi)),
+                               a1 * w1 * wp.cos(w1 * t) + a2 * w2 * wp.cos(w2 * t + phi),
                                -a1 * w1 * w1 * s1 - a2 * w2 * w2 * s2)
         if wp.static(has[WaveformKind.NOISE]):
             if kind == NOISE:
