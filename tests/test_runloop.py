@@ -137,3 +137,30 @@ def test_progress_silent_without_a_stream():
     p(None)
     p.note("nothing")
     p.close()
+
+
+def test_progress_says_it_is_starting_when_no_line_has_come(monkeypatch):
+    """A first line that has not come by STARTUP_NOTE_AFTER (the first launch compiling kernels) is preceded by
+    one note, once; a first line in time, or a close, cancels it."""
+    monkeypatch.setattr(Progress, "STARTUP_NOTE_AFTER", 0.01)
+    out = io.StringIO()
+    p = Progress(out, "pool", lambda loop: ((0,), 0, 4, "settle 4"), 1, noun="accepted")
+    waiting = p._waiting
+    waiting.join(timeout=10)
+    p(None)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2 and lines[0].startswith(" pool: starting; the first steps compile this scene's kernels")
+    assert lines[1].startswith(" pool: accepted 0/4  settle 4")
+    monkeypatch.setattr(Progress, "STARTUP_NOTE_AFTER", 30.0)
+    quick = io.StringIO()
+    q = Progress(quick, "unclog", lambda loop: ((0,), 0, 4, "censored 0"), 1, noun="done")
+    waiting = q._waiting
+    q(None)
+    q.close()
+    waiting.join(timeout=10)  # cancelled: it ends at once, without its note
+    assert not waiting.is_alive() and len(quick.getvalue().splitlines()) == 1
+    idle = Progress(io.StringIO(), "x", lambda loop: ((0,), 0, None, ""), 1)
+    waiting = idle._waiting
+    idle.close()
+    waiting.join(timeout=10)
+    assert idle.stream.getvalue() == ""

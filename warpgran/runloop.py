@@ -24,6 +24,7 @@ import dataclasses
 import math
 import shutil
 import sys
+import threading
 import time
 
 import numpy as np
@@ -222,10 +223,12 @@ class Progress(Observer):
     ``status(loop)`` returns (key, done, total, text): the counts whose change makes a new log line, the count
     done (None: no count) of ``total`` (None: open-ended) and the line's other figures; the line reads
     "WHAT: NOUN done/total  TEXT  ETA [wall time]". ``stream`` None: silent; a callable
-    ``sink(what, key, done, total, text)`` (no ``write``): every line handed to it instead."""
+    ``sink(what, key, done, total, text)`` (no ``write``): every line handed to it instead. ``startup_note``: if
+    no line has come :attr:`STARTUP_NOTE_AFTER` seconds after the start (the first launch compiling the kernels),
+    one line says so."""
 
     def __init__(self, stream, what: str, status, every: int, *, noun: str = "", log_interval: float = 10.0,
-                 t0: float | None = None):
+                 t0: float | None = None, startup_note: bool = True):
         super().__init__(every)
         if stream == "stderr":  # the process's stderr now (a default bound at import would outlive a redirection)
             stream = sys.stderr
@@ -239,6 +242,34 @@ class Progress(Observer):
         self.t0 = time.perf_counter() if t0 is None else t0  # perf_counter() at the work's start
         self._last, self._last_key = -math.inf, None
         self._bar = None
+        # the first line comes at the first check, after the first launch has compiled the scene's kernels where
+        # Warp's cache lacks them: a minute or more of silence on a fresh machine. A line of its own says so if
+        # none has come by then (once; cancelled by the first line and by close)
+        self._lock = threading.Lock()
+        self._started = False
+        self._waiting = None
+        if startup_note and stream is not None and not self.sink and self.STARTUP_NOTE_AFTER is not None:
+            self._waiting = threading.Timer(self.STARTUP_NOTE_AFTER, self._startup_note)
+            self._waiting.daemon = True
+            self._waiting.start()
+
+    STARTUP_NOTE_AFTER = 10.0
+    """Seconds without a first line after which :class:`Progress` says it is starting (None: never)."""
+
+    def _startup_note(self) -> None:
+        with self._lock:
+            if self._started:
+                return
+            self._started = True
+            print(f" {self.what}: starting; the first steps compile this scene's kernels where Warp's cache lacks "
+                  f"them (once per machine and code version) [{self.elapsed():.0f} s]", file=self.stream, flush=True)
+
+    def _first_line(self) -> None:
+        if self._waiting is not None:
+            self._waiting.cancel()
+            self._waiting = None
+        with self._lock:  # a note being printed ends before the first line
+            self._started = True
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -249,6 +280,8 @@ class Progress(Observer):
     def show(self, key, done: int, total: int | None, text: str) -> None:
         if self.stream is None:
             return
+        if self._waiting is not None:
+            self._first_line()
         if self.sink:
             self.stream(self.what, key, done, total, text)
             return
@@ -288,6 +321,8 @@ class Progress(Observer):
             print(text, file=self.stream, flush=True)
 
     def close(self) -> None:
+        if self._waiting is not None:
+            self._first_line()
         if self._bar is not None:
             self._bar.close()
             self._bar = None

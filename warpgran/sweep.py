@@ -351,7 +351,8 @@ class _SweepProgress:
         self.shards = shards
         self.live: dict = {}  # shard -> its last event
         self.finished_counts: dict = {}
-        self.p = Progress(stream, "sweep", None, 1, noun="shards")
+        # no start-up note: the client's first line waits for a worker's (which says its own)
+        self.p = Progress(stream, "sweep", None, 1, noun="shards", startup_note=False)
 
     def _show(self):
         done = sum(c["replicas"] for c in self.finished_counts.values())
