@@ -143,3 +143,29 @@ def tiny_scene(folder):
     path = folder / "tiny.toml"
     path.write_text(text)
     return path
+
+
+def three_waveform_lab(t_max_periods: float) -> str:
+    """A lab file's text with three waveforms at the RMS acceleration of Gamma = 14 (a sine, taps, band-limited
+    noise), censored at ``t_max_periods``: the lab of the tests that run ``warpgran lab`` on :func:`tiny_scene`'s
+    pool (some replicas unclog, the taps' mostly do not)."""
+    return f"""
+t_max_periods = {float(t_max_periods)!r}
+[[waveform]]
+name = "sine"
+kind = "sine"
+frequency = 10.0
+gamma = 14.0
+[[waveform]]
+name = "taps"
+kind = "pulse"
+duration = 0.02
+interval = 0.1
+rms_acceleration = 14.0
+[[waveform]]
+name = "noise"
+kind = "noise"
+band = [5.0, 40.0]
+modes = 8
+rms_acceleration = 14.0
+"""

@@ -24,32 +24,13 @@ import time
 import h5py
 import numpy as np
 import pytest
-from conftest import random_batch, tiny_scene
+from conftest import random_batch, three_waveform_lab, tiny_scene
 
 from warpgran.cli import main
 from warpgran.io import RESULTS_FIELDS, read_results, read_settle
 
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
-LAB = """
-t_max_periods = 40.0
-[[waveform]]
-name = "sine"
-kind = "sine"
-frequency = 10.0
-gamma = 14.0
-[[waveform]]
-name = "taps"
-kind = "pulse"
-duration = 0.02
-interval = 0.1
-rms_acceleration = 14.0
-[[waveform]]
-name = "noise"
-kind = "noise"
-band = [5.0, 40.0]
-modes = 8
-rms_acceleration = 14.0
-"""
+LAB = three_waveform_lab(40.0)
 STATES, WAVES = 3, 3
 
 

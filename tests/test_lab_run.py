@@ -8,31 +8,12 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import tiny_scene
+from conftest import three_waveform_lab, tiny_scene
 
 from warpgran.cli import main
 from warpgran.io import RESULTS_FIELDS, read_ensemble, read_results
 
-LAB = """
-t_max_periods = 8.0
-[[waveform]]
-name = "sine"
-kind = "sine"
-frequency = 10.0
-gamma = 14.0
-[[waveform]]
-name = "taps"
-kind = "pulse"
-duration = 0.02
-interval = 0.1
-rms_acceleration = 14.0
-[[waveform]]
-name = "noise"
-kind = "noise"
-band = [5.0, 40.0]
-modes = 8
-rms_acceleration = 14.0
-"""
+LAB = three_waveform_lab(8.0)
 
 
 @pytest.fixture(scope="module")
