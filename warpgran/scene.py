@@ -50,6 +50,7 @@ from .hopper import DEFAULT_OUTLET_READING, OUTLET_READINGS
 from .materials import (CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, DEFAULT_WALL_MASS, WALL_MASSES, ContactParameters,
                         MaterialTable)
 from .precision import DEFAULT_PRECISION, PRECISIONS
+from .waveforms import whole_periods
 
 __all__ = ["Scene", "load_scene", "scene_from_text", "build_fill", "geometry_of", "with_outlet"]
 
@@ -158,15 +159,6 @@ class VibrationSpec(_Strict):
         if math.isfinite(w2) and w2 > 0.0:
             return gamma * math.sqrt(2.0) / (2.0 * math.pi * self.frequency) ** 2
         return (gamma / w) * (math.sqrt(2.0) / w)
-
-
-def whole_periods(v: float) -> float:
-    """A censoring time t_max in periods, refused unless whole: the unclogging is looked at once per period, so a
-    replica is followed to the first look at or past t_max (t_max = 3.5 would follow it to 4 and record 3.5)."""
-    if not (math.isfinite(v) and float(v).is_integer()):
-        raise ValueError(f"{v!r} periods: must be a whole number of periods (the unclogging is looked at once "
-                         "per period)")
-    return v
 
 
 class ProtocolSpec(_Strict):

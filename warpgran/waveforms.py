@@ -50,7 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .errors import ConfigError
 
-__all__ = ["WaveformKind", "Waveform", "Lab", "load_lab", "lab_from_text", "PARAM_COUNT", "MAX_MODES"]
+__all__ = ["WaveformKind", "Waveform", "Lab", "load_lab", "lab_from_text", "PARAM_COUNT", "MAX_MODES", "whole_periods"]
 
 PARAM_COUNT = 8
 """float64 parameters per world on the device (``Control.waveform_params``); the layout of each kind is
@@ -58,6 +58,17 @@ PARAM_COUNT = 8
 
 MAX_MODES = 256
 """The most modes a noise waveform may have (the device sums them at every step: they cost time)."""
+
+
+def whole_periods(v: float) -> float:
+    """A censoring time t_max in periods, refused unless whole: the unclogging is looked at once per period, so a
+    replica is followed to the first look at or past t_max (t_max = 3.5 would follow it to 4 and record 3.5). The
+    rule of a scene's ``protocol.t_max_periods`` and a lab file's ``t_max_periods`` (kept here, below both
+    loaders: warpgran.scene imports this module, not the other way round)."""
+    if not (math.isfinite(v) and float(v).is_integer()):
+        raise ValueError(f"{v!r} periods: must be a whole number of periods (the unclogging is looked at once "
+                         "per period)")
+    return v
 
 
 class WaveformKind(enum.Enum):
@@ -351,8 +362,6 @@ class LabSpec(_Strict):
     @field_validator("t_max_periods")
     @classmethod
     def _whole_periods(cls, v):
-        from .scene import whole_periods
-
         return v if v is None else whole_periods(v)
 
     @model_validator(mode="after")
