@@ -270,11 +270,11 @@ def test_settle_killed_over_an_existing_file_leaves_it_or_a_readable_new_one(set
     shutil.copy(old, out)
     before = out.read_bytes()
     args = SETTLE + ["--out", str(out), "--overwrite"]
-    code, _, _, alive = run_until(command(*args), tmp_path, "^settling", stream="stdout")
+    code, _, _, alive = run_until(command(*args), tmp_path, "^settling", stream="stderr")
     assert alive and code == -signal.SIGKILL
     if out.read_bytes() != before:
         assert_whole_records(out, settled, 1)
-    code, text, _, alive = run_until(command(*args), tmp_path, r"settle: t = +1\.5", stream="stdout")
+    code, text, _, alive = run_until(command(*args), tmp_path, r"settle: t = +1\.5", stream="stderr")
     assert alive and code == -signal.SIGKILL, text
     assert out.read_bytes() != before
     assert_whole_records(out, settled, 1)
@@ -286,8 +286,8 @@ def test_settle_killed_over_an_existing_file_leaves_it_or_a_readable_new_one(set
 def test_settle_stopped_by_a_signal_keeps_whole_records_and_says_so_in_one_line(settled, tmp_path, sig, code):
     """The records so far are committed (all of them, or the last snapshot's where the signal cut one off)."""
     out = tmp_path / "settle.h5"
-    rc, text, err, alive = run_until(command(*SETTLE, "--out", out), tmp_path, r"settle: t = +1\.5", sig=sig,
-                                     stream="stdout")
+    rc, err, _, alive = run_until(command(*SETTLE, "--out", out), tmp_path, r"settle: t = +1\.5", sig=sig,
+                                  stream="stderr")
     assert alive and rc == code, err
     assert "Traceback" not in err and err.strip().splitlines()[-1] == f"warpgran settle: interrupted ({sig.name})", err
     assert_whole_records(out, settled, 0)

@@ -477,8 +477,9 @@ def settle(args) -> int:
     # a look every 0.5 time units, or every --max-time if that is shorter (the run ends at the first look at or
     # past --max-time: with looks of 0.5, --max-time 0.01 ran to t = 0.5)
     look = max(2, int(round(min(0.5, args.max_time) / args.dt / 2)) * 2)
+    # what it does and how far it is on stderr, as run, sweep and lab say theirs; the result table on stdout
     print(f"settling {args.worlds} hoppers x {args.grains} grains (W = {geom.width}, L = {geom.outlet}) on "
-          f"{model.device} in {args.precision}, dt = {args.dt}", flush=True)
+          f"{model.device} in {args.precision}, dt = {args.dt}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
 
     def finished(t, ke):  # every world below the threshold, or out of time
@@ -495,7 +496,7 @@ def settle(args) -> int:
         # the loop of every run (warpgran.runloop): the kinetic energy (translation and rotation, as the protocol's
         # settle counts it) recorded at each look until the worlds have settled
         energy = KineticEnergy(sim, look, on_record=out.append, until=finished)
-        bar = Progress(sys.stdout, "settle", status, look, t0=t0)
+        bar = Progress("stderr", "settle", status, look, t0=t0)
         RunLoop(sim, [energy, bar]).run()
         ke = energy.energy
         x = sim.state.x.numpy().astype(np.float64)
