@@ -209,6 +209,17 @@ def test_event_counts_hand_example():
     assert math.isnan(wt.event_counts([[20]], 10).eb)
 
 
+def test_event_counts_of_one_series_have_no_eb():
+    """One series' count n = 3 has no spread to measure: Var(n) = 0 over one series is not an EB of 0 (the value
+    of a deterministic clock); the EB is undefined, NaN, as it is for measure()'s longest T held by one arch."""
+    ev = wt.event_counts([[5, 10, 20], [1]], 30, frames=[40, 10])
+    np.testing.assert_array_equal(ev.counts, [3])
+    assert math.isnan(ev.eb)
+    assert math.isnan(wt.event_counts([[5, 10, 20]], 30).eb)
+    # two series (counts 3 and 1) do: Var = 1, <n>^2 = 4
+    assert wt.event_counts([[5, 10, 20], [1]], 30).eb == pytest.approx(0.25)
+
+
 def test_event_count_eb_reaches_the_trap_model_limit():
     """EB of n(T) for Pareto renewals, alpha = 0.5, T = 1e6 frames, 4000 series: the limit 2 Gamma(1.5)^2 - 1
     = 0.5708; the standard error from 8 batches of 500 is ~0.006, and the finite-T excess (SPEC §5: +0.012 at

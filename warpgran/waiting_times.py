@@ -371,7 +371,8 @@ def wait_distribution(waits, censored, *, confidence: float = 0.95) -> stats.Kap
 class EventCounts:
     """Number of reconfigurations in the first ``T`` frames: ``counts`` n_i(T) (int64, one per series used),
     ``series`` the indices of those series in the input (all, or those with at least T frames), ``eb`` the
-    ergodicity-breaking parameter of the counts <n^2>/<n>^2 - 1 (NaN if every count is 0), and ``eb_limit``
+    ergodicity-breaking parameter of the counts <n^2>/<n>^2 - 1 (NaN if every count is 0 or fewer than 2 series
+    are used: the variance of one count is 0 by construction, not a measured EB), and ``eb_limit``
     its T -> infinity value for a Pareto CTRW of the given ``alpha`` (NaN if none given)."""
 
     T: int
@@ -416,7 +417,7 @@ def event_counts(jumps_per_series, T: int, *, frames=None, alpha: float | None =
         counts.append(int((j < T).sum()))
     n = np.asarray(counts, dtype=np.int64)
     mean = n.mean() if n.size else 0.0
-    eb = float(n.var() / mean**2) if mean > 0 else math.nan
+    eb = float(n.var() / mean**2) if mean > 0 and n.size >= 2 else math.nan  # one count has no spread to measure
     limit = math.nan if alpha is None else stats.eb_limit(_positive(alpha, "alpha"))
     return EventCounts(T, n, use.astype(np.int64), eb, limit)
 
