@@ -305,6 +305,63 @@ def test_degenerate_series_have_no_jumps():
     np.testing.assert_array_equal(wt.detect_jumps(step), [50])
 
 
+def _steps(jumps, frames=100, n_phi=2, seed=0):
+    """Angles constant between ``jumps`` (each a 1 degree step of every angle) under a jitter of 0.01 degrees."""
+    x = np.zeros((frames, n_phi))
+    for j in jumps:
+        x[j:] += 1.0
+    return 150.0 + x + np.random.default_rng(seed).normal(0.0, 0.01, x.shape)
+
+
+def test_draw_marks_the_censored_waits_and_anchors_the_tail_where_the_fit_starts():
+    """Two series of 100 frames with jumps at (30, 60) and (20, 70, 90): the first waits dropped, the waits are
+    30, 40 (censored) and 50, 20, 10 (censored). Kaplan-Meier by hand: S = 3/4 at 20 (4 at risk), 1/2 at 30,
+    0 at 50; the censored waits sit on the curve at S(10) = 1 and S(40) = 1/2, and must be marked there. The
+    tail fit (t_min = 20: waits >= 20, tau = 19.5, r = 3 of 20, 30, 40, 50) models P(wait > t) =
+    P(wait >= 20) (t / tau)^-alpha = (t / 19.5)^-alpha, all four waits >= 20 being at least 20."""
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    got = wt.measure([_steps([30, 60]), _steps([20, 70, 90], seed=1)], t_min=20)
+    assert (got["waits"], got["censored"]) == (5, 2)
+    alpha = 3.0 / sum(math.log(w / 19.5) for w in (20, 30, 40, 50))
+    assert got["alpha_wait"] == pytest.approx(alpha, rel=1e-12)
+    fig, axes = plt.subplots(1, 2)
+    try:
+        wt.draw(got, axes)
+        marks = [ln for ln in axes[0].get_lines() if ln.get_marker() == "|"]
+        assert len(marks) == 1
+        np.testing.assert_allclose(marks[0].get_xdata(), [10, 40])
+        np.testing.assert_allclose(marks[0].get_ydata(), [1.0, 0.5])
+        fit = [ln for ln in axes[0].get_lines() if ln.get_linestyle() == "--"]
+        assert len(fit) == 1
+        x, y = np.asarray(fit[0].get_xdata()), np.asarray(fit[0].get_ydata())
+        np.testing.assert_allclose(y, (x / 19.5) ** -alpha, rtol=1e-12)
+        assert axes[0].collections  # the bands
+    finally:
+        plt.close(fig)
+
+
+def test_draw_of_censored_waits_only_says_so():
+    """Jumps at 30 only: the one wait after it (70 frames) is censored; no event, S = 1 throughout, no tail."""
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    got = wt.measure([_steps([30])])
+    assert (got["waits"], got["censored"]) == (1, 1) and math.isnan(got["alpha_wait"])
+    fig, axes = plt.subplots(1, 2)
+    try:
+        said = wt.draw(got, axes)
+        marks = [ln for ln in axes[0].get_lines() if ln.get_marker() == "|"]
+        np.testing.assert_allclose(marks[0].get_xdata(), [70])
+        np.testing.assert_allclose(marks[0].get_ydata(), [1.0])
+        assert any("no complete wait" in line for line in said)
+    finally:
+        plt.close(fig)
+
+
 @pytest.mark.slow  # measured 4-12 s
 def test_analyze_measures_the_waits_of_a_synthetic_results_file(tmp_path, capsys):
     """``warpgran analyze --waiting-times`` end to end on a results file of known truth: 60 censored arches whose

@@ -503,7 +503,10 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
     reconfiguration: the first interval is a forward recurrence time, and dropping it is the unbiased choice,
     :func:`waiting_times`), the last censored (the arch collapsed or the run ended during it); pooled over the arches:
 
-    * ``psi``: the Kaplan-Meier survival of the waits (:func:`wait_distribution`), as (t, S) steps;
+    * ``psi``: the Kaplan-Meier survival of the waits (:func:`wait_distribution`): ``t`` the event times
+      (periods), ``survival`` S(t), ``lower`` and ``upper`` its pointwise band at ``confidence``, all of shape
+      (event times,); ``last_time`` the longest wait (S is estimated up to there), ``censored_t`` the distinct
+      lengths of the censored waits (periods);
     * ``alpha_wait`` and ``alpha_wait_ci``: the censored Pareto tail MLE above ``t_min`` (:func:`pareto_tail_mle`),
       with ``tail_complete``, the complete waits it rests on, and ``alpha_by_t_min``, the same at 2 and 5 t_min
       (a tail exponent should not drift with t_min);
@@ -522,6 +525,7 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
     items = [np.asarray(s, dtype=np.float64) for s in series_list]
     used = [s for s in items if s.ndim == 2 and s.shape[0] >= MIN_FRAMES and s.shape[1] >= 1 and np.isfinite(s).all()]
     out = {"series": len(items), "series_used": len(used), "min_frames": MIN_FRAMES, "t_min": float(t_min),
+           "confidence": confidence,
            "penalty_rule": PENALTY_RULE, "first_wait": "dropped (a forward recurrence time: the recording starts "
            "with the vibration, not at a reconfiguration)", "alpha_reference": dict(alpha_reference or {})}
     nan = math.nan
@@ -541,7 +545,9 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
     out.update(jitter=jitter, jump_size=size, jitter_over_jump=jitter / size if size and math.isfinite(size) else nan)
     if waits.size:
         km = wait_distribution(waits, cens, confidence=confidence)
-        out["psi"] = {"t": km.time.tolist(), "survival": km.survival.tolist()}
+        out["psi"] = {"t": km.time.tolist(), "survival": km.survival.tolist(), "lower": km.lower.tolist(),
+                      "upper": km.upper.tolist(), "last_time": km.last_time,
+                      "censored_t": np.unique(waits[cens]).astype(float).tolist()}
         a, lo, hi = pareto_tail_mle(waits, cens, t_min=t_min, confidence=confidence)
         out["tail_complete"] = int(((waits >= math.ceil(t_min)) & ~cens).sum())
         out["alpha_by_t_min"] = {f"{k * t_min:g}": pareto_tail_mle(waits, cens, t_min=k * t_min,
@@ -586,24 +592,53 @@ def _residual_lag1(series_list, jumps_list) -> float:
 
 def draw(result: dict, axes, *, title: str = "") -> list[str]:
     """Draw :func:`measure`'s ``result`` into two matplotlib axes (``warpgran analyze`` saves them,
-    :class:`warpgran.analyze.FigureFolder`): the waits' Kaplan-Meier survival P(wait > t) on log-log axes with the
-    fitted tail t^(-alpha) above t_min, and the EB of the event counts n(T) against T beside the renewal limits.
-    Returns the notes drawn (a panel without data says so); the caller draws only a result with waits
-    (``result["psi"]``)."""
+    :class:`warpgran.analyze.FigureFolder`): the waits' Kaplan-Meier survival P(wait > t) on log-log axes, from
+    S = 1 at one period to the longest wait, with its pointwise band and a tick "|" on the curve at each censored
+    wait length; the fitted tail with its interval above t_min,
+
+        P(wait > t) = S(m - 1) (t / tau)^(-alpha),   m = ceil(t_min), tau = m - 1/2   (t >= tau),
+
+    S(m - 1) = P(wait >= m) the share of the waits in the tail the fit rests on (:func:`pareto_tail_mle`), drawn
+    dashed for alpha and shaded between its interval's ends; and the EB of the event counts n(T) against T beside
+    the renewal limits. Returns the notes drawn (a panel without data says so); the caller draws only a result
+    with waits (``result["psi"]``)."""
     a1, a2 = axes
     said = []
-    t, s = np.asarray(result["psi"]["t"]), np.asarray(result["psi"]["survival"])
-    keep = (t > 0) & (s > 0)
-    a1.step(t[keep], s[keep], where="post", label=f"Kaplan-Meier of {result['waits']} waits "
-                                                  f"({result['censored']} censored)")
+    psi = result["psi"]
+    t, s = np.asarray(psi["t"], dtype=np.float64), np.asarray(psi["survival"], dtype=np.float64)
+    lower = np.asarray(psi.get("lower", s), dtype=np.float64)
+    upper = np.asarray(psi.get("upper", s), dtype=np.float64)
+    tc = np.asarray(psi.get("censored_t", []), dtype=np.float64)
+    last = float(psi.get("last_time", t[-1] if t.size else 1.0))
+
+    def surv(x):  # S(x), right-continuous, 1 before the first event
+        return np.concatenate([[1.0], s])[np.searchsorted(t, np.asarray(x, dtype=np.float64), side="right")]
+
+    tail_t = [last] if not t.size or last > t[-1] else []
+    vt = np.concatenate([[1.0], t, tail_t])
+    vs, vlo, vhi = (np.concatenate([[1.0], v, (v[-1:] if v.size else [1.0]) if tail_t else []])
+                    for v in (s, lower, upper))
+    keep = (vs > 0) & (vlo > 0)  # S = 0 has no place on a log axis
+    line, = a1.step(vt[keep], vs[keep], where="post", label=f"Kaplan-Meier of {result['waits']} waits")
+    a1.fill_between(vt[keep], vlo[keep], vhi[keep], step="post", color=line.get_color(),
+                    alpha=0.2, lw=0, label=f"{100 * result.get('confidence', 0.95):g} % pointwise band")
+    if tc.size:
+        a1.plot(tc, surv(tc), "|", color=line.get_color(), ms=8, label=f"censored ({result['censored']} waits)")
+    if not t.size:
+        said.append("no complete wait: S(t) = 1 up to the censored waits")
+        a1.text(0.5, 0.5, said[-1], ha="center", transform=a1.transAxes)
     a = result["alpha_wait"]
-    if math.isfinite(a) and keep.any():
+    if math.isfinite(a) and a > 0:
         tm = result["t_min"]
-        x = np.geomspace(tm, t[keep].max(), 50)
-        s0 = s[keep][np.searchsorted(t[keep], tm, side="right") - 1] if (t[keep] <= tm).any() else s[keep][0]
+        m = math.ceil(tm)
+        tau = m - 0.5
+        x = np.geomspace(tau, max(last, tau * 1.01), 50)
+        s0 = float(surv(m - 1))
         lo, hi = result["alpha_wait_ci"]
-        a1.plot(x, s0 * (x / tm) ** -a, "k--", lw=1, label=f"t^-alpha above t_min = {tm:g}: alpha = {a:.3f} "
-                                                            f"[{lo:.3f}, {hi:.3f}]")
+        a1.plot(x, s0 * (x / tau) ** -a, "k--", lw=1, label=f"tail above t_min = {tm:g}: alpha = {a:.3f} "
+                                                           f"[{lo:.3f}, {hi:.3f}]")
+        if math.isfinite(lo) and math.isfinite(hi):
+            a1.fill_between(x, s0 * (x / tau) ** -lo, s0 * (x / tau) ** -hi, color="k", alpha=0.1, lw=0)
     a1.set_xscale("log")
     a1.set_yscale("log")
     a1.set_xlabel("wait t (periods)")
