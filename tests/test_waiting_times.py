@@ -362,6 +362,31 @@ def test_draw_of_censored_waits_only_says_so():
         plt.close(fig)
 
 
+def test_summarize_censors_a_failed_replicas_waits_at_its_last_sound_look(tmp_path):
+    """A censored replica with jumps at 30 and 60 of 100 frames (waits 30, and 40 censored) and a failed one whose
+    series has jumps at 20 and 50 and is sound up to healthy_until = 80 periods (frames 0 .. 80), garbage after:
+    its waits 30, and 31 censored at the last sound look, are observations, not dropped. Pooled: 4 waits, 2
+    censored, Kaplan-Meier S(30) = 1 - 2/4 = 1/2."""
+    from warpgran.analyze import summarize
+    from warpgran.io import ResultsWriter, read_ensemble
+
+    failed = _steps([20, 50], seed=1)
+    failed[81:] += np.random.default_rng(2).normal(0.0, 30.0, (19, 2))  # the numerical trouble after the look
+    path = tmp_path / "failed.h5"
+    with ResultsWriter(path, attrs={"scene": "synthetic", "steps_per_period": 1000}) as w:
+        w.add_replica(angles=[150.0, 150.0], series=_steps([30, 60]), gamma=8.4, outlet_width=4.2,
+                      unclog_time=np.nan, censored=True, grains_left=100, arch_size=4, t_max=100.0, seed=1,
+                      pool_state=0, failed=False)
+        w.add_replica(angles=[150.0, 150.0], series=failed, gamma=8.4, outlet_width=4.2, unclog_time=np.nan,
+                      censored=False, grains_left=100, arch_size=4, t_max=100.0, seed=2, pool_state=1, failed=True,
+                      healthy_until=80.0)
+    summary, _ = summarize(read_ensemble([path]), waiting_times=True, reference_batches=2)
+    got = summary[0]["arches"]["2"]["waiting_times"]
+    assert (got["waits"], got["censored"], got["series_used"]) == (4, 2, 2)
+    assert got["psi"]["t"] == [30.0] and got["psi"]["survival"] == [0.5]
+    assert got["psi"]["censored_t"] == [31.0, 40.0]
+
+
 @pytest.mark.slow  # measured 4-12 s
 def test_analyze_measures_the_waits_of_a_synthetic_results_file(tmp_path, capsys):
     """``warpgran analyze --waiting-times`` end to end on a results file of known truth: 60 censored arches whose

@@ -593,7 +593,8 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
     analyses of a large ensemble take minutes), or None.
 
     Every row is an observation as :func:`warpgran.io.observations` reads it: a replica stopped by the numerical
-    watch is censored at its last sound look, and enters no angle analysis; one of an older file without that
+    watch is censored at its last sound look, and enters no angle analysis but the waiting times (its series up
+    to that look, the wait running there censored); one of an older file without that
     follow-up is left out (``n_failed_left_out``), and a group of such replicas only is a row with n = 0 and a
     note (and no figure data); replicas with no finite time are left out (``n_invalid``). The collapse frame (the
     last of an unclogged replica's series) is dropped from the angle series."""
@@ -677,8 +678,21 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                 if waiting_times:
                     from .waiting_times import measure
 
+                    # a failed replica's waits up to its last sound look are observations too, the one running
+                    # there censored at it (frames k <= healthy_until; idx holds no failed row without it)
+                    sound, _, _ = _usable_series([
+                        results["series"][int(i)][: math.floor(float(rep["healthy_until"][i]) + COLLAPSE_TOLERANCE)
+                                                  + 1]
+                        for i in idx if failed_all[i] and int(i) in results["series"]
+                        and int(rep["arch_size"][i]) - 2 == n_phi], n_phi)
                     numbers["waiting_times"] = data["waiting_times"] = measure(
-                        series, alpha_reference={"tamsd": numbers.get("alpha_tamsd"), "msd": numbers.get("alpha_msd")})
+                        series + sound,
+                        alpha_reference={"tamsd": numbers.get("alpha_tamsd"), "msd": numbers.get("alpha_msd")})
+                    if sound:
+                        numbers["waiting_times"]["series_failed"] = len(sound)
+                        numbers["waiting_times"]["series_failed_note"] = (
+                            "failed replicas' series up to their last sound look (replicas/healthy_until), the wait "
+                            "running there censored; they enter no other angle analysis")
                 if notes:
                     numbers["series_note"] = "; ".join(notes)
                 if data["note"] is not None:
