@@ -522,6 +522,9 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
     * the counts: ``series``, ``series_used``, ``jumps``, ``waits``, ``censored``; ``penalty_rule``.
 
     No series long enough, or no complete wait above t_min, gives NaN numbers with a ``note`` saying so."""
+    t_min = _positive(t_min, "t_min")
+    if not 0.0 < confidence < 1.0:
+        raise ConfigError(f"confidence = {confidence!r}: must be in (0, 1)")
     items = [np.asarray(s, dtype=np.float64) for s in series_list]
     used = [s for s in items if s.ndim == 2 and s.shape[0] >= MIN_FRAMES and s.shape[1] >= 1 and np.isfinite(s).all()]
     out = {"series": len(items), "series_used": len(used), "min_frames": MIN_FRAMES, "t_min": float(t_min),
