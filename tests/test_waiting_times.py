@@ -209,6 +209,17 @@ def test_event_counts_hand_example():
     assert math.isnan(wt.event_counts([[20]], 10).eb)
 
 
+def test_event_counts_of_one_series_have_no_eb():
+    """One series' count n = 3 has no spread to measure: Var(n) = 0 over one series is not an EB of 0 (the value
+    of a deterministic clock); the EB is undefined, NaN, as it is for measure()'s longest T held by one arch."""
+    ev = wt.event_counts([[5, 10, 20], [1]], 30, frames=[40, 10])
+    np.testing.assert_array_equal(ev.counts, [3])
+    assert math.isnan(ev.eb)
+    assert math.isnan(wt.event_counts([[5, 10, 20]], 30).eb)
+    # two series (counts 3 and 1) do: Var = 1, <n>^2 = 4
+    assert wt.event_counts([[5, 10, 20], [1]], 30).eb == pytest.approx(0.25)
+
+
 def test_event_count_eb_reaches_the_trap_model_limit():
     """EB of n(T) for Pareto renewals, alpha = 0.5, T = 1e6 frames, 4000 series: the limit 2 Gamma(1.5)^2 - 1
     = 0.5708; the standard error from 8 batches of 500 is ~0.006, and the finite-T excess (SPEC §5: +0.012 at
@@ -268,6 +279,9 @@ def test_inputs_are_not_mutated():
     (lambda: wt.pareto_tail_mle([5, 6], [False], t_min=2), "censored"),
     (lambda: wt.pareto_tail_mle([5, 6], [False, False], t_min=2, confidence=1.0), "confidence"),
     (lambda: wt.wait_distribution([], []), "waits"),
+    (lambda: wt.measure([], t_min=-1.0), "t_min"),
+    (lambda: wt.measure([np.zeros((5, 2))], t_min=float("nan")), "t_min"),
+    (lambda: wt.measure([], confidence=95), "confidence"),
     (lambda: wt.event_counts([], 10), "jumps_per_series"),
     (lambda: wt.event_counts([[1]], 0), "T"),
     (lambda: wt.event_counts([[1], [2]], 10, frames=[5]), "frames"),
@@ -292,6 +306,88 @@ def test_degenerate_series_have_no_jumps():
     assert wt.detect_jumps(np.random.default_rng(0).normal(size=(3, 2))).size == 0  # too short to split
     step = np.concatenate([np.zeros((50, 1)), np.ones((50, 1))]) + np.random.default_rng(1).normal(0, 0.01, (100, 1))
     np.testing.assert_array_equal(wt.detect_jumps(step), [50])
+
+
+def _steps(jumps, frames=100, n_phi=2, seed=0):
+    """Angles constant between ``jumps`` (each a 1 degree step of every angle) under a jitter of 0.01 degrees."""
+    x = np.zeros((frames, n_phi))
+    for j in jumps:
+        x[j:] += 1.0
+    return 150.0 + x + np.random.default_rng(seed).normal(0.0, 0.01, x.shape)
+
+
+def test_draw_marks_the_censored_waits_and_anchors_the_tail_where_the_fit_starts():
+    """Two series of 100 frames with jumps at (30, 60) and (20, 70, 90): the first waits dropped, the waits are
+    30, 40 (censored) and 50, 20, 10 (censored). Kaplan-Meier by hand: S = 3/4 at 20 (4 at risk), 1/2 at 30,
+    0 at 50; the censored waits sit on the curve at S(10) = 1 and S(40) = 1/2, and must be marked there. The
+    tail fit (t_min = 20: waits >= 20, tau = 19.5, r = 3 of 20, 30, 40, 50) models P(wait > t) =
+    P(wait >= 20) (t / tau)^-alpha = (t / 19.5)^-alpha, all four waits >= 20 being at least 20."""
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    got = wt.measure([_steps([30, 60]), _steps([20, 70, 90], seed=1)], t_min=20)
+    assert (got["waits"], got["censored"]) == (5, 2)
+    alpha = 3.0 / sum(math.log(w / 19.5) for w in (20, 30, 40, 50))
+    assert got["alpha_wait"] == pytest.approx(alpha, rel=1e-12)
+    fig, axes = plt.subplots(1, 2)
+    try:
+        wt.draw(got, axes)
+        marks = [ln for ln in axes[0].get_lines() if ln.get_marker() == "|"]
+        assert len(marks) == 1
+        np.testing.assert_allclose(marks[0].get_xdata(), [10, 40])
+        np.testing.assert_allclose(marks[0].get_ydata(), [1.0, 0.5])
+        fit = [ln for ln in axes[0].get_lines() if ln.get_linestyle() == "--"]
+        assert len(fit) == 1
+        x, y = np.asarray(fit[0].get_xdata()), np.asarray(fit[0].get_ydata())
+        np.testing.assert_allclose(y, (x / 19.5) ** -alpha, rtol=1e-12)
+        assert axes[0].collections  # the bands
+    finally:
+        plt.close(fig)
+
+
+def test_draw_of_censored_waits_only_says_so():
+    """Jumps at 30 only: the one wait after it (70 frames) is censored; no event, S = 1 throughout, no tail."""
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    got = wt.measure([_steps([30])])
+    assert (got["waits"], got["censored"]) == (1, 1) and math.isnan(got["alpha_wait"])
+    fig, axes = plt.subplots(1, 2)
+    try:
+        said = wt.draw(got, axes)
+        marks = [ln for ln in axes[0].get_lines() if ln.get_marker() == "|"]
+        np.testing.assert_allclose(marks[0].get_xdata(), [70])
+        np.testing.assert_allclose(marks[0].get_ydata(), [1.0])
+        assert any("no complete wait" in line for line in said)
+    finally:
+        plt.close(fig)
+
+
+def test_summarize_censors_a_failed_replicas_waits_at_its_last_sound_look(tmp_path):
+    """A censored replica with jumps at 30 and 60 of 100 frames (waits 30, and 40 censored) and a failed one whose
+    series has jumps at 20 and 50 and is sound up to healthy_until = 80 periods (frames 0 .. 80), garbage after:
+    its waits 30, and 31 censored at the last sound look, are observations, not dropped. Pooled: 4 waits, 2
+    censored, Kaplan-Meier S(30) = 1 - 2/4 = 1/2."""
+    from warpgran.analyze import summarize
+    from warpgran.io import ResultsWriter, read_ensemble
+
+    failed = _steps([20, 50], seed=1)
+    failed[81:] += np.random.default_rng(2).normal(0.0, 30.0, (19, 2))  # the numerical trouble after the look
+    path = tmp_path / "failed.h5"
+    with ResultsWriter(path, attrs={"scene": "synthetic", "steps_per_period": 1000}) as w:
+        w.add_replica(angles=[150.0, 150.0], series=_steps([30, 60]), gamma=8.4, outlet_width=4.2,
+                      unclog_time=np.nan, censored=True, grains_left=100, arch_size=4, t_max=100.0, seed=1,
+                      pool_state=0, failed=False)
+        w.add_replica(angles=[150.0, 150.0], series=failed, gamma=8.4, outlet_width=4.2, unclog_time=np.nan,
+                      censored=False, grains_left=100, arch_size=4, t_max=100.0, seed=2, pool_state=1, failed=True,
+                      healthy_until=80.0)
+    summary, _ = summarize(read_ensemble([path]), waiting_times=True, reference_batches=2)
+    got = summary[0]["arches"]["2"]["waiting_times"]
+    assert (got["waits"], got["censored"], got["series_used"]) == (4, 2, 2)
+    assert got["psi"]["t"] == [30.0] and got["psi"]["survival"] == [0.5]
+    assert got["psi"]["censored_t"] == [31.0, 40.0]
 
 
 @pytest.mark.slow  # measured 4-12 s
