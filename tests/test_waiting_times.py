@@ -156,6 +156,9 @@ def test_pareto_tail_mle_hand_computation():
     assert wt.pareto_tail_mle([10, 12, 20, 3, 9], [False, True, False, False, False], t_min=9.2)[0] == a
     # no complete wait in the tail: no estimate
     assert all(math.isnan(v) for v in wt.pareto_tail_mle([30, 5], [True, False], t_min=10))
+    # every tail wait at tau (continuous): S = 0, the likelihood is unbounded; no estimate, not [inf, inf]
+    assert all(math.isnan(v) for v in wt.pareto_tail_mle([5.0, 5.0, 3.0], [False, False, False], t_min=5.0,
+                                                         discrete=False))
 
 
 def test_pareto_tail_mle_without_censoring_is_hill_with_the_chi2_interval():
@@ -282,6 +285,7 @@ def test_inputs_are_not_mutated():
     (lambda: wt.measure([], t_min=-1.0), "t_min"),
     (lambda: wt.measure([np.zeros((5, 2))], t_min=float("nan")), "t_min"),
     (lambda: wt.measure([], confidence=95), "confidence"),
+    (lambda: wt.measure(np.zeros((100, 2))), "series_list"),
     (lambda: wt.event_counts([], 10), "jumps_per_series"),
     (lambda: wt.event_counts([[1]], 0), "T"),
     (lambda: wt.event_counts([[1], [2]], 10, frames=[5]), "frames"),
@@ -437,3 +441,19 @@ def test_measure_recovers_a_ctrw_and_flags_creep():
     assert control["residual_lag1"] > 0.1 and control["alpha_wait"] > 1.0
     short = wt.measure([np.zeros((5, 2))])
     assert short["series_used"] == 0 and "at least 20 frames" in short["note"] and math.isnan(short["alpha_wait"])
+
+
+def test_measure_says_which_series_it_left_out_and_why():
+    """Series that are not (frames, N_phi) arrays, too short or not finite are left out and counted by why; the
+    note names them where none is left (a caller other than analyze learns why there is no estimate)."""
+    good = _steps([30, 60])
+    bad_nan = good.copy()
+    bad_nan[5, 0] = np.nan
+    got = wt.measure([good, good[:, 0], good[: wt.MIN_FRAMES - 1], bad_nan], t_min=20)
+    assert got["series"] == 4 and got["series_used"] == 1
+    assert got["series_left_out"] == {"not a (frames, N_phi) array": 1,
+                                      f"shorter than {wt.MIN_FRAMES} frames": 1, "not finite": 1}
+    none = wt.measure([good[:, 0], bad_nan])
+    assert none["series_used"] == 0 and math.isnan(none["alpha_wait"])
+    assert none["note"] == (f"no finite (frames, N_phi) arch series of at least {wt.MIN_FRAMES} frames (left out: "
+                            "1 not a (frames, N_phi) array; 1 not finite)")

@@ -328,7 +328,9 @@ def pareto_tail_mle(waits, censored, *, t_min: float, confidence: float = 0.95,
     3000 frames: alpha within its interval for jitter / jump <= 0.2, and at 0.4-0.8 for alpha = 0.3; +6 % and
     +9 % at 0.4 and 0.8 for alpha = 0.6).
 
-    Returns NaNs when no complete wait reaches t_min (r = 0: the likelihood has no maximum inside alpha > 0).
+    Returns NaNs when no complete wait reaches t_min (r = 0: the likelihood has no maximum inside alpha > 0),
+    and when every tail wait equals tau (S = 0, possible only with ``discrete`` False): r ln(alpha) then grows
+    without bound, and the pivot's interval would be [inf, inf], a certainty that one value's repeats do not give.
     """
     w, c = _waits(waits, censored)
     t_min = _positive(t_min, "t_min")
@@ -345,10 +347,8 @@ def pareto_tail_mle(waits, censored, *, t_min: float, confidence: float = 0.95,
         sel = w >= t_min
     r = int((sel & ~c).sum())
     S = float(np.log(w[sel] / tau).sum())
-    if r == 0:
+    if r == 0 or S <= 0.0:
         return math.nan, math.nan, math.nan
-    if S <= 0.0:
-        return math.inf, math.inf, math.inf
     lo = _gamma_quantile_int(r, 0.5 * (1.0 - confidence)) / S
     hi = _gamma_quantile_int(r, 0.5 * (1.0 + confidence)) / S
     return r / S, lo, hi
@@ -519,23 +519,36 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
       white jitter the detector assumes; near 1 where the angles creep within a configuration, which the
       detector then cuts into steps: the waits are then those of the creep's discretisation, not of
       reconfigurations);
-    * the counts: ``series``, ``series_used``, ``jumps``, ``waits``, ``censored``; ``penalty_rule``.
+    * the counts: ``series``, ``series_used``, ``series_left_out`` (those not used, by why: not a (frames, N_phi)
+      array, shorter than MIN_FRAMES, not finite), ``jumps``, ``waits``, ``censored``; ``penalty_rule``.
 
     No series long enough, or no complete wait above t_min, gives NaN numbers with a ``note`` saying so."""
     t_min = _positive(t_min, "t_min")
     if not 0.0 < confidence < 1.0:
         raise ConfigError(f"confidence = {confidence!r}: must be in (0, 1)")
+    if isinstance(series_list, np.ndarray) and series_list.dtype != object and series_list.ndim == 2:
+        raise ConfigError(f"series_list: one array of shape {series_list.shape} given; pass a list of (frames, N_phi) "
+                          "arrays, one per arch")
     items = [np.asarray(s, dtype=np.float64) for s in series_list]
+    # each series left out, by why (a caller other than warpgran analyze, which cleans its series, is told)
+    why = {"not a (frames, N_phi) array": sum(1 for s in items if s.ndim != 2 or s.shape[1] < 1),
+           f"shorter than {MIN_FRAMES} frames": sum(1 for s in items if s.ndim == 2 and s.shape[1] >= 1
+                                                    and s.shape[0] < MIN_FRAMES),
+           "not finite": sum(1 for s in items if s.ndim == 2 and s.shape[1] >= 1 and s.shape[0] >= MIN_FRAMES
+                             and not np.isfinite(s).all())}
     used = [s for s in items if s.ndim == 2 and s.shape[0] >= MIN_FRAMES and s.shape[1] >= 1 and np.isfinite(s).all()]
-    out = {"series": len(items), "series_used": len(used), "min_frames": MIN_FRAMES, "t_min": float(t_min),
+    out = {"series": len(items), "series_used": len(used),
+           "series_left_out": {k: v for k, v in why.items() if v}, "min_frames": MIN_FRAMES, "t_min": float(t_min),
            "confidence": confidence,
            "penalty_rule": PENALTY_RULE, "first_wait": "dropped (a forward recurrence time: the recording starts "
            "with the vibration, not at a reconfiguration)", "alpha_reference": dict(alpha_reference or {})}
     nan = math.nan
     if not used:
+        left = "; ".join(f"{v} {k}" for k, v in out["series_left_out"].items())
         out.update(jumps=0, waits=0, censored=0, alpha_wait=nan, alpha_wait_ci=[nan, nan], tail_complete=0,
                    alpha_by_t_min={}, event_counts=[], jitter=nan, jump_size=nan, jitter_over_jump=nan, psi=None,
-                   note=f"no arch series of at least {MIN_FRAMES} frames")
+                   note=f"no finite (frames, N_phi) arch series of at least {MIN_FRAMES} frames"
+                   + (f" (left out: {left})" if left else ""))
         return out
     jumps = [detect_jumps(s) for s in used]
     pieces = [waiting_times(j, len(s), first="drop") for j, s in zip(jumps, used)]
