@@ -11,7 +11,7 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["shown", "real", "integer", "floats", "per_item", "ids", "indices"]
+__all__ = ["INT32_MAX", "shown", "real", "integer", "floats", "per_item", "ids", "indices"]
 
 
 _KINDS = {"b": "bools", "U": "strings", "S": "bytes", "c": "complex numbers", "M": "dates", "m": "time spans"}
@@ -31,10 +31,17 @@ def real(name: str, value, what: str) -> float:
     return float(value)
 
 
-def integer(name: str, value, lo: int, hi: int, what: str = "") -> int:
-    """``value`` as an int if it is an integer (``numbers.Integral``, not a bool) in ``lo .. hi``; else one line."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
-        raise ConfigError(f"{name} = {shown(value)}: must be an integer in {lo} .. {hi}{what}")
+INT32_MAX = 2**31 - 1
+"""Largest count the device arrays index with int32 (worlds, grains, neighbour slots, cell keys)."""
+
+
+def integer(name: str, value, lo: int, hi: int | None = None, what: str = "") -> int:
+    """``value`` as an int if it is an integer (``numbers.Integral``, not a bool) in ``lo .. hi`` (``hi`` None: no
+    upper end); else one line ``name = value: must be an integer in lo .. hi`` (or ``>= lo``) and ``what``."""
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < lo
+            or (hi is not None and value > hi)):
+        allowed = f">= {lo}" if hi is None else f"in {lo} .. {hi}"
+        raise ConfigError(f"{name} = {shown(value)}: must be an integer {allowed}{what}")
     return int(value)
 
 

@@ -106,9 +106,7 @@ class MaterialTable:
     """
 
     def __init__(self, count: int):
-        if isinstance(count, (bool, np.bool_)) or not (isinstance(count, (int, np.integer)) and count >= 1):
-            raise ConfigError(f"material count = {count!r}: must be an integer >= 1")
-        self.count = int(count)
+        self.count = _check.integer("material count", count, 1)
         self._pairs: dict[tuple[int, int], ContactParameters] = {}
 
     def check_id(self, material: int, what: str = "material id") -> int:

@@ -559,10 +559,6 @@ def _vibration_arrays(world_count, amplitude, frequency, start_step):
     }
 
 
-_INT32_MAX = 2**31 - 1
-"""Largest count the device arrays index with int32 (worlds, grains, neighbour slots)."""
-
-
 def _positions(name: str, value) -> np.ndarray:
     """Positions (n, 2) of finite numbers (an empty sequence: none), else one line naming ``name``."""
     pos = _check.floats(name, value)
@@ -762,14 +758,12 @@ class ModelBuilder:
     """
 
     def __init__(self, *, materials: MaterialTable, world_count: int = 1, gravity=(0.0, -1.0)):
-        if isinstance(world_count, (bool, np.bool_)) or not (isinstance(world_count, (int, np.integer))
-                                                              and 1 <= world_count <= _INT32_MAX):
-            raise ConfigError(f"world_count = {world_count!r}: must be an integer in 1 .. {_INT32_MAX}")
+        world_count = _check.integer("world_count", world_count, 1, _check.INT32_MAX)
         g = _check.floats("gravity", gravity)
         if g.shape != (2,) or not np.isfinite(g).all():
             raise ConfigError(f"gravity = {gravity!r}: must be two finite numbers (gx, gy)")
         self.materials = materials
-        self.world_count = int(world_count)
+        self.world_count = world_count
         self.gravity = g
         self._grains: list[dict[str, np.ndarray]] = []
         self._walls: list[dict[str, np.ndarray]] = []
@@ -927,9 +921,7 @@ class ModelBuilder:
         if wall_costs and not kinds:
             raise ConfigError("wall_costs: needs waveforms (the lab's models); "
                               "the scene's sine has its cost in closed form")
-        if isinstance(waveform_modes, bool) or not (isinstance(waveform_modes, (int, np.integer))
-                                                    and 0 <= waveform_modes <= MAX_MODES):
-            raise ConfigError(f"waveform_modes = {waveform_modes!r}: allowed range is 0 .. {MAX_MODES}")
+        _check.integer("waveform_modes", waveform_modes, 0, MAX_MODES)
         if moving and self._vibration is None:
             self._vibration = _vibration_arrays(self.world_count, 0.0, 0.0, 0)
         self._check_wall_overlaps(g, w)

@@ -311,11 +311,9 @@ class NeighborList:
 
     def __init__(self, model: Model, *, capacity: int, skin: float):
         # slot k of grain i is at k * N + i or i * K + k: K x N slots must have int32 indices
-        most = max(1, (2**31 - 1) // max(1, model.grain_count))
-        if isinstance(capacity, (bool, np.bool_)) or not (isinstance(capacity, (int, np.integer)) and
-                                                          1 <= capacity <= most):
-            raise ConfigError(f"neighbour capacity = {capacity!r}: must be an integer in 1 .. {most} (slots per "
-                              f"grain; capacity x {model.grain_count} grains must stay below 2^31)")
+        most = max(1, _check.INT32_MAX // max(1, model.grain_count))
+        capacity = _check.integer("neighbour capacity", capacity, 1, most,
+                                  f" (slots per grain; capacity x {model.grain_count} grains must stay below 2^31)")
         xmin, ymin, xmax, ymax = model.domain
         side = max(xmax - xmin, ymax - ymin)
         skin = _check.real("skin", skin, "finite and > 0 (extra search distance, length)")
@@ -323,7 +321,7 @@ class NeighborList:
             raise ConfigError(f"skin = {skin!r}: must be finite and > 0, at most the domain's larger side {side:g} "
                               "(extra search distance, length)")
         self.model = model
-        self.capacity = int(capacity)
+        self.capacity = capacity
         self.skin = skin
         p = model.precision
         n, r, dev = model.grain_count, model.world_count, model.device
@@ -332,7 +330,7 @@ class NeighborList:
         self.cell_size = max(2.0 * r_grain, r_grain + r_wall) + self.skin
         self.nx = max(1, int((xmax - xmin) // self.cell_size))
         self.ny = max(1, int((ymax - ymin) // self.cell_size))
-        if r * self.nx * self.ny >= 2**31 - 1:
+        if r * self.nx * self.ny >= _check.INT32_MAX:
             nx, ny = (f"{v}" if v < 10**9 else f"{v:.3g}" for v in (self.nx, self.ny))  # one line for a huge domain
             raise ConfigError(f"neighbour grid of {r} worlds x {nx} x {ny} cells exceeds int32 keys; "
                               "use a smaller domain or fewer worlds per batch")

@@ -45,6 +45,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from . import _check
 from .errors import ConfigError
 from .hopper import DEFAULT_OUTLET_READING, OUTLET_READINGS
 from .materials import (CONTACT_SCHEMES, DEFAULT_CONTACT_SCHEME, DEFAULT_WALL_MASS, WALL_MASSES, ContactParameters,
@@ -55,8 +56,7 @@ from .waveforms import whole_periods
 __all__ = ["Scene", "load_scene", "scene_from_text", "build_fill", "geometry_of", "with_outlet"]
 
 # Grains and neighbour slots are indexed by int32 on the device, and every fill candidate may become a grain:
-# a count beyond int32 cannot run, so it is refused at load rather than deep in a build.
-_INT32_MAX = 2**31 - 1
+# a count beyond int32 (_check.INT32_MAX) cannot run, so it is refused at load rather than deep in a build.
 
 
 class _Strict(BaseModel):
@@ -91,7 +91,7 @@ class GrainsSpec(_Strict):
     grain, d = 1, has mass 1; same density for all)."""
 
     diameters: list[float] = Field([1.0, 1.2], min_length=1, max_length=4, description="d1")
-    candidates: int = Field(50000, ge=1, le=_INT32_MAX)
+    candidates: int = Field(50000, ge=1, le=_check.INT32_MAX)
     fill_height: tuple[float, float] = Field((25.0, 400.0), description="(low, high), d1")
 
     @field_validator("diameters")
@@ -169,7 +169,7 @@ class ProtocolSpec(_Strict):
     clog_time: float = Field(20.0, gt=0, description="no exit for this long (sqrt(d1/g)) means clogged")
     clog_kinetic_energy: float = Field(1e-6, gt=0, description="and total KE below this")
     clog_time_max: float = Field(200.0, gt=0, description="or no exit for this long (sqrt(d1/g)), whatever the KE")
-    min_grains: int = Field(600, ge=0, le=_INT32_MAX, description="clogs with fewer grains left are rejected")
+    min_grains: int = Field(600, ge=0, le=_check.INT32_MAX, description="clogs with fewer grains left are rejected")
     t_max_periods: float = Field(2e6, gt=0, description="censoring time of the unclogging, vibration periods")
 
     @field_validator("t_max_periods")
@@ -190,7 +190,7 @@ class NumericsSpec(_Strict):
         DEFAULT_PRECISION, description="float32, float64, or mixed: float64 positions and float32 the rest "
                                        "(Precision); the default float64 says why in warpgran.precision")
     skin: float = Field(0.2, gt=0, description="neighbour-list skin, d1")
-    neighbor_capacity: int = Field(32, ge=1, le=_INT32_MAX)
+    neighbor_capacity: int = Field(32, ge=1, le=_check.INT32_MAX)
     contact_scheme: Literal[CONTACT_SCHEMES] = Field(
         DEFAULT_CONTACT_SCHEME, description="lammps (bitwise LAMMPS, first order in dt) or second_order (the "
                                             "contact law's velocities at the times they belong to; "

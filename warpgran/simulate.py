@@ -90,8 +90,7 @@ class Simulator:
         self.wall_cost = WallCost(model)  # the walls' work and motion per world (Features.wall_costs; else dummies)
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
-        if isinstance(block_dim, bool) or not (isinstance(block_dim, numbers.Integral) and 1 <= block_dim <= 1024):
-            raise ConfigError(f"block_dim = {block_dim!r}: must be an integer in 1 .. 1024 (threads per CUDA block)")
+        block_dim = _check.integer("block_dim", block_dim, 1, 1024, " (threads per CUDA block)")
         self._launch = {"block_dim": int(block_dim), "max_registers": max_registers}
         self._graphs = {}  # one per starting buffer: an odd eager chunk leaves the state in the other one
         self._recorded = {}
@@ -178,9 +177,7 @@ class Simulator:
     def run(self, steps: int) -> None:
         """Advance ``steps`` steps (the first call also performs LAMMPS's setup force evaluation, counted as
         step 1 of the run: it computes the forces at t = 0 and moves the grains to t = dt)."""
-        if isinstance(steps, bool) or not (isinstance(steps, (int, np.integer)) and steps >= 0):
-            raise ConfigError(f"steps = {steps!r}: must be an integer >= 0")
-        steps = int(steps)
+        steps = _check.integer("steps", steps, 0)
         self._check_vibration()
         if steps and self.steps == 0:
             self._setup()
