@@ -351,7 +351,8 @@ class _SweepProgress:
         self.shards = shards
         self.live: dict = {}  # shard -> its last event
         self.finished_counts: dict = {}
-        # no start-up note: the client's first line waits for a worker's (which says its own)
+        # no start-up note: the client's first line waits for a worker's first event, which may take minutes
+        # for reasons of the cluster as much as of compiling (workers hand their lines to the client as a sink)
         self.p = Progress(stream, "sweep", None, 1, noun="shards", startup_note=False)
 
     def _show(self):

@@ -622,10 +622,10 @@ def draw(result: dict, axes, *, title: str = "") -> list[str]:
     said = []
     psi = result["psi"]
     t, s = np.asarray(psi["t"], dtype=np.float64), np.asarray(psi["survival"], dtype=np.float64)
-    lower = np.asarray(psi.get("lower", s), dtype=np.float64)
-    upper = np.asarray(psi.get("upper", s), dtype=np.float64)
-    tc = np.asarray(psi.get("censored_t", []), dtype=np.float64)
-    last = float(psi.get("last_time", t[-1] if t.size else 1.0))
+    lower = np.asarray(psi["lower"], dtype=np.float64)
+    upper = np.asarray(psi["upper"], dtype=np.float64)
+    tc = np.asarray(psi["censored_t"], dtype=np.float64)
+    last = float(psi["last_time"])
 
     def surv(x):  # S(x), right-continuous, 1 before the first event
         return np.concatenate([[1.0], s])[np.searchsorted(t, np.asarray(x, dtype=np.float64), side="right")]
@@ -637,7 +637,7 @@ def draw(result: dict, axes, *, title: str = "") -> list[str]:
     keep = (vs > 0) & (vlo > 0)  # S = 0 has no place on a log axis
     line, = a1.step(vt[keep], vs[keep], where="post", label=f"Kaplan-Meier of {result['waits']} waits")
     a1.fill_between(vt[keep], vlo[keep], vhi[keep], step="post", color=line.get_color(),
-                    alpha=0.2, lw=0, label=f"{100 * result.get('confidence', 0.95):g} % pointwise band")
+                    alpha=0.2, lw=0, label=f"{100 * result['confidence']:g} % pointwise band")
     if tc.size:
         a1.plot(tc, surv(tc), "|", color=line.get_color(), ms=8, label=f"censored ({result['censored']} waits)")
     if not t.size:

@@ -266,6 +266,12 @@ class _Strict(BaseModel):
 _LEVELS = ("amplitude", "rms_acceleration", "peak_acceleration", "gamma")
 
 
+def _levels_of(kind: str) -> tuple:
+    """The level keys a kind takes (exactly one of them is given): none for the ramp and the noise (their levels
+    are keys of their own), gamma only for the sine."""
+    return () if kind in ("ramp", "noise") else _LEVELS if kind == "sine" else _LEVELS[:3]
+
+
 class WaveformSpec(_Strict):
     """One ``[[waveform]]`` table of a lab file (docs/lab.md): ``name``, ``kind`` and the kind's keys; the level
     as exactly one of amplitude (d1) / rms_acceleration (g) / peak_acceleration (g) (gamma: the sine's RMS, as
@@ -309,14 +315,15 @@ class WaveformSpec(_Strict):
             raise ValueError(f"kind = {self.kind!r}: allowed are {', '.join(kinds)}")
         need, allowed = _KIND_KEYS[self.kind]
         given = {k for k in type(self).model_fields if getattr(self, k) is not None} - {"name", "kind"}
-        extra = sorted(given - set(need) - set(allowed) - set(_LEVELS if self.kind not in ("ramp", "noise") else ()))
+        # every level passes here where the kind takes one: gamma on another kind gets its own message below
+        extra = sorted(given - set(need) - set(allowed) - set(_LEVELS if _levels_of(self.kind) else ()))
         if extra:
             raise ValueError(f"{', '.join(extra)}: not a key of kind {self.kind!r} (its keys: "
                              f"{', '.join(need + allowed)})")
         missing = [k for k in need if getattr(self, k) is None]
         if missing:
             raise ValueError(f"kind {self.kind!r} needs {', '.join(missing)}")
-        if self.kind not in ("ramp", "noise"):
+        if _levels_of(self.kind):
             levels = [k for k in _LEVELS if getattr(self, k) is not None]
             if len(levels) != 1:
                 raise ValueError(f"give exactly one of {', '.join(_LEVELS[:3])} (or gamma for the sine); given: "
@@ -338,8 +345,7 @@ def _keys_allowed(table) -> str:
     if kind not in _KIND_KEYS:
         return "allowed: " + ", ".join(WaveformSpec.model_fields)
     need, optional = _KIND_KEYS[kind]
-    levels = () if kind in ("ramp", "noise") else _LEVELS if kind == "sine" else _LEVELS[:3]
-    return f"allowed for kind {kind!r}: " + ", ".join(["name", "kind", *need, *optional, *levels])
+    return f"allowed for kind {kind!r}: " + ", ".join(["name", "kind", *need, *optional, *_levels_of(kind)])
 
 
 _KIND_KEYS = {  # kind: (required keys, optional keys) besides name, kind and the level
