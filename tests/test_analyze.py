@@ -461,8 +461,8 @@ def test_bootstrap_error_needs_enough_finite_resamples():
     rng = np.random.default_rng(8)
     # the statistic exists only for resamples that draw item 0 three times or more (about 8 % of them)
     rare = lambda sel: float(sel.mean()) if (sel == 0).sum() >= 3 else np.nan  # noqa: E731
-    assert np.isnan(stats._bootstrap(rare, 10, rng, 50))
-    assert stats._bootstrap(lambda sel: float(sel.mean()), 10, rng, 50) > 0
+    assert np.isnan(stats.bootstrap_se(rare, 10, rng, 50))
+    assert stats.bootstrap_se(lambda sel: float(sel.mean()), 10, rng, 50) > 0
 
 
 # -- what the unclogging figures and numbers show under censoring ---------------------------------------------

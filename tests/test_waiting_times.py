@@ -240,6 +240,44 @@ def test_event_count_eb_reaches_the_trap_model_limit():
     assert wt.event_counts(poisson, T).eb < 0.01
 
 
+@pytest.mark.parametrize("kind, m, low", [("exponential", 60, 0.8), ("pareto", 60, 0.8),
+                                          ("exponential", wt.EB_SE_MIN_SERIES, 0.65),
+                                          ("pareto", wt.EB_SE_MIN_SERIES, 0.65)])
+def test_event_count_eb_se_is_the_spread_over_independent_ensembles(kind, m, low):
+    """The bootstrap se of EB_n from one ensemble of m series estimates the standard deviation of EB_n over
+    independent ensembles of m: exponential waits of mean 10 (Poisson counts, EB ~ 1/20) and Pareto waits of
+    alpha = 0.5 (EB ~ 0.6), T = 200, 160 ensembles each. Measured mean se / spread: 0.97 and 0.94 at 60 series,
+    0.79 and 1.00 at the fewest an error is given for (10; 0.37 at 2, which is why none is given there). The
+    spread of 160 ensembles is known to ~6 %; a bootstrap's small-sample shortfall is allowed down to ``low``."""
+    rng = np.random.default_rng(31)
+    T = 200
+
+    def series():
+        if kind == "exponential":
+            return np.cumsum(rng.exponential(10.0, 80))
+        return np.ceil(stats._jump_times(float(T), 0.5, rng, 1.0, None))
+
+    got = [wt.event_counts([series() for _ in range(m)], T, resamples=200, rng=np.random.default_rng(k))
+           for k in range(160)]
+    spread = np.std([g.eb for g in got], ddof=1)
+    ratio = np.mean([g.eb_se for g in got]) / spread
+    assert low < ratio < 1.2, (ratio, spread)
+
+
+def test_event_count_eb_se_is_nan_where_it_understates_or_measures_nothing():
+    """Counts 3, 1, 2, 3, 1, ... : an error from EB_SE_MIN_SERIES series on, none with one fewer (it would
+    understate the spread); equal counts: EB = 0 and every resample gives 0, a spread of round-off, no error."""
+    k = wt.EB_SE_MIN_SERIES
+    pattern = [[5, 10, 20], [1], [3, 4]]
+    jumps = [pattern[i % 3] for i in range(k)]
+    assert math.isfinite(wt.event_counts(jumps[:k - 1], 30).eb) and math.isnan(wt.event_counts(jumps[:k - 1], 30).eb_se)
+    assert wt.event_counts(jumps, 30).eb_se > 0
+    same = [wt.event_counts(jumps, 30).eb_se for _ in range(2)]
+    assert same[0] == same[1]  # the default generator is seeded: the same data give the same error
+    equal = wt.event_counts([[5, 10]] * k, 30)
+    assert equal.eb == 0.0 and math.isnan(equal.eb_se)
+
+
 # ---------------------------------------------------------------------------------------------- the inputs
 def test_inputs_are_not_mutated():
     rng = np.random.default_rng(21)
@@ -346,6 +384,14 @@ def test_draw_marks_the_censored_waits_and_anchors_the_tail_where_the_fit_starts
         x, y = np.asarray(fit[0].get_xdata()), np.asarray(fit[0].get_ydata())
         np.testing.assert_allclose(y, (x / 19.5) ** -alpha, rtol=1e-12)
         assert axes[0].collections  # the bands
+        # the EB panel: one point per T that two or more arches lasted, with the number of arches behind it
+        # written beside it, hollow and without an error bar (two arches are too few for one)
+        rows = [r for r in got["event_counts"] if math.isfinite(r["eb"])]
+        assert rows and all(r["arches"] == 2 and math.isnan(r["eb_se"]) for r in rows)
+        assert [t.get_text() for t in axes[1].texts] == ["n=2"] * len(rows)
+        assert not axes[1].containers
+        (hollow,) = [ln for ln in axes[1].get_lines() if ln.get_marker() == "o"]
+        assert hollow.get_markerfacecolor() == "none" and len(hollow.get_xdata()) == len(rows)
     finally:
         plt.close(fig)
 
@@ -419,6 +465,22 @@ def test_analyze_measures_the_waits_of_a_synthetic_results_file(tmp_path, capsys
     lo, hi = got["alpha_wait_ci"]
     assert lo < 0.3 < hi and got["series_used"] == 60 and got["waits"] > 300
     assert got["event_counts"] and all(r["arches"] == 60 for r in got["event_counts"])
+    # 60 arches: every EB has its bootstrap error, a fraction of the EB (~0.7 at alpha = 0.3 and a few
+    # hundred events per arch), not 0 and not all of it
+    assert all(0.02 * r["eb"] < r["eb_se"] < 0.5 * r["eb"] for r in got["event_counts"])
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2)
+    try:
+        wt.draw(got, axes)
+        (bars,) = axes[1].containers
+        ys = [seg[:, 1] for seg in bars.lines[2][0].get_segments()]
+        np.testing.assert_allclose([y[1] - y[0] for y in ys], [2 * r["eb_se"] for r in got["event_counts"]])
+        assert not [ln for ln in axes[1].get_lines() if ln.get_marker() == "o" and ln.get_markerfacecolor() == "none"]
+    finally:
+        plt.close(fig)
     assert "waiting_times_gamma8.4_L4.2_nphi3.png" in doc["figures"]
     assert "alpha_wait = " in capsys.readouterr().out
 

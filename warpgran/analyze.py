@@ -151,7 +151,7 @@ def _null(out: dict, key: str, note: str) -> None:
 
 
 def _error_note(n_arches: int) -> str:
-    """Why a bootstrap error came back NaN (the rule is :func:`warpgran.stats._bootstrap`'s)."""
+    """Why a bootstrap error came back NaN (the rule is :func:`warpgran.stats.bootstrap_se`'s)."""
     if n_arches < stats.BOOTSTRAP_MIN_ITEMS:
         return (f"no error: a bootstrap over {n_arches} arch resamples nothing "
                 f"(need >= {stats.BOOTSTRAP_MIN_ITEMS} arches)")

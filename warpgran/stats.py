@@ -663,7 +663,7 @@ BOOTSTRAP_ROUNDOFF = 1e-9
 (identical items give ~1e-16), not an uncertainty: such a spread is treated as 0."""
 
 
-def _bootstrap(stat, n_items: int, rng, resamples: int) -> float:
+def bootstrap_se(stat, n_items: int, rng, resamples: int) -> float:
     """Bootstrap standard error of ``stat`` (a function of item indices) over ``resamples`` resamplings with
     replacement; NaN, never 0, where it measures nothing: fewer than BOOTSTRAP_MIN_ITEMS items, too few finite
     resamples (BOOTSTRAP_MIN_FINITE_FRACTION), or a spread of 0 up to round-off (BOOTSTRAP_ROUNDOFF: every
@@ -683,7 +683,7 @@ def fit_alpha_tamsd(trajectories, lifetimes, T_values, lag: int, *, margin: int 
     """alpha from <delta^2(Delta, T)> ~ Delta / T^(1 - alpha) at a fixed lag Delta << T: the least-squares
     slope s of log <delta^2> against log T gives alpha = 1 + s (Lubelski et al. 2008; He et al. 2008). The
     uncertainty is the standard deviation over ``resamples`` bootstrap resamplings of the arches (NaN where
-    that measures nothing, see :func:`_bootstrap`); alpha is NaN with fewer than two T of a positive mean."""
+    that measures nothing, see :func:`bootstrap_se`); alpha is NaN with fewer than two T of a positive mean."""
     trajs = list(trajectories)
     life = np.asarray(lifetimes, dtype=np.float64)
     rng = np.random.default_rng(0) if rng is None else rng
@@ -696,13 +696,13 @@ def fit_alpha_tamsd(trajectories, lifetimes, T_values, lag: int, *, margin: int 
             return np.nan
         return 1.0 + np.polyfit(np.log(ens.T[ok]), np.log(m[ok]), 1)[0]
 
-    return stat(np.arange(len(trajs))), _bootstrap(stat, len(trajs), rng, resamples)
+    return stat(np.arange(len(trajs))), bootstrap_se(stat, len(trajs), rng, resamples)
 
 
 def fit_alpha_msd(trajectories, t_range, *, resamples: int = 200, rng=None) -> tuple[float, float]:
     """alpha from the ensemble MSD ~ t^alpha: least-squares slope of log <phi^2(t)> on log t over frames
     t_range[0] <= t <= t_range[1]; uncertainty by bootstrap over the arches (NaN where that measures nothing,
-    see :func:`_bootstrap`); alpha is NaN with fewer than two frames of a positive MSD in the range."""
+    see :func:`bootstrap_se`); alpha is NaN with fewer than two frames of a positive MSD in the range."""
     trajs = [_traj(x) for x in trajectories]
     rng = np.random.default_rng(0) if rng is None else rng
     lo, hi = int(t_range[0]), int(t_range[1])
@@ -714,7 +714,7 @@ def fit_alpha_msd(trajectories, t_range, *, resamples: int = 200, rng=None) -> t
             return np.nan
         return np.polyfit(np.log(t[ok]), np.log(msd[ok]), 1)[0]
 
-    return stat(np.arange(len(trajs))), _bootstrap(stat, len(trajs), rng, resamples)
+    return stat(np.arange(len(trajs))), bootstrap_se(stat, len(trajs), rng, resamples)
 
 
 def eb_limit(alpha: float) -> float:

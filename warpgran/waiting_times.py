@@ -372,17 +372,40 @@ class EventCounts:
     """Number of reconfigurations in the first ``T`` frames: ``counts`` n_i(T) (int64, one per series used),
     ``series`` the indices of those series in the input (all, or those with at least T frames), ``eb`` the
     ergodicity-breaking parameter of the counts <n^2>/<n>^2 - 1 (NaN if every count is 0 or fewer than 2 series
-    are used: the variance of one count is 0 by construction, not a measured EB), and ``eb_limit``
-    its T -> infinity value for a Pareto CTRW of the given ``alpha`` (NaN if none given)."""
+    are used: the variance of one count is 0 by construction, not a measured EB), ``eb_se`` its bootstrap
+    standard error over the series (:func:`warpgran.stats.bootstrap_se`; NaN with fewer than
+    :data:`EB_SE_MIN_SERIES` series, where it would understate the spread, or where a resampling measures
+    nothing, e.g. all counts equal), and ``eb_limit`` its T -> infinity value for a Pareto
+    CTRW of the given ``alpha`` (NaN if none given)."""
 
     T: int
     counts: np.ndarray
     series: np.ndarray
     eb: float
+    eb_se: float
     eb_limit: float
 
 
-def event_counts(jumps_per_series, T: int, *, frames=None, alpha: float | None = None) -> EventCounts:
+EB_RESAMPLES = 400
+"""Bootstrap resamples of the series behind each EB of n(T)'s standard error (:func:`event_counts`): the counts
+are resampled, not the series re-segmented, so 400 cost ~1 ms per T; the se is then known to ~4 %."""
+
+EB_SE_MIN_SERIES = 10
+"""Fewest series an EB of n(T) is given a bootstrap error for. Measured (600 ensembles each, T = 200): the mean
+bootstrap se over the true spread of EB_n across independent ensembles is 0.37 / 0.50 / 0.61 / 0.79 / 0.97 at 2 /
+3 / 5 / 10 / 60 series for exponential waits, 0.50 / 0.75 / 0.90 / 1.00 / 0.94 for Pareto waits of alpha = 0.5:
+below 10 it understates the uncertainty by up to a factor of 3, so none is given (NaN) rather than a bar that
+looks tighter than the data allow (tests/test_waiting_times.py checks 10 and 60)."""
+
+
+def _eb_of(n: np.ndarray) -> float:
+    """<n^2>/<n>^2 - 1 of counts n (population variance); NaN for fewer than 2 counts or a mean of 0."""
+    mean = n.mean() if n.size else 0.0
+    return float(n.var() / mean**2) if mean > 0 and n.size >= 2 else math.nan  # one count has no spread to measure
+
+
+def event_counts(jumps_per_series, T: int, *, frames=None, alpha: float | None = None,
+                 resamples: int = EB_RESAMPLES, rng=None) -> EventCounts:
     """n_i(T) = #{jumps j of series i : j < T}, the reconfigurations seen in frames 0 .. T-1, and
 
         EB_n = <n^2> / <n>^2 - 1 = Var(n) / <n>^2   (ensemble averages over the series, population variance).
@@ -396,7 +419,11 @@ def event_counts(jumps_per_series, T: int, *, frames=None, alpha: float | None =
     Schulz, Barkai & Metzler, PRX 4, 011028, 2014), but reached already at finite T (SPEC §5: 0.8145 +- 0.002
     at alpha = 0.3, T = 1e6 against 0.8029); for exponential waits EB_n -> 0 as 1 / <n>. ``frames`` (one length
     per series) drops the series shorter than T, which did not cover the window; without it every series is
-    taken to cover it. ``alpha`` fills in :attr:`EventCounts.eb_limit`.
+    taken to cover it. ``alpha`` fills in :attr:`EventCounts.eb_limit`. The standard error resamples the series'
+    counts ``resamples`` times with replacement (``rng``, default ``numpy.random.default_rng(0)``: the same data
+    give the same error); it is that of EB_n at this number of series, whose sampling distribution is skewed
+    for heavy-tailed waits (a few series with many events carry the variance), so read it as a scale, not as a
+    symmetric interval.
     """
     items = list(jumps_per_series)
     if not items:
@@ -416,10 +443,13 @@ def event_counts(jumps_per_series, T: int, *, frames=None, alpha: float | None =
             raise ConfigError(f"jumps_per_series[{i}]: jump frames must be finite")
         counts.append(int((j < T).sum()))
     n = np.asarray(counts, dtype=np.int64)
-    mean = n.mean() if n.size else 0.0
-    eb = float(n.var() / mean**2) if mean > 0 and n.size >= 2 else math.nan  # one count has no spread to measure
+    resamples = _positive_int(resamples, "resamples", low=2)
+    eb = _eb_of(n)
+    rng = np.random.default_rng(0) if rng is None else rng
+    se = (stats.bootstrap_se(lambda sel: _eb_of(n[sel]), n.size, rng, resamples)
+          if math.isfinite(eb) and n.size >= EB_SE_MIN_SERIES else math.nan)
     limit = math.nan if alpha is None else stats.eb_limit(_positive(alpha, "alpha"))
-    return EventCounts(T, n, use.astype(np.int64), eb, limit)
+    return EventCounts(T, n, use.astype(np.int64), eb, se, limit)
 
 
 # ------------------------------------------------------------------------------------ synthetic and jitter
@@ -511,8 +541,9 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
       with ``tail_complete``, the complete waits it rests on, and ``alpha_by_t_min``, the same at 2 and 5 t_min
       (a tail exponent should not drift with t_min);
     * ``event_counts``: for each T of ``T_values`` (default 50, 100, 200, 500, ... up to the longest series) the
-      EB of n(T) over the arches that lasted T (:func:`event_counts`) beside the renewal limit at alpha_wait and
-      at each alpha of ``alpha_reference`` (e.g. {"tamsd": 0.3, "msd": 0.31});
+      EB of n(T) over the arches that lasted T (:func:`event_counts`: ``arches``, ``mean_events``, ``eb`` and its
+      bootstrap ``eb_se``) beside the renewal limit at alpha_wait and at each alpha of ``alpha_reference`` (e.g.
+      {"tamsd": 0.3, "msd": 0.31});
     * ``jitter`` and ``jump_size`` of the data (:func:`jitter_of`, :func:`jump_size_of`) and their ratio, which
       places the data on the detector's validation table (docs/benchmarks/waiting_times.json);
     * ``residual_lag1``: the lag-1 autocorrelation of the angles about their segment means, pooled (0 for the
@@ -582,7 +613,7 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
     for T in T_values:
         ec = event_counts(jumps, int(T), frames=frames, alpha=a if math.isfinite(a) and 0 < a < 1 else None)
         row = {"T": int(T), "arches": int(ec.counts.size), "mean_events": float(ec.counts.mean()) if ec.counts.size
-               else nan, "eb": ec.eb, "eb_limit_alpha_wait": ec.eb_limit}
+               else nan, "eb": ec.eb, "eb_se": ec.eb_se, "eb_limit_alpha_wait": ec.eb_limit}
         for name, alpha in (alpha_reference or {}).items():
             row[f"eb_limit_alpha_{name}"] = stats.eb_limit(alpha) if alpha and 0 < alpha < 1 else nan
         rows.append(row)
@@ -615,9 +646,11 @@ def draw(result: dict, axes, *, title: str = "") -> list[str]:
         P(wait > t) = S(m - 1) (t / tau)^(-alpha),   m = ceil(t_min), tau = m - 1/2   (t >= tau),
 
     S(m - 1) = P(wait >= m) the share of the waits in the tail the fit rests on (:func:`pareto_tail_mle`), drawn
-    dashed for alpha and shaded between its interval's ends; and the EB of the event counts n(T) against T beside
-    the renewal limits. Returns the notes drawn (a panel without data says so); the caller draws only a result
-    with waits (``result["psi"]``)."""
+    dashed for alpha and shaded between its interval's ends; and the EB of the event counts n(T) against T, with
+    its bootstrap standard error as a bar (a hollow point without one below :data:`EB_SE_MIN_SERIES` arches or
+    where it measures nothing) and the number of arches behind each point written beside it (the arches that
+    lasted T: fewer as T grows), beside the renewal limits. Returns the notes drawn (a panel without data says
+    so); the caller draws only a result with waits (``result["psi"]``)."""
     a1, a2 = axes
     said = []
     psi = result["psi"]
@@ -662,7 +695,18 @@ def draw(result: dict, axes, *, title: str = "") -> list[str]:
     a1.legend(fontsize=7)
     rows = [r for r in result["event_counts"] if math.isfinite(r["eb"])]
     if rows:
-        a2.plot([r["T"] for r in rows], [r["eb"] for r in rows], "o-", label="EB of n(T), the arches that lasted T")
+        line, = a2.plot([r["T"] for r in rows], [r["eb"] for r in rows], "-", label="EB of n(T); n = the arches "
+                        "that lasted T")
+        sure = [r for r in rows if math.isfinite(r["eb_se"])]
+        bare = [r for r in rows if not math.isfinite(r["eb_se"])]
+        if sure:
+            a2.errorbar([r["T"] for r in sure], [r["eb"] for r in sure], yerr=[r["eb_se"] for r in sure], fmt="o",
+                        capsize=3, color=line.get_color(), label="+- bootstrap se over the arches")
+        if bare:  # hollow: a value without a measured uncertainty, not a sure one
+            a2.plot([r["T"] for r in bare], [r["eb"] for r in bare], "o", mfc="none", color=line.get_color(),
+                    label=f"no error: fewer than {EB_SE_MIN_SERIES} arches")
+        for r in rows:
+            a2.annotate(f"n={r['arches']}", (r["T"], r["eb"]), textcoords="offset points", xytext=(4, 4), fontsize=7)
         keys = ["eb_limit_alpha_wait"] + [k for k in rows[0] if k.startswith("eb_limit_alpha_")
                                           and k != "eb_limit_alpha_wait"]
         for n, key in enumerate(keys):
