@@ -156,6 +156,31 @@ def _walk(rng, frames, n_phi, step=1.5):
     return 150.0 + np.cumsum(rng.normal(0.0, step, (frames, n_phi)), axis=0)
 
 
+def test_an_arch_ensembles_analysis_says_each_stage(monkeypatch):
+    """One line as each stage of _arch_analysis starts (the TAMSD, the alpha fits, the MSD, the two CTRW
+    references) and the CTRW reference's batches at most every 10 s: with the clock advanced 11 s at every
+    reading, each batch's line too."""
+    from warpgran import analyze as an
+
+    rng = np.random.default_rng(3)
+    series = [_walk(rng, 4000, 2, step=0.5) for _ in range(12)]
+    lines = []
+    an._arch_analysis(series, np.full(12, 4200.0), 100, np.random.default_rng(0), 2, (100, 2000), (), 2,
+                      log=lines.append)
+    stages = [line.split(" [")[0] for line in lines]
+    assert stages[0].startswith("TAMSD of 12 arches on ") and stages[1].startswith("alpha_TAMSD fits")
+    assert stages[2] == "MSD and its fit"
+    assert stages[3:] == ["CTRW reference, independent jumps: 2 twins of every arch",
+                          "CTRW reference, common jumps: 2 twins of every arch"]
+    clock = iter(range(0, 10**6, 11))
+    monkeypatch.setattr(an.time, "perf_counter", lambda: float(next(clock)))
+    lines.clear()
+    an._arch_analysis(series, np.full(12, 4200.0), 100, np.random.default_rng(0), 2, (100, 2000), (), 2,
+                      log=lines.append)
+    assert [line.split(" [")[0] for line in lines if "batch" in line] == [
+        f"CTRW reference, {j} jumps: batch {b}/2" for j in ("independent", "common") for b in (1, 2)]
+
+
 def _results(path, replicas):
     """A results file of ``replicas`` (dicts of the fields that differ from a plain unclogged replica of the
     small scene: Gamma = 14, L = 2.6, t_max = 500 periods)."""

@@ -292,6 +292,13 @@ def test_reference_eb_of_an_ensemble_with_no_usable_arch():
         cr.reference_eb(0.3, [100], [100, 200], TS, LAGS, EDGES, n_phi=1)
 
 
+def test_reference_eb_says_each_batch_as_it_ends():
+    lines = []
+    cr.reference_eb(0.3, [100, 120], [100, 120], TS, LAGS, EDGES, n_phi=2, margin=MARGIN, batches=3,
+                    rng=np.random.default_rng(6), log=lines.append)
+    assert lines == ["batch 1/3", "batch 2/3", "batch 3/3"]
+
+
 # --- B. alpha from the exact mean TAMSD -------------------------------------------------------------------------
 
 def test_tamsd_exact_form():

@@ -203,6 +203,30 @@ def test_wait_distribution_is_kaplan_meier_of_the_waits():
     assert km.n_censored == 1
 
 
+# ------------------------------------------------------------------------------------ many series at once
+@pytest.mark.parametrize("workers", [1, 2])
+def test_detect_all_gives_each_series_its_own_jumps_in_order(monkeypatch, workers):
+    """Six series of different lengths (the longest is detected first in processes): each gets exactly the jumps
+    detect_jumps gives it alone, in the input's order, in this process or in two (SERIAL_FRAMES lowered so that
+    these small series do go to the processes), with a start line and a progress line after each series."""
+    rng = np.random.default_rng(40)
+    series = [wt.synthetic_series(rng, f, 2, 0.5, jitter=0.1, jump_size=1.0)[0] for f in (300, 900, 120, 600, 50, 400)]
+    expected = [wt.detect_jumps(x) for x in series]
+    monkeypatch.setattr(wt, "SERIAL_FRAMES", 0)
+    lines = []
+    got = wt.detect_all(series, workers=workers, log=lines.append, log_interval=0.0)
+    assert len(got) == len(series)
+    for g, e in zip(got, expected):
+        np.testing.assert_array_equal(g, e)
+    assert lines[0] == "jump detection: 6 series, 2370 frames" + (", 2 processes" if workers == 2 else "")
+    assert any(line.startswith("jump detection: ") and "/6 series" in line for line in lines[1:])
+
+
+def test_detect_all_refuses_a_bad_worker_count():
+    with pytest.raises(ConfigError, match="workers"):
+        wt.detect_all([np.zeros((30, 1))], workers=0)
+
+
 # ------------------------------------------------------------------------------------------- event counts
 def test_event_counts_hand_example():
     ev = wt.event_counts([[5, 10, 20], [1], [30]], 15, frames=[40, 40, 10])
@@ -459,7 +483,11 @@ def test_analyze_measures_the_waits_of_a_synthetic_results_file(tmp_path, capsys
                           censored=True, grains_left=100, arch_size=5, t_max=1500.0, seed=k + 1, pool_state=k,
                           failed=False)
     out = tmp_path / "analysis"
-    assert main(["analyze", str(path), "--out", str(out), "--waiting-times", "--reference-batches", "2"]) == 0
+    assert main(["analyze", str(path), "--out", str(out), "--waiting-times", "--reference-batches", "2",
+                 "--workers", "2"]) == 0
+    # the jump detection says what it does (90 000 frames: fewer than SERIAL_FRAMES, so in this process)
+    printed = capsys.readouterr()
+    assert "N_phi = 3: jump detection: 60 series, 90000 frames\n" in printed.err
     doc = json.loads((out / "summary.json").read_text())
     got = doc["groups"][0]["arches"]["3"]["waiting_times"]
     lo, hi = got["alpha_wait_ci"]
@@ -482,7 +510,7 @@ def test_analyze_measures_the_waits_of_a_synthetic_results_file(tmp_path, capsys
     finally:
         plt.close(fig)
     assert "waiting_times_gamma8.4_L4.2_nphi3.png" in doc["figures"]
-    assert "alpha_wait = " in capsys.readouterr().out
+    assert "alpha_wait = " in printed.out
 
 
 def test_measure_recovers_a_ctrw_and_flags_creep():

@@ -27,6 +27,7 @@ import contextlib
 import json
 import math
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -227,10 +228,33 @@ def _finite(v):
     return float(v) if np.isfinite(v) else None
 
 
-def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=MSD_RANGE, chosen_lags=(), n_phi=1):
+class _Every:
+    """A log that passes on a line at most every ``interval`` seconds (the first at once): progress of a loop
+    whose passes may take a fraction of a second or ten seconds, in a log of a line every ten seconds or so."""
+
+    def __init__(self, say, interval: float = 10.0):
+        self.say, self.interval, self.last = say, interval, -math.inf
+
+    def __call__(self, line: str) -> None:
+        now = time.perf_counter()
+        if now - self.last >= self.interval:
+            self.last = now
+            self.say(line)
+
+
+def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=MSD_RANGE, chosen_lags=(), n_phi=1,
+                   log=None):
     """The numbers of one ensemble of arches (one N_phi of one group): EB on the plateau, alpha from both fits
     with bootstrap errors (alpha_msd over ``msd_range``, frames), the CTRW beside the data, the ensemble sizes
-    N(T); and the data for its figures (``note``: why there is no TAMSD at all, None where there is one)."""
+    N(T); and the data for its figures (``note``: why there is no TAMSD at all, None where there is one).
+    ``log``: a callable given one line as each stage starts and at most every 10 s within the CTRW reference
+    (a paper-sized ensemble's analysis takes minutes), or None."""
+    say = log if log is not None else (lambda line: None)
+    t0 = time.perf_counter()
+
+    def stage(what):
+        say(f"{what} [{time.perf_counter() - t0:.0f} s]")
+
     out = {"n_arches": len(series)}
     data = {"series": series, "ens": None, "note": None, "model": None, "model_note": None, "msd_fit_range": None}
     if not series:
@@ -250,6 +274,7 @@ def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=
     chosen = sorted({int(lag) for lag in chosen_lags})
     inside = [lag for lag in chosen if 1 <= lag <= Ts[-1] // 2]
     lags = np.union1d(lags, np.asarray(inside, dtype=np.int64)) if inside else lags
+    stage(f"TAMSD of {len(series)} arches on {Ts.size} T x {lags.size} lags")
     ens = stats.ensemble_tamsd(series, lifetimes, Ts, lags, margin=margin)
     if chosen:
         # <delta^2> at the lags the user chose (--lags), at every T, with the ensemble size behind each mean
@@ -289,6 +314,7 @@ def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=
             _null(out, key, why)
     else:
         first = min(FIT_MIN_LAG, fit_lag)
+        stage(f"alpha_TAMSD fits, {FIT_RESAMPLES} bootstrap resamples each")
         out["alpha_tamsd_fit"] = (f"exact finite-Delta/T form over Delta >= {first}, Delta < T/2, T with >= "
                                   f"{MIN_ARCHES_TAMSD} arches, weights N(T); bootstrap error over arches")
         exact = fit_alpha_exact(ens, min_lag=first, min_arches=MIN_ARCHES_TAMSD, resamples=FIT_RESAMPLES, rng=rng)
@@ -296,6 +322,7 @@ def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=
         single = fit_alpha_scaling(ens, fit_lag, min_arches=MIN_ARCHES_TAMSD, resamples=FIT_RESAMPLES, rng=rng)
         _set_fit(out, "alpha_tamsd_single_lag", single.alpha, single.alpha_err, single.note, len(series))
 
+    stage("MSD and its fit")
     t, msd, _ = stats.ensemble_msd(series)
     t_range, range_note = _msd_fit_range(t, msd, longest, Ts, msd_range)
     out["msd_fit_range"] = list(t_range)
@@ -331,8 +358,12 @@ def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=
         data["model"] = {"alpha": float(a_ref), "limit": stats.eb_limit(a_ref)}
         out["eb_reference"] = {}
         for jumps in ("independent", "common"):
+            stage(f"CTRW reference, {jumps} jumps: {reference_batches} twins of every arch")
+            every = _Every(lambda line, jumps=jumps: say(f"CTRW reference, {jumps} jumps: {line} "
+                                                         f"[{time.perf_counter() - t0:.0f} s]"))
+            every.last = time.perf_counter()  # the stage's line has just been said
             ref = reference_eb(a_ref, [len(x) for x in series], lifetimes, Ts, lags, EB_RATIO_EDGES, n_phi=n_phi,
-                               jumps=jumps, margin=margin, batches=reference_batches, rng=rng)
+                               jumps=jumps, margin=margin, batches=reference_batches, rng=rng, log=every)
             data["model"][jumps] = ref
             ok = np.isfinite(ref.eb)
             out["eb_reference"][jumps] = {f"{r:.3g}": {"eb": float(e), "se": _finite(se), "spread": _finite(sp)}
@@ -585,12 +616,13 @@ def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
 
 
 def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, rng=None, msd_range=MSD_RANGE,
-              lags=(), waiting_times: bool = False, log=None):
+              lags=(), waiting_times: bool = False, log=None, workers: int | None = None):
     """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
     ``msd_range``: frames of the alpha_msd fit; ``waiting_times``: also the waits between the arches'
     reconfigurations, measured directly (:func:`warpgran.waiting_times.measure`, key ``waiting_times`` of each
     N_phi's numbers); ``log``: a callable given one line as each group and each arch size starts (the angle
-    analyses of a large ensemble take minutes), or None.
+    analyses of a large ensemble take minutes), and the jump detection's progress, or None; ``workers``: the jump
+    detection's processes (:func:`warpgran.waiting_times.detect_all`; None: one per core).
 
     Every row is an observation as :func:`warpgran.io.observations` reads it: a replica stopped by the numerical
     watch is censored at its last sound look, and enters no angle analysis but the waiting times (its series up
@@ -674,7 +706,9 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                 say(f"Gamma = {gamma:g}  L = {L:g}  N_phi = {n_phi}: {len(series)} arch series (TAMSD, fits, CTRW "
                     f"reference x {reference_batches}" + (", waiting times)" if waiting_times else ")"))
                 life = np.where(censored[rows], rep["t_max"][rows], rep["unclog_time"][rows])
-                numbers, data = _arch_analysis(series, life, margin, rng, reference_batches, msd_range, lags, n_phi)
+                numbers, data = _arch_analysis(series, life, margin, rng, reference_batches, msd_range, lags, n_phi,
+                                               log=lambda line, n_phi=n_phi: say(f"Gamma = {gamma:g}  L = {L:g}  "
+                                                                                 f"N_phi = {n_phi}: {line}"))
                 if waiting_times:
                     from .waiting_times import measure
 
@@ -687,7 +721,9 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                         and int(rep["arch_size"][i]) - 2 == n_phi], n_phi)
                     numbers["waiting_times"] = data["waiting_times"] = measure(
                         series + sound,
-                        alpha_reference={"tamsd": numbers.get("alpha_tamsd"), "msd": numbers.get("alpha_msd")})
+                        alpha_reference={"tamsd": numbers.get("alpha_tamsd"), "msd": numbers.get("alpha_msd")},
+                        workers=workers, log=lambda line, n_phi=n_phi: say(f"Gamma = {gamma:g}  L = {L:g}  N_phi = "
+                                                                           f"{n_phi}: {line}"))
                     if sound:
                         numbers["waiting_times"]["series_failed"] = len(sound)
                         numbers["waiting_times"]["series_failed_note"] = (
@@ -1135,7 +1171,7 @@ def json_ready(v):
 
 
 def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, seed: int = 0, results=None,
-            msd_range=MSD_RANGE, lags=(), waiting_times: bool = False, log=None) -> dict:
+            msd_range=MSD_RANGE, lags=(), waiting_times: bool = False, log=None, workers: int | None = None) -> dict:
     """Write summary.json and summary.txt, then the figures, for a results file, or for several (one ensemble
     made in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at
     its ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``; ``results``:
@@ -1143,7 +1179,8 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
     (``tamsd_at_lags``); ``msd_range``: frames (periods) of the alpha_msd fit, the
     paper's T = 1500-50000 by default (each ensemble states the range it used in ``msd_fit_range``);
     ``waiting_times``: the waits between reconfigurations too (:func:`summarize`), a figure per ensemble;
-    ``log``: a callable given one line at each stage (each group and arch size, the figures), or None.
+    ``log``: a callable given one line at each stage (each group and arch size, the figures), or None;
+    ``workers``: the waiting times' jump detection's processes (:func:`summarize`).
 
     summary.json is written twice: first with the numbers (``figures`` empty, ``figures_note`` saying they
     are to come), so that no figure can cost them, then with the figures written and the notes drawn in them
@@ -1153,7 +1190,8 @@ def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, see
     results = read_ensemble(path) if results is None else results
     summary, figdata = summarize(results, margin=margin, reference_batches=reference_batches,
                                  rng=np.random.default_rng(seed),
-                                 msd_range=msd_range, lags=lags, waiting_times=waiting_times, log=log)
+                                 msd_range=msd_range, lags=lags, waiting_times=waiting_times, log=log,
+                                 workers=workers)
     sizes, size_notes = arch_size_histogram(results["replicas"])
     doc = {"source": ", ".join(results["attrs"]["sources"]), "margin_periods": margin,
            "eb_ratio_range": list(EB_RATIOS), "eb_ratio_edges": EB_RATIO_EDGES,

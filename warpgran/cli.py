@@ -289,6 +289,9 @@ def _parser():
                    help="also measure the waits between each arch's reconfigurations directly (change points of "
                         "its angle series; their Kaplan-Meier survival, the Pareto tail alpha beside alpha_TAMSD "
                         "and alpha_MSD, the EB of the event counts; docs/statistics.md; needs ruptures)")
+    a.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                   help="processes for --waiting-times' change points (default one per CPU core; the same "
+                        "result with any number)")
     a.add_argument("--reference-batches", type=_batches, default=8,
                    help="twins of every arch simulated for the CTRW reference EB beside the data, built like the "
                         "data (default 8, at least 2: its standard error is the spread over them)")
@@ -533,7 +536,7 @@ def analyze(args) -> int:
         return _analyze_lab(results, waveforms, out)
     res = run(paths, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
               lags=args.lags, msd_range=tuple(args.msd_range), waiting_times=args.waiting_times,
-              log=lambda line: print(f" analyze: {line}", file=sys.stderr, flush=True))
+              log=lambda line: print(f" analyze: {line}", file=sys.stderr, flush=True), workers=args.workers)
     print(res["table"], end="")
     if args.waiting_times:
         for line in _waiting_time_lines(res["summary"]["groups"]):

@@ -213,7 +213,7 @@ class ReferenceEB:
 def reference_eb(alpha: float, series_lengths, lifetimes, T_values, lags, ratio_edges, *, n_phi: int,
                  jumps: str = "independent", margin: int = 100, batches: int = 8, rng=None, t0: float = 1.0,
                  max_lag_fraction: float = 0.5, xi_ratio: float = 0.1,
-                 chunk_arches: int = CHUNK_ARCHES) -> ReferenceEB:
+                 chunk_arches: int = CHUNK_ARCHES, log=None) -> ReferenceEB:
     """EB against Delta/T of frame-sampled CTRW arches built exactly like the data's.
 
     For each of the data's arches i (``series_lengths[i]`` frames, lifetime ``lifetimes[i]`` frames: the
@@ -233,7 +233,8 @@ def reference_eb(alpha: float, series_lengths, lifetimes, T_values, lags, ratio_
     TAMSD grid (:func:`warpgran.stats.tamsd_grid`, one cumulative sum per lag and arch; 95 % of the time), plus
     the walks; only frames 0 .. the largest T an arch can enter are simulated. Measured on 2 cores: 9.2 s per
     batch for 704 arches of up to 5e4 frames and 5 angles on analyze's grid (ten T from 1500, fifteen lags),
-    330 MB peak; 0.2 - 0.4 s per batch for 300 arches of up to 5000 frames and 1 - 2 angles.
+    330 MB peak; 0.2 - 0.4 s per batch for 300 arches of up to 5000 frames and 1 - 2 angles. ``log``: a callable
+    given one line after each batch ("batch b/batches"), or None.
     Returns a :class:`ReferenceEB`.
     """
     alpha = _check_alpha(alpha)
@@ -255,7 +256,7 @@ def reference_eb(alpha: float, series_lengths, lifetimes, T_values, lags, ratio_
     frames = np.where(usable, Ts[None, :], -1).max(axis=1)[keep] + 1
     eb_b, xi_b, count = [], [], None
     centres = np.sqrt(edges[:-1] * edges[1:])
-    for _ in range(batches):
+    for batch in range(batches):
         parts = []
         for s in range(0, max(keep.size, 1), chunk_arches):
             sel = slice(s, s + chunk_arches)
@@ -267,6 +268,8 @@ def reference_eb(alpha: float, series_lengths, lifetimes, T_values, lags, ratio_
         eb_b.append(eb)
         xi_b.append(xi)
         count = ens.count
+        if log is not None:
+            log(f"batch {batch + 1}/{batches}")
     eb_b = np.array(eb_b)
     finite = np.isfinite(eb_b).sum(axis=0)
     mean, spread = np.full(centres.size, np.nan), np.full(centres.size, np.nan)

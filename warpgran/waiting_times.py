@@ -8,7 +8,8 @@ periods.
 
 * :func:`detect_jumps` -- the frames where a new arch configuration starts: the optimal segmentation of the
   series into constant pieces under white Gaussian jitter (PELT on the least-squares cost) with a BIC penalty
-  measured on the series' own noise (:data:`PENALTY_RULE`);
+  measured on the series' own noise (:data:`PENALTY_RULE`); :func:`detect_all` for many series, in processes,
+  with progress;
 * :func:`waiting_times` -- the waits between consecutive jumps, the last right-censored, the first censored,
   complete or dropped (:func:`measure` drops it: a forward recurrence time, ``first``);
 * :func:`pareto_tail_mle` -- alpha of a Pareto tail above t_min with right-censoring (the censored-Pareto /
@@ -30,7 +31,9 @@ argument.
 import dataclasses
 import itertools
 import math
+import os
 import statistics
+import time
 
 import numpy as np
 
@@ -41,6 +44,7 @@ __all__ = [
     "PENALTY_RULE",
     "MAD_TO_SIGMA",
     "noise_scale",
+    "detect_all",
     "detect_jumps",
     "FIRST_WAIT",
     "waiting_times",
@@ -196,6 +200,65 @@ def detect_jumps(series, *, penalty: float | None = None, min_size: int = 2, sig
     z = np.ascontiguousarray((x[:, keep] - x[0, keep]) / s[keep])
     bkps = ruptures.KernelCPD(kernel="linear", min_size=min_size).fit(z).predict(pen=pen)
     return np.asarray(bkps[:-1], dtype=np.int64)
+
+
+SERIAL_FRAMES = 200_000
+"""Total frames below which :func:`detect_all` detects in this process: starting worker processes costs about a
+second, more than the detection of that many frames with many jumps takes."""
+
+
+def detect_all(series_list, *, workers: int | None = None, log=None, log_interval: float = 10.0) -> list:
+    """:func:`detect_jumps` (the default penalty) of every series of ``series_list``, in order.
+
+    PELT's pruning fails on a series with few jumps, where its cost grows as frames^2: about 2 s for 2e4 frames
+    without a jump on one core, a minute for 1e5 (measured, 2026-12-24), and the paper's ensembles hold hundreds
+    of such arches. The series are therefore spread over ``workers`` processes (None: one per CPU core this
+    process may use; 1: this process), the longest first, unless they hold fewer than :data:`SERIAL_FRAMES`
+    frames in all; each series' jumps are the same in any process and order. ``log``: a callable given one line
+    at the start and then at most every ``log_interval`` seconds while series remain (done, frames done, elapsed),
+    or None."""
+    items = [_series(s, f"series_list[{k}]") for k, s in enumerate(series_list)]
+    if workers is None:
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = _positive_int(workers, "workers")
+    say = log if log is not None else (lambda line: None)
+    total = sum(len(x) for x in items)
+    serial = workers == 1 or len(items) < 2 or total < SERIAL_FRAMES
+    say(f"jump detection: {len(items)} series, {total} frames" + ("" if serial else f", {workers} processes"))
+    t0 = last = time.perf_counter()
+    out = [None] * len(items)
+    done = frames_done = 0
+
+    def progress():
+        nonlocal last
+        now = time.perf_counter()
+        if now - last >= log_interval and done < len(items):
+            last = now
+            say(f"jump detection: {done}/{len(items)} series, {frames_done}/{total} frames [{now - t0:.0f} s]")
+
+    if serial:
+        for k, x in enumerate(items):
+            out[k] = detect_jumps(x)
+            done, frames_done = done + 1, frames_done + len(x)
+            progress()
+        return out
+    import concurrent.futures
+    import multiprocessing
+
+    order = sorted(range(len(items)), key=lambda k: -len(items[k]))  # the longest first: the last to finish is short
+    # spawn: a worker starts clean (no copy of this process's threads, e.g. a progress timer, or its locks)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(items)),
+                                                mp_context=multiprocessing.get_context("spawn")) as pool:
+        pending = {pool.submit(detect_jumps, items[k]): k for k in order}
+        while pending:
+            finished, _ = concurrent.futures.wait(pending, timeout=log_interval,
+                                                  return_when=concurrent.futures.FIRST_COMPLETED)
+            for fut in finished:
+                k = pending.pop(fut)
+                out[k] = fut.result()
+                done, frames_done = done + 1, frames_done + len(items[k])
+            progress()
+    return out
 
 
 def match_jumps(true_frames, detected_frames, *, tolerance: int = 2) -> tuple[int, float, float]:
@@ -526,7 +589,7 @@ docs/benchmarks/waiting_times.json) is at 20."""
 
 
 def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: float = 0.95,
-            alpha_reference: dict | None = None) -> dict:
+            alpha_reference: dict | None = None, workers: int | None = None, log=None) -> dict:
     """The waiting times of the recorded arches, directly: every series of at least :data:`MIN_FRAMES` frames (each
     an arch's stroboscopic angles up to its collapse, (frames, N_phi)) segmented by :func:`detect_jumps`; its waits
     by :func:`waiting_times` with the first dropped (the recording starts when the vibration starts, not at a
@@ -553,7 +616,8 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
     * the counts: ``series``, ``series_used``, ``series_left_out`` (those not used, by why: not a (frames, N_phi)
       array, shorter than MIN_FRAMES, not finite), ``jumps``, ``waits``, ``censored``; ``penalty_rule``.
 
-    No series long enough, or no complete wait above t_min, gives NaN numbers with a ``note`` saying so."""
+    No series long enough, or no complete wait above t_min, gives NaN numbers with a ``note`` saying so.
+    ``workers`` and ``log``: the jump detection's processes and progress lines (:func:`detect_all`)."""
     t_min = _positive(t_min, "t_min")
     if not 0.0 < confidence < 1.0:
         raise ConfigError(f"confidence = {confidence!r}: must be in (0, 1)")
@@ -581,7 +645,7 @@ def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: flo
                    note=f"no finite (frames, N_phi) arch series of at least {MIN_FRAMES} frames"
                    + (f" (left out: {left})" if left else ""))
         return out
-    jumps = [detect_jumps(s) for s in used]
+    jumps = detect_all(used, workers=workers, log=log)
     pieces = [waiting_times(j, len(s), first="drop") for j, s in zip(jumps, used)]
     waits = np.concatenate([w for w, _ in pieces]) if pieces else np.zeros(0, np.int64)
     cens = np.concatenate([c for _, c in pieces]) if pieces else np.zeros(0, bool)
