@@ -33,6 +33,19 @@ def test_the_check_before_timing_matches_its_stored_cpu_reference_bitwise():
     assert bench_engine.check_against_cpu(load_packing(bench_engine.PACKING), "cpu", {}) == 0.0
 
 
+def test_the_stored_contact_count_is_that_of_the_full_list_cuda_runs():
+    """The traffic model's history bytes rest on the stored touching contacts per grain: they must be today's,
+    on the full list (each grain holds every touching partner); a half list holds each pair once, half as many,
+    and the model then undercounts the bytes a CUDA step moves."""
+    packing = load_packing(bench_engine.PACKING)
+    stored = float(np.load(bench_engine.CPU_REFERENCE)["contacts_per_grain"])
+    assert bench_engine.contacts_per_grain_of(packing) == stored
+    half = bench_engine.build(packing, 1, "cpu", "float64", pair_list="half")
+    sim = wg.Simulator(half, dt=1e-4, skin=0.2, neighbor_capacity=32)
+    sim.run(200)
+    assert bench_engine.contacts_per_grain(sim) == pytest.approx(stored / 2, rel=0.05)
+
+
 def test_the_one_world_step_only_diagnostic_runs():
     """``step_only_graph_rate``, which the benchmark calls at R = 1 on CUDA only."""
     model = bench_engine.build(load_packing(bench_engine.PACKING), 1, "cpu", "float64")
@@ -253,3 +266,42 @@ def test_the_session_script_runs_the_benchmarks_asked_for(tmp_path, env, expecte
     got = [[c[c.index("--precision") + 1]] if "--precision" in c else ["profile"] for c in calls]
     assert got == expected
     assert all("tools/bench_engine.py" in c or "tools/profile_gpu.py" in c for c in calls)
+
+
+def _tree_copy(dest, edit=None):
+    """This tree's warpgran/ and tools/ copied to ``dest`` (a base for bench_gpu_ab), ``edit(dest)`` applied."""
+    import shutil
+
+    for part in ("warpgran", "tools"):
+        shutil.copytree(ROOT / part, dest / part, ignore=shutil.ignore_patterns("__pycache__"))
+    if edit is not None:
+        edit(dest)
+    return dest
+
+
+@pytest.mark.slow  # measured 10-15 s: four worker processes
+def test_the_gpu_ab_benchmark_times_two_trees_and_refuses_a_change_of_the_physics(tmp_path):
+    """bench_gpu_ab on the CPU, one world: against a copy of this tree the two sides end in the same state and the
+    record says so; against a copy whose benchmark scene vibrates at another Gamma it stops in one line."""
+    out = tmp_path / "ab.json"
+    same = _tree_copy(tmp_path / "same")
+    args = ("--device", "cpu", "--worlds", 1, "--precision", "float64", "--grain-steps", 1e5, "--rounds", 1,
+            "--repeats", 1, "--out", out)
+    text = tool("bench_gpu_ab.py", "--base", same, *args)
+    (rec,) = json.loads(out.read_text())
+    assert rec["same_state_bitwise"] and rec["steps"] == 200 and rec["max_registers"] == 96
+    assert len(rec["seconds"]["base"]) == len(rec["seconds"]["this"]) == 1 and "ratio (fastest)" in text
+
+    def other_gamma(dest):
+        f = dest / "tools" / "bench_engine.py"
+        f.write_text(f.read_text().replace("GAMMA, FREQ = 14.0, 10.0", "GAMMA, FREQ = 13.0, 10.0"))
+
+    other = _tree_copy(tmp_path / "other", other_gamma)
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "bench_gpu_ab.py"), "--base", str(other),
+                           *map(str, args)], capture_output=True, text=True)
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines()[-1] == ("bench_gpu_ab: float64 R=1: the two sides end in different states; "
+                                                    "a speed change must not change the physics")
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "bench_gpu_ab.py"), "--base", str(tmp_path),
+                           *map(str, args)], capture_output=True, text=True)
+    assert proc.returncode != 0 and "no warpgran/__init__.py and tools/bench_engine.py there" in proc.stderr

@@ -116,8 +116,11 @@ def contacts_per_grain(sim):
 
 def contacts_per_grain_of(packing):
     """Touching partners per grain of the benchmark packing (one world, float64, after 200 steps on the CPU;
-    stored with the CPU check reference since the GPU machine compiles no CPU kernels)."""
-    model = build(packing, 1, "cpu", "float64")
+    stored with the CPU check reference since the GPU machine compiles no CPU kernels), on the full list that
+    CUDA runs: each grain reads and writes the history of every touching partner. (The CPU's default half list
+    holds each pair once and would count half of them: 1.77 instead of 3.46, which made the traffic model's
+    bytes 27 B (float32, mixed) and 54 B (float64) short until 2026-12-24.)"""
+    model = build(packing, 1, "cpu", "float64", pair_list="full")
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32)
     sim.run(200)
     return contacts_per_grain(sim)
@@ -302,7 +305,7 @@ def main():
     def measure(prec, worlds, block_dim, max_registers, record=True):
         model = build(packing, worlds, args.device, prec)
         sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100,
-                           block_dim=block_dim, max_registers=max_registers or None)
+                           block_dim=block_dim, max_registers=max_registers)  # 0: no cap
         steps = min(args.max_steps, max(200, int(round(args.grain_steps / (worlds * n_grains) / 100.0)) * 100))
         # compile, capture, first rebuild: the setup step and whole chunks (100 on CUDA, 50 on the CPU), so that the
         # timed runs replay the graph recorded here (an odd count would record the other buffer's in the first run)
