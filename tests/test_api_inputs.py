@@ -133,12 +133,27 @@ def test_two_grains_with_one_centre_inside_the_other_are_refused_at_finalize(sec
     (dict(dt=1e-4, graph_steps=True), r"graph_steps = True"),
     (dict(dt=1e-4, block_dim=0), r"block_dim = 0: must be an integer in 1 .. 1024"),
     (dict(dt=1e-4, block_dim=2048), r"block_dim = 2048"),
+    (dict(dt=1e-4, max_registers=-1), r"max_registers = -1: must be an integer in 0 .. 255"),
+    (dict(dt=1e-4, max_registers=64.5), r"max_registers = 64.5"),
 ])
 def test_the_simulator_refuses_bad_arguments_in_one_line(kw, match):
     model = builder().finalize("cpu")
     with pytest.raises(wg.ConfigError, match=match) as e:
         wg.Simulator(model, **kw)
     one_line(e)
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64", "mixed"])
+def test_the_step_launch_defaults_to_the_precisions_measured_best(precision):
+    """None: simulate.LAUNCH's block and cap for the model's precision; 0: no cap; given values win."""
+    from warpgran.simulate import LAUNCH
+
+    model = builder().finalize("cpu", precision=precision)
+    block, cap = LAUNCH[precision]
+    assert wg.Simulator(model, dt=1e-4)._launch == {"block_dim": block, "max_registers": cap}
+    assert wg.Simulator(model, dt=1e-4, max_registers=0)._launch == {"block_dim": block, "max_registers": None}
+    assert wg.Simulator(model, dt=1e-4, block_dim=256, max_registers=80)._launch == {"block_dim": 256,
+                                                                                      "max_registers": 80}
 
 
 @pytest.mark.parametrize("call,match", [

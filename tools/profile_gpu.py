@@ -167,7 +167,7 @@ def profile_variant(model, block_dim, max_registers, steps, contacts):
     """The step kernel of ``model`` (a bench_engine scene) under one launch variant: its kernel times over
     ``steps`` eager steps after a warm-up, properties, rate and achieved model bandwidth; and the simulator."""
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100, block_dim=block_dim,
-                       max_registers=max_registers or None, graph=False)
+                       max_registers=max_registers, graph=False)
     sim.run(201)  # compile, first rebuild, warm-up
     times = kernel_times(sim, steps)
     rec = {"block_dim": block_dim, "max_registers": max_registers or None, "kernel_ms": times,
@@ -183,13 +183,13 @@ def one_world(packing, device, precision, block_dim, max_registers, steps=2000, 
     """Seconds per step of one world inside the captured graph, beside its step kernel's own GPU time."""
     model = be.build(packing, 1, device, precision)
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100, block_dim=block_dim,
-                       max_registers=max_registers or None)
+                       max_registers=max_registers)
     sim.run(201)
     med, _ = be.time_run(sim, steps, repeats)
     # the same step kernels captured without the rebuild check's conditional node (not a valid simulation)
     no_check_us = 1e6 * model.grain_count / be.step_only_graph_rate(sim, steps=steps, repeats=repeats)
     eager = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100, block_dim=block_dim,
-                         max_registers=max_registers or None, graph=False)
+                         max_registers=max_registers, graph=False)
     eager.run(201)
     times = kernel_times(eager, 200)
     graph_us = 1e6 * med / steps
@@ -231,7 +231,7 @@ def child(args):
     (``--child``)."""
     model = be.build(load_packing(be.PACKING), args.worlds, args.device, args.precision[0])
     sim = wg.Simulator(model, dt=1e-4, skin=0.2, neighbor_capacity=32, graph_steps=100, graph=False,
-                       block_dim=args.block_dim, max_registers=args.max_registers or None)
+                       block_dim=args.block_dim, max_registers=args.max_registers)
     sim.run(200)
     wp.synchronize_device(model.device)
 

@@ -46,6 +46,16 @@ DT_MAX = 1.0
 diameter, so no contact can be resolved (the stable steps of the paper's contacts are ~1e-3 or less)."""
 
 
+LAUNCH = {"float32": (128, 64), "float64": (128, 96), "mixed": (128, 72)}
+"""The step kernel's launch on CUDA per precision, (threads per block, register cap): the fastest of those
+timed at R = 1000 worlds of the paper scene on an H100 (docs/performance.md, 2026-12-24; engine.json): float32
+6.44e9 grain-steps/s against 5.56e9 with blocks of 256 and no cap (the launch used before), mixed 5.93e9 against
+5.00e9, float64 3.49e9 against 3.30e9 with blocks of 128 and no cap. A cap trades registers for resident warps
+(the kernel waits on memory latency) until its spills cost more. The launch changes only how registers are
+allocated, not the arithmetic (tools/bench_gpu_ab.py records each launch's final state to compare). On the CPU
+neither value is used."""
+
+
 class Simulator:
     """Advances a :class:`~warpgran.model.Model`'s worlds in time.
 
@@ -55,7 +65,8 @@ class Simulator:
     lists no more pairs in a world of grains inside the domain and only delays rebuilds);
     ``graph_steps`` steps per captured graph (even; on the CPU the largest even
     divisor of it up to 50, since recording is slow and replaying cheap there).
-    ``block_dim`` and ``max_registers`` tune the step kernel's launch on CUDA (docs/performance.md).
+    ``block_dim`` and ``max_registers`` tune the step kernel's launch on CUDA (docs/performance.md): None takes the
+    precision's measured best (:data:`LAUNCH`), ``max_registers = 0`` no cap.
     ``graph``: capture chunks of ``graph_steps`` steps and replay them (CUDA graphs with a conditional node
     for the rebuild; on the CPU Warp's launch recording, which removes the per-launch Python cost); default
     on where supported. The same captured code runs on the CPU in the tests.
@@ -66,7 +77,7 @@ class Simulator:
 
     def __init__(self, model: Model, *, dt: float, neighbor_capacity: int = 32, skin: float = 0.1,
                  state: State | None = None, control: Control | None = None, graph_steps: int = 50,
-                 block_dim: int = 256, max_registers: int | None = None, graph: bool | None = None):
+                 block_dim: int | None = None, max_registers: int | None = None, graph: bool | None = None):
         dt = _check.real("dt", dt, f"finite and > 0, below {DT_MAX:g} (time step in sqrt(d1/g))")
         if not (math.isfinite(dt) and 0.0 < dt < DT_MAX):
             raise ConfigError(f"dt = {dt!r}: must be finite and > 0, below {DT_MAX:g} (time step in sqrt(d1/g): "
@@ -90,8 +101,12 @@ class Simulator:
         self.wall_cost = WallCost(model)  # the walls' work and motion per world (Features.wall_costs; else dummies)
         self.steps = 0  # host copy of the clock: step index n of self.state.x
         self.graph_steps = graph_steps
-        block_dim = _check.integer("block_dim", block_dim, 1, 1024, " (threads per CUDA block)")
-        self._launch = {"block_dim": int(block_dim), "max_registers": max_registers}
+        best_block, best_cap = LAUNCH[model.precision.value]
+        block_dim = _check.integer("block_dim", best_block if block_dim is None else block_dim, 1, 1024,
+                                   " (threads per CUDA block)")
+        max_registers = _check.integer("max_registers", best_cap if max_registers is None else max_registers, 0,
+                                       255, " (registers per thread of the step kernel on CUDA; 0: no cap)")
+        self._launch = {"block_dim": int(block_dim), "max_registers": int(max_registers) or None}
         self._graphs = {}  # one per starting buffer: an odd eager chunk leaves the state in the other one
         self._recorded = {}
         if graph is None:
