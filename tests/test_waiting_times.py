@@ -222,6 +222,17 @@ def test_detect_all_gives_each_series_its_own_jumps_in_order(monkeypatch, worker
     assert any(line.startswith("jump detection: ") and "/6 series" in line for line in lines[1:])
 
 
+def test_python_m_warpgran_runs_no_command_in_a_spawned_process():
+    """A process that multiprocessing spawns (analyze's jump detection) imports the parent's main module as
+    __mp_main__: ``python -m warpgran``'s must then not run the command again (it would parse the child's argv)."""
+    import subprocess
+    import sys
+
+    code = "import runpy; runpy.run_module('warpgran.__main__', run_name='__mp_main__'); print('imported')"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout == "imported\n", proc.stderr[-500:]
+
+
 def test_detect_all_refuses_a_bad_worker_count():
     with pytest.raises(ConfigError, match="workers"):
         wt.detect_all([np.zeros((30, 1))], workers=0)

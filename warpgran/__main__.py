@@ -5,4 +5,5 @@ import sys
 
 from .cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not in a process that multiprocessing spawns, which imports this as __mp_main__
+    sys.exit(main())

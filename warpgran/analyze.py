@@ -616,13 +616,13 @@ def _unclog_modes(row: dict, gap: np.ndarray, censored: np.ndarray) -> None:
 
 
 def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, rng=None, msd_range=MSD_RANGE,
-              lags=(), waiting_times: bool = False, log=None, workers: int | None = None):
+              lags=(), waiting_times: bool = False, log=None, workers: int | None = 1):
     """Numbers per (Gamma, L) group (and per N_phi for the angle analyses), with the data for the figures;
     ``msd_range``: frames of the alpha_msd fit; ``waiting_times``: also the waits between the arches'
     reconfigurations, measured directly (:func:`warpgran.waiting_times.measure`, key ``waiting_times`` of each
     N_phi's numbers); ``log``: a callable given one line as each group and each arch size starts (the angle
     analyses of a large ensemble take minutes), and the jump detection's progress, or None; ``workers``: the jump
-    detection's processes (:func:`warpgran.waiting_times.detect_all`; None: one per core).
+    detection's processes (:func:`warpgran.waiting_times.detect_all`: 1 this process, None one per core).
 
     Every row is an observation as :func:`warpgran.io.observations` reads it: a replica stopped by the numerical
     watch is censored at its last sound look, and enters no angle analysis but the waiting times (its series up
@@ -1171,7 +1171,7 @@ def json_ready(v):
 
 
 def analyze(path, out_dir, *, margin: int = 100, reference_batches: int = 8, seed: int = 0, results=None,
-            msd_range=MSD_RANGE, lags=(), waiting_times: bool = False, log=None, workers: int | None = None) -> dict:
+            msd_range=MSD_RANGE, lags=(), waiting_times: bool = False, log=None, workers: int | None = 1) -> dict:
     """Write summary.json and summary.txt, then the figures, for a results file, or for several (one ensemble
     made in parts with disjoint fill seeds, :func:`warpgran.io.read_ensemble`: replicas a run left running at
     its ``--time-limit`` count as right-censored at the periods they had run), into ``out_dir``; ``results``:

@@ -536,7 +536,8 @@ def analyze(args) -> int:
         return _analyze_lab(results, waveforms, out)
     res = run(paths, out, margin=args.margin, reference_batches=args.reference_batches, results=results,
               lags=args.lags, msd_range=tuple(args.msd_range), waiting_times=args.waiting_times,
-              log=lambda line: print(f" analyze: {line}", file=sys.stderr, flush=True), workers=args.workers)
+              log=lambda line: print(f" analyze: {line}", file=sys.stderr, flush=True),
+              workers=args.workers)  # None: one per core (this entry point guards its main)
     print(res["table"], end="")
     if args.waiting_times:
         for line in _waiting_time_lines(res["summary"]["groups"]):

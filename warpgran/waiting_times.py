@@ -207,14 +207,17 @@ SERIAL_FRAMES = 200_000
 second, more than the detection of that many frames with many jumps takes."""
 
 
-def detect_all(series_list, *, workers: int | None = None, log=None, log_interval: float = 10.0) -> list:
+def detect_all(series_list, *, workers: int | None = 1, log=None, log_interval: float = 10.0) -> list:
     """:func:`detect_jumps` (the default penalty) of every series of ``series_list``, in order.
 
     PELT's pruning fails on a series with few jumps, where its cost grows as frames^2: about 2 s for 2e4 frames
     without a jump on one core, a minute for 1e5 (measured, 2026-12-24), and the paper's ensembles hold hundreds
-    of such arches. The series are therefore spread over ``workers`` processes (None: one per CPU core this
-    process may use; 1: this process), the longest first, unless they hold fewer than :data:`SERIAL_FRAMES`
-    frames in all; each series' jumps are the same in any process and order. ``log``: a callable given one line
+    of such arches. The series can therefore be spread over ``workers`` processes (1, the default: this
+    process; None: one per CPU core this process may use; ``warpgran analyze`` takes one per core), the longest
+    first, unless they hold fewer than :data:`SERIAL_FRAMES` frames in all; each series' jumps are the same in
+    any process and order. The processes are started by spawning (none copies this process's threads or locks),
+    which imports the caller's main script again in each: a script that asks for more than one process must
+    keep its work under ``if __name__ == "__main__":``, Python's rule for every spawned process. ``log``: a callable given one line
     at the start and then at most every ``log_interval`` seconds while series remain (done, frames done, elapsed),
     or None."""
     items = [_series(s, f"series_list[{k}]") for k, s in enumerate(series_list)]
@@ -589,7 +592,7 @@ docs/benchmarks/waiting_times.json) is at 20."""
 
 
 def measure(series_list, *, t_min: float = T_MIN, T_values=None, confidence: float = 0.95,
-            alpha_reference: dict | None = None, workers: int | None = None, log=None) -> dict:
+            alpha_reference: dict | None = None, workers: int | None = 1, log=None) -> dict:
     """The waiting times of the recorded arches, directly: every series of at least :data:`MIN_FRAMES` frames (each
     an arch's stroboscopic angles up to its collapse, (frames, N_phi)) segmented by :func:`detect_jumps`; its waits
     by :func:`waiting_times` with the first dropped (the recording starts when the vibration starts, not at a
