@@ -248,6 +248,7 @@ def test_the_scaling_script_runs_its_sweeps(tmp_path, mode, seeds):
     ({"BENCH": "full", "BENCH_PREC": "float64 float32"}, [["float64"], ["float32"]]),
     ({"BENCH": "quick"}, [["float64"], ["float32"], ["mixed"]]),
     ({"BENCH": "0", "PROFILE": "1000"}, [["profile"]]),
+    ({"BENCH": "0", "AB_BASE": ".dev/base"}, [["a/b"]]),
 ])
 def test_the_session_script_runs_the_benchmarks_asked_for(tmp_path, env, expected):
     """tools/gpu_session.sh's choices, with python and nvidia-smi replaced by scripts that log their arguments."""
@@ -263,9 +264,14 @@ def test_the_session_script_runs_the_benchmarks_asked_for(tmp_path, env, expecte
                           cwd=ROOT, env=run_env)
     assert proc.returncode == 0, proc.stderr
     calls = [line.split() for line in log.read_text().splitlines() if line.startswith("python")]
-    got = [[c[c.index("--precision") + 1]] if "--precision" in c else ["profile"] for c in calls]
+    got = [[c[c.index("--precision") + 1]] if "--precision" in c else
+           ["a/b"] if "tools/bench_gpu_ab.py" in c else ["profile"] for c in calls]
     assert got == expected
-    assert all("tools/bench_engine.py" in c or "tools/profile_gpu.py" in c for c in calls)
+    assert all(any(t in c for t in ("tools/bench_engine.py", "tools/profile_gpu.py", "tools/bench_gpu_ab.py"))
+               for c in calls)
+    for c in calls:
+        if "tools/bench_gpu_ab.py" in c:  # the base folder and both sizes of batch
+            assert c[c.index("--base") + 1] == ".dev/base" and c[c.index("--worlds") + 1:][:2] == ["1", "1000"]
 
 
 def _tree_copy(dest, edit=None):

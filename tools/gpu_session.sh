@@ -12,6 +12,10 @@
 #   1b. (PROTO=R, default 0: none) the protocol's phases on R worlds beside the step alone, each bounded to
 #      PROTO_SECONDS s (default 90), in the scene's precision or PREC's first (tools/bench_protocol.py)
 #      -> $OUT/protocol.json
+#   1c. (AB_BASE=FOLDER, default none) this tree's engine against the one in FOLDER (another version's warpgran/ and
+#      tools/, e.g. `git archive main warpgran tools scenes pyproject.toml | tar -x -C .dev/base`, carried), side by
+#      side at R = AB_WORLDS (default "1 1000"), each precision's best launch, both ending in the same state bit for
+#      bit (tools/bench_gpu_ab.py)  -> $OUT/gpu_ab.json
 #   2. the work-precision diagrams on the GPU (unless WP=0)    -> $OUT/work_precision_cuda.{json,png}
 #   3. (unless PAPER=0) the paper-scale run, started detached (tools/paper_run.py): FILL_SEEDS hoppers from fill seed SEED at
 #      Gamma = 14, censored at T_MAX periods, stopping itself after TIME_LIMIT s, in the scene's precision or
@@ -28,7 +32,7 @@ set -u
 # the device has no package registry: pure-Python and cp312 dependencies (pydantic, tqdm) travel in .dev/pyd
 # (tools/gpu_pydeps.sh builds it; carry it once per machine beside a warp half)
 export PYTHONPATH=/tmp/site:$PWD/.dev/pyd:$PWD PYTHONUNBUFFERED=1
-: "${BENCH_PREC:=}" "${PROFILE:=0}" "${PROTO:=0}" "${PROTO_SECONDS:=90}" "${SET:=}" "${PREC:=}" "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
+: "${AB_BASE:=}" "${AB_WORLDS:=1 1000}" "${BENCH_PREC:=}" "${PROFILE:=0}" "${PROTO:=0}" "${PROTO_SECONDS:=90}" "${SET:=}" "${PREC:=}" "${FILL_SEEDS:=224}" "${SEED:=1}" "${T_MAX:=20000}" "${TIME_LIMIT:=700}" "${WAIT:=300}" "${WP:=1}" "${BENCH:=full}" "${PAPER:=1}"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 t0=$(date +%s)
 wanted() { [ -z "$BENCH_PREC" ] || [[ " $BENCH_PREC " == *" $1 "* ]]; }
@@ -49,6 +53,10 @@ elif [ "$BENCH" = quick ]; then  # a short lease: the two precisions at 1, 100 a
         --max-registers 80 --worlds 1 1000 --grain-steps 1e9 --repeats 3 --out "$OUT/engine.json"
 fi
 echo "bench: $(( $(date +%s) - t0 )) s"
+if [ -n "$AB_BASE" ]; then
+    python tools/bench_gpu_ab.py --base "$AB_BASE" --device cuda --worlds $AB_WORLDS --out "$OUT/gpu_ab.json"
+    echo "a/b: $(( $(date +%s) - t0 )) s"
+fi
 if [ "$PROFILE" != 0 ]; then
     python tools/profile_gpu.py --device cuda --worlds "$PROFILE" --one-world --ncu --out "$OUT/gpu_profile.json"
     echo "profile: $(( $(date +%s) - t0 )) s"

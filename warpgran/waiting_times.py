@@ -217,9 +217,9 @@ def detect_all(series_list, *, workers: int | None = 1, log=None, log_interval: 
     first, unless they hold fewer than :data:`SERIAL_FRAMES` frames in all; each series' jumps are the same in
     any process and order. The processes are started by spawning (none copies this process's threads or locks),
     which imports the caller's main script again in each: a script that asks for more than one process must
-    keep its work under ``if __name__ == "__main__":``, Python's rule for every spawned process. ``log``: a callable given one line
-    at the start and then at most every ``log_interval`` seconds while series remain (done, frames done, elapsed),
-    or None."""
+    keep its work under ``if __name__ == "__main__":``, Python's rule for every spawned process. ``log``: a
+    callable given one line at the start and then at most every ``log_interval`` seconds while series remain
+    (done, frames done, elapsed), or None."""
     items = [_series(s, f"series_list[{k}]") for k, s in enumerate(series_list)]
     if workers is None:
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
