@@ -311,3 +311,13 @@ def test_the_gpu_ab_benchmark_times_two_trees_and_refuses_a_change_of_the_physic
     proc = subprocess.run([sys.executable, str(ROOT / "tools" / "bench_gpu_ab.py"), "--base", str(tmp_path),
                            *map(str, args)], capture_output=True, text=True)
     assert proc.returncode != 0 and "no warpgran/__init__.py and tools/bench_engine.py there" in proc.stderr
+
+
+def test_the_fill_benchmark_compares_the_two_ways_on_the_same_grains(tmp_path):
+    """bench_fill on the small scene, 3 seeds, one round: a record with both ways' times and the same grains."""
+    out = tmp_path / "fill.json"
+    text = tool("bench_fill.py", "--scene", ROOT / "scenes" / "hopper_small.toml", "--seeds", 3, "--rounds", 1,
+                "--out", out)
+    (rec,) = json.loads(out.read_text())
+    assert rec["same_grains_bitwise"] and rec["seeds"] == 3 and set(rec["seconds"]) == {"numpy", "kernel"}
+    assert rec["build_fill_seconds"] > 0 and "speed-up" in text

@@ -260,6 +260,10 @@ def exercise():
                              start_step=0)
     sim.run(7)
     compute_forces(lab, sim.state, sim.control, sim.neighbors, t=sim.time, dt=sim.dt, update_history=False)
+    # the fill's overlap rule (warpgran.hopper.random_fills)
+    from warpgran.hopper import HopperGeometry, random_fills
+
+    random_fills(HopperGeometry(width=12.0, outlet=4.2), 200, [1, 2], y_range=(10.0, 30.0))
 
 
 @pytest.fixture(scope="module")

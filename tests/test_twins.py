@@ -149,6 +149,49 @@ def test_random_fill_matches_the_sequential_deletion(seed):
     np.testing.assert_array_equal(fast[1], slow[1])
 
 
+def test_random_fills_gives_random_fills_grains_bit_for_bit():
+    """The kernel's overlap rule against random_fill's numpy one: 70 fills of 3000 candidates in W = 20, two
+    launches (FILL_WORLDS_PER_LAUNCH = 64, then 6), each the same grains in the same order."""
+    from warpgran import hopper as hp
+
+    geom = hp.HopperGeometry(width=20.0, outlet=4.2)
+    seeds = list(range(100, 170))
+    got = hp.random_fills(geom, 3000, seeds, y_range=(10.0, 60.0))
+    assert len(got) == 70 and hp.FILL_WORLDS_PER_LAUNCH < 70
+    for seed, (x, r) in zip(seeds, got):
+        ref_x, ref_r = hp.random_fill(geom, 3000, np.random.default_rng(seed), y_range=(10.0, 60.0))
+        assert x.tobytes() == ref_x.tobytes() and r.tobytes() == ref_r.tobytes(), seed
+
+
+def test_random_fills_leaves_a_pair_at_the_cutoff_to_numpys_test(monkeypatch):
+    """A cutoff equal to a drawn pair's distance, so that its squared distance is cut^2 up to rounding: the
+    kernel must leave that pair to the host (the band), and the fill must equal random_fill's with that cutoff,
+    where numpy's strict test keeps the earlier candidate. The host's rule alone: a borderline candidate with a
+    later one at exactly the cutoff survives, one with a later one inside it does not."""
+    from warpgran import hopper as hp
+
+    geom = hp.HopperGeometry(width=20.0, outlet=4.2)
+    rad, x, y, _ = hp._fill_candidates(geom, 500, np.random.default_rng(7), (0.5, 0.6), (10.0, 60.0), None)
+    d2 = (x[1:] - x[0]) ** 2 + (y[1:] - y[0]) ** 2
+    k = int(np.argmin(d2)) + 1  # candidate 0's nearest later neighbour
+    cut = float(np.hypot(x[k] - x[0], y[k] - y[0]))
+    ref = hp.random_fill(geom, 500, np.random.default_rng(7), y_range=(10.0, 60.0), cutoff=cut)
+    flagged = []
+    real = hp._survivors
+
+    def spy(xk, yk, dead, borderline, c):
+        flagged.append(int(np.asarray(borderline).sum()))
+        return real(xk, yk, dead, borderline, c)
+
+    monkeypatch.setattr(hp, "_survivors", spy)
+    (got,) = hp.random_fills(geom, 500, [7], y_range=(10.0, 60.0), cutoff=cut)
+    assert flagged[0] >= 1  # candidate 0's pair went to the host
+    assert got[0].tobytes() == ref[0].tobytes() and got[1].tobytes() == ref[1].tobytes()
+    xs, ys = np.array([0.0, 0.6, 0.0]), np.array([0.0, 0.8, 5.0])  # 0 -> 1 at exactly 1.0
+    assert real(xs, ys, [False] * 3, [True, False, False], 1.0).tolist() == [True, True, True]
+    assert real(xs, ys, [False] * 3, [True, False, False], 1.0000001).tolist() == [False, True, True]
+
+
 @pytest.mark.parametrize("seed", range(40))
 def test_the_deep_wall_overlap_check_matches_brute_force(seed):
     """Worlds of random grains and wall particles (several radii, worlds in any order, grains near and inside

@@ -10,6 +10,7 @@ x = W/2, y = 0. The paper does not say how its outlet size L is measured (SPEC Â
 """
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from .errors import ConfigError
 
 __all__ = ["OUTLET_READINGS", "DEFAULT_OUTLET_READING", "HopperGeometry", "inclined_wall_particles", "random_fill",
-           "random_fill_sequential", "close_pairs", "lattice_fill"]
+           "random_fills", "random_fill_sequential", "close_pairs", "lattice_fill"]
 
 OUTLET_READINGS = ("surface", "centre")
 """How the outlet size L is measured (module docstring): between the two lowest wall particles' surfaces, or
@@ -143,6 +144,107 @@ def random_fill(geometry: HopperGeometry, candidates: int, rng: np.random.Genera
     keep = np.flatnonzero(alive)
     keep = keep[np.argsort(y[keep], kind="stable")]
     return np.stack([x[keep], y[keep]], axis=1), rad[keep]
+
+
+FILL_WORLDS_PER_LAUNCH = 64
+"""Fills whose candidates one launch of :func:`random_fills`' kernel takes (a bound on its arrays: 64 paper fills
+hold 3.2e6 candidates, about 100 MB with the hash grid)."""
+
+BORDERLINE = 1e-9
+"""Relative band about cutoff^2 inside which :func:`random_fills` leaves a pair's distance to the host's numpy
+test: a device's rounding of dx^2 + dy^2 (a fused multiply-add, another order) differs from numpy's by ~1e-16
+relative, far inside it, so the kernel decides only pairs that every rounding decides the same way."""
+
+
+def random_fills(geometry: HopperGeometry, candidates: int, seeds, *, radii=(0.5, 0.6), y_range=(25.0, 400.0),
+                 cutoff: float | None = None, device="cpu") -> list:
+    """:func:`random_fill` of each of ``seeds`` (``numpy.random.default_rng(seed)``), the same grains bit for bit,
+    with the overlap rule on a Warp device: a list of (positions, radii), one per seed.
+
+    The candidates are drawn by numpy exactly as :func:`random_fill` draws them; the closed form of the deletion
+    rule (a candidate survives when no later candidate of its fill lies within the cutoff) is one hash-grid
+    query per candidate in one kernel over the fills of a launch (:data:`FILL_WORLDS_PER_LAUNCH`), each fill
+    binned apart from the others. A pair whose squared distance is within :data:`BORDERLINE` of cutoff^2 is
+    decided on the host by numpy's arithmetic, so the survivors do not depend on the device's rounding. Cost
+    (tools/bench_fill.py, 2 cores, 2026-12-24): 64 paper fills (5e4 candidates each) in 1.6 s, a share of the seeds
+    per thread, against 6.5 s for random_fill in two threads (docs/performance.md)."""
+    from .runtime import init_warp
+
+    wp = init_warp()
+    seeds = list(seeds)
+    out = []
+    for first in range(0, len(seeds), FILL_WORLDS_PER_LAUNCH):
+        drawn = [_fill_candidates(geometry, candidates, np.random.default_rng(s), radii, y_range, cutoff)
+                 for s in seeds[first:first + FILL_WORLDS_PER_LAUNCH]]
+        cut = drawn[0][3]
+        x = np.concatenate([d[1] for d in drawn])
+        y = np.concatenate([d[2] for d in drawn])
+        world = np.repeat(np.arange(len(drawn), dtype=np.int32), candidates)
+        # each fill binned in its own strip of x, a cutoff and more apart (the distances use x and y themselves)
+        shift = (geometry.width + 2.0 * cut + 1.0) * world
+        bins = np.stack([x + shift, y, np.zeros_like(x)], axis=1).astype(np.float32)
+        dev = wp.get_device(device)
+        search = float(cut) * 1.001 + 1e-3  # float32 bins: a margin over the float64 cutoff; a superset only
+        # a table of one cell per cell of the strip (fewer would hash several cells to one and scan them all)
+        span = bins.max(axis=0) - bins.min(axis=0)
+        grid = wp.HashGrid(int(span[0] / search) + 2, int(span[1] / search) + 2, 1, device=dev)
+        points = wp.array(bins, dtype=wp.vec3, device=dev)
+        grid.build(points, search)
+        dead = wp.zeros(len(x), dtype=wp.int32, device=dev)
+        border = wp.zeros(len(x), dtype=wp.int32, device=dev)
+        c2 = float(cut) * float(cut)
+        wp.launch(_later_neighbour_kernel(), dim=len(x), device=dev,
+                  inputs=[grid.id, points, wp.array(x, dtype=wp.float64, device=dev),
+                          wp.array(y, dtype=wp.float64, device=dev), wp.array(world, dtype=wp.int32, device=dev),
+                          search, c2 * (1.0 - BORDERLINE), c2 * (1.0 + BORDERLINE)],
+                  outputs=[dead, border])
+        dead_np, border_np = dead.numpy().astype(bool), border.numpy().astype(bool)
+        for k, (rad, xk, yk, _) in enumerate(drawn):
+            lo = k * candidates
+            alive = _survivors(xk, yk, dead_np[lo:lo + candidates], border_np[lo:lo + candidates], cut)
+            keep = np.flatnonzero(alive)
+            keep = keep[np.argsort(yk[keep], kind="stable")]
+            out.append((np.stack([xk[keep], yk[keep]], axis=1), rad[keep]))
+    return out
+
+
+def _survivors(x, y, dead, borderline, cut) -> np.ndarray:
+    """The candidates of one fill that survive: not ``dead`` (a later candidate within the cutoff, decided by the
+    kernel), and, for those the kernel left ``borderline``, no later candidate within the cutoff by numpy's test
+    (random_fill's arithmetic: (d * d).sum() < cut * cut). A bool array per candidate."""
+    alive = ~np.asarray(dead, dtype=bool)
+    for i in np.flatnonzero(np.asarray(borderline, dtype=bool) & alive):  # rare: a pair within BORDERLINE
+        d = np.stack([x[i + 1:] - x[i], y[i + 1:] - y[i]], axis=1)
+        alive[i] = not ((d * d).sum(axis=1) < cut * cut).any()
+    return alive
+
+
+@functools.lru_cache(maxsize=None)
+def _later_neighbour_kernel():
+    """The kernel of :func:`random_fills` (made at first use: this module imports no Warp otherwise)."""
+    import warp as wp
+
+    @wp.kernel(enable_backward=False)
+    def later_neighbour(grid: wp.uint64, bins: wp.array(dtype=wp.vec3), x: wp.array(dtype=wp.float64),
+                        y: wp.array(dtype=wp.float64), world: wp.array(dtype=wp.int32), search: float,
+                        cut2_below: wp.float64, cut2_above: wp.float64,
+                        dead_out: wp.array(dtype=wp.int32), borderline_out: wp.array(dtype=wp.int32)):
+        # candidate i: dead if a later candidate of its fill is within the cutoff for every rounding (squared
+        # distance below cut2_below), borderline if one is within the band left to the host
+        i = wp.tid()
+        query = wp.hash_grid_query(grid, bins[i], search)
+        j = int(0)
+        while wp.hash_grid_query_next(query, j):
+            if j > i and world[j] == world[i]:
+                dx = x[i] - x[j]
+                dy = y[i] - y[j]
+                d2 = dx * dx + dy * dy
+                if d2 < cut2_below:
+                    dead_out[i] = 1
+                elif d2 < cut2_above:
+                    borderline_out[i] = 1
+
+    return later_neighbour
 
 
 def random_fill_sequential(geometry: HopperGeometry, candidates: int, rng: np.random.Generator, *,

@@ -491,8 +491,9 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     first; the amplitude starts at 0, the protocol switches it on). Returns the Model and the wall-particle
     indices of the lids (to open with :meth:`warpgran.simulate.Simulator.remove_wall_particles`)."""
     from . import hopper as hp
-    from .model import ModelBuilder
+    from .model import ModelBuilder, _device
 
+    dev = _device(device)  # a device that cannot be used: one line, before the fills
     geom = geometry_of(scene)
     seeds = list(seeds)
     b = ModelBuilder(materials=_materials(scene), world_count=len(seeds))
@@ -500,14 +501,21 @@ def build_fill(scene: Scene, *, seeds, device="cpu", gamma=None, pair_list=None)
     top = 0.0
     lids = []
 
-    def fill(seed):
-        return hp.random_fill(geom, scene.grains.candidates, np.random.default_rng(seed), radii=radii,
-                              y_range=scene.grains.fill_height)
+    def fill(part):
+        return hp.random_fills(geom, scene.grains.candidates, part, radii=radii, y_range=scene.grains.fill_height,
+                               device=dev)
 
-    # each world's fill depends on its seed alone; numpy releases the GIL in the array work, so threads fill
-    # a batch faster (0.5 s per paper fill on one core; 64 fills in 11.5 s on 2 cores, 2026-12-16)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, min(len(seeds), os.cpu_count() or 1))) as ex:
-        fills = list(ex.map(fill, seeds))
+    # each world's fill depends on its seed alone (hopper.random_fills: the same grains as random_fill, the overlap
+    # rule in a kernel). On a GPU one call takes the batch; on the CPU, where a kernel runs on one thread and a
+    # launch releases the GIL, the seeds are shared among threads, one per core (64 paper fills: 1.6 s on 2 cores,
+    # against 6.5 s for random_fill in two threads; tools/bench_fill.py, 2026-12-24)
+    if dev.is_cuda:
+        fills = fill(seeds)
+    else:
+        workers = max(1, min(len(seeds), os.cpu_count() or 1))
+        size = max(1, min(hp.FILL_WORLDS_PER_LAUNCH, -(-len(seeds) // workers)))
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as ex:
+            fills = [f for part in ex.map(fill, [seeds[k:k + size] for k in range(0, len(seeds), size)]) for f in part]
     for w, (pos, rad) in enumerate(fills):
         b.add_grains(world=w, positions=pos, radii=rad, masses=(2.0 * rad) ** 3, material=hp.GRAIN)
         lids.append(hp.add_hopper(b, geom, world=w, lid=True, moving=True))
