@@ -165,6 +165,31 @@ def test_replay_reproduces_the_unclogging(small_run):
 
 
 @pytest.mark.slow
+def test_a_long_replay_says_how_far_it_is(small_run, monkeypatch):
+    """replay with progress: with the progress clock advanced 11 s at every reading, a line at each period's check
+    saying the periods replayed of the last frame's and the next frame's time; the frames are the same as
+    without it (the observer only reads the clock)."""
+    import io
+
+    import warpgran.runloop as runloop
+    from warpgran.protocol import replay
+
+    rep = read_results(small_run)["replicas"]
+    state = read_pool(small_run)[int(rep["pool_state"][0])]
+    scene = load_scene(SMALL)
+    plain = [sim.state.x.numpy().copy() for _, sim in replay(scene, state, float(rep["gamma"][0]), [1.0, 3.0])]
+    clock = iter(range(0, 10**6, 11))
+    monkeypatch.setattr(runloop.time, "perf_counter", lambda: float(next(clock)))
+    stream = io.StringIO()
+    said = [sim.state.x.numpy().copy() for _, sim in replay(scene, state, float(rep["gamma"][0]), [1.0, 3.0],
+                                                             progress=stream)]
+    assert all(a.tobytes() == b.tobytes() for a, b in zip(plain, said))
+    lines = [ln for ln in stream.getvalue().splitlines() if "periods (next frame" in ln]
+    assert lines[0].startswith(" replay: 1/3  periods (next frame at 1)")
+    assert lines[-1].startswith(" replay: 3/3  periods (next frame at 3)")
+
+
+@pytest.mark.slow
 def test_render_cli(small_run, tmp_path, capsys):
     from PIL import Image
 

@@ -975,7 +975,8 @@ def render(args) -> int:
         if times and times[0] == 0.0:
             out.append(Frame.from_state(state, geometry=geom, kn=kn))
             times = times[1:]
-        for t, sim in replay(scene, state, gamma, times, device=args.device, waveforms=waveforms, waveform=waveform):
+        for t, sim in replay(scene, state, gamma, times, device=args.device, waveforms=waveforms, waveform=waveform,
+                             progress="stderr"):  # a line every 10 s of a long replay
             fr = Frame.from_sim(sim, 0, geometry=geom, arch=state.arch_grains, time=t)
             out.append(fr)
             print(f" frame at t = {t:g} periods", file=sys.stderr)

@@ -581,7 +581,8 @@ def check_excursions(scene, pool, replicas, waveforms) -> None:
                               f"not inside numerics.skin = {skin:g}: lower its level or raise the skin")
 
 
-def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu", waveforms=None, waveform: int = -1):
+def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu", waveforms=None, waveform: int = -1,
+           progress=None):
     """Run one replica again from its clogged state, alone in a batch of one slot, and yield ``(t, sim)`` at
     each of ``times`` (periods since the start of vibration, in increasing order; ``sim`` holds the state at
     t in slot 0). The walls follow the scene's sine at ``gamma``, or in a lab ``waveforms[waveform]`` (every
@@ -589,7 +590,9 @@ def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu",
     a results file). The trajectory is bitwise the original one where the original ran on the same kind of
     device with the same precision (slot independence, :mod:`warpgran.pool`): a replica's snapshots and its
     collapse can be recovered from the pool without storing positions. It is :func:`run_vibration`'s loop with
-    the same rebuild at every period (its checks are once per period by default) and no other observer."""
+    the same rebuild at every period (its checks are once per period by default) and no other observer but,
+    with ``progress`` (a stream, "stderr", or None), a line every 10 s of the periods replayed (:class:`Progress`:
+    a replica that unclogged after 1e4 periods takes minutes to reach on the CPU)."""
     spp = scene.steps_per_period
     lab = waveforms is not None and waveform >= 0
     if lab and not 0 <= waveform < len(waveforms):
@@ -602,11 +605,25 @@ def replay(scene: Scene, state: ClogState, gamma: float, times, *, device="cpu",
     else:
         sim.control.set_vibration(np.array([scene.vibration.amplitude(gamma)]), scene.vibration.frequency,
                                   np.array([s0]))
-    loop = RunLoop(sim, [Rebuild(spp)])
-    for t in times:
-        target = s0 + int(round(float(t) * spp))
-        if target < sim.steps:
-            raise ConfigError(f"replay times must increase: {t} periods is before the current "
-                              f"{(sim.steps - s0) / spp:g}")
-        loop.run_to(target)
-        yield (sim.steps - s0) / spp, sim
+    times = [float(t) for t in times]
+    last = max(times, default=0.0)
+    goal = [0.0]  # the next frame's time
+
+    def status(loop):
+        done = int((sim.steps - s0) // spp)
+        return None, done, int(math.ceil(last)), f"periods (next frame at {goal[0]:g})"
+
+    bar = Progress(progress, "replay", status, spp, noun="") if progress is not None else None
+    loop = RunLoop(sim, [Rebuild(spp)] + ([bar] if bar is not None else []))
+    try:
+        for t in times:
+            target = s0 + int(round(t * spp))
+            if target < sim.steps:
+                raise ConfigError(f"replay times must increase: {t} periods is before the current "
+                                  f"{(sim.steps - s0) / spp:g}")
+            goal[0] = t
+            loop.run_to(target)
+            yield (sim.steps - s0) / spp, sim
+    finally:
+        if bar is not None:
+            bar.close()
