@@ -148,7 +148,7 @@ def random_fill(geometry: HopperGeometry, candidates: int, rng: np.random.Genera
 
 FILL_WORLDS_PER_LAUNCH = 64
 """Fills whose candidates one launch of :func:`random_fills`' kernel takes (a bound on its arrays: 64 paper fills
-hold 3.2e6 candidates, about 100 MB with the hash grid)."""
+hold 3.2e6 candidates: about 150 MB of arrays with the hash grid)."""
 
 BORDERLINE = 1e-9
 """Relative band about cutoff^2 inside which :func:`random_fills` leaves a pair's distance to the host's numpy
@@ -171,6 +171,7 @@ def random_fills(geometry: HopperGeometry, candidates: int, seeds, *, radii=(0.5
     from .runtime import init_warp
 
     wp = init_warp()
+    dev = wp.get_device(device)
     seeds = list(seeds)
     out = []
     for first in range(0, len(seeds), FILL_WORLDS_PER_LAUNCH):
@@ -183,7 +184,6 @@ def random_fills(geometry: HopperGeometry, candidates: int, seeds, *, radii=(0.5
         # each fill binned in its own strip of x, a cutoff and more apart (the distances use x and y themselves)
         shift = (geometry.width + 2.0 * cut + 1.0) * world
         bins = np.stack([x + shift, y, np.zeros_like(x)], axis=1).astype(np.float32)
-        dev = wp.get_device(device)
         search = float(cut) * 1.001 + 1e-3  # float32 bins: a margin over the float64 cutoff; a superset only
         # a table of one cell per cell of the strip (fewer would hash several cells to one and scan them all)
         span = bins.max(axis=0) - bins.min(axis=0)
