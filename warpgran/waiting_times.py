@@ -250,8 +250,9 @@ def detect_all(series_list, *, workers: int | None = 1, log=None, log_interval: 
 
     order = sorted(range(len(items)), key=lambda k: -len(items[k]))  # the longest first: the last to finish is short
     # spawn: a worker starts clean (no copy of this process's threads, e.g. a progress timer, or its locks)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(items)),
-                                                mp_context=multiprocessing.get_context("spawn")) as pool:
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(items)),
+                                                  mp_context=multiprocessing.get_context("spawn"))
+    try:
         pending = {pool.submit(detect_jumps, items[k]): k for k in order}
         while pending:
             finished, _ = concurrent.futures.wait(pending, timeout=log_interval,
@@ -261,6 +262,10 @@ def detect_all(series_list, *, workers: int | None = 1, log=None, log_interval: 
                 out[k] = fut.result()
                 done, frames_done = done + 1, frames_done + len(items[k])
             progress()
+    except BaseException:  # an error or a signal: the series not yet started are dropped, not waited for
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     return out
 
 
@@ -454,7 +459,8 @@ class EventCounts:
 
 EB_RESAMPLES = 400
 """Bootstrap resamples of the series behind each EB of n(T)'s standard error (:func:`event_counts`): the counts
-are resampled, not the series re-segmented, so 400 cost ~1 ms per T; the se is then known to ~4 %."""
+are resampled, not the series re-segmented, so 400 cost about 20 ms per T for 10-700 series (measured on one
+core, 2026-12-24); the se is then known to about 4 % (1 / sqrt(2 x 400))."""
 
 EB_SE_MIN_SERIES = 10
 """Fewest series an EB of n(T) is given a bootstrap error for. Measured (600 ensembles each, T = 200): the mean
@@ -771,7 +777,7 @@ def draw(result: dict, axes, *, title: str = "") -> list[str]:
                         capsize=3, color=line.get_color(), label="+- bootstrap se over the arches")
         if bare:  # hollow: a value without a measured uncertainty, not a sure one
             a2.plot([r["T"] for r in bare], [r["eb"] for r in bare], "o", mfc="none", color=line.get_color(),
-                    label=f"no error: fewer than {EB_SE_MIN_SERIES} arches")
+                    label=f"no error: fewer than {EB_SE_MIN_SERIES} arches, or no spread among them")
         for r in rows:
             a2.annotate(f"n={r['arches']}", (r["T"], r["eb"]), textcoords="offset points", xytext=(4, 4), fontsize=7)
         keys = ["eb_limit_alpha_wait"] + [k for k in rows[0] if k.startswith("eb_limit_alpha_")
