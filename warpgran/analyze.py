@@ -229,11 +229,12 @@ def _finite(v):
 
 
 class _Every:
-    """A log that passes on a line at most every ``interval`` seconds (the first at once): progress of a loop
-    whose passes may take a fraction of a second or ten seconds, in a log of a line every ten seconds or so."""
+    """A log that passes on a line at most every ``interval`` seconds, counted from ``since`` (a perf_counter
+    time: the last line said; default none, so the first passes at once): progress of a loop whose passes may
+    take a fraction of a second or ten seconds, in a log of a line every ten seconds or so."""
 
-    def __init__(self, say, interval: float = 10.0):
-        self.say, self.interval, self.last = say, interval, -math.inf
+    def __init__(self, say, interval: float = 10.0, since: float = -math.inf):
+        self.say, self.interval, self.last = say, interval, since
 
     def __call__(self, line: str) -> None:
         now = time.perf_counter()
@@ -360,8 +361,8 @@ def _arch_analysis(series, lifetimes, margin, rng, reference_batches, msd_range=
         for jumps in ("independent", "common"):
             stage(f"CTRW reference, {jumps} jumps: {reference_batches} twins of every arch")
             every = _Every(lambda line, jumps=jumps: say(f"CTRW reference, {jumps} jumps: {line} "
-                                                         f"[{time.perf_counter() - t0:.0f} s]"))
-            every.last = time.perf_counter()  # the stage's line has just been said
+                                                         f"[{time.perf_counter() - t0:.0f} s]"),
+                           since=time.perf_counter())  # the stage's line has just been said
             ref = reference_eb(a_ref, [len(x) for x in series], lifetimes, Ts, lags, EB_RATIO_EDGES, n_phi=n_phi,
                                jumps=jumps, margin=margin, batches=reference_batches, rng=rng, log=every)
             data["model"][jumps] = ref
@@ -703,12 +704,17 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                 if collapse_only:
                     notes.insert(0, f"{collapse_only} series left out: no frame before the collapse frame")
                 rows = rows[kept]
-                say(f"Gamma = {gamma:g}  L = {L:g}  N_phi = {n_phi}: {len(series)} arch series (TAMSD, fits, CTRW "
-                    f"reference x {reference_batches}" + (", waiting times)" if waiting_times else ")"))
+                here = f"Gamma = {gamma:g}  L = {L:g}  N_phi = {n_phi}: "
+
+                def say_here(line, here=here):  # this arch size's lines
+                    say(here + line)
+
+                say_here(f"{len(series)} arch series (TAMSD, fits, CTRW reference x {reference_batches}"
+                         + (", waiting times)" if waiting_times else ")"))
                 life = np.where(censored[rows], rep["t_max"][rows], rep["unclog_time"][rows])
+
                 numbers, data = _arch_analysis(series, life, margin, rng, reference_batches, msd_range, lags, n_phi,
-                                               log=lambda line, n_phi=n_phi: say(f"Gamma = {gamma:g}  L = {L:g}  "
-                                                                                 f"N_phi = {n_phi}: {line}"))
+                                               log=say_here)
                 if waiting_times:
                     from .waiting_times import measure
 
@@ -722,8 +728,7 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
                     numbers["waiting_times"] = data["waiting_times"] = measure(
                         series + sound,
                         alpha_reference={"tamsd": numbers.get("alpha_tamsd"), "msd": numbers.get("alpha_msd")},
-                        workers=workers, log=lambda line, n_phi=n_phi: say(f"Gamma = {gamma:g}  L = {L:g}  N_phi = "
-                                                                           f"{n_phi}: {line}"))
+                        workers=workers, log=say_here)
                     if sound:
                         numbers["waiting_times"]["series_failed"] = len(sound)
                         numbers["waiting_times"]["series_failed_note"] = (
