@@ -50,7 +50,10 @@ def main():
     radii = tuple(0.5 * d for d in scene.grains.diameters)
     seeds = list(range(1, args.seeds + 1))
     cores = os.cpu_count() or 1
-    dev = wp.get_device(args.device)
+    try:
+        dev = wp.get_device(args.device)
+    except (ValueError, RuntimeError) as e:
+        sys.exit(f"bench_fill: --device {args.device}: {e}")
 
     def numpy_way():
         def one(seed):
