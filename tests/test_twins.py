@@ -161,6 +161,12 @@ def test_random_fills_gives_random_fills_grains_bit_for_bit():
     for seed, (x, r) in zip(seeds, got):
         ref_x, ref_r = hp.random_fill(geom, 3000, np.random.default_rng(seed), y_range=(10.0, 60.0))
         assert x.tobytes() == ref_x.tobytes() and r.tobytes() == ref_r.tobytes(), seed
+    # the edges: no seed, no candidate, one candidate
+    assert hp.random_fills(geom, 3000, []) == []
+    ((x0, r0),) = hp.random_fills(geom, 0, [1])
+    assert x0.shape == (0, 2) and r0.shape == (0,)
+    ((x1, r1),) = hp.random_fills(geom, 1, [1])
+    assert x1.tobytes() == hp.random_fill(geom, 1, np.random.default_rng(1))[0].tobytes()
 
 
 def test_random_fills_leaves_a_pair_at_the_cutoff_to_numpys_test(monkeypatch):

@@ -174,6 +174,9 @@ def random_fills(geometry: HopperGeometry, candidates: int, seeds, *, radii=(0.5
     dev = wp.get_device(device)
     seeds = list(seeds)
     out = []
+    if candidates < 1:  # nothing to bin: the empty fills random_fill gives
+        return [random_fill(geometry, candidates, np.random.default_rng(s), radii=radii, y_range=y_range,
+                            cutoff=cutoff) for s in seeds]
     for first in range(0, len(seeds), FILL_WORLDS_PER_LAUNCH):
         drawn = [_fill_candidates(geometry, candidates, np.random.default_rng(s), radii, y_range, cutoff)
                  for s in seeds[first:first + FILL_WORLDS_PER_LAUNCH]]
