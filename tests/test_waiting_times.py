@@ -419,6 +419,11 @@ def test_draw_marks_the_censored_waits_and_anchors_the_tail_where_the_fit_starts
         x, y = np.asarray(fit[0].get_xdata()), np.asarray(fit[0].get_ydata())
         np.testing.assert_allclose(y, (x / 19.5) ** -alpha, rtol=1e-12)
         assert axes[0].collections  # the bands
+        # the curve: S = 1 from one period, 3/4 from 20, 1/2 from 30 drawn on up to 50, where S falls to 0 (no
+        # place on a log axis): the last positive step is not lost
+        (curve,) = [ln for ln in axes[0].get_lines() if ln.get_drawstyle() == "steps-post"]
+        np.testing.assert_allclose(curve.get_xdata(), [1, 20, 30, 50])
+        np.testing.assert_allclose(curve.get_ydata(), [1.0, 0.75, 0.5, 0.5])
         # the EB panel: one point per T that two or more arches lasted, with the number of arches behind it
         # written beside it, hollow and without an error bar (two arches are too few for one)
         rows = [r for r in got["event_counts"] if math.isfinite(r["eb"])]

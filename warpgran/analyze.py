@@ -746,42 +746,9 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
 
 
 def ccdf_curve(km, start: float = 0.0):
-    """The Kaplan-Meier survival S(t) = P(T > t) (periods) as a right-continuous step function, the arrays the
-    CCDF figure draws with ``drawstyle="steps-post"``: vertices
-
-        t = [start, t_1, ..., t_k, t_end],   s = [S(start), S(t_1), ..., S(t_k), S(t_k)]
-
-    (t_j the event times after ``start``, t_end the largest observed time, event or censoring: the curve
-    stops where the estimate does) and the pointwise band ``lower``, ``upper`` at the same vertices, so that
-    s[i] holds on [t[i], t[i+1]). S(start) = 1 unless events came at or before ``start`` (a log axis starts
-    above 0). A group with no event is the flat line S = 1 up to its last censoring time. Returns
-    (t, s, lower, upper), arrays of shape (k + 2,)."""
-    after = km.time > start
-    end = max(km.last_time, float(km.time[-1]) if km.time.size else start, start)
-    t = np.concatenate([[start], km.time[after], [end]])
-    k = int(np.searchsorted(km.time, start, side="right"))  # events at or before start
-
-    def steps(values, before):
-        v = np.concatenate([[before], values[after]])
-        return np.concatenate([v, v[-1:]])
-
-    s0 = 1.0 if k == 0 else float(km.survival[k - 1])
-    lo0 = 1.0 if k == 0 else float(km.lower[k - 1])
-    hi0 = 1.0 if k == 0 else float(km.upper[k - 1])
-    return t, steps(km.survival, s0), steps(km.lower, lo0), steps(km.upper, hi0)
-
-
-def _positive_steps(t, *ys):
-    """A step curve cut for a log axis: at its first vertex with y <= 0 (the survival has fallen to 0) the
-    last positive step is drawn on up to that time and the curve ends there."""
-    s = ys[0]
-    zero = np.flatnonzero(~(s > 0))
-    if not zero.size:
-        return (t, *ys)
-    k = int(zero[0])
-    if k == 0:
-        return tuple(np.array([]) for _ in (t, *ys))
-    return (t[: k + 1], *(np.concatenate([y[:k], y[k - 1:k]]) for y in ys))
+    """The Kaplan-Meier survival S(t) = P(T > t) (periods) of ``km`` as the CCDF figure draws it
+    (:func:`warpgran.stats.survival_steps`, with ``drawstyle="steps-post"``): returns (t, s, lower, upper)."""
+    return stats.survival_steps(km.time, km.survival, km.lower, km.upper, km.last_time, start)
 
 
 def _positive(x, y):
@@ -902,7 +869,7 @@ def _figures(figdata, out: Path, arch_sizes=None, arch_notes=()):
         for fd in figdata:
             km, name = fd["km"], f"Γ={fd['gamma']:g}, L={fd['L']:g}"
             failed = f" ({fd['n_failed']} failed)" if fd.get("n_failed") else ""
-            t, s, lo, hi = _positive_steps(*ccdf_curve(km, start))
+            t, s, lo, hi = stats.positive_steps(*ccdf_curve(km, start))
             if not t.size:
                 why.append(f"{name}: every replica unclogged at t <= {start:g}: nothing on a log axis")
                 continue

@@ -215,6 +215,44 @@ the censoring, not a measured spread), and with one it rests on a single term, d
 spread of the times (and its small-sample factor m / (m - 1) is infinite)."""
 
 
+def survival_steps(time, survival, lower, upper, last_time: float, start: float = 0.0):
+    """A Kaplan-Meier survival S(t) = P(T > t) (``time`` the event times, ``survival``, ``lower``, ``upper`` at
+    them, :class:`KaplanMeier`'s arrays; ``last_time`` its largest observed time) as a right-continuous step
+    function for ``drawstyle="steps-post"``: vertices
+
+        t = [start, t_1, ..., t_k, t_end],   s = [S(start), S(t_1), ..., S(t_k), S(t_k)]
+
+    (t_j the event times after ``start``, t_end the largest observed time, event or censoring: the curve
+    stops where the estimate does) and the pointwise band at the same vertices, so that s[i] holds on
+    [t[i], t[i+1]). S(start) = 1 unless events came at or before ``start``. No event: the flat line S = 1 up
+    to the last censoring time. Returns (t, s, lower, upper), arrays of shape (k + 2,)."""
+    time = np.asarray(time, dtype=np.float64)
+    survival, lower, upper = (np.asarray(v, dtype=np.float64) for v in (survival, lower, upper))
+    after = time > start
+    end = max(float(last_time), float(time[-1]) if time.size else start, start)
+    t = np.concatenate([[start], time[after], [end]])
+    k = int(np.searchsorted(time, start, side="right"))  # events at or before start
+
+    def steps(values):
+        v = np.concatenate([[1.0 if k == 0 else float(values[k - 1])], values[after]])
+        return np.concatenate([v, v[-1:]])
+
+    return t, steps(survival), steps(lower), steps(upper)
+
+
+def positive_steps(t, *ys):
+    """A step curve (:func:`survival_steps`) cut for a log axis: at its first vertex with y <= 0 (the survival
+    has fallen to 0) the last positive step is drawn on up to that time and the curve ends there."""
+    s = ys[0]
+    zero = np.flatnonzero(~(s > 0))
+    if not zero.size:
+        return (t, *ys)
+    k = int(zero[0])
+    if k == 0:
+        return tuple(np.array([]) for _ in (t, *ys))
+    return (t[: k + 1], *(np.concatenate([y[:k], y[k - 1:k]]) for y in ys))
+
+
 def restricted_mean(km: KaplanMeier, tau: float) -> tuple[float, float]:
     """Restricted mean survival time up to ``tau`` (periods) and its standard error (Klein & Moeschberger,
     Survival Analysis, 2nd ed., Springer 2003, §4.5):

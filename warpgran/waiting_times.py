@@ -713,7 +713,8 @@ def _residual_lag1(series_list, jumps_list) -> float:
 def draw(result: dict, axes, *, title: str = "") -> list[str]:
     """Draw :func:`measure`'s ``result`` into two matplotlib axes (``warpgran analyze`` saves them,
     :class:`warpgran.analyze.FigureFolder`): the waits' Kaplan-Meier survival P(wait > t) on log-log axes, from
-    S = 1 at one period to the longest wait, with its pointwise band and a tick "|" on the curve at each censored
+    one period to the longest wait (where S falls to 0, its last positive step drawn on up to there; the curves of
+    :func:`warpgran.stats.survival_steps`), with its pointwise band and a tick "|" on the curve at each censored
     wait length; the fitted tail with its interval above t_min,
 
         P(wait > t) = S(m - 1) (t / tau)^(-alpha),   m = ceil(t_min), tau = m - 1/2   (t >= tau),
@@ -736,13 +737,11 @@ def draw(result: dict, axes, *, title: str = "") -> list[str]:
     def surv(x):  # S(x), right-continuous, 1 before the first event
         return np.concatenate([[1.0], s])[np.searchsorted(t, np.asarray(x, dtype=np.float64), side="right")]
 
-    tail_t = [last] if not t.size or last > t[-1] else []
-    vt = np.concatenate([[1.0], t, tail_t])
-    vs, vlo, vhi = (np.concatenate([[1.0], v, (v[-1:] if v.size else [1.0]) if tail_t else []])
-                    for v in (s, lower, upper))
-    keep = (vs > 0) & (vlo > 0)  # S = 0 has no place on a log axis
-    line, = a1.step(vt[keep], vs[keep], where="post", label=f"Kaplan-Meier of {result['waits']} waits")
-    a1.fill_between(vt[keep], vlo[keep], vhi[keep], step="post", color=line.get_color(),
+    # the steps from one period (the shortest wait) to the longest wait, cut where S falls to 0 (no place on a
+    # log axis) with the last positive step drawn on up to there, as the unclogging CCDF is drawn
+    vt, vs, vlo, vhi = stats.positive_steps(*stats.survival_steps(t, s, lower, upper, last, start=1.0))
+    line, = a1.step(vt, vs, where="post", label=f"Kaplan-Meier of {result['waits']} waits")
+    a1.fill_between(vt, vlo, vhi, step="post", color=line.get_color(),
                     alpha=0.2, lw=0, label=f"{100 * result['confidence']:g} % pointwise band")
     if tc.size:
         a1.plot(tc, surv(tc), "|", color=line.get_color(), ms=8, label=f"censored ({result['censored']} waits)")
