@@ -451,6 +451,9 @@ def test_draw_of_censored_waits_only_says_so():
         np.testing.assert_allclose(marks[0].get_xdata(), [70])
         np.testing.assert_allclose(marks[0].get_ydata(), [1.0])
         assert any("no complete wait" in line for line in said)
+        # one arch that lasted every T: counts, but no EB (one series has no spread), and the panel says why
+        assert got["event_counts"] and all(math.isnan(r["eb"]) for r in got["event_counts"])
+        assert "no EB of n(T): fewer than 2 arches lasted any T, or none had an event" in said
     finally:
         plt.close(fig)
 

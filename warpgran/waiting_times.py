@@ -789,7 +789,8 @@ def draw(result: dict, axes, *, title: str = "") -> list[str]:
         a2.set_xscale("log")
         a2.legend(fontsize=7)
     else:
-        said.append("no event counts (no arch lasted the shortest T)")
+        said.append("no EB of n(T): fewer than 2 arches lasted any T, or none had an event"
+                    if result["event_counts"] else "no event counts (no arch lasted the shortest T)")
         a2.text(0.5, 0.5, said[-1], ha="center", transform=a2.transAxes)
     a2.set_xlabel("T (periods)")
     a2.set_ylabel("EB_n = Var n(T) / <n(T)>^2")
