@@ -162,5 +162,5 @@ def test_progress_says_it_is_starting_when_no_line_has_come(monkeypatch):
     idle = Progress(io.StringIO(), "x", lambda loop: ((0,), 0, None, ""), 1)
     waiting = idle._waiting
     idle.close()
-    waiting.join(timeout=10)
-    assert idle.stream.getvalue() == ""
+    waiting.join(timeout=10)  # cancelled by the close: it ends at once (uncancelled it would still wait 30 s)
+    assert not waiting.is_alive() and idle.stream.getvalue() == ""
