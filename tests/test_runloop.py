@@ -141,8 +141,10 @@ def test_progress_silent_without_a_stream():
 
 def test_progress_says_it_is_starting_when_no_line_has_come(monkeypatch):
     """A first line that has not come by STARTUP_NOTE_AFTER (the first launch compiling kernels) is preceded by
-    one note, once; a first line in time, or a close, cancels it."""
+    one note, once per process (a pool's second batch, as slow to its first line, says nothing: its kernels are
+    compiled); a first line in time, or a close, cancels it."""
     monkeypatch.setattr(Progress, "STARTUP_NOTE_AFTER", 0.01)
+    monkeypatch.setattr(Progress, "_noted", False)
     out = io.StringIO()
     p = Progress(out, "pool", lambda loop: ((0,), 0, 4, "settle 4"), 1, noun="accepted")
     waiting = p._waiting
@@ -151,6 +153,11 @@ def test_progress_says_it_is_starting_when_no_line_has_come(monkeypatch):
     lines = out.getvalue().splitlines()
     assert len(lines) == 2 and lines[0].startswith(" pool: starting; the first steps compile this scene's kernels")
     assert lines[1].startswith(" pool: accepted 0/4  settle 4")
+    again = io.StringIO()
+    second = Progress(again, "pool", lambda loop: ((0,), 0, 4, "settle 4"), 1, noun="accepted")
+    second._waiting.join(timeout=10)
+    second(None)
+    assert again.getvalue().splitlines() == [lines[1]]
     monkeypatch.setattr(Progress, "STARTUP_NOTE_AFTER", 30.0)
     quick = io.StringIO()
     q = Progress(quick, "unclog", lambda loop: ((0,), 0, 4, "censored 0"), 1, noun="done")

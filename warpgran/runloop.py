@@ -244,7 +244,7 @@ class Progress(Observer):
         self._bar = None
         # the first line comes at the first check, after the first launch has compiled the scene's kernels where
         # Warp's cache lacks them: a minute or more of silence on a fresh machine. A line of its own says so if
-        # none has come by then (once; cancelled by the first line and by close)
+        # none has come by then (once per process; cancelled by the first line and by close)
         self._lock = threading.Lock()
         self._started = False
         self._waiting = None
@@ -256,11 +256,17 @@ class Progress(Observer):
     STARTUP_NOTE_AFTER = 10.0
     """Seconds without a first line after which :class:`Progress` says it is starting (None: never)."""
 
+    _noted = False
+    """Whether a :class:`Progress` of this process has said it is starting: said once per process, since the
+    kernels a first launch compiles are compiled for the process (a pool's later batches, whose first check may
+    also take more than STARTUP_NOTE_AFTER, compile nothing)."""
+
     def _startup_note(self) -> None:
         with self._lock:
-            if self._started:
+            if self._started or Progress._noted:
                 return
             self._started = True
+            Progress._noted = True
             print(f" {self.what}: starting; the first steps compile this scene's kernels where Warp's cache lacks "
                   f"them (once per machine and code version) [{self.elapsed():.0f} s]", file=self.stream, flush=True)
 
