@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _check
 from .errors import ConfigError, RunError
 from .precision import DEFAULT_PRECISION, PRECISIONS
 from .runtime import cuda_driver_loads, init_warp
@@ -602,19 +603,16 @@ def merge(args) -> int:
     return 0
 
 
-BATCH_SLOTS_LIMIT = 2**31 - 1
-"""Most neighbour slots (grains x capacity) and grains of one batch: Warp indexes arrays with 32-bit integers."""
-
-
 def _check_batch_size(scene, slots: int) -> None:
     """Refuse a batch whose arrays could not be indexed (or allocated): slots x grains.candidates grains, each with
     numerics.neighbor_capacity neighbour slots, before any output is touched."""
     grains = int(slots) * scene.grains.candidates
     entries = grains * scene.numerics.neighbor_capacity
-    if grains > BATCH_SLOTS_LIMIT or entries > BATCH_SLOTS_LIMIT:
+    # Warp indexes arrays with 32-bit integers (_check.INT32_MAX)
+    if grains > _check.INT32_MAX or entries > _check.INT32_MAX:
         raise ConfigError(f"--slots {slots} x grains.candidates = {scene.grains.candidates} x "
                           f"numerics.neighbor_capacity = {scene.numerics.neighbor_capacity} = {entries:.3g} neighbour "
-                          f"slots in one batch: at most {BATCH_SLOTS_LIMIT} (2^31 - 1); use fewer --slots")
+                          f"slots in one batch: at most {_check.INT32_MAX} (2^31 - 1); use fewer --slots")
 
 
 def _distinct(flag: str, values, *, close: bool = False) -> None:

@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from . import stats
+from . import _check, stats
 from .errors import ConfigError
 
 __all__ = [
@@ -99,9 +99,7 @@ def _jumps(jumps, frames: int, name: str = "jumps") -> np.ndarray:
 
 
 def _positive_int(value, name: str, low: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ConfigError(f"{name} = {value!r}: must be an integer >= {low}")
-    return int(value)
+    return _check.integer(name, value, low)
 
 
 def _positive(value, name: str) -> float:
