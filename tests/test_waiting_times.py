@@ -483,6 +483,34 @@ def test_summarize_censors_a_failed_replicas_waits_at_its_last_sound_look(tmp_pa
     assert got["psi"]["censored_t"] == [31.0, 40.0]
 
 
+def test_a_failed_replicas_arch_size_is_measured_where_no_sound_replica_has_it(tmp_path):
+    """A sound replica of N_phi = 2 and a failed one of N_phi = 3 (jumps at 20 and 50, sound up to 80 periods):
+    the failed one's waits (30, and 31 censored at its last sound look) are measured under N_phi = 3, whose TAMSD
+    numbers say there is no usable series; they used to be left out without a word."""
+    from warpgran.analyze import summarize
+    from warpgran.io import ResultsWriter, read_ensemble
+
+    failed = np.concatenate([_steps([20, 50], seed=1), 150.0 + np.zeros((100, 1))], axis=1)
+    failed[81:] += np.random.default_rng(2).normal(0.0, 30.0, (19, 3))
+    path = tmp_path / "failed.h5"
+    with ResultsWriter(path, attrs={"scene": "synthetic", "steps_per_period": 1000}) as w:
+        w.add_replica(angles=[150.0, 150.0], series=_steps([30, 60]), gamma=8.4, outlet_width=4.2,
+                      unclog_time=np.nan, censored=True, grains_left=100, arch_size=4, t_max=100.0, seed=1,
+                      pool_state=0, failed=False)
+        w.add_replica(angles=[150.0] * 3, series=failed, gamma=8.4, outlet_width=4.2, unclog_time=np.nan,
+                      censored=False, grains_left=100, arch_size=5, t_max=100.0, seed=2, pool_state=1, failed=True,
+                      healthy_until=80.0)
+    summary, _ = summarize(read_ensemble([path]), waiting_times=True, reference_batches=2)
+    arches = summary[0]["arches"]
+    assert set(arches) == {"2", "3"}
+    got = arches["3"]["waiting_times"]
+    assert (got["waits"], got["censored"], got["series_used"], got["series_failed"]) == (2, 1, 1, 1)
+    assert got["psi"]["t"] == [30.0] and got["psi"]["censored_t"] == [31.0]
+    assert arches["3"]["n_arches"] == 0 and arches["3"]["alpha_tamsd"] is None
+    summary, _ = summarize(read_ensemble([path]), reference_batches=2)  # without the waiting times: no N_phi = 3
+    assert set(summary[0]["arches"]) == {"2"}
+
+
 @pytest.mark.slow  # measured 4-12 s
 def test_analyze_measures_the_waits_of_a_synthetic_results_file(tmp_path, capsys):
     """``warpgran analyze --waiting-times`` end to end on a results file of known truth: 60 censored arches whose

@@ -680,9 +680,12 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
         row["arches"] = {}
         fd = {"gamma": gamma, "L": L, "times": times, "censored": cens, "km": km, "arches": {},
               "n_failed": n_failed}
-        # a failed replica's series ends in its numerical trouble: it enters no angle analysis
+        # a failed replica's series ends in its numerical trouble: it enters no angle analysis but the waiting
+        # times (up to its last sound look), so with those its arch size is analysed even where no sound replica
+        # has it
         with_series = [i for i in idx if int(i) in results["series"] and not failed_all[i]]
-        sizes = sorted({int(rep["arch_size"][i]) - 2 for i in with_series})
+        failed_series = [i for i in idx if failed_all[i] and int(i) in results["series"]] if waiting_times else []
+        sizes = sorted({int(rep["arch_size"][i]) - 2 for i in with_series + failed_series})
         for n_phi in sizes:
             rows = np.array([i for i in with_series if int(rep["arch_size"][i]) - 2 == n_phi], dtype=np.int64)
             raw = [results["series"][int(i)] if censored[i]
@@ -720,11 +723,11 @@ def summarize(results: dict, *, margin: int = 100, reference_batches: int = 8, r
 
                     # a failed replica's waits up to its last sound look are observations too, the one running
                     # there censored at it (frames k <= healthy_until; idx holds no failed row without it)
-                    sound, _, _ = _usable_series([
+                    sound, _, sound_notes = _usable_series([
                         results["series"][int(i)][: math.floor(float(rep["healthy_until"][i]) + COLLAPSE_TOLERANCE)
                                                   + 1]
-                        for i in idx if failed_all[i] and int(i) in results["series"]
-                        and int(rep["arch_size"][i]) - 2 == n_phi], n_phi)
+                        for i in failed_series if int(rep["arch_size"][i]) - 2 == n_phi], n_phi)
+                    notes += [f"failed replicas' series: {n}" for n in sound_notes]
                     numbers["waiting_times"] = data["waiting_times"] = measure(
                         series + sound,
                         alpha_reference={"tamsd": numbers.get("alpha_tamsd"), "msd": numbers.get("alpha_msd")},
